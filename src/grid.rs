@@ -1,0 +1,200 @@
+//! The regular grid x_i = i·h, i ∈ Zⁿ, restricted to a box (the paper's Ω₁).
+//!
+//! Points are stored row-major: the last axis varies fastest. The grid evaluates nothing;
+//! it only maps between flat indices, multi-indices and coordinates.
+
+/// Largest supported grid dimension (the kernels exist for any n; a grid beyond this many
+/// axes cannot be stored on one machine anyway).
+pub const MAX_DIM: usize = 8;
+
+/// Errors in building a grid.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GridError {
+    /// lower and upper disagree in length with the dimension.
+    #[error("box has {lower} lower and {upper} upper bounds for dimension {dim}")]
+    Shape {
+        /// Dimension.
+        dim: usize,
+        /// Length of `lower`.
+        lower: usize,
+        /// Length of `upper`.
+        upper: usize,
+    },
+    /// Dimension outside 1..=MAX_DIM.
+    #[error("dimension {dim} is not supported for grids (1..={MAX_DIM})")]
+    Dimension {
+        /// Dimension.
+        dim: usize,
+    },
+    /// lower ≥ upper on an axis, or non-finite.
+    #[error("box axis {axis}: lower = {lower} must be finite and below upper = {upper}")]
+    EmptyAxis {
+        /// Axis.
+        axis: usize,
+        /// Lower bound.
+        lower: f64,
+        /// Upper bound.
+        upper: f64,
+    },
+    /// h must be positive and finite.
+    #[error("grid spacing h = {h} must be positive and finite")]
+    Spacing {
+        /// Spacing.
+        h: f64,
+    },
+    /// No grid point falls inside an axis of the box.
+    #[error("no grid point i·h (h = {h}) lies in [{lower}, {upper}] on axis {axis}")]
+    NoPoints {
+        /// Axis.
+        axis: usize,
+        /// Lower bound.
+        lower: f64,
+        /// Upper bound.
+        upper: f64,
+        /// Spacing.
+        h: f64,
+    },
+}
+
+/// A regular grid: the points i·h (i ∈ Zⁿ) inside `[lower, upper]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Grid {
+    h: f64,
+    first: Vec<i64>,
+    shape: Vec<usize>,
+    strides: Vec<usize>,
+}
+
+impl Grid {
+    /// All points i·h with lower ≤ i·h ≤ upper on every axis. A bound that is an integer
+    /// multiple of h up to rounding (relative 1e-9 of a cell) counts as inside.
+    pub fn new(lower: &[f64], upper: &[f64], h: f64) -> Result<Self, GridError> {
+        let dim = lower.len();
+        if lower.len() != upper.len() {
+            return Err(GridError::Shape { dim, lower: lower.len(), upper: upper.len() });
+        }
+        if dim == 0 || dim > MAX_DIM {
+            return Err(GridError::Dimension { dim });
+        }
+        if !(h > 0.0 && h.is_finite()) {
+            return Err(GridError::Spacing { h });
+        }
+        let mut first = Vec::with_capacity(dim);
+        let mut shape = Vec::with_capacity(dim);
+        for axis in 0..dim {
+            let (lo, hi) = (lower[axis], upper[axis]);
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(GridError::EmptyAxis { axis, lower: lo, upper: hi });
+            }
+            let tol = 1e-9;
+            let i0 = (lo / h - tol).ceil() as i64;
+            let i1 = (hi / h + tol).floor() as i64;
+            if i1 < i0 {
+                return Err(GridError::NoPoints { axis, lower: lo, upper: hi, h });
+            }
+            first.push(i0);
+            shape.push((i1 - i0 + 1) as usize);
+        }
+        let mut strides = vec![1usize; dim];
+        for d in (0..dim.saturating_sub(1)).rev() {
+            strides[d] = strides[d + 1] * shape[d + 1];
+        }
+        Ok(Grid { h, first, shape, strides })
+    }
+
+    /// Dimension n.
+    pub fn dim(&self) -> usize {
+        self.shape.len()
+    }
+    /// Spacing h.
+    pub fn h(&self) -> f64 {
+        self.h
+    }
+    /// Number of points per axis.
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+    /// Integer index of the first point on each axis (x = index · h).
+    pub fn first_index(&self) -> &[i64] {
+        &self.first
+    }
+    /// Row-major strides.
+    pub fn strides(&self) -> &[usize] {
+        &self.strides
+    }
+    /// Total number of points.
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+    /// True if the grid has no points (never, for a validated grid).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// Coordinate of point `i` along `axis`.
+    #[inline]
+    pub fn coord(&self, axis: usize, i: usize) -> f64 {
+        (self.first[axis] + i as i64) as f64 * self.h
+    }
+    /// Multi-index of a flat index.
+    pub fn unflatten(&self, mut flat: usize, out: &mut [usize]) {
+        for d in 0..self.dim() {
+            out[d] = flat / self.strides[d];
+            flat %= self.strides[d];
+        }
+    }
+    /// Coordinates of a flat index.
+    pub fn point(&self, flat: usize, out: &mut [f64]) {
+        let mut rem = flat;
+        for d in 0..self.dim() {
+            let i = rem / self.strides[d];
+            rem %= self.strides[d];
+            out[d] = self.coord(d, i);
+        }
+    }
+    /// All coordinates, axis-major: `out[d * len + p]` is coordinate d of point p.
+    pub fn coordinates_axis_major(&self) -> Vec<f64> {
+        let n = self.len();
+        let mut out = vec![0.0; self.dim() * n];
+        let mut x = [0.0; MAX_DIM];
+        for p in 0..n {
+            self.point(p, &mut x);
+            for d in 0..self.dim() {
+                out[d * n + p] = x[d];
+            }
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_box_contains_both_ends() {
+        // Ω₁ = [−1.25, 0.75] with h = 2⁻⁹: i from −640 to 384.
+        let g = Grid::new(&[-1.25], &[0.75], 2f64.powi(-9)).unwrap();
+        assert_eq!(g.first_index(), &[-640]);
+        assert_eq!(g.len(), 640 + 384 + 1);
+        assert_eq!(g.coord(0, 0), -1.25);
+        assert_eq!(g.coord(0, g.len() - 1), 0.75);
+    }
+
+    #[test]
+    fn points_inside_only() {
+        let g = Grid::new(&[-0.33, 0.0], &[0.5, 0.26], 0.1).unwrap();
+        assert_eq!(g.shape(), &[8, 3]); // −0.3..0.4 and 0.0..0.2
+        let mut x = [0.0; 2];
+        g.point(g.len() - 1, &mut x);
+        assert!((x[0] - 0.4).abs() < 1e-15 && (x[1] - 0.2).abs() < 1e-15);
+        assert_eq!(g.strides(), &[3, 1]);
+    }
+
+    #[test]
+    fn bad_boxes_are_rejected() {
+        assert!(matches!(Grid::new(&[0.0], &[0.0], 0.1), Err(GridError::EmptyAxis { .. })));
+        assert!(matches!(Grid::new(&[0.0], &[1.0], 0.0), Err(GridError::Spacing { .. })));
+        assert!(matches!(Grid::new(&[0.0, 1.0], &[1.0], 0.1), Err(GridError::Shape { .. })));
+        assert!(matches!(Grid::new(&[0.01], &[0.02], 0.1), Err(GridError::NoPoints { .. })));
+    }
+}

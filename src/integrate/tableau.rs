@@ -1,0 +1,130 @@
+//! Butcher tableaux of explicit Runge–Kutta methods, stored as data.
+//!
+//! A method with s stages advances y' = F(t, y) by
+//!
+//! ```text
+//! k_i     = F(t_n + c_i dt, y_n + dt Σ_{j<i} a_ij k_j),   i = 1..s
+//! y_{n+1} = y_n + dt Σ_i b_i k_i
+//! ```
+
+/// An explicit Runge–Kutta method.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tableau {
+    /// Short name (as used in problem files: `rk4`, `ssprk3`, `euler`).
+    pub name: &'static str,
+    /// Classical order of accuracy.
+    pub order: usize,
+    /// Nodes c_i.
+    pub c: Vec<f64>,
+    /// Strictly lower-triangular coefficients a_ij (row i has i entries).
+    pub a: Vec<Vec<f64>>,
+    /// Weights b_i.
+    pub b: Vec<f64>,
+    /// Where the coefficients come from.
+    pub source: &'static str,
+}
+
+impl Tableau {
+    /// The classical fourth-order method (Kutta 1901); the method paper's §6 uses it.
+    pub fn rk4() -> Self {
+        Tableau {
+            name: "rk4",
+            order: 4,
+            c: vec![0.0, 0.5, 0.5, 1.0],
+            a: vec![vec![], vec![0.5], vec![0.0, 0.5], vec![0.0, 0.0, 1.0]],
+            b: vec![1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
+            source: "W. Kutta (1901); classical RK4",
+        }
+    }
+
+    /// The three-stage, third-order strong-stability-preserving method of Shu and Osher
+    /// (1988), written in Butcher form.
+    pub fn ssprk3() -> Self {
+        Tableau {
+            name: "ssprk3",
+            order: 3,
+            c: vec![0.0, 1.0, 0.5],
+            a: vec![vec![], vec![1.0], vec![0.25, 0.25]],
+            b: vec![1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0],
+            source: "C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988), SSP-RK(3,3)",
+        }
+    }
+
+    /// Forward Euler, first order.
+    pub fn euler() -> Self {
+        Tableau {
+            name: "euler",
+            order: 1,
+            c: vec![0.0],
+            a: vec![vec![]],
+            b: vec![1.0],
+            source: "L. Euler (1768); forward Euler",
+        }
+    }
+
+    /// Look a method up by its name.
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "rk4" => Some(Self::rk4()),
+            "ssprk3" => Some(Self::ssprk3()),
+            "euler" => Some(Self::euler()),
+            _ => None,
+        }
+    }
+
+    /// Names accepted by [`by_name`](Self::by_name).
+    pub const NAMES: [&'static str; 3] = ["rk4", "ssprk3", "euler"];
+
+    /// Number of stages.
+    pub fn stages(&self) -> usize {
+        self.b.len()
+    }
+
+    /// Check the structural and order-1..=3 consistency conditions; returns the first violated.
+    pub fn check(&self) -> Result<(), String> {
+        let s = self.stages();
+        if self.c.len() != s || self.a.len() != s {
+            return Err("c, a and b must have one entry per stage".into());
+        }
+        for (i, row) in self.a.iter().enumerate() {
+            if row.len() != i {
+                return Err(format!("row {i} of a must have {i} entries (explicit method)"));
+            }
+            let sum: f64 = row.iter().sum();
+            if (sum - self.c[i]).abs() > 1e-14 {
+                return Err(format!("row sum of a ({sum}) differs from c_{i} = {}", self.c[i]));
+            }
+        }
+        let b1: f64 = self.b.iter().sum();
+        if (b1 - 1.0).abs() > 1e-14 {
+            return Err(format!("Σ b_i = {b1}, must be 1"));
+        }
+        if self.order >= 2 {
+            let v: f64 = self.b.iter().zip(&self.c).map(|(b, c)| b * c).sum();
+            if (v - 0.5).abs() > 1e-14 {
+                return Err(format!("Σ b_i c_i = {v}, must be 1/2 for order 2"));
+            }
+        }
+        if self.order >= 3 {
+            let v: f64 = self.b.iter().zip(&self.c).map(|(b, c)| b * c * c).sum();
+            if (v - 1.0 / 3.0).abs() > 1e-14 {
+                return Err(format!("Σ b_i c_i² = {v}, must be 1/3 for order 3"));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tableaux_are_consistent() {
+        for name in Tableau::NAMES {
+            let t = Tableau::by_name(name).unwrap();
+            t.check().unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        assert!(Tableau::by_name("rk5").is_none());
+    }
+}

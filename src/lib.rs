@@ -1,0 +1,32 @@
+//! # kpde — a kernel-based Eulerian solver for first-order evolution PDEs
+//!
+//! kpde solves ∂t ρ + f(t, x, ρ, ∇ρ) = 0 on Rⁿ, ρ(0, ·) = ρ₀, with the scheme of Ramming &
+//! Wendland, *A kernel-based discretisation method for first order partial differential
+//! equations of evolution type*: the unknowns are coefficients ρ_i on the grid x_i = i·h,
+//! the solution and its gradient are reconstructed by discrete convolution with a compactly
+//! supported kernel ζ_ε (equations (2.6), (2.7)), and the system
+//! ρ_i' = −f(t, x_i, [ρ]_i, ∇[ρ]_i) (Theorem 2.2) is integrated with Runge–Kutta.
+//!
+//! Data flows one way: [`problem`] → [`kernel`] + [`grid`] → [`stencil`] → [`rhs`] →
+//! [`integrate`] → [`metrics`]; [`solve::solve`] runs the whole pipeline.
+//!
+//! ```
+//! use kpde::problem::benchmarks::{burgers, kernel, Series};
+//! use kpde::solve::{solve, Scheme, SolveOptions};
+//!
+//! // The paper's series B at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
+//! let problem = burgers(Series::B);
+//! let scheme = Scheme { kernel: kernel(Series::B), h: 2f64.powi(-9), eps: 2f64.powi(-6) };
+//! let sol = solve(&problem, &scheme, &SolveOptions::default()).unwrap();
+//! let err = sol.errors.unwrap().linf_error;
+//! assert!((err / 3.12e-2 - 1.0).abs() < 0.05);
+//! ```
+
+pub mod grid;
+pub mod integrate;
+pub mod kernel;
+pub mod metrics;
+pub mod problem;
+pub mod rhs;
+pub mod solve;
+pub mod stencil;

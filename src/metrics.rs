@@ -1,0 +1,190 @@
+//! Norms and error measures.
+//!
+//! The error the method paper tabulates (errata §4) is that of the *reconstruction*
+//! [ρ^{εh}](t, x_i) = hⁿ Σ_j ρ_j ζ_ε(x_i − x_j), taken uniformly over all time steps
+//! t_n ∈ (0, T] and grid points:
+//!
+//! ```text
+//! linf_error = max_n max_i | ρ(t_n, x_i) − [ρ^{εh}](t_n, x_i) |
+//! ```
+//!
+//! The coefficient error max |ρ(t_n, x_i) − ρ_i| and the errors at t = T alone are
+//! different quantities; they are reported beside it under their own names.
+
+/// Discrete L∞ norm max_i |v_i|.
+pub fn linf(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+/// Discrete L_{2,h} norm (2.8): (hⁿ Σ_i v_i²)^{1/2}.
+pub fn l2h(v: &[f64], h: f64, dim: usize) -> f64 {
+    (h.powi(dim as i32) * v.iter().map(|x| x * x).sum::<f64>()).sqrt()
+}
+
+/// Observed orders log(e_i/e_{i+1}) / log(s_i/s_{i+1}) between successive refinements of a
+/// parameter s (e.g. ε or dt).
+pub fn observed_orders(params: &[f64], errors: &[f64]) -> Vec<f64> {
+    params
+        .windows(2)
+        .zip(errors.windows(2))
+        .map(|(s, e)| (e[0] / e[1]).ln() / (s[0] / s[1]).ln())
+        .collect()
+}
+
+/// The errors of a finished run against the exact solution.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ErrorReport {
+    /// The paper's error: max over steps t_n ∈ (0, T] and points of |ρ − [ρ^{εh}]|.
+    pub linf_error: f64,
+    /// Time at which `linf_error` was attained.
+    pub linf_error_t: f64,
+    /// Grid point (coordinates) at which `linf_error` was attained.
+    pub linf_error_x: Vec<f64>,
+    /// max over steps and points of |ρ(t_n, x_i) − ρ_i| (coefficients, not reconstruction).
+    pub linf_coef_error: f64,
+    /// max_i |ρ(T, x_i) − [ρ^{εh}](T, x_i)|.
+    pub linf_error_final: f64,
+    /// (hⁿ Σ_i |ρ(T, x_i) − [ρ^{εh}](T, x_i)|²)^{1/2}.
+    pub l2_error_final: f64,
+    /// max_i |ρ(T, x_i) − ρ_i(T)|.
+    pub linf_coef_error_final: f64,
+    /// (hⁿ Σ_i |ρ(T, x_i) − ρ_i(T)|²)^{1/2}.
+    pub l2_coef_error_final: f64,
+}
+
+/// Accumulates the uniform-in-time maxima while stepping (nothing of the history is kept).
+#[derive(Clone, Debug, Default)]
+pub struct ErrorTracker {
+    max_recon: f64,
+    max_recon_t: f64,
+    max_recon_index: usize,
+    max_coef: f64,
+    last: Option<StepErrors>,
+}
+
+/// Errors at one time.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepErrors {
+    /// Time.
+    pub t: f64,
+    /// max |exact − reconstruction| and its index.
+    pub linf_recon: f64,
+    /// Index of that maximum.
+    pub linf_recon_index: usize,
+    /// max |exact − coefficients|.
+    pub linf_coef: f64,
+    /// Σ |exact − reconstruction|² (unweighted).
+    pub sum_sq_recon: f64,
+    /// Σ |exact − coefficients|² (unweighted).
+    pub sum_sq_coef: f64,
+}
+
+impl StepErrors {
+    /// Errors of a chunk of points starting at flat index `offset`.
+    pub fn of(t: f64, offset: usize, exact: &[f64], recon: &[f64], coef: &[f64]) -> Self {
+        let mut s = StepErrors { t, linf_recon_index: offset, ..Default::default() };
+        for (i, ((&e, &r), &c)) in exact.iter().zip(recon).zip(coef).enumerate() {
+            let dr = (e - r).abs();
+            let dc = (e - c).abs();
+            // `!(dr <= max)` also catches NaN, so a NaN can never hide behind a smaller error.
+            if !(dr <= s.linf_recon) {
+                s.linf_recon = dr;
+                s.linf_recon_index = offset + i;
+            }
+            if !(dc <= s.linf_coef) {
+                s.linf_coef = dc;
+            }
+            s.sum_sq_recon += dr * dr;
+            s.sum_sq_coef += dc * dc;
+        }
+        s
+    }
+
+    /// Combine the errors of two disjoint chunks at the same time.
+    pub fn merge(self, other: Self) -> Self {
+        let (linf_recon, linf_recon_index) = if !(other.linf_recon <= self.linf_recon) {
+            (other.linf_recon, other.linf_recon_index)
+        } else {
+            (self.linf_recon, self.linf_recon_index)
+        };
+        StepErrors {
+            t: self.t,
+            linf_recon,
+            linf_recon_index,
+            linf_coef: if !(other.linf_coef <= self.linf_coef) { other.linf_coef } else { self.linf_coef },
+            sum_sq_recon: self.sum_sq_recon + other.sum_sq_recon,
+            sum_sq_coef: self.sum_sq_coef + other.sum_sq_coef,
+        }
+    }
+}
+
+impl ErrorTracker {
+    /// A tracker with nothing observed.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Record the errors of one time step.
+    pub fn record(&mut self, e: StepErrors) {
+        if !(e.linf_recon <= self.max_recon) {
+            self.max_recon = e.linf_recon;
+            self.max_recon_t = e.t;
+            self.max_recon_index = e.linf_recon_index;
+        }
+        if !(e.linf_coef <= self.max_coef) {
+            self.max_coef = e.linf_coef;
+        }
+        self.last = Some(e);
+    }
+
+    /// The errors of the most recent step.
+    pub fn last(&self) -> Option<&StepErrors> {
+        self.last.as_ref()
+    }
+
+    /// The report; `point` maps a flat index to its coordinates, `hn` is hⁿ.
+    pub fn report(&self, hn: f64, point: impl Fn(usize) -> Vec<f64>) -> Option<ErrorReport> {
+        let last = self.last?;
+        Some(ErrorReport {
+            linf_error: self.max_recon,
+            linf_error_t: self.max_recon_t,
+            linf_error_x: point(self.max_recon_index),
+            linf_coef_error: self.max_coef,
+            linf_error_final: last.linf_recon,
+            l2_error_final: (hn * last.sum_sq_recon).sqrt(),
+            linf_coef_error_final: last.linf_coef,
+            l2_coef_error_final: (hn * last.sum_sq_coef).sqrt(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn norms_by_hand() {
+        assert_eq!(linf(&[1.0, -3.0, 2.0]), 3.0);
+        // h = 0.5 in 2-D: hⁿ = 0.25; Σ v² = 4 → sqrt(1) = 1.
+        assert_eq!(l2h(&[1.0, 1.0, 1.0, 1.0], 0.5, 2), 1.0);
+    }
+
+    #[test]
+    fn observed_order_of_a_power_law() {
+        let s = [0.1, 0.05, 0.025];
+        let e: Vec<f64> = s.iter().map(|x: &f64| 3.0 * x.powf(2.5)).collect();
+        for o in observed_orders(&s, &e) {
+            assert!((o - 2.5).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn nan_is_never_hidden() {
+        let e = StepErrors::of(1.0, 0, &[0.0, f64::NAN], &[0.5, 0.0], &[0.0, 0.0]);
+        assert!(e.linf_recon.is_nan());
+        let mut t = ErrorTracker::new();
+        t.record(StepErrors::of(0.5, 0, &[0.0], &[0.9], &[0.0]));
+        t.record(e);
+        assert!(t.report(1.0, |_| vec![]).unwrap().linf_error.is_nan());
+    }
+}

@@ -1,0 +1,245 @@
+//! The semi-discrete system of Theorem 2.2:
+//!
+//! ```text
+//! ρ_i'(t) = −f(t, x_i, [ρ]_i, ∇[ρ]_i),   [ρ]_i = hⁿ Σ_j ρ_j ζ_ε(x_i − x_j)   (2.6)
+//!                                         ∇[ρ]_i = hⁿ Σ_j ρ_j ∇ζ_ε(x_i − x_j)  (2.7)
+//! ```
+//!
+//! [`SemiDiscrete`] owns the grid coordinates, the convolution engine and the buffers for
+//! [ρ] and ∇[ρ]; a call to [`SemiDiscrete::rhs_into`] allocates nothing. The flux f is
+//! evaluated over blocks of points (structure of arrays), so a compiled expression can walk
+//! its code once per block.
+
+use crate::grid::{Grid, MAX_DIM};
+use crate::integrate::OdeSystem;
+use crate::kernel::Kernel;
+use crate::stencil::{ConvolutionEngine, DirectEngine, Needs, Stencil};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Points per flux block.
+pub const BLOCK: usize = 256;
+
+/// A view of `dim` axis-major fields restricted to a block of points.
+#[derive(Clone, Copy, Debug)]
+pub struct Fields<'a> {
+    data: &'a [f64],
+    stride: usize,
+    start: usize,
+    len: usize,
+}
+
+impl<'a> Fields<'a> {
+    /// Fields stored axis-major with `stride` values per axis, restricted to
+    /// points `start .. start + len`.
+    pub fn new(data: &'a [f64], stride: usize, start: usize, len: usize) -> Self {
+        Fields { data, stride, start, len }
+    }
+    /// Component `d` over the block.
+    #[inline]
+    pub fn axis(&self, d: usize) -> &'a [f64] {
+        &self.data[d * self.stride + self.start..][..self.len]
+    }
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    /// True for an empty block.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+/// The inputs of f on a block of grid points.
+#[derive(Clone, Copy, Debug)]
+pub struct FluxBlock<'a> {
+    /// Time.
+    pub t: f64,
+    /// Coordinates of the points.
+    pub x: Fields<'a>,
+    /// [ρ] at the points (zeros if the flux does not need it).
+    pub rho: &'a [f64],
+    /// ∇[ρ] at the points (zeros in components the flux does not need).
+    pub grad: Fields<'a>,
+}
+
+impl FluxBlock<'_> {
+    /// Number of points in the block.
+    pub fn len(&self) -> usize {
+        self.rho.len()
+    }
+    /// True for an empty block.
+    pub fn is_empty(&self) -> bool {
+        self.rho.is_empty()
+    }
+}
+
+/// The function f(t, x, ρ, ∇ρ) of ∂t ρ + f = 0, evaluated on blocks.
+pub trait Flux: Send + Sync {
+    /// Space dimension.
+    fn dim(&self) -> usize;
+    /// Which of [ρ], ∂_d[ρ] f reads (the others are not computed).
+    fn needs(&self) -> Needs;
+    /// `out[p] = f(t, x_p, ρ_p, ∇ρ_p)` for every point p of the block.
+    fn eval_block(&self, block: &FluxBlock<'_>, out: &mut [f64]);
+}
+
+/// A flux given point by point as a Rust closure `f(t, x, rho, grad)`.
+pub struct PointFlux<F> {
+    dim: usize,
+    needs: Needs,
+    f: F,
+}
+
+impl<F> PointFlux<F>
+where
+    F: Fn(f64, &[f64], f64, &[f64]) -> f64 + Send + Sync,
+{
+    /// A closure flux that reads [ρ] and every gradient component.
+    pub fn new(dim: usize, f: F) -> Self {
+        assert!((1..=MAX_DIM).contains(&dim));
+        PointFlux { dim, needs: Needs::all(dim), f }
+    }
+    /// A closure flux that declares what it reads (the rest is passed as zeros).
+    pub fn with_needs(dim: usize, needs: Needs, f: F) -> Self {
+        assert!((1..=MAX_DIM).contains(&dim));
+        assert_eq!(needs.grad.len(), dim);
+        PointFlux { dim, needs, f }
+    }
+}
+
+impl<F> Flux for PointFlux<F>
+where
+    F: Fn(f64, &[f64], f64, &[f64]) -> f64 + Send + Sync,
+{
+    fn dim(&self) -> usize {
+        self.dim
+    }
+    fn needs(&self) -> Needs {
+        self.needs.clone()
+    }
+    fn eval_block(&self, b: &FluxBlock<'_>, out: &mut [f64]) {
+        let dim = self.dim;
+        let mut x = [0.0; MAX_DIM];
+        let mut g = [0.0; MAX_DIM];
+        for (p, o) in out.iter_mut().enumerate() {
+            for d in 0..dim {
+                x[d] = b.x.axis(d)[p];
+                g[d] = b.grad.axis(d)[p];
+            }
+            *o = (self.f)(b.t, &x[..dim], b.rho[p], &g[..dim]);
+        }
+    }
+}
+
+/// The semi-discrete right-hand side on a grid.
+pub struct SemiDiscrete {
+    grid: Grid,
+    stencil: Stencil,
+    engine: Box<dyn ConvolutionEngine>,
+    flux: Arc<dyn Flux>,
+    needs: Needs,
+    coords: Vec<f64>,
+    values: Vec<f64>,
+    grad: Vec<f64>,
+    evaluations: u64,
+}
+
+impl SemiDiscrete {
+    /// The system for `flux` on `grid`, with the kernel scaled by `eps`, using the direct engine.
+    pub fn new(grid: Grid, kernel: &Kernel, eps: f64, flux: Arc<dyn Flux>) -> Self {
+        assert_eq!(grid.dim(), kernel.dim(), "kernel and grid dimensions differ");
+        assert_eq!(grid.dim(), flux.dim(), "flux and grid dimensions differ");
+        let stencil = Stencil::new(kernel, grid.h(), eps);
+        let engine: Box<dyn ConvolutionEngine> = Box::new(DirectEngine::new(&grid, &stencil));
+        let n = grid.len();
+        let dim = grid.dim();
+        SemiDiscrete {
+            coords: grid.coordinates_axis_major(),
+            values: vec![0.0; n],
+            grad: vec![0.0; dim * n],
+            needs: flux.needs(),
+            grid,
+            stencil,
+            engine,
+            flux,
+            evaluations: 0,
+        }
+    }
+
+    /// Also compute [ρ] on every evaluation even if f does not read it (for error metrics).
+    pub fn require_values(&mut self) {
+        self.needs.values = true;
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+    /// The stencil.
+    pub fn stencil(&self) -> &Stencil {
+        &self.stencil
+    }
+    /// Which convolutions each evaluation computes.
+    pub fn needs(&self) -> &Needs {
+        &self.needs
+    }
+    /// Number of right-hand-side evaluations so far.
+    pub fn evaluations(&self) -> u64 {
+        self.evaluations
+    }
+    /// Name of the convolution engine.
+    pub fn engine_name(&self) -> &'static str {
+        self.engine.name()
+    }
+
+    /// [ρ] of the state passed to the last [`rhs_into`](Self::rhs_into) call (valid if
+    /// values are needed by f or [`require_values`](Self::require_values) was called).
+    pub fn reconstruction(&self) -> &[f64] {
+        &self.values
+    }
+    /// ∇[ρ] (axis-major) of the last evaluated state, in the components that were needed.
+    pub fn gradient(&self) -> &[f64] {
+        &self.grad
+    }
+
+    /// Compute [ρ] and ∇[ρ] of `rho` into the internal buffers.
+    pub fn convolve(&mut self, rho: &[f64]) {
+        self.engine.apply(rho, &self.needs, &mut self.values, &mut self.grad);
+    }
+
+    /// `out = −f(t, x_i, [ρ]_i, ∇[ρ]_i)` for every grid point.
+    pub fn rhs_into(&mut self, t: f64, rho: &[f64], out: &mut [f64]) {
+        assert_eq!(out.len(), self.grid.len());
+        self.convolve(rho);
+        self.evaluations += 1;
+        let n = self.grid.len();
+        let flux = &*self.flux;
+        let coords = &self.coords;
+        let values = &self.values;
+        let grad = &self.grad;
+        out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, chunk)| {
+            let start = b * BLOCK;
+            let len = chunk.len();
+            let block = FluxBlock {
+                t,
+                x: Fields::new(coords, n, start, len),
+                rho: &values[start..start + len],
+                grad: Fields::new(grad, n, start, len),
+            };
+            flux.eval_block(&block, chunk);
+            for o in chunk.iter_mut() {
+                *o = -*o;
+            }
+        });
+    }
+}
+
+impl OdeSystem for SemiDiscrete {
+    fn len(&self) -> usize {
+        self.grid.len()
+    }
+    fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
+        SemiDiscrete::rhs_into(self, t, y, dydt)
+    }
+}

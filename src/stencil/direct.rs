@@ -1,0 +1,288 @@
+//! Direct convolution: for every output point, a sum over the stencil's (k, −k) pairs.
+//!
+//! The state is copied into a zero-padded array (halo of m points on every axis) so the
+//! inner loops never test bounds. Outputs are processed in short blocks along the last
+//! (contiguous) axis with all accumulators of a block held in registers; the block loop
+//! runs over the pairs, so each pair costs two contiguous loads per block and the loads
+//! vectorise. On x86-64 with AVX2+FMA (detected at run time) the same code is compiled
+//! with fused multiply-adds.
+//!
+//! Every output is computed by the same sequence of operations whatever the block and
+//! thread decomposition, so results are bitwise reproducible across thread counts.
+
+use super::{ConvolutionEngine, Needs, Stencil};
+use crate::grid::Grid;
+use rayon::prelude::*;
+
+/// Outputs per parallel work item along the last axis.
+const SEGMENT: usize = 512;
+
+/// The direct convolution engine.
+#[derive(Debug)]
+pub struct DirectEngine {
+    dim: usize,
+    shape: Vec<usize>,
+    len: usize,
+    m: usize,
+    padded: Vec<f64>,
+    pstrides: Vec<usize>,
+    center: f64,
+    /// Flat offset of each pair in the padded array.
+    offs: Vec<isize>,
+    w: Vec<f64>,
+    /// Gradient weights, `dim` per pair.
+    g: Vec<f64>,
+    fma: bool,
+}
+
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f64);
+// SAFETY: work items write disjoint index ranges of the output buffers (see `apply`).
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+impl DirectEngine {
+    /// An engine for `stencil` on `grid`.
+    pub fn new(grid: &Grid, stencil: &Stencil) -> Self {
+        assert_eq!(grid.dim(), stencil.dim());
+        let dim = grid.dim();
+        let m = stencil.half_width();
+        let pshape: Vec<usize> = grid.shape().iter().map(|s| s + 2 * m).collect();
+        let mut pstrides = vec![1usize; dim];
+        for d in (0..dim.saturating_sub(1)).rev() {
+            pstrides[d] = pstrides[d + 1] * pshape[d + 1];
+        }
+        let plen: usize = pshape.iter().product();
+        let mut offs = Vec::with_capacity(stencil.pairs());
+        let mut w = Vec::with_capacity(stencil.pairs());
+        let mut g = Vec::with_capacity(stencil.pairs() * dim);
+        for p in 0..stencil.pairs() {
+            let k = stencil.offset(p);
+            offs.push(k.iter().zip(&pstrides).map(|(&kd, &s)| kd as isize * s as isize).sum());
+            w.push(stencil.value_weight(p));
+            g.extend_from_slice(stencil.grad_weight(p));
+        }
+        DirectEngine {
+            dim,
+            shape: grid.shape().to_vec(),
+            len: grid.len(),
+            m,
+            padded: vec![0.0; plen],
+            pstrides,
+            center: stencil.center(),
+            offs,
+            w,
+            g,
+            fma: fma_available(),
+        }
+    }
+
+    /// Use (or not) the FMA code path; for tests that compare the two.
+    pub fn set_fma(&mut self, on: bool) {
+        self.fma = on && fma_available();
+    }
+
+    fn fill_padded(&mut self, rho: &[f64]) {
+        let last = *self.shape.last().unwrap();
+        let lines = self.len / last;
+        for line in 0..lines {
+            let base = self.line_base(line);
+            self.padded[base..base + last].copy_from_slice(&rho[line * last..(line + 1) * last]);
+        }
+    }
+
+    /// Padded flat index of the first output point of `line` (all axes but the last fixed).
+    fn line_base(&self, line: usize) -> usize {
+        let mut rem = line;
+        let mut base = self.m; // last axis starts after its halo
+        for d in (0..self.dim - 1).rev() {
+            let i = rem % self.shape[d];
+            rem /= self.shape[d];
+            base += (i + self.m) * self.pstrides[d];
+        }
+        base
+    }
+}
+
+/// Whether the AVX2+FMA path can run on this CPU.
+pub fn fma_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Multiply-add, fused when `FMA`.
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// Accumulate one block of `B` consecutive outputs starting at padded index `base`.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn block<const D: usize, const B: usize, const FMA: bool>(
+    p: &[f64],
+    base: usize,
+    center: f64,
+    offs: &[isize],
+    w: &[f64],
+    g: &[f64],
+    outv: &mut [f64; B],
+    outg: &mut [[f64; B]; D],
+) {
+    let c = &p[base..base + B];
+    for l in 0..B {
+        outv[l] = center * c[l];
+    }
+    for gd in outg.iter_mut() {
+        *gd = [0.0; B];
+    }
+    for (pi, (&off, &wk)) in offs.iter().zip(w).enumerate() {
+        let lo_start = (base as isize - off) as usize;
+        let hi_start = (base as isize + off) as usize;
+        let lo = &p[lo_start..lo_start + B];
+        let hi = &p[hi_start..hi_start + B];
+        let gk = &g[pi * D..pi * D + D];
+        for l in 0..B {
+            let a = lo[l];
+            let b = hi[l];
+            outv[l] = madd::<FMA>(wk, a + b, outv[l]);
+            for d in 0..D {
+                outg[d][l] = madd::<FMA>(gk[d], a - b, outg[d][l]);
+            }
+        }
+    }
+}
+
+/// Process one segment of a line: `len` outputs starting at padded index `base`, writing
+/// output index `out0` onwards.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn segment<const D: usize, const B: usize, const FMA: bool>(
+    e: &DirectEngine,
+    base: usize,
+    len: usize,
+    out0: usize,
+    vals: OutPtr,
+    grads: OutPtr,
+    want_v: bool,
+    want_g: &[bool],
+) {
+    let n = e.len;
+    let mut j = 0;
+    let mut bv = [0.0; B];
+    let mut bg = [[0.0; B]; D];
+    let mut sv = [0.0; 1];
+    let mut sg = [[0.0; 1]; D];
+    while j < len {
+        let full = j + B <= len;
+        let width = if full { B } else { 1 };
+        if full {
+            block::<D, B, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut bv, &mut bg);
+        } else {
+            block::<D, 1, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut sv, &mut sg);
+        }
+        // SAFETY: indices out0 + j .. out0 + j + width belong to this segment only, and
+        // segments are disjoint; buffers have length n and dim·n (checked in `apply`).
+        unsafe {
+            if want_v {
+                let dst = std::slice::from_raw_parts_mut(vals.0.add(out0 + j), width);
+                dst.copy_from_slice(if full { &bv[..] } else { &sv[..] });
+            }
+            for d in 0..D {
+                if want_g[d] {
+                    let dst = std::slice::from_raw_parts_mut(grads.0.add(d * n + out0 + j), width);
+                    dst.copy_from_slice(if full { &bg[d][..] } else { &sg[d][..] });
+                }
+            }
+        }
+        j += width;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn segment_avx2<const D: usize, const B: usize>(
+    e: &DirectEngine,
+    base: usize,
+    len: usize,
+    out0: usize,
+    vals: OutPtr,
+    grads: OutPtr,
+    want_v: bool,
+    want_g: &[bool],
+) {
+    segment::<D, B, true>(e, base, len, out0, vals, grads, want_v, want_g)
+}
+
+impl DirectEngine {
+    fn run<const D: usize, const B: usize>(&self, needs: &Needs, vals: OutPtr, grads: OutPtr) {
+        let last = *self.shape.last().unwrap();
+        let lines = self.len / last;
+        let nseg = last.div_ceil(SEGMENT);
+        let items = lines * nseg;
+        let fma = self.fma;
+        let work = |s: usize| {
+            let line = s / nseg;
+            let j0 = (s % nseg) * SEGMENT;
+            let len = SEGMENT.min(last - j0);
+            let base = self.line_base(line) + j0;
+            let out0 = line * last + j0;
+            #[cfg(target_arch = "x86_64")]
+            if fma {
+                // SAFETY: `fma` is true only when AVX2 and FMA were detected at run time.
+                unsafe { segment_avx2::<D, B>(self, base, len, out0, vals, grads, needs.values, &needs.grad) };
+                return;
+            }
+            let _ = fma;
+            segment::<D, B, false>(self, base, len, out0, vals, grads, needs.values, &needs.grad);
+        };
+        // Cost per item ≈ SEGMENT × pairs; keep at least ~2^16 operations per task.
+        let min_len = (65536 / (SEGMENT * (self.offs.len() + 1))).max(1);
+        (0..items).into_par_iter().with_min_len(min_len).for_each(work);
+    }
+}
+
+impl ConvolutionEngine for DirectEngine {
+    fn apply(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64]) {
+        assert_eq!(rho.len(), self.len);
+        assert_eq!(needs.grad.len(), self.dim);
+        if needs.values {
+            assert_eq!(values.len(), self.len);
+        }
+        if needs.grad.iter().any(|&g| g) {
+            assert_eq!(grad.len(), self.dim * self.len);
+        }
+        if needs.count() == 0 {
+            return;
+        }
+        self.fill_padded(rho);
+        let vals = OutPtr(values.as_mut_ptr());
+        let grads = OutPtr(grad.as_mut_ptr());
+        match self.dim {
+            1 => self.run::<1, 16>(needs, vals, grads),
+            2 => self.run::<2, 8>(needs, vals, grads),
+            3 => self.run::<3, 8>(needs, vals, grads),
+            4 => self.run::<4, 4>(needs, vals, grads),
+            5 => self.run::<5, 4>(needs, vals, grads),
+            6 => self.run::<6, 4>(needs, vals, grads),
+            7 => self.run::<7, 4>(needs, vals, grads),
+            8 => self.run::<8, 4>(needs, vals, grads),
+            d => unreachable!("grid dimension {d} exceeds MAX_DIM"),
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        "direct"
+    }
+}

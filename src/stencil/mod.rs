@@ -1,0 +1,225 @@
+//! Discrete convolution weights and the engines that apply them.
+//!
+//! For a kernel ζ, a scale ε and a grid of spacing h the reconstruction (2.6) and its
+//! gradient (2.7) at a grid point x_i are finite sums over offsets k = i − j:
+//!
+//! ```text
+//! [ρ]_i   = Σ_k w_k ρ_{i−k},   w_k = hⁿ ζ_ε(k h)
+//! ∇[ρ]_i  = Σ_k g_k ρ_{i−k},   g_k = hⁿ ∇ζ_ε(k h)
+//! ```
+//!
+//! w is even in k and g is odd, so every engine works on pairs (k, −k):
+//! w_k (ρ_{i−k} + ρ_{i+k}) and g_k (ρ_{i−k} − ρ_{i+k}). Values outside the grid are zero
+//! (the solution is assumed to vanish near the edge of the box, the paper's Ω₁).
+//!
+//! The stencil knows nothing of the flux f: it is told which outputs ([`Needs`]) to compute.
+
+mod direct;
+
+pub use direct::DirectEngine;
+
+use crate::grid::{Grid, MAX_DIM};
+use crate::kernel::Kernel;
+
+/// Which convolutions a right-hand side needs: the values [ρ] and which gradient components.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Needs {
+    /// Compute [ρ]_i.
+    pub values: bool,
+    /// Compute ∂_d[ρ]_i for each axis d where true.
+    pub grad: Vec<bool>,
+}
+
+impl Needs {
+    /// Everything: values and every gradient component.
+    pub fn all(dim: usize) -> Self {
+        Needs { values: true, grad: vec![true; dim] }
+    }
+    /// Nothing.
+    pub fn none(dim: usize) -> Self {
+        Needs { values: false, grad: vec![false; dim] }
+    }
+    /// Number of convolutions requested.
+    pub fn count(&self) -> usize {
+        self.values as usize + self.grad.iter().filter(|&&g| g).count()
+    }
+    /// Union of two requests.
+    pub fn union(&self, other: &Needs) -> Needs {
+        Needs {
+            values: self.values || other.values,
+            grad: self.grad.iter().zip(&other.grad).map(|(a, b)| *a || *b).collect(),
+        }
+    }
+}
+
+/// Convolution weights on the offsets inside the kernel's support.
+#[derive(Clone, Debug)]
+pub struct Stencil {
+    dim: usize,
+    h: f64,
+    eps: f64,
+    half_width: usize,
+    center: f64,
+    /// Offsets k of the positive half (first non-zero component > 0), `dim` entries each.
+    offsets: Vec<i64>,
+    /// w_k for each half-offset.
+    values: Vec<f64>,
+    /// g_k for each half-offset, `dim` entries each.
+    grads: Vec<f64>,
+}
+
+impl Stencil {
+    /// Sample `kernel` scaled by `eps` on the lattice h·Zⁿ: every offset with |k| h strictly
+    /// inside the support radius (on the boundary the kernel vanishes).
+    pub fn new(kernel: &Kernel, h: f64, eps: f64) -> Self {
+        let dim = kernel.dim();
+        assert!(dim <= MAX_DIM);
+        let radius = kernel.support() * eps;
+        // Largest m with m·h < radius.
+        let mut m = (radius / h).floor() as usize;
+        if m as f64 * h >= radius && m > 0 {
+            m -= 1;
+        }
+        let hn = h.powi(dim as i32);
+        let center = hn * kernel.zeta_eps(&vec![0.0; dim], eps);
+        let mut offsets = Vec::new();
+        let mut values = Vec::new();
+        let mut grads = Vec::new();
+        let side = 2 * m + 1;
+        let total = side.pow(dim as u32);
+        let mut k = [0i64; MAX_DIM];
+        let mut x = [0.0; MAX_DIM];
+        let mut g = [0.0; MAX_DIM];
+        for flat in 0..total {
+            let mut rem = flat;
+            for d in (0..dim).rev() {
+                k[d] = (rem % side) as i64 - m as i64;
+                rem /= side;
+            }
+            // Positive half: first non-zero component positive.
+            match k[..dim].iter().find(|&&c| c != 0) {
+                Some(&c) if c > 0 => {}
+                _ => continue,
+            }
+            for d in 0..dim {
+                x[d] = k[d] as f64 * h;
+            }
+            let r = crate::kernel::norm(&x[..dim]);
+            if r >= radius {
+                continue;
+            }
+            kernel.grad_zeta_eps(&x[..dim], eps, &mut g[..dim]);
+            offsets.extend_from_slice(&k[..dim]);
+            values.push(hn * kernel.zeta_eps(&x[..dim], eps));
+            grads.extend(g[..dim].iter().map(|v| v * hn));
+        }
+        Stencil { dim, h, eps, half_width: m, center, offsets, values, grads }
+    }
+
+    /// Dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+    /// Grid spacing h.
+    pub fn h(&self) -> f64 {
+        self.h
+    }
+    /// Kernel scale ε.
+    pub fn eps(&self) -> f64 {
+        self.eps
+    }
+    /// m: offsets satisfy |k_d| ≤ m on every axis.
+    pub fn half_width(&self) -> usize {
+        self.half_width
+    }
+    /// w_0.
+    pub fn center(&self) -> f64 {
+        self.center
+    }
+    /// Number of (k, −k) pairs.
+    pub fn pairs(&self) -> usize {
+        self.values.len()
+    }
+    /// Total number of taps (offsets with a non-zero weight support), 2·pairs + 1.
+    pub fn taps(&self) -> usize {
+        2 * self.pairs() + 1
+    }
+    /// Offset of pair `p`.
+    pub fn offset(&self, p: usize) -> &[i64] {
+        &self.offsets[p * self.dim..(p + 1) * self.dim]
+    }
+    /// w_k of pair `p`.
+    pub fn value_weight(&self, p: usize) -> f64 {
+        self.values[p]
+    }
+    /// g_k of pair `p`.
+    pub fn grad_weight(&self, p: usize) -> &[f64] {
+        &self.grads[p * self.dim..(p + 1) * self.dim]
+    }
+}
+
+/// A way of computing the convolutions of a state with a stencil.
+///
+/// `values` has the grid's length and `grad` is axis-major (`grad[d·N + i]`); only the
+/// outputs requested in `needs` are written, the others are left untouched.
+pub trait ConvolutionEngine: Send {
+    /// Compute the requested convolutions of `rho`.
+    fn apply(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64]);
+    /// A short name for reports.
+    fn name(&self) -> &'static str;
+}
+
+/// The slow, obviously-correct oracle: for every grid point, sum over every other grid
+/// point in the kernel's support, evaluating h^n ζ_ε(x_i − x_j) and h^n ∇ζ_ε(x_i − x_j)
+/// directly from the kernel (no precomputed weights). O(N · window); tests only.
+pub fn naive_convolution(grid: &Grid, kernel: &Kernel, eps: f64, rho: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let n = grid.len();
+    let dim = grid.dim();
+    let h = grid.h();
+    let hn = h.powi(dim as i32);
+    let radius = kernel.support() * eps;
+    let reach = (radius / h).ceil() as i64 + 1;
+    let mut values = vec![0.0; n];
+    let mut grad = vec![0.0; dim * n];
+    let mut ii = [0usize; MAX_DIM];
+    let mut xi = [0.0; MAX_DIM];
+    let mut diff = [0.0; MAX_DIM];
+    let mut g = [0.0; MAX_DIM];
+    for i in 0..n {
+        grid.unflatten(i, &mut ii);
+        grid.point(i, &mut xi);
+        // Scan the window of multi-indices within `reach` of ii.
+        let lo: Vec<i64> = (0..dim).map(|d| (ii[d] as i64 - reach).max(0)).collect();
+        let hi: Vec<i64> = (0..dim).map(|d| (ii[d] as i64 + reach).min(grid.shape()[d] as i64 - 1)).collect();
+        let mut jj: Vec<i64> = lo.clone();
+        'scan: loop {
+            let mut flat = 0usize;
+            for d in 0..dim {
+                flat += jj[d] as usize * grid.strides()[d];
+                diff[d] = xi[d] - grid.coord(d, jj[d] as usize);
+            }
+            let v = kernel.zeta_eps(&diff[..dim], eps) * hn;
+            kernel.grad_zeta_eps(&diff[..dim], eps, &mut g[..dim]);
+            values[i] += v * rho[flat];
+            for d in 0..dim {
+                grad[d * n + i] += g[d] * hn * rho[flat];
+            }
+            // Next multi-index in the window.
+            let mut d = dim;
+            loop {
+                if d == 0 {
+                    break 'scan;
+                }
+                d -= 1;
+                if jj[d] < hi[d] {
+                    jj[d] += 1;
+                    for e in d + 1..dim {
+                        jj[e] = lo[e];
+                    }
+                    break;
+                }
+            }
+        }
+    }
+    (values, grad)
+}
