@@ -50,7 +50,11 @@ fn parse_number(s: &str) -> Result<f64, String> {
 fn main() {
     let args = Args::parse();
     let problem = burgers(args.series);
-    let scheme = Scheme { kernel: kernel(args.series), h: args.h, eps: args.eps };
+    let scheme = Scheme {
+        kernel: kernel(args.series),
+        h: args.h,
+        eps: args.eps,
+    };
     let options = SolveOptions {
         time_step: TimeStep::EpsFraction(args.dt_over_eps),
         threads: args.threads,
@@ -72,8 +76,17 @@ fn main() {
     println!("dt               {:e}", sol.dt);
     println!("threads          {}", sol.threads);
     println!("wall_seconds     {:.3}", sol.wall_seconds);
-    println!("linf_error       {:.6e}   (paper's error: max over steps of |rho - [rho]|)", e.linf_error);
-    println!("linf_coef_error  {:.6e}   (max over steps of |rho - rho_i|)", e.linf_coef_error);
+    println!(
+        "linf_error       {:.6e}   (paper's error: max over steps of |rho - [rho]|)",
+        e.linf_error
+    );
+    println!(
+        "linf_coef_error  {:.6e}   (max over steps of |rho - rho_i|)",
+        e.linf_coef_error
+    );
     println!("linf_error_final {:.6e}   (|rho - [rho]| at t = T)", e.linf_error_final);
-    println!("l2_error_final   {:.6e}   (h-weighted L2 of rho - [rho] at t = T)", e.l2_error_final);
+    println!(
+        "l2_error_final   {:.6e}   (h-weighted L2 of rho - [rho] at t = T)",
+        e.l2_error_final
+    );
 }

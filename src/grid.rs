@@ -71,7 +71,11 @@ impl Grid {
     pub fn new(lower: &[f64], upper: &[f64], h: f64) -> Result<Self, GridError> {
         let dim = lower.len();
         if lower.len() != upper.len() {
-            return Err(GridError::Shape { dim, lower: lower.len(), upper: upper.len() });
+            return Err(GridError::Shape {
+                dim,
+                lower: lower.len(),
+                upper: upper.len(),
+            });
         }
         if dim == 0 || dim > MAX_DIM {
             return Err(GridError::Dimension { dim });
@@ -84,13 +88,22 @@ impl Grid {
         for axis in 0..dim {
             let (lo, hi) = (lower[axis], upper[axis]);
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err(GridError::EmptyAxis { axis, lower: lo, upper: hi });
+                return Err(GridError::EmptyAxis {
+                    axis,
+                    lower: lo,
+                    upper: hi,
+                });
             }
             let tol = 1e-9;
             let i0 = (lo / h - tol).ceil() as i64;
             let i1 = (hi / h + tol).floor() as i64;
             if i1 < i0 {
-                return Err(GridError::NoPoints { axis, lower: lo, upper: hi, h });
+                return Err(GridError::NoPoints {
+                    axis,
+                    lower: lo,
+                    upper: hi,
+                    h,
+                });
             }
             first.push(i0);
             shape.push((i1 - i0 + 1) as usize);
@@ -99,7 +112,12 @@ impl Grid {
         for d in (0..dim.saturating_sub(1)).rev() {
             strides[d] = strides[d + 1] * shape[d + 1];
         }
-        Ok(Grid { h, first, shape, strides })
+        Ok(Grid {
+            h,
+            first,
+            shape,
+            strides,
+        })
     }
 
     /// Dimension n.
@@ -137,18 +155,17 @@ impl Grid {
     }
     /// Multi-index of a flat index.
     pub fn unflatten(&self, mut flat: usize, out: &mut [usize]) {
-        for d in 0..self.dim() {
-            out[d] = flat / self.strides[d];
-            flat %= self.strides[d];
+        for (o, &s) in out.iter_mut().zip(&self.strides) {
+            *o = flat / s;
+            flat %= s;
         }
     }
     /// Coordinates of a flat index.
     pub fn point(&self, flat: usize, out: &mut [f64]) {
         let mut rem = flat;
-        for d in 0..self.dim() {
-            let i = rem / self.strides[d];
-            rem %= self.strides[d];
-            out[d] = self.coord(d, i);
+        for (d, (o, &s)) in out.iter_mut().zip(&self.strides).enumerate() {
+            *o = self.coord(d, rem / s);
+            rem %= s;
         }
     }
     /// All coordinates, axis-major: `out[d * len + p]` is coordinate d of point p.
@@ -192,9 +209,18 @@ mod tests {
 
     #[test]
     fn bad_boxes_are_rejected() {
-        assert!(matches!(Grid::new(&[0.0], &[0.0], 0.1), Err(GridError::EmptyAxis { .. })));
+        assert!(matches!(
+            Grid::new(&[0.0], &[0.0], 0.1),
+            Err(GridError::EmptyAxis { .. })
+        ));
         assert!(matches!(Grid::new(&[0.0], &[1.0], 0.0), Err(GridError::Spacing { .. })));
-        assert!(matches!(Grid::new(&[0.0, 1.0], &[1.0], 0.1), Err(GridError::Shape { .. })));
-        assert!(matches!(Grid::new(&[0.01], &[0.02], 0.1), Err(GridError::NoPoints { .. })));
+        assert!(matches!(
+            Grid::new(&[0.0, 1.0], &[1.0], 0.1),
+            Err(GridError::Shape { .. })
+        ));
+        assert!(matches!(
+            Grid::new(&[0.01], &[0.02], 0.1),
+            Err(GridError::NoPoints { .. })
+        ));
     }
 }

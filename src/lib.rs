@@ -5,7 +5,7 @@
 //! equations of evolution type*: the unknowns are coefficients ρ_i on the grid x_i = i·h,
 //! the solution and its gradient are reconstructed by discrete convolution with a compactly
 //! supported kernel ζ_ε (equations (2.6), (2.7)), and the system
-//! ρ_i' = −f(t, x_i, [ρ]_i, ∇[ρ]_i) (Theorem 2.2) is integrated with Runge–Kutta.
+//! ρ_i' = −f(t, x_i, \[ρ\]_i, ∇\[ρ\]_i) (Theorem 2.2) is integrated with Runge–Kutta.
 //!
 //! Data flows one way: [`problem`] → [`kernel`] + [`grid`] → [`stencil`] → [`rhs`] →
 //! [`integrate`] → [`metrics`]; [`solve::solve`] runs the whole pipeline.

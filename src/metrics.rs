@@ -1,3 +1,5 @@
+// NaN-aware comparisons (`!(a <= b)` is true for NaN) are deliberate in this module.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 //! Norms and error measures.
 //!
 //! The error the method paper tabulates (errata §4) is that of the *reconstruction*
@@ -34,7 +36,7 @@ pub fn observed_orders(params: &[f64], errors: &[f64]) -> Vec<f64> {
 /// The errors of a finished run against the exact solution.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ErrorReport {
-    /// The paper's error: max over steps t_n ∈ (0, T] and points of |ρ − [ρ^{εh}]|.
+    /// The paper's error: max over steps t_n ∈ (0, T] and points of |ρ − \[ρ^{εh}\]|.
     pub linf_error: f64,
     /// Time at which `linf_error` was attained.
     pub linf_error_t: f64,
@@ -82,7 +84,11 @@ pub struct StepErrors {
 impl StepErrors {
     /// Errors of a chunk of points starting at flat index `offset`.
     pub fn of(t: f64, offset: usize, exact: &[f64], recon: &[f64], coef: &[f64]) -> Self {
-        let mut s = StepErrors { t, linf_recon_index: offset, ..Default::default() };
+        let mut s = StepErrors {
+            t,
+            linf_recon_index: offset,
+            ..Default::default()
+        };
         for (i, ((&e, &r), &c)) in exact.iter().zip(recon).zip(coef).enumerate() {
             let dr = (e - r).abs();
             let dc = (e - c).abs();
@@ -111,7 +117,11 @@ impl StepErrors {
             t: self.t,
             linf_recon,
             linf_recon_index,
-            linf_coef: if !(other.linf_coef <= self.linf_coef) { other.linf_coef } else { self.linf_coef },
+            linf_coef: if !(other.linf_coef <= self.linf_coef) {
+                other.linf_coef
+            } else {
+                self.linf_coef
+            },
             sum_sq_recon: self.sum_sq_recon + other.sum_sq_recon,
             sum_sq_coef: self.sum_sq_coef + other.sum_sq_coef,
         }

@@ -6,7 +6,7 @@
 //! ```
 //!
 //! [`SemiDiscrete`] owns the grid coordinates, the convolution engine and the buffers for
-//! [ρ] and ∇[ρ]; a call to [`SemiDiscrete::rhs_into`] allocates nothing. The flux f is
+//! \[ρ\] and ∇\[ρ\]; a call to [`SemiDiscrete::rhs_into`] allocates nothing. The flux f is
 //! evaluated over blocks of points (structure of arrays), so a compiled expression can walk
 //! its code once per block.
 
@@ -33,7 +33,12 @@ impl<'a> Fields<'a> {
     /// Fields stored axis-major with `stride` values per axis, restricted to
     /// points `start .. start + len`.
     pub fn new(data: &'a [f64], stride: usize, start: usize, len: usize) -> Self {
-        Fields { data, stride, start, len }
+        Fields {
+            data,
+            stride,
+            start,
+            len,
+        }
     }
     /// Component `d` over the block.
     #[inline]
@@ -57,9 +62,9 @@ pub struct FluxBlock<'a> {
     pub t: f64,
     /// Coordinates of the points.
     pub x: Fields<'a>,
-    /// [ρ] at the points (zeros if the flux does not need it).
+    /// \[ρ\] at the points (zeros if the flux does not need it).
     pub rho: &'a [f64],
-    /// ∇[ρ] at the points (zeros in components the flux does not need).
+    /// ∇\[ρ\] at the points (zeros in components the flux does not need).
     pub grad: Fields<'a>,
 }
 
@@ -78,7 +83,7 @@ impl FluxBlock<'_> {
 pub trait Flux: Send + Sync {
     /// Space dimension.
     fn dim(&self) -> usize;
-    /// Which of [ρ], ∂_d[ρ] f reads (the others are not computed).
+    /// Which of \[ρ\], ∂_d\[ρ\] f reads (the others are not computed).
     fn needs(&self) -> Needs;
     /// `out[p] = f(t, x_p, ρ_p, ∇ρ_p)` for every point p of the block.
     fn eval_block(&self, block: &FluxBlock<'_>, out: &mut [f64]);
@@ -95,10 +100,14 @@ impl<F> PointFlux<F>
 where
     F: Fn(f64, &[f64], f64, &[f64]) -> f64 + Send + Sync,
 {
-    /// A closure flux that reads [ρ] and every gradient component.
+    /// A closure flux that reads \[ρ\] and every gradient component.
     pub fn new(dim: usize, f: F) -> Self {
         assert!((1..=MAX_DIM).contains(&dim));
-        PointFlux { dim, needs: Needs::all(dim), f }
+        PointFlux {
+            dim,
+            needs: Needs::all(dim),
+            f,
+        }
     }
     /// A closure flux that declares what it reads (the rest is passed as zeros).
     pub fn with_needs(dim: usize, needs: Needs, f: F) -> Self {
@@ -167,7 +176,7 @@ impl SemiDiscrete {
         }
     }
 
-    /// Also compute [ρ] on every evaluation even if f does not read it (for error metrics).
+    /// Also compute \[ρ\] on every evaluation even if f does not read it (for error metrics).
     pub fn require_values(&mut self) {
         self.needs.values = true;
     }
@@ -193,22 +202,22 @@ impl SemiDiscrete {
         self.engine.name()
     }
 
-    /// [ρ] of the state passed to the last [`rhs_into`](Self::rhs_into) call (valid if
+    /// \[ρ\] of the state passed to the last [`rhs_into`](Self::rhs_into) call (valid if
     /// values are needed by f or [`require_values`](Self::require_values) was called).
     pub fn reconstruction(&self) -> &[f64] {
         &self.values
     }
-    /// ∇[ρ] (axis-major) of the last evaluated state, in the components that were needed.
+    /// ∇\[ρ\] (axis-major) of the last evaluated state, in the components that were needed.
     pub fn gradient(&self) -> &[f64] {
         &self.grad
     }
 
-    /// Compute [ρ] and ∇[ρ] of `rho` into the internal buffers.
+    /// Compute \[ρ\] and ∇\[ρ\] of `rho` into the internal buffers.
     pub fn convolve(&mut self, rho: &[f64]) {
         self.engine.apply(rho, &self.needs, &mut self.values, &mut self.grad);
     }
 
-    /// `out = −f(t, x_i, [ρ]_i, ∇[ρ]_i)` for every grid point.
+    /// `out = −f(t, x_i, \[ρ\]_i, ∇\[ρ\]_i)` for every grid point.
     pub fn rhs_into(&mut self, t: f64, rho: &[f64], out: &mut [f64]) {
         assert_eq!(out.len(), self.grid.len());
         self.convolve(rho);
@@ -218,20 +227,25 @@ impl SemiDiscrete {
         let coords = &self.coords;
         let values = &self.values;
         let grad = &self.grad;
-        out.par_chunks_mut(BLOCK).enumerate().for_each(|(b, chunk)| {
-            let start = b * BLOCK;
-            let len = chunk.len();
-            let block = FluxBlock {
-                t,
-                x: Fields::new(coords, n, start, len),
-                rho: &values[start..start + len],
-                grad: Fields::new(grad, n, start, len),
-            };
-            flux.eval_block(&block, chunk);
-            for o in chunk.iter_mut() {
-                *o = -*o;
-            }
-        });
+        // Blocks are small for cache reuse inside f; tasks group 16 of them so that the
+        // scheduling cost stays far below the work.
+        out.par_chunks_mut(BLOCK)
+            .enumerate()
+            .with_min_len(16)
+            .for_each(|(b, chunk)| {
+                let start = b * BLOCK;
+                let len = chunk.len();
+                let block = FluxBlock {
+                    t,
+                    x: Fields::new(coords, n, start, len),
+                    rho: &values[start..start + len],
+                    grad: Fields::new(grad, n, start, len),
+                };
+                flux.eval_block(&block, chunk);
+                for o in chunk.iter_mut() {
+                    *o = -*o;
+                }
+            });
     }
 }
 

@@ -147,7 +147,10 @@ pub fn solve(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Resu
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
-                .map_err(|e| SolveError::Threads { threads, message: e.to_string() })?;
+                .map_err(|e| SolveError::Threads {
+                    threads,
+                    message: e.to_string(),
+                })?;
             pool.install(|| run(problem, scheme, options))
         }
     }
@@ -163,7 +166,10 @@ fn positive(what: &'static str, value: f64) -> Result<f64, SolveError> {
 
 fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Solution, SolveError> {
     if problem.dim != scheme.kernel.dim() {
-        return Err(SolveError::Dimension { problem: problem.dim, kernel: scheme.kernel.dim() });
+        return Err(SolveError::Dimension {
+            problem: problem.dim,
+            kernel: scheme.kernel.dim(),
+        });
     }
     let h = positive("h", scheme.h)?;
     let eps = positive("eps", scheme.eps)?;
@@ -189,7 +195,10 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         *v = (problem.initial)(&x[..dim]);
     });
     if let Some(i) = y0.iter().position(|v| !v.is_finite()) {
-        return Err(SolveError::NonFiniteInitial { x: point(i), value: y0[i] });
+        return Err(SolveError::NonFiniteInitial {
+            x: point(i),
+            value: y0[i],
+        });
     }
 
     let track = options.track_errors && problem.exact.is_some();
@@ -210,7 +219,13 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         let t = if step == steps { t_end } else { integ.t() };
         let y = integ.state();
         if let Some(i) = y.iter().position(|v| !v.is_finite()) {
-            return Err(SolveError::NonFinite { t, x: point(i), value: y[i], step, dt });
+            return Err(SolveError::NonFinite {
+                t,
+                x: point(i),
+                value: y[i],
+                step,
+                dt,
+            });
         }
         if track {
             let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
@@ -226,14 +241,30 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
                         grid.point(off + k, &mut x);
                         *e = exact(integ.t(), &x[..dim]);
                     }
-                    StepErrors::of(t, off, chunk, &recon[off..off + chunk.len()], &y[off..off + chunk.len()])
+                    StepErrors::of(
+                        t,
+                        off,
+                        chunk,
+                        &recon[off..off + chunk.len()],
+                        &y[off..off + chunk.len()],
+                    )
                 })
-                .reduce(|| StepErrors { t, ..Default::default() }, StepErrors::merge);
+                .reduce(
+                    || StepErrors {
+                        t,
+                        ..Default::default()
+                    },
+                    StepErrors::merge,
+                );
             tracker.record(errs);
         }
     }
     let wall_seconds = start.elapsed().as_secs_f64();
-    let errors = if track { tracker.report(h.powi(dim as i32), point) } else { None };
+    let errors = if track {
+        tracker.report(h.powi(dim as i32), point)
+    } else {
+        None
+    };
     Ok(Solution {
         points: n,
         shape: grid.shape().to_vec(),

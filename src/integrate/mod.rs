@@ -23,13 +23,13 @@ pub trait OdeSystem {
 }
 
 /// Chunk length for the parallel vector updates.
-const CHUNK: usize = 4096;
+const CHUNK: usize = 16384;
 
 /// An explicit Runge–Kutta integrator with its workspace.
 ///
 /// After every [`step`](Self::step) the system has just been evaluated at the new
 /// (t, y) — that evaluation is the first stage of the next step — so observers can read
-/// whatever the system computed there (for the kernel scheme: the reconstruction [ρ]).
+/// whatever the system computed there (for the kernel scheme: the reconstruction \[ρ\]).
 #[derive(Debug)]
 pub struct Integrator {
     tableau: Tableau,

@@ -163,7 +163,11 @@ impl Kernel {
             return Err(KernelError::BadDimension);
         }
         if scales.len() != order / 2 {
-            return Err(KernelError::ScaleCount { order, needed: order / 2, got: scales.len() });
+            return Err(KernelError::ScaleCount {
+                order,
+                needed: order / 2,
+                got: scales.len(),
+            });
         }
         Self::new(Arc::new(Wendland::new(dim, k)), dim, scales)
     }
@@ -272,7 +276,7 @@ fn check_order(order: usize) -> Result<(), KernelError> {
     Ok(())
 }
 
-/// The default scales for an order (2 → [1], 4 → [1, 4/5], …, 10 → [1, …, 1/5]).
+/// The default scales for an order (2 → `[1]`, 4 → `[1, 4/5]`, …, 10 → `[1, …, 1/5]`).
 pub fn default_scales(order: usize) -> Result<Vec<f64>, KernelError> {
     check_order(order)?;
     let needed = order / 2;
@@ -383,9 +387,18 @@ mod tests {
 
     #[test]
     fn bad_orders_and_scales_are_rejected() {
-        assert_eq!(Kernel::wendland(1, 2, 3).unwrap_err(), KernelError::BadOrder { order: 3 });
-        assert_eq!(Kernel::wendland(1, 2, 0).unwrap_err(), KernelError::BadOrder { order: 0 });
-        assert!(matches!(Kernel::wendland(1, 2, 12), Err(KernelError::NoDefaultScales { .. })));
+        assert_eq!(
+            Kernel::wendland(1, 2, 3).unwrap_err(),
+            KernelError::BadOrder { order: 3 }
+        );
+        assert_eq!(
+            Kernel::wendland(1, 2, 0).unwrap_err(),
+            KernelError::BadOrder { order: 0 }
+        );
+        assert!(matches!(
+            Kernel::wendland(1, 2, 12),
+            Err(KernelError::NoDefaultScales { .. })
+        ));
         assert!(matches!(
             Kernel::wendland_with_scales(1, 2, 4, &[1.0, 1.0]),
             Err(KernelError::RepeatedScale { .. })

@@ -72,13 +72,19 @@ impl Wendland {
                 .expect("(1 - r) divides every iterate of the Wendland construction");
         }
         // Normalisation: ω_{d−1} ∫_0^1 φ(r) r^{d−1} dr = 1.
-        let moment = poly.shift(norm_dim - 1).antiderivative().eval_exact(&BigRational::one());
+        let moment = poly
+            .shift(norm_dim - 1)
+            .antiderivative()
+            .eval_exact(&BigRational::one());
         let (omega, pi_power) = sphere_area_exact(norm_dim);
         let scale = BigRational::one() / (omega * moment);
         let (content, primitive) = p.primitive_part();
         let c_rational = scale * content;
         let c = rational_to_f64(&c_rational) / std::f64::consts::PI.powi(pi_power as i32);
-        let pf: Vec<f64> = primitive.iter().map(|b| rational_to_f64(&BigRational::from_integer(b.clone()))).collect();
+        let pf: Vec<f64> = primitive
+            .iter()
+            .map(|b| rational_to_f64(&BigRational::from_integer(b.clone())))
+            .collect();
         // d/dr[(1 − r)^e p(r)] = (1 − r)^{e−1} [ −e p(r) + (1 − r) p'(r) ] =: (1 − r)^{e−1} q(r)
         let prim_poly = Poly::new(primitive.iter().map(|b| BigRational::from_integer(b.clone())).collect());
         let q = prim_poly
@@ -131,7 +137,7 @@ impl Wendland {
 impl RadialFunction for Wendland {
     #[inline]
     fn value(&self, r: f64) -> f64 {
-        if !(r < 1.0) {
+        if r >= 1.0 {
             return 0.0;
         }
         let r = r.abs();
@@ -140,7 +146,7 @@ impl RadialFunction for Wendland {
 
     #[inline]
     fn derivative(&self, r: f64) -> f64 {
-        if !(r < 1.0) {
+        if r >= 1.0 {
             return 0.0;
         }
         let r = r.abs();
@@ -149,7 +155,7 @@ impl RadialFunction for Wendland {
 
     #[inline]
     fn value_and_derivative(&self, r: f64) -> (f64, f64) {
-        if !(r < 1.0) {
+        if r >= 1.0 {
             return (0.0, 0.0);
         }
         let r = r.abs();

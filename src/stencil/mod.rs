@@ -21,23 +21,29 @@ pub use direct::DirectEngine;
 use crate::grid::{Grid, MAX_DIM};
 use crate::kernel::Kernel;
 
-/// Which convolutions a right-hand side needs: the values [ρ] and which gradient components.
+/// Which convolutions a right-hand side needs: the values \[ρ\] and which gradient components.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Needs {
-    /// Compute [ρ]_i.
+    /// Compute \[ρ\]_i.
     pub values: bool,
-    /// Compute ∂_d[ρ]_i for each axis d where true.
+    /// Compute ∂_d\[ρ\]_i for each axis d where true.
     pub grad: Vec<bool>,
 }
 
 impl Needs {
     /// Everything: values and every gradient component.
     pub fn all(dim: usize) -> Self {
-        Needs { values: true, grad: vec![true; dim] }
+        Needs {
+            values: true,
+            grad: vec![true; dim],
+        }
     }
     /// Nothing.
     pub fn none(dim: usize) -> Self {
-        Needs { values: false, grad: vec![false; dim] }
+        Needs {
+            values: false,
+            grad: vec![false; dim],
+        }
     }
     /// Number of convolutions requested.
     pub fn count(&self) -> usize {
@@ -113,7 +119,16 @@ impl Stencil {
             values.push(hn * kernel.zeta_eps(&x[..dim], eps));
             grads.extend(g[..dim].iter().map(|v| v * hn));
         }
-        Stencil { dim, h, eps, half_width: m, center, offsets, values, grads }
+        Stencil {
+            dim,
+            h,
+            eps,
+            half_width: m,
+            center,
+            offsets,
+            values,
+            grads,
+        }
     }
 
     /// Dimension.
@@ -190,7 +205,9 @@ pub fn naive_convolution(grid: &Grid, kernel: &Kernel, eps: f64, rho: &[f64]) ->
         grid.point(i, &mut xi);
         // Scan the window of multi-indices within `reach` of ii.
         let lo: Vec<i64> = (0..dim).map(|d| (ii[d] as i64 - reach).max(0)).collect();
-        let hi: Vec<i64> = (0..dim).map(|d| (ii[d] as i64 + reach).min(grid.shape()[d] as i64 - 1)).collect();
+        let hi: Vec<i64> = (0..dim)
+            .map(|d| (ii[d] as i64 + reach).min(grid.shape()[d] as i64 - 1))
+            .collect();
         let mut jj: Vec<i64> = lo.clone();
         'scan: loop {
             let mut flat = 0usize;
@@ -213,9 +230,7 @@ pub fn naive_convolution(grid: &Grid, kernel: &Kernel, eps: f64, rho: &[f64]) ->
                 d -= 1;
                 if jj[d] < hi[d] {
                     jj[d] += 1;
-                    for e in d + 1..dim {
-                        jj[e] = lo[e];
-                    }
+                    jj[d + 1..dim].copy_from_slice(&lo[d + 1..dim]);
                     break;
                 }
             }

@@ -1,0 +1,147 @@
+//! The fast right-hand side against the naive O(N·window) loop, in 1, 2 and 3 dimensions.
+
+mod common;
+
+use common::SplitMix;
+use kpde::grid::Grid;
+use kpde::kernel::Kernel;
+use kpde::rhs::{Flux, PointFlux, SemiDiscrete};
+use kpde::stencil::{naive_convolution, ConvolutionEngine, DirectEngine, Needs, Stencil};
+use std::sync::Arc;
+
+/// A flux that reads everything, nonlinearly.
+fn test_flux(dim: usize) -> Arc<dyn Flux> {
+    Arc::new(PointFlux::new(dim, move |t: f64, x: &[f64], rho: f64, g: &[f64]| {
+        let mut v = t * x[0] + rho * rho;
+        for d in 0..x.len() {
+            v += (d as f64 + 1.0) * g[d] * (x[d]).sin();
+        }
+        v
+    }))
+}
+
+fn setup(dim: usize) -> (Grid, Kernel, f64) {
+    match dim {
+        1 => (
+            Grid::new(&[-1.0], &[1.0], 0.01).unwrap(),
+            Kernel::wendland(1, 2, 4).unwrap(),
+            0.203,
+        ),
+        2 => (
+            Grid::new(&[-1.0, -0.6], &[1.0, 0.8], 0.05).unwrap(),
+            Kernel::wendland(2, 2, 6).unwrap(),
+            0.31,
+        ),
+        3 => (
+            Grid::new(&[-0.5, -0.4, -0.3], &[0.5, 0.6, 0.4], 0.08).unwrap(),
+            Kernel::wendland(3, 1, 4).unwrap(),
+            0.29,
+        ),
+        _ => unreachable!(),
+    }
+}
+
+fn random_state(n: usize, seed: u64) -> Vec<f64> {
+    let mut rng = SplitMix(seed);
+    (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+}
+
+fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+#[test]
+fn direct_engine_equals_naive_loop_with_and_without_fma() {
+    for dim in 1..=3 {
+        let (grid, kernel, eps) = setup(dim);
+        let rho = random_state(grid.len(), 7 + dim as u64);
+        let (nv, ng) = naive_convolution(&grid, &kernel, eps, &rho);
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        assert!(st.half_width() >= 3, "the test must exercise a real stencil");
+        for fma in [false, true] {
+            let mut eng = DirectEngine::new(&grid, &st);
+            eng.set_fma(fma);
+            let mut v = vec![0.0; grid.len()];
+            let mut g = vec![0.0; dim * grid.len()];
+            eng.apply(&rho, &Needs::all(dim), &mut v, &mut g);
+            assert!(
+                max_rel_diff(&v, &nv) < 1e-12,
+                "dim {dim} fma {fma}: values {:e}",
+                max_rel_diff(&v, &nv)
+            );
+            for d in 0..dim {
+                let n = grid.len();
+                let e = max_rel_diff(&g[d * n..(d + 1) * n], &ng[d * n..(d + 1) * n]);
+                assert!(e < 1e-12, "dim {dim} fma {fma}: grad {d} {e:e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn only_requested_outputs_are_written() {
+    let (grid, kernel, eps) = setup(2);
+    let rho = random_state(grid.len(), 3);
+    let st = Stencil::new(&kernel, grid.h(), eps);
+    let mut eng = DirectEngine::new(&grid, &st);
+    let n = grid.len();
+    let mut v = vec![f64::NAN; n];
+    let mut g = vec![f64::NAN; 2 * n];
+    let needs = Needs {
+        values: false,
+        grad: vec![false, true],
+    };
+    eng.apply(&rho, &needs, &mut v, &mut g);
+    assert!(v.iter().all(|x| x.is_nan()));
+    assert!(g[..n].iter().all(|x| x.is_nan()));
+    let (_, ng) = naive_convolution(&grid, &kernel, eps, &rho);
+    assert!(max_rel_diff(&g[n..], &ng[n..]) < 1e-12);
+}
+
+#[test]
+fn semi_discrete_rhs_equals_naive_reference_in_1_2_3_d() {
+    for dim in 1..=3 {
+        let (grid, kernel, eps) = setup(dim);
+        let n = grid.len();
+        let rho = random_state(n, 11 * dim as u64);
+        let flux = test_flux(dim);
+        let t = 0.37;
+        // Reference: naive convolutions, then f point by point.
+        let (nv, ng) = naive_convolution(&grid, &kernel, eps, &rho);
+        let mut expected = vec![0.0; n];
+        let mut x = vec![0.0; dim];
+        for i in 0..n {
+            grid.point(i, &mut x);
+            let g: Vec<f64> = (0..dim).map(|d| ng[d * n + i]).collect();
+            let rho_i = nv[i];
+            let mut v = t * x[0] + rho_i * rho_i;
+            for d in 0..dim {
+                v += (d as f64 + 1.0) * g[d] * x[d].sin();
+            }
+            expected[i] = -v;
+        }
+        let mut semi = SemiDiscrete::new(grid.clone(), &kernel, eps, flux.clone());
+        let mut out = vec![0.0; n];
+        semi.rhs_into(t, &rho, &mut out);
+        let e = max_rel_diff(&out, &expected);
+        assert!(
+            e < 1e-12,
+            "dim {dim}: parallel RHS differs from the naive loop by {e:e}"
+        );
+
+        // One thread and two threads give bitwise the same result.
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let mut o1 = vec![0.0; n];
+        let mut o2 = vec![0.0; n];
+        let mut s1 = SemiDiscrete::new(grid.clone(), &kernel, eps, flux.clone());
+        let mut s2 = SemiDiscrete::new(grid.clone(), &kernel, eps, flux.clone());
+        one.install(|| s1.rhs_into(t, &rho, &mut o1));
+        two.install(|| s2.rhs_into(t, &rho, &mut o2));
+        assert!(
+            o1.iter().zip(&o2).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "dim {dim}: thread count changed the result"
+        );
+    }
+}
