@@ -200,10 +200,10 @@ mod tests {
     #[test]
     fn points_inside_only() {
         let g = Grid::new(&[-0.33, 0.0], &[0.5, 0.26], 0.1).unwrap();
-        assert_eq!(g.shape(), &[8, 3]); // −0.3..0.4 and 0.0..0.2
+        assert_eq!(g.shape(), &[9, 3]); // −0.3..0.5 (0.5 = 5h is on the edge) and 0.0..0.2
         let mut x = [0.0; 2];
         g.point(g.len() - 1, &mut x);
-        assert!((x[0] - 0.4).abs() < 1e-15 && (x[1] - 0.2).abs() < 1e-15);
+        assert!((x[0] - 0.5).abs() < 1e-15 && (x[1] - 0.2).abs() < 1e-15);
         assert_eq!(g.strides(), &[3, 1]);
     }
 
