@@ -22,6 +22,7 @@
 //! assert!((err / 3.12e-2 - 1.0).abs() < 0.05);
 //! ```
 
+pub mod expr;
 pub mod grid;
 pub mod integrate;
 pub mod kernel;
