@@ -3,6 +3,7 @@
 //! file loader builds the same struct from expressions.
 
 pub mod benchmarks;
+pub mod spec;
 
 use crate::rhs::Flux;
 use std::fmt;

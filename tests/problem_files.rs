@@ -1,0 +1,76 @@
+//! The problem files shipped in `problems/` are well-formed and say what their comments
+//! claim (read by the raw loader; the expression layer checks the formulas).
+
+use kpde::problem::spec::{from_str, NumberOrExpr};
+
+#[test]
+fn shipped_burgers_files_parse() {
+    for (file, k, order, eps) in [
+        ("problems/burgers.kpde", 2, 4, "2^-7"),
+        ("problems/burgers_b.kpde", 1, 2, "2^-8"),
+    ] {
+        let text = std::fs::read_to_string(file).unwrap();
+        let spec = from_str(&text).unwrap_or_else(|e| panic!("{file}: {e}"));
+        assert_eq!(spec.dim, 1);
+        assert_eq!(spec.kernel.k, Some(k));
+        assert_eq!(spec.kernel.order, Some(order));
+        assert_eq!(spec.discretisation.eps, NumberOrExpr::Expr(eps.into()));
+        assert_eq!(spec.domain.lower, vec![NumberOrExpr::Number(-1.25)]);
+        assert_eq!(spec.domain.upper, vec![NumberOrExpr::Number(0.75)]);
+        // Helpers keep file order (psi before dpsi, which differentiates it).
+        let names: Vec<&String> = spec.functions.keys().collect();
+        let psi = names.iter().position(|n| n.starts_with("psi(")).unwrap();
+        let dpsi = names.iter().position(|n| n.starts_with("dpsi(")).unwrap();
+        assert!(psi < dpsi);
+        // Every expression in the file is syntactically valid.
+        for v in spec.functions.values() {
+            kpde::expr::parse(v.as_str().unwrap()).unwrap();
+        }
+        for e in [&spec.pde.f, &spec.pde.initial, spec.pde.exact.as_ref().unwrap()] {
+            kpde::expr::parse(e).unwrap();
+        }
+    }
+}
+
+/// Evaluate a helper call `name(args)` from the file's `[functions]` with the oracle
+/// evaluator (helpers may call helpers; `diff` is not evaluated here).
+fn call(spec: &kpde::problem::spec::Spec, name: &str, args: &[f64]) -> Option<f64> {
+    let delta = spec.params.get("delta")?.as_float()?;
+    for (sig, body) in &spec.functions {
+        let (fname, rest) = sig.split_once('(')?;
+        if fname != name {
+            continue;
+        }
+        let params: Vec<&str> = rest.trim_end_matches(')').split(',').map(str::trim).collect();
+        let expr = kpde::expr::parse(body.as_str()?).ok()?;
+        let vars = |v: &str| {
+            if v == "delta" {
+                return Some(delta);
+            }
+            params.iter().position(|p| *p == v).map(|i| args[i])
+        };
+        return kpde::expr::eval(&expr, &vars, &|f, a| call(spec, f, a)).ok();
+    }
+    None
+}
+
+#[test]
+fn the_files_initial_data_equal_the_library_benchmark() {
+    use kpde::problem::benchmarks::{burgers, Series};
+    for (file, series) in [
+        ("problems/burgers.kpde", Series::A),
+        ("problems/burgers_b.kpde", Series::B),
+    ] {
+        let spec = from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+        let lib = burgers(series);
+        for i in 0..=200 {
+            let x = -1.25 + 2.0 * i as f64 / 200.0;
+            let from_file = call(&spec, "psi", &[x]).expect("psi evaluates");
+            let from_lib = (lib.initial)(&[x]);
+            assert!(
+                (from_file - from_lib).abs() < 1e-13,
+                "{file}: psi({x}) = {from_file} vs library {from_lib}"
+            );
+        }
+    }
+}
