@@ -239,7 +239,7 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
                     let mut x = [0.0; MAX_DIM];
                     for (k, e) in chunk.iter_mut().enumerate() {
                         grid.point(off + k, &mut x);
-                        *e = exact(integ.t(), &x[..dim]);
+                        *e = exact(t, &x[..dim]);
                     }
                     StepErrors::of(
                         t,
