@@ -5,17 +5,33 @@
 //! literals (`9/16` is 0) and nests `^` to the left; kpde's tree fixes both: every literal
 //! is an f64, `a^b^c` means `a^(b^c)`, `-x^2` means `-(x^2)` and `2^-x^2` means `2^(-(x^2))`.
 //!
-//! This module is the first layer of the expression language: parsing and a slow
-//! tree-walking evaluator that later, faster evaluation is tested against.
+//! The layers, in the order a problem file goes through them:
+//! - [`parse`]: text → [`Expr`];
+//! - [`Definitions`]: params and helpers; lowering checks every name against what the key
+//!   may use, inlines helpers, expands `diff` ([`diff()`]) and simplifies ([`simplify()`]);
+//! - [`slots_used`]: which of t, x, ρ and ∇ρ an expression really reads;
+//! - [`Program`]: compilation to block code; [`eval()`] is the slow tree-walking oracle it
+//!   is tested against.
 
+mod compile;
+mod diff;
+mod display;
 mod eval;
+mod lower;
+pub mod names;
 mod parse;
+mod simplify;
 
-pub use eval::{eval, EvalError, BUILTINS};
+pub use compile::{Program, CHUNK};
+pub use diff::{depends_on, diff};
+pub use eval::{apply_builtin, eval, sign, Arity, EvalError, BUILTINS};
+pub use lower::{slots_used, substitute, Allowed, Definitions, ErrorKind, Helper, LangError, MAX_NODES};
+pub use names::Slot;
 pub use parse::{parse, ParseError};
+pub use simplify::simplify;
 
 /// Comparison operators; a comparison is 1.0 when true and 0.0 when false.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Cmp {
     /// `<`
     Lt,

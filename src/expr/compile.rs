@@ -1,0 +1,707 @@
+//! Compiling lowered expressions into block programs.
+//!
+//! A [`Program`] is a straight-line list of vector instructions over registers of
+//! [`CHUNK`] values: the expression DAG is walked once per chunk of grid points, and each
+//! instruction is a tight loop over the chunk that the compiler vectorises. Identical
+//! sub-expressions are computed once (hash-consing), registers are reused after their last
+//! use (so the working set stays in cache), and sub-expressions that depend only on `t` and
+//! constants are evaluated once per call rather than once per point.
+//!
+//! Semantics are those of the tree-walking [`eval`](super::eval) except that integer powers
+//! `u^k` with |k| ≤ 16 use repeated multiplication (`powi`), which can differ from `powf`
+//! in the last bits, and that `if` computes both branches and selects (values identical).
+
+use super::eval::sign;
+use super::names::{slot_of, Slot};
+use super::{Cmp, Expr};
+use crate::rhs::Fields;
+use std::cell::RefCell;
+use std::collections::HashMap;
+
+/// Points per chunk of a program's evaluation.
+pub const CHUNK: usize = 256;
+
+/// Largest integer exponent evaluated by repeated multiplication.
+const MAX_POWI: i32 = 16;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+enum Un {
+    Neg,
+    Not,
+    Sin,
+    Cos,
+    Tan,
+    Asin,
+    Acos,
+    Atan,
+    Sinh,
+    Cosh,
+    Tanh,
+    Exp,
+    Ln,
+    Log10,
+    Sqrt,
+    Cbrt,
+    Abs,
+    Sign,
+    Floor,
+    Ceil,
+    PowI(i32),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+enum Bin {
+    Add,
+    Sub,
+    Mul,
+    Div,
+    Pow,
+    Atan2,
+    Min,
+    Max,
+    Cmp(Cmp),
+    And,
+    Or,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+enum Node {
+    Const(u64),
+    Input(Slot),
+    Un(Un, u32),
+    Bin(Bin, u32, u32),
+    Select(u32, u32, u32),
+}
+
+#[inline(always)]
+fn truth(x: f64) -> bool {
+    x != 0.0 && !x.is_nan()
+}
+
+#[inline(always)]
+fn un(op: Un, a: f64) -> f64 {
+    match op {
+        Un::Neg => -a,
+        Un::Not => (!truth(a)) as u8 as f64,
+        Un::Sin => a.sin(),
+        Un::Cos => a.cos(),
+        Un::Tan => a.tan(),
+        Un::Asin => a.asin(),
+        Un::Acos => a.acos(),
+        Un::Atan => a.atan(),
+        Un::Sinh => a.sinh(),
+        Un::Cosh => a.cosh(),
+        Un::Tanh => a.tanh(),
+        Un::Exp => a.exp(),
+        Un::Ln => a.ln(),
+        Un::Log10 => a.log10(),
+        Un::Sqrt => a.sqrt(),
+        Un::Cbrt => a.cbrt(),
+        Un::Abs => a.abs(),
+        Un::Sign => sign(a),
+        Un::Floor => a.floor(),
+        Un::Ceil => a.ceil(),
+        Un::PowI(k) => a.powi(k),
+    }
+}
+
+#[inline(always)]
+fn bin(op: Bin, a: f64, b: f64) -> f64 {
+    match op {
+        Bin::Add => a + b,
+        Bin::Sub => a - b,
+        Bin::Mul => a * b,
+        Bin::Div => a / b,
+        Bin::Pow => a.powf(b),
+        Bin::Atan2 => a.atan2(b),
+        Bin::Min => {
+            if b < a || b.is_nan() {
+                b
+            } else {
+                a
+            }
+        }
+        Bin::Max => {
+            if b > a || b.is_nan() {
+                b
+            } else {
+                a
+            }
+        }
+        Bin::Cmp(c) => {
+            let t = match c {
+                Cmp::Lt => a < b,
+                Cmp::Le => a <= b,
+                Cmp::Gt => a > b,
+                Cmp::Ge => a >= b,
+                Cmp::Eq => a == b,
+                Cmp::Ne => a != b,
+            };
+            t as u8 as f64
+        }
+        Bin::And => (truth(a) && truth(b)) as u8 as f64,
+        Bin::Or => (truth(a) || truth(b)) as u8 as f64,
+    }
+}
+
+/// An instruction operand.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Src {
+    /// A vector register.
+    Reg(u32),
+    /// An input field (index into the program's input list).
+    In(u32),
+    /// A scalar (index into the per-call scalar table: t, constants, uniform values).
+    Sc(u32),
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Op {
+    Un(Un, Src),
+    Bin(Bin, Src, Src),
+    Select(Src, Src, Src),
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Instr {
+    op: Op,
+    dst: u32,
+}
+
+/// A compiled set of expressions evaluated together over blocks of points.
+#[derive(Clone, Debug)]
+pub struct Program {
+    dim: usize,
+    /// Slots read as vectors, in input order.
+    inputs: Vec<Slot>,
+    /// Scalar table layout: [t, constants…, uniform results…].
+    constants: Vec<f64>,
+    /// Uniform (t-only) computations: (op over scalar indices, destination scalar index).
+    uniform: Vec<(Op, u32)>,
+    n_scalars: usize,
+    code: Vec<Instr>,
+    n_regs: usize,
+    outputs: Vec<Src>,
+    uses_t: bool,
+}
+
+struct Builder {
+    dim: usize,
+    nodes: Vec<Node>,
+    memo: HashMap<Node, u32>,
+}
+
+impl Builder {
+    fn intern(&mut self, n: Node) -> u32 {
+        if let Some(&i) = self.memo.get(&n) {
+            return i;
+        }
+        let i = self.nodes.len() as u32;
+        self.nodes.push(n);
+        self.memo.insert(n, i);
+        i
+    }
+    fn constant(&mut self, v: f64) -> u32 {
+        self.intern(Node::Const(v.to_bits()))
+    }
+    fn un(&mut self, op: Un, a: u32) -> u32 {
+        self.intern(Node::Un(op, a))
+    }
+    fn bin(&mut self, op: Bin, a: u32, b: u32) -> u32 {
+        // Commutative operations in a canonical order, so a*b and b*a are shared.
+        let (a, b) = match op {
+            Bin::Add | Bin::Mul if b < a => (b, a),
+            _ => (a, b),
+        };
+        self.intern(Node::Bin(op, a, b))
+    }
+
+    fn build(&mut self, e: &Expr) -> Result<u32, String> {
+        Ok(match e {
+            Expr::Num(v) => self.constant(*v),
+            Expr::Var(name) => {
+                let slot = slot_of(name, self.dim).ok_or_else(|| format!("'{name}' is not a problem variable"))?;
+                self.intern(Node::Input(slot))
+            }
+            Expr::Neg(a) => {
+                let a = self.build(a)?;
+                self.un(Un::Neg, a)
+            }
+            Expr::Not(a) => {
+                let a = self.build(a)?;
+                self.un(Un::Not, a)
+            }
+            Expr::Pow(x, y) => {
+                let base = self.build(x)?;
+                match **y {
+                    Expr::Num(k) if k.fract() == 0.0 && k.abs() <= MAX_POWI as f64 => {
+                        let k = k as i32;
+                        match k {
+                            0 => self.constant(1.0),
+                            1 => base,
+                            _ => self.un(Un::PowI(k), base),
+                        }
+                    }
+                    _ => {
+                        let y = self.build(y)?;
+                        self.bin(Bin::Pow, base, y)
+                    }
+                }
+            }
+            Expr::Add(x, y)
+            | Expr::Sub(x, y)
+            | Expr::Mul(x, y)
+            | Expr::Div(x, y)
+            | Expr::Cmp(_, x, y)
+            | Expr::And(x, y)
+            | Expr::Or(x, y) => {
+                let op = match e {
+                    Expr::Add(..) => Bin::Add,
+                    Expr::Sub(..) => Bin::Sub,
+                    Expr::Mul(..) => Bin::Mul,
+                    Expr::Div(..) => Bin::Div,
+                    Expr::Cmp(c, ..) => Bin::Cmp(*c),
+                    Expr::And(..) => Bin::And,
+                    _ => Bin::Or,
+                };
+                let a = self.build(x)?;
+                let b = self.build(y)?;
+                self.bin(op, a, b)
+            }
+            Expr::Call(f, args) => {
+                let ids = args.iter().map(|a| self.build(a)).collect::<Result<Vec<_>, _>>()?;
+                let one = |op: Un, s: &mut Self| -> Result<u32, String> {
+                    match ids.as_slice() {
+                        [a] => Ok(s.un(op, *a)),
+                        _ => Err(format!("{f} takes one argument")),
+                    }
+                };
+                match f.as_str() {
+                    "sin" => one(Un::Sin, self)?,
+                    "cos" => one(Un::Cos, self)?,
+                    "tan" => one(Un::Tan, self)?,
+                    "asin" => one(Un::Asin, self)?,
+                    "acos" => one(Un::Acos, self)?,
+                    "atan" => one(Un::Atan, self)?,
+                    "sinh" => one(Un::Sinh, self)?,
+                    "cosh" => one(Un::Cosh, self)?,
+                    "tanh" => one(Un::Tanh, self)?,
+                    "exp" => one(Un::Exp, self)?,
+                    "ln" => one(Un::Ln, self)?,
+                    "log10" => one(Un::Log10, self)?,
+                    "sqrt" => one(Un::Sqrt, self)?,
+                    "cbrt" => one(Un::Cbrt, self)?,
+                    "abs" => one(Un::Abs, self)?,
+                    "sign" => one(Un::Sign, self)?,
+                    "floor" => one(Un::Floor, self)?,
+                    "ceil" => one(Un::Ceil, self)?,
+                    "atan2" if ids.len() == 2 => self.bin(Bin::Atan2, ids[0], ids[1]),
+                    "min" | "max" if ids.len() >= 2 => {
+                        let op = if f == "min" { Bin::Min } else { Bin::Max };
+                        let mut acc = ids[0];
+                        for &i in &ids[1..] {
+                            // Not commutative under NaN: keep the order.
+                            acc = self.intern(Node::Bin(op, acc, i));
+                        }
+                        acc
+                    }
+                    "norm" if !ids.is_empty() => {
+                        // Same order of operations as the evaluator: ((a² + b²) + c²)…
+                        let mut acc = self.bin(Bin::Mul, ids[0], ids[0]);
+                        for &i in &ids[1..] {
+                            let sq = self.bin(Bin::Mul, i, i);
+                            acc = self.intern(Node::Bin(Bin::Add, acc, sq));
+                        }
+                        self.un(Un::Sqrt, acc)
+                    }
+                    "if" if ids.len() == 3 => self.intern(Node::Select(ids[0], ids[1], ids[2])),
+                    other => return Err(format!("cannot compile a call of '{other}' with {} argument(s)", ids.len())),
+                }
+            }
+        })
+    }
+}
+
+impl Program {
+    /// Compile lowered expressions (only problem variables, numbers and built-ins) for a
+    /// problem of dimension `dim`.
+    pub fn compile(exprs: &[Expr], dim: usize) -> Result<Program, String> {
+        let mut b = Builder {
+            dim,
+            nodes: Vec::new(),
+            memo: HashMap::new(),
+        };
+        let roots = exprs.iter().map(|e| b.build(e)).collect::<Result<Vec<_>, _>>()?;
+        let nodes = b.nodes;
+
+        // Reachability and classification: constant, uniform (t and constants), varying.
+        let mut live = vec![false; nodes.len()];
+        for &r in &roots {
+            live[r as usize] = true;
+        }
+        for i in (0..nodes.len()).rev() {
+            if live[i] {
+                for c in children(&nodes[i]) {
+                    live[c as usize] = true;
+                }
+            }
+        }
+        let mut varying = vec![false; nodes.len()];
+        let mut uses_t = false;
+        for (i, n) in nodes.iter().enumerate() {
+            varying[i] = match n {
+                Node::Const(_) => false,
+                Node::Input(Slot::T) => {
+                    uses_t |= live[i];
+                    false
+                }
+                Node::Input(_) => true,
+                _ => children(n).iter().any(|&c| varying[c as usize]),
+            };
+        }
+
+        // Scalars: t, then constants, then uniform computations.
+        let mut inputs: Vec<Slot> = Vec::new();
+        let mut src: Vec<Option<Src>> = vec![None; nodes.len()];
+        let mut constants = Vec::new();
+        let mut n_scalars = 1usize;
+        for (i, n) in nodes.iter().enumerate() {
+            if !live[i] {
+                continue;
+            }
+            match n {
+                Node::Const(bits) => {
+                    src[i] = Some(Src::Sc(n_scalars as u32));
+                    constants.push(f64::from_bits(*bits));
+                    n_scalars += 1;
+                }
+                Node::Input(Slot::T) => src[i] = Some(Src::Sc(0)),
+                Node::Input(slot) => {
+                    let k = match inputs.iter().position(|s| s == slot) {
+                        Some(k) => k,
+                        None => {
+                            inputs.push(*slot);
+                            inputs.len() - 1
+                        }
+                    };
+                    src[i] = Some(Src::In(k as u32));
+                }
+                _ => {}
+            }
+        }
+        let mut uniform = Vec::new();
+        for (i, n) in nodes.iter().enumerate() {
+            if live[i] && !varying[i] && src[i].is_none() {
+                let op = op_of(n, &src);
+                let dst = n_scalars as u32;
+                n_scalars += 1;
+                uniform.push((op, dst));
+                src[i] = Some(Src::Sc(dst));
+            }
+        }
+
+        // Vector code with register reuse after the last use.
+        let order: Vec<usize> = (0..nodes.len()).filter(|&i| live[i] && src[i].is_none()).collect();
+        let mut last_use = vec![0usize; nodes.len()];
+        for (pos, &i) in order.iter().enumerate() {
+            for c in children(&nodes[i]) {
+                last_use[c as usize] = pos;
+            }
+        }
+        for &r in &roots {
+            last_use[r as usize] = usize::MAX;
+        }
+        let mut free: Vec<u32> = Vec::new();
+        let mut n_regs = 0u32;
+        let mut code = Vec::with_capacity(order.len());
+        for (pos, &i) in order.iter().enumerate() {
+            let op = op_of(&nodes[i], &src);
+            let dst = free.pop().unwrap_or_else(|| {
+                n_regs += 1;
+                n_regs - 1
+            });
+            code.push(Instr { op, dst });
+            src[i] = Some(Src::Reg(dst));
+            let mut kids = children(&nodes[i]);
+            kids.sort_unstable();
+            kids.dedup();
+            for c in kids {
+                if last_use[c as usize] == pos {
+                    if let Some(Src::Reg(r)) = src[c as usize] {
+                        free.push(r);
+                    }
+                }
+            }
+        }
+        let outputs = roots.iter().map(|&r| src[r as usize].expect("every root is placed")).collect();
+        Ok(Program {
+            dim,
+            inputs,
+            constants,
+            uniform,
+            n_scalars,
+            code,
+            n_regs: n_regs as usize,
+            outputs,
+            uses_t,
+        })
+    }
+
+    /// Number of outputs.
+    pub fn outputs(&self) -> usize {
+        self.outputs.len()
+    }
+
+    /// The variables the program reads (excluding t).
+    pub fn inputs(&self) -> &[Slot] {
+        &self.inputs
+    }
+
+    /// Whether the program reads t.
+    pub fn uses_t(&self) -> bool {
+        self.uses_t
+    }
+
+    /// Number of vector instructions per chunk.
+    pub fn instructions(&self) -> usize {
+        self.code.len()
+    }
+
+    /// Number of vector registers.
+    pub fn registers(&self) -> usize {
+        self.n_regs
+    }
+
+    /// Evaluate every output over `len` points: `outs[k][p]` for output k at point p. The
+    /// inputs are the coordinates `x`, the values `rho` and the gradient `grad` (each may
+    /// be empty if the program does not read it).
+    pub fn eval(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]) {
+        assert_eq!(outs.len(), self.outputs.len(), "one output slice per compiled expression");
+        let len = outs.first().map_or(0, |o| o.len());
+        assert!(outs.iter().all(|o| o.len() == len));
+        SCRATCH.with(|cell| {
+            let mut scratch = cell.borrow_mut();
+            let need = self.n_regs * CHUNK + self.n_scalars;
+            if scratch.len() < need {
+                scratch.resize(need, 0.0);
+            }
+            let (regs, scalars) = scratch.split_at_mut(self.n_regs * CHUNK);
+            let scalars = &mut scalars[..self.n_scalars];
+            scalars[0] = t;
+            scalars[1..=self.constants.len()].copy_from_slice(&self.constants);
+            for (op, dst) in &self.uniform {
+                let s = |x: Src| match x {
+                    Src::Sc(k) => scalars[k as usize],
+                    _ => unreachable!("uniform operations read scalars only"),
+                };
+                let v = match *op {
+                    Op::Un(u, a) => un(u, s(a)),
+                    Op::Bin(o, a, b) => bin(o, s(a), s(b)),
+                    Op::Select(c, a, b) => {
+                        if truth(s(c)) {
+                            s(a)
+                        } else {
+                            s(b)
+                        }
+                    }
+                };
+                scalars[*dst as usize] = v;
+            }
+            let scalars = &*scalars;
+            let mut start = 0;
+            while start < len {
+                let n = CHUNK.min(len - start);
+                let input = |k: u32| -> &[f64] {
+                    match self.inputs[k as usize] {
+                        Slot::X(d) => &x.axis(d)[start..start + n],
+                        Slot::Rho => &rho[start..start + n],
+                        Slot::Grad(d) => &grad.axis(d)[start..start + n],
+                        Slot::T => unreachable!("t is a scalar"),
+                    }
+                };
+                self.run_chunk(regs, scalars, &input, n);
+                for (o, out) in self.outputs.iter().zip(outs.iter_mut()) {
+                    let dst = &mut out[start..start + n];
+                    match *o {
+                        Src::Reg(r) => dst.copy_from_slice(&regs[r as usize * CHUNK..][..n]),
+                        Src::In(k) => dst.copy_from_slice(input(k)),
+                        Src::Sc(k) => dst.fill(scalars[k as usize]),
+                    }
+                }
+                start += n;
+            }
+        });
+    }
+
+    /// Evaluate a single-output program at one point (slow path, for diagnostics).
+    pub fn eval_point(&self, t: f64, x: &[f64], rho: f64, grad: &[f64]) -> Vec<f64> {
+        let dim = self.dim;
+        let mut xs = vec![0.0; dim.max(1)];
+        xs[..x.len()].copy_from_slice(x);
+        let mut gs = vec![0.0; dim.max(1)];
+        gs[..grad.len()].copy_from_slice(grad);
+        let mut outs = vec![vec![0.0; 1]; self.outputs.len()];
+        let mut refs: Vec<&mut [f64]> = outs.iter_mut().map(|v| v.as_mut_slice()).collect();
+        self.eval(t, Fields::new(&xs, 1, 0, 1), &[rho], Fields::new(&gs, 1, 0, 1), &mut refs);
+        outs.into_iter().map(|v| v[0]).collect()
+    }
+
+    fn run_chunk<'a>(&self, regs: &mut [f64], scalars: &[f64], input: &dyn Fn(u32) -> &'a [f64], n: usize) {
+        let base = regs.as_mut_ptr();
+        assert!(regs.len() >= self.n_regs * CHUNK);
+        for ins in &self.code {
+            let get = |s: Src| -> V<'_> {
+                match s {
+                    // SAFETY: register r occupies [r·CHUNK, r·CHUNK + n) inside `regs`
+                    // (checked above); the destination register of an instruction is never
+                    // one of its operands (it is allocated before they are released), so
+                    // this shared view does not overlap the mutable one below.
+                    Src::Reg(r) => V::S(unsafe { std::slice::from_raw_parts(base.add(r as usize * CHUNK), n) }),
+                    Src::In(k) => V::S(input(k)),
+                    Src::Sc(k) => V::C(scalars[k as usize]),
+                }
+            };
+            // SAFETY: see above; `dst` is distinct from every operand register.
+            let out = unsafe { std::slice::from_raw_parts_mut(base.add(ins.dst as usize * CHUNK), n) };
+            match ins.op {
+                Op::Un(op, a) => run_un(op, get(a), out),
+                Op::Bin(op, a, b) => run_bin(op, get(a), get(b), out),
+                Op::Select(c, a, b) => {
+                    let (c, a, b) = (get(c), get(a), get(b));
+                    for (p, o) in out.iter_mut().enumerate() {
+                        *o = if truth(c.at(p)) { a.at(p) } else { b.at(p) };
+                    }
+                }
+            }
+        }
+    }
+}
+
+thread_local! {
+    static SCRATCH: RefCell<Vec<f64>> = const { RefCell::new(Vec::new()) };
+}
+
+#[derive(Clone, Copy)]
+enum V<'a> {
+    S(&'a [f64]),
+    C(f64),
+}
+
+impl V<'_> {
+    #[inline(always)]
+    fn at(&self, p: usize) -> f64 {
+        match self {
+            V::S(s) => s[p],
+            V::C(c) => *c,
+        }
+    }
+}
+
+fn children(n: &Node) -> Vec<u32> {
+    match *n {
+        Node::Const(_) | Node::Input(_) => vec![],
+        Node::Un(_, a) => vec![a],
+        Node::Bin(_, a, b) => vec![a, b],
+        Node::Select(c, a, b) => vec![c, a, b],
+    }
+}
+
+fn op_of(n: &Node, src: &[Option<Src>]) -> Op {
+    let s = |i: u32| src[i as usize].expect("operands are placed before their users");
+    match *n {
+        Node::Un(op, a) => Op::Un(op, s(a)),
+        Node::Bin(op, a, b) => Op::Bin(op, s(a), s(b)),
+        Node::Select(c, a, b) => Op::Select(s(c), s(a), s(b)),
+        Node::Const(_) | Node::Input(_) => unreachable!("leaves are not instructions"),
+    }
+}
+
+macro_rules! map1 {
+    ($a:expr, $out:expr, |$x:ident| $body:expr) => {
+        match $a {
+            V::S(a) => {
+                for (o, &$x) in $out.iter_mut().zip(a) {
+                    *o = $body;
+                }
+            }
+            V::C($x) => {
+                let v = $body;
+                $out.fill(v);
+            }
+        }
+    };
+}
+
+macro_rules! map2 {
+    ($a:expr, $b:expr, $out:expr, |$x:ident, $y:ident| $body:expr) => {
+        match ($a, $b) {
+            (V::S(a), V::S(b)) => {
+                for ((o, &$x), &$y) in $out.iter_mut().zip(a).zip(b) {
+                    *o = $body;
+                }
+            }
+            (V::S(a), V::C($y)) => {
+                for (o, &$x) in $out.iter_mut().zip(a) {
+                    *o = $body;
+                }
+            }
+            (V::C($x), V::S(b)) => {
+                for (o, &$y) in $out.iter_mut().zip(b) {
+                    *o = $body;
+                }
+            }
+            (V::C($x), V::C($y)) => {
+                let v = $body;
+                $out.fill(v);
+            }
+        }
+    };
+}
+
+fn run_un(op: Un, a: V<'_>, out: &mut [f64]) {
+    // The common cheap operations get their own loops (vectorised); the rest call libm.
+    match op {
+        Un::Neg => map1!(a, out, |x| -x),
+        Un::Abs => map1!(a, out, |x| x.abs()),
+        Un::Sqrt => map1!(a, out, |x| x.sqrt()),
+        Un::Sign => map1!(a, out, |x| sign(x)),
+        Un::PowI(2) => map1!(a, out, |x| x * x),
+        Un::PowI(3) => map1!(a, out, |x| x * x * x),
+        Un::PowI(k) => map1!(a, out, |x| x.powi(k)),
+        _ => map1!(a, out, |x| un(op, x)),
+    }
+}
+
+fn run_bin(op: Bin, a: V<'_>, b: V<'_>, out: &mut [f64]) {
+    match op {
+        Bin::Add => map2!(a, b, out, |x, y| x + y),
+        Bin::Sub => map2!(a, b, out, |x, y| x - y),
+        Bin::Mul => map2!(a, b, out, |x, y| x * y),
+        Bin::Div => map2!(a, b, out, |x, y| x / y),
+        Bin::Min => map2!(a, b, out, |x, y| if y < x || y.is_nan() { y } else { x }),
+        Bin::Max => map2!(a, b, out, |x, y| if y > x || y.is_nan() { y } else { x }),
+        _ => map2!(a, b, out, |x, y| bin(op, x, y)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{eval, parse};
+    use super::*;
+
+    #[test]
+    fn shares_subexpressions_and_hoists_t() {
+        let e = parse("sin(x)*sin(x) + cos(t)*x + sin(x)").unwrap();
+        let p = Program::compile(&[e.clone()], 1).unwrap();
+        // sin(x), sin·sin, cos(t)*x, two additions: cos(t) is a scalar.
+        assert_eq!(p.instructions(), 5);
+        assert!(p.uses_t());
+        let xs: Vec<f64> = (0..600).map(|i| i as f64 * 0.01 - 3.0).collect();
+        let mut out = vec![0.0; xs.len()];
+        p.eval(0.3, Fields::new(&xs, xs.len(), 0, xs.len()), &[], Fields::new(&[], 0, 0, 0), &mut [&mut out]);
+        for (x, o) in xs.iter().zip(&out) {
+            let want = eval(&e, &|n| if n == "x" { Some(*x) } else { Some(0.3) }, &|_, _| None).unwrap();
+            assert_eq!(*o, want);
+        }
+    }
+}

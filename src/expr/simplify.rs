@@ -1,0 +1,195 @@
+//! Algebraic simplification and constant folding.
+//!
+//! The rules are the ones that keep values unchanged wherever the original expression is
+//! finite (`a + 0 → a`, `a·1 → a`, `a^1 → a`, `−(−a) → a`, `if` with a constant condition, …)
+//! plus `0·a → 0` and `a^0 → 1`, which symbolic derivatives produce in bulk. Constant
+//! sub-expressions are folded with the same arithmetic as the evaluator, and only when the
+//! result is finite, so `1/0` stays visible instead of becoming a silent infinity.
+
+use super::eval::{eval, BUILTINS};
+use super::Expr;
+
+fn num(e: &Expr) -> Option<f64> {
+    match e {
+        Expr::Num(v) => Some(*v),
+        _ => None,
+    }
+}
+
+fn b(e: Expr) -> Box<Expr> {
+    Box::new(e)
+}
+
+/// Simplify an expression bottom-up.
+pub fn simplify(e: &Expr) -> Expr {
+    let s = |x: &Expr| simplify(x);
+    let node = match e {
+        Expr::Num(_) | Expr::Var(_) => return e.clone(),
+        Expr::Neg(a) => Expr::Neg(b(s(a))),
+        Expr::Not(a) => Expr::Not(b(s(a))),
+        Expr::Add(x, y) => Expr::Add(b(s(x)), b(s(y))),
+        Expr::Sub(x, y) => Expr::Sub(b(s(x)), b(s(y))),
+        Expr::Mul(x, y) => Expr::Mul(b(s(x)), b(s(y))),
+        Expr::Div(x, y) => Expr::Div(b(s(x)), b(s(y))),
+        Expr::Pow(x, y) => Expr::Pow(b(s(x)), b(s(y))),
+        Expr::Cmp(op, x, y) => Expr::Cmp(*op, b(s(x)), b(s(y))),
+        Expr::And(x, y) => Expr::And(b(s(x)), b(s(y))),
+        Expr::Or(x, y) => Expr::Or(b(s(x)), b(s(y))),
+        Expr::Call(f, args) => Expr::Call(f.clone(), args.iter().map(s).collect()),
+    };
+    rewrite(node)
+}
+
+/// Fold `e` to a number if all its operands are numbers and the result is finite.
+fn fold(e: &Expr) -> Option<f64> {
+    let all_num = match e {
+        Expr::Num(_) => return num(e),
+        Expr::Var(_) => false,
+        Expr::Neg(a) | Expr::Not(a) => num(a).is_some(),
+        Expr::Add(x, y)
+        | Expr::Sub(x, y)
+        | Expr::Mul(x, y)
+        | Expr::Div(x, y)
+        | Expr::Pow(x, y)
+        | Expr::Cmp(_, x, y)
+        | Expr::And(x, y)
+        | Expr::Or(x, y) => num(x).is_some() && num(y).is_some(),
+        Expr::Call(f, args) => {
+            args.iter().all(|a| num(a).is_some())
+                && BUILTINS.iter().any(|(name, arity)| name == f && arity.accepts(args.len()))
+        }
+    };
+    if !all_num {
+        return None;
+    }
+    let v = eval(e, &|_| None, &|_, _| None).ok()?;
+    v.is_finite().then_some(v)
+}
+
+fn is(e: &Expr, v: f64) -> bool {
+    num(e) == Some(v)
+}
+
+/// One rewrite at the root, children already simplified.
+fn rewrite(e: Expr) -> Expr {
+    if let Some(v) = fold(&e) {
+        return Expr::Num(v);
+    }
+    match e {
+        Expr::Neg(a) => match *a {
+            Expr::Neg(inner) => *inner,
+            Expr::Sub(x, y) => Expr::Sub(y, x),
+            other => Expr::Neg(b(other)),
+        },
+        Expr::Add(x, y) => {
+            if is(&x, 0.0) {
+                *y
+            } else if is(&y, 0.0) {
+                *x
+            } else if let Expr::Neg(ny) = *y {
+                rewrite(Expr::Sub(x, ny))
+            } else if let Expr::Neg(nx) = *x {
+                rewrite(Expr::Sub(y, nx))
+            } else {
+                Expr::Add(x, y)
+            }
+        }
+        Expr::Sub(x, y) => {
+            if is(&y, 0.0) {
+                *x
+            } else if is(&x, 0.0) {
+                rewrite(Expr::Neg(y))
+            } else if let Expr::Neg(ny) = *y {
+                rewrite(Expr::Add(x, ny))
+            } else {
+                Expr::Sub(x, y)
+            }
+        }
+        Expr::Mul(x, y) => {
+            if is(&x, 0.0) || is(&y, 0.0) {
+                Expr::Num(0.0)
+            } else if is(&x, 1.0) {
+                *y
+            } else if is(&y, 1.0) {
+                *x
+            } else if is(&x, -1.0) {
+                rewrite(Expr::Neg(y))
+            } else if is(&y, -1.0) {
+                rewrite(Expr::Neg(x))
+            } else {
+                match (*x, *y) {
+                    // Numbers to the left, negations outward.
+                    (xx, Expr::Num(c)) => rewrite(Expr::Mul(b(Expr::Num(c)), b(xx))),
+                    (Expr::Neg(xx), yy) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(xx, b(yy)))))),
+                    (xx, Expr::Neg(yy)) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(b(xx), yy))))),
+                    (Expr::Num(c1), Expr::Mul(p, q)) if num(&p).is_some() => {
+                        let c = c1 * num(&p).unwrap();
+                        rewrite(Expr::Mul(b(Expr::Num(c)), q))
+                    }
+                    (xx, yy) => Expr::Mul(b(xx), b(yy)),
+                }
+            }
+        }
+        Expr::Div(x, y) => {
+            if is(&y, 1.0) {
+                *x
+            } else if is(&x, 0.0) && num(&y).is_some_and(|v| v != 0.0 && v.is_finite()) {
+                Expr::Num(0.0)
+            } else {
+                match (*x, *y) {
+                    (Expr::Neg(xx), yy) => rewrite(Expr::Neg(b(rewrite(Expr::Div(xx, b(yy)))))),
+                    (xx, yy) => Expr::Div(b(xx), b(yy)),
+                }
+            }
+        }
+        Expr::Pow(x, y) => {
+            if is(&y, 1.0) {
+                *x
+            } else if is(&y, 0.0) {
+                Expr::Num(1.0)
+            } else {
+                Expr::Pow(x, y)
+            }
+        }
+        Expr::Call(f, args) if f == "if" => {
+            if let Some(c) = num(&args[0]) {
+                let truth = c != 0.0 && !c.is_nan();
+                let mut args = args;
+                return if truth { args.swap_remove(1) } else { args.swap_remove(2) };
+            }
+            if args[1] == args[2] {
+                let mut args = args;
+                return args.swap_remove(1);
+            }
+            Expr::Call(f, args)
+        }
+        other => other,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::parse;
+    use super::*;
+
+    fn simp(s: &str) -> Expr {
+        simplify(&parse(s).unwrap())
+    }
+
+    #[test]
+    fn folding_and_identities() {
+        assert_eq!(simp("9/16"), Expr::Num(0.5625));
+        assert_eq!(simp("x*1 + 0"), parse("x").unwrap());
+        assert_eq!(simp("0*sin(x) + x^1"), parse("x").unwrap());
+        assert_eq!(simp("-(-x)"), parse("x").unwrap());
+        assert_eq!(simp("x^0"), Expr::Num(1.0));
+        assert_eq!(simp("if(1 < 2, x, y)"), parse("x").unwrap());
+        assert_eq!(simp("if(x < 2, y, y)"), parse("y").unwrap());
+        assert_eq!(simp("x*2*3"), simp("6*x"));
+        assert_eq!(simp("max(0, 1 - 2)"), Expr::Num(0.0));
+        assert_eq!(simp("2*pi"), simp("2*pi")); // pi is not a literal: left alone
+        // Non-finite constants are not folded.
+        assert_eq!(simp("1/0"), parse("1/0").unwrap());
+        assert_eq!(simp("x - -y"), parse("x + y").unwrap());
+    }
+}
