@@ -1,9 +1,393 @@
-//! The `kpde` command line.
+//! The `kpde` command line: arguments → validated run configuration → library call.
+//!
+//! Exit codes: 0 success, 2 bad input (file, expression, option), 3 the solve failed.
 
-fn main() {
-    eprintln!(
-        "kpde {}: the command line arrives with the problem-file issue; see README.md",
-        env!("CARGO_PKG_VERSION")
+use clap::{Args, Parser, Subcommand};
+use kpde::expr::names::slot_name;
+use kpde::expr::Slot;
+use kpde::problem::load::{load_file, Loaded, Overrides, StepChoice};
+use kpde::solve::{initial_stable_step, memory_estimate, solve, Scheme, SolveOptions, TimeStep};
+use kpde::stencil::Stencil;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+const EXAMPLES: &str = "\
+Examples:
+  kpde run problems/burgers.kpde                         solve with the file's settings
+  kpde run problems/burgers.kpde --h 2^-12 --eps 2^-7 --json
+                                                         override h and ε, print one JSON object
+  kpde check problems/burgers.kpde                       show what the solver will do
+
+Exit codes: 0 success, 2 bad input (file, expression, option), 3 the solve failed.";
+
+const RUN_EXAMPLES: &str = "\
+Examples:
+  kpde run problems/burgers.kpde
+  kpde run problems/burgers_b.kpde --h 2^-12 --eps 2^-8 --json
+  kpde run problems/burgers.kpde --dt 2^-14 --scheme ssprk3 --out out/ssp
+
+Values of --h, --eps, --t-end, --dt and --cfl are numbers or constant expressions
+(2^-13, pi/8, or names from the file's [params]). A command-line value replaces the
+file's; --dt replaces a dt or cfl from [time], and likewise --cfl.";
+
+const CHECK_EXAMPLES: &str = "\
+Example:
+  kpde check problems/burgers.kpde --h 2^-10
+
+Prints the dimension, the grid, the stencil, which convolutions f needs, f after
+simplification, ∂f/∂ρ and ∂f/∂(∇ρ), the stable time step and the memory the run takes.";
+
+#[derive(Parser)]
+#[command(name = "kpde", version, about = "Kernel-based solver for ∂t ρ + f(t, x, ρ, ∇ρ) = 0", after_help = EXAMPLES)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Solve a problem file.
+    #[command(after_help = RUN_EXAMPLES)]
+    Run(RunArgs),
+    /// Validate a problem file and print what the solver will do, without solving.
+    #[command(after_help = CHECK_EXAMPLES)]
+    Check(CommonArgs),
+}
+
+#[derive(Args)]
+struct CommonArgs {
+    /// The problem file (.kpde, TOML).
+    file: PathBuf,
+    /// Grid spacing h (replaces [discretisation] h).
+    #[arg(long, allow_hyphen_values = true, value_name = "H")]
+    h: Option<String>,
+    /// Kernel scale ε (replaces [discretisation] eps).
+    #[arg(long, allow_hyphen_values = true, value_name = "E")]
+    eps: Option<String>,
+    /// Final time (replaces [domain] t_end).
+    #[arg(long = "t-end", allow_hyphen_values = true, value_name = "T")]
+    t_end: Option<String>,
+    /// A fixed time step (replaces [time] dt or cfl).
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "cfl", value_name = "DT")]
+    dt: Option<String>,
+    /// Fraction of the computed stable step (replaces [time] dt or cfl).
+    #[arg(long, allow_hyphen_values = true, value_name = "C")]
+    cfl: Option<String>,
+    /// Runge–Kutta method: rk4, ssprk3, euler.
+    #[arg(long, value_name = "S")]
+    scheme: Option<String>,
+    /// Worker threads (default: one per core).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+}
+
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Output directory (replaces [output] dir); summary.json is written there.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print exactly one JSON object on stdout (messages go to stderr).
+    #[arg(long)]
+    json: bool,
+    /// No messages on stderr except errors.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn overrides(c: &CommonArgs, out: Option<PathBuf>) -> Overrides {
+    Overrides {
+        h: c.h.clone(),
+        eps: c.eps.clone(),
+        t_end: c.t_end.clone(),
+        dt: c.dt.clone(),
+        cfl: c.cfl.clone(),
+        scheme: c.scheme.clone(),
+        out,
+    }
+}
+
+fn bad_input(message: impl std::fmt::Display) -> ExitCode {
+    eprintln!("error: {message}");
+    ExitCode::from(2)
+}
+
+fn time_step(l: &Loaded) -> TimeStep {
+    match l.step {
+        StepChoice::Dt(dt) => TimeStep::Fixed(dt),
+        StepChoice::Cfl(c) => TimeStep::Cfl(c),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match cli.command {
+        Command::Run(args) => run(args),
+        Command::Check(args) => check(args),
+    }
+}
+
+fn threads_ok(t: Option<usize>) -> Result<(), ExitCode> {
+    if t == Some(0) {
+        return Err(bad_input("--threads 0: expected a positive number of worker threads"));
+    }
+    Ok(())
+}
+
+fn run(args: RunArgs) -> ExitCode {
+    if let Err(code) = threads_ok(args.common.threads) {
+        return code;
+    }
+    let loaded = match load_file(&args.common.file, &overrides(&args.common, args.out.clone())) {
+        Ok(l) => l,
+        Err(e) => return bad_input(e),
+    };
+    if let Some(out) = &loaded.output {
+        if let Err(e) = kpde::output::check_writable(&out.dir) {
+            return bad_input(format!(
+                "{}: output directory '{}' is not writable: {e}",
+                loaded.path.display(),
+                out.dir.display()
+            ));
+        }
+    }
+    let talk = !args.quiet && !args.json;
+    if talk {
+        eprintln!(
+            "kpde: solving {} (h = {}, eps = {}, t_end = {}) ...",
+            loaded.problem.title, loaded.h, loaded.eps, loaded.problem.t_end
+        );
+    }
+    let scheme = Scheme {
+        kernel: loaded.kernel.clone(),
+        h: loaded.h,
+        eps: loaded.eps,
+    };
+    let options = SolveOptions {
+        tableau: loaded.tableau.clone(),
+        time_step: time_step(&loaded),
+        threads: args.common.threads,
+        track_errors: true,
+    };
+    let sol = match solve(&loaded.problem, &scheme, &options) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {}: the solve failed: {e}", loaded.path.display());
+            return ExitCode::from(3);
+        }
+    };
+    let summary = kpde::output::summary(&loaded, &sol);
+    if let Some(out) = &loaded.output {
+        let path = out.dir.join("summary.json");
+        let text = serde_json::to_string_pretty(&summary).expect("a JSON value serialises") + "\n";
+        if let Err(e) = kpde::output::write_atomic(&path, text.as_bytes()) {
+            eprintln!("error: could not write {}: {e}", path.display());
+            return ExitCode::from(3);
+        }
+        if talk {
+            eprintln!("kpde: wrote {}", path.display());
+        }
+    }
+    if args.json {
+        println!("{summary}");
+    } else {
+        print_run(&loaded, &sol);
+    }
+    ExitCode::SUCCESS
+}
+
+fn print_run(l: &Loaded, s: &kpde::solve::Solution) {
+    println!("{}", l.problem.title);
+    println!(
+        "  grid     {} points {:?}, h = {}, eps = {}, stencil m = {} ({} taps)",
+        s.points, s.shape, l.h, l.eps, s.half_width, s.taps
     );
-    std::process::exit(2);
+    match &s.stable {
+        Some(st) => println!(
+            "  time     {}: {} steps of dt = {:.6e} to t = {} (cfl {} × stable step {:.6e})",
+            l.scheme_name,
+            s.steps,
+            s.dt,
+            s.t_end,
+            match l.step {
+                StepChoice::Cfl(c) => c,
+                StepChoice::Dt(_) => f64::NAN,
+            },
+            st.dt
+        ),
+        None => println!(
+            "  time     {}: {} steps of dt = {:.6e} to t = {}",
+            l.scheme_name, s.steps, s.dt, s.t_end
+        ),
+    }
+    if let Some(e) = &s.errors {
+        println!(
+            "  error    linf_error {:.6e} (max over steps of |ρ − [ρ]|, worst at t = {:.4}, x = {:?})",
+            e.linf_error, e.linf_error_t, e.linf_error_x
+        );
+        println!(
+            "           linf_coef_error {:.6e}, at t_end: linf {:.6e}, l2 {:.6e}",
+            e.linf_coef_error, e.linf_error_final, e.l2_error_final
+        );
+    } else {
+        println!("  error    (no exact solution given)");
+    }
+    println!(
+        "  cost     {:.3} s wall, {} right-hand sides, {} threads, engine {}",
+        s.wall_seconds, s.rhs_evaluations, s.threads, s.engine
+    );
+}
+
+fn check(args: CommonArgs) -> ExitCode {
+    if let Err(code) = threads_ok(args.threads) {
+        return code;
+    }
+    let l = match load_file(&args.file, &overrides(&args, None)) {
+        Ok(l) => l,
+        Err(e) => return bad_input(e),
+    };
+    let p = &l.problem;
+    let dim = p.dim;
+    println!("problem       {} ({})", p.title, l.path.display());
+    println!("dimension     {dim}");
+    println!(
+        "domain        lower {:?}, upper {:?}, t_end = {}",
+        p.lower, p.upper, p.t_end
+    );
+    let grid = match kpde::grid::Grid::new(&p.lower, &p.upper, l.h) {
+        Ok(g) => g,
+        Err(e) => return bad_input(format!("{}: discretisation.h: {e}", l.path.display())),
+    };
+    println!(
+        "grid          {} points ({} per axis), h = {}",
+        grid.len(),
+        grid.shape()
+            .iter()
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+            .join(" × "),
+        l.h
+    );
+    let ks = &l.kernel_settings;
+    println!(
+        "kernel        {} φ_{{{dim},{}}}, order {}, scales {:?}, support radius = eps = {}",
+        ks.base, ks.k, ks.order, ks.scales, l.eps
+    );
+    let stencil = Stencil::new(&l.kernel, l.h, l.eps);
+    println!(
+        "stencil       m = {} (eps/h = {:.3}), {} taps with non-zero weight",
+        stencil.half_width(),
+        l.eps / l.h,
+        stencil.taps()
+    );
+    println!("f             {}", l.flux.expr);
+    let reads: Vec<String> = l.flux.slots.iter().map(|s| slot_name(*s, dim)).collect();
+    println!(
+        "f reads       {}",
+        if reads.is_empty() {
+            "nothing (a constant)".into()
+        } else {
+            reads.join(", ")
+        }
+    );
+    let mut conv = vec![format!(
+        "[rho] {}",
+        if l.flux.slots.contains(&Slot::Rho) { "yes" } else { "no" }
+    )];
+    for d in 0..dim {
+        conv.push(format!(
+            "d{}[rho] {}",
+            kpde::expr::names::coord_name(d, dim),
+            if l.flux.slots.contains(&Slot::Grad(d)) {
+                "yes"
+            } else {
+                "no"
+            }
+        ));
+    }
+    let needed = l
+        .flux
+        .slots
+        .iter()
+        .filter(|s| matches!(s, Slot::Rho | Slot::Grad(_)))
+        .count();
+    println!("convolutions  {}  ({needed} of {} needed)", conv.join(", "), dim + 1);
+    println!("df/drho       {}", l.flux.d_rho);
+    for d in 0..dim {
+        println!("df/d{:<9} {}", kpde::expr::names::grad_name(d, dim), l.flux.d_grad[d]);
+    }
+    println!("initial       {}", l.initial_expr);
+    match &l.exact_expr {
+        Some(e) => println!("exact         {e}"),
+        None => println!("exact         (not given: no error report)"),
+    }
+    let scheme = Scheme {
+        kernel: l.kernel.clone(),
+        h: l.h,
+        eps: l.eps,
+    };
+    match initial_stable_step(p, &scheme, &l.tableau) {
+        Ok(st) => {
+            let sig: Vec<String> = st.sigma_grad.iter().map(|s| format!("{:.4}/eps", s * l.eps)).collect();
+            let dg: Vec<String> = st.max_d_grad.iter().map(|v| format!("{v:.4e}")).collect();
+            println!(
+                "stable step   {:.6e} = {:.4}·eps at t = 0 ({}: R_im = {:.4}, R_re = {:.4}; \
+                 max|df/d(grad rho)| = [{}], gradient symbol max = [{}]; max|df/drho| = {:.4e}, value symbol max = {:.4})",
+                st.dt,
+                st.dt / l.eps,
+                l.scheme_name,
+                st.r_imag,
+                st.r_real,
+                dg.join(", "),
+                sig.join(", "),
+                st.max_d_rho,
+                st.sigma_values
+            );
+            if st.non_finite > 0 {
+                println!(
+                    "              ({} grid points where a derivative of f is not finite were left out)",
+                    st.non_finite
+                );
+            }
+            let dt = match l.step {
+                StepChoice::Dt(dt) => {
+                    println!(
+                        "time step     dt = {dt:.6e} (fixed; {:.2} × the stable step)",
+                        dt / st.dt
+                    );
+                    dt
+                }
+                StepChoice::Cfl(c) => {
+                    let dt = if st.dt.is_infinite() { c * l.eps } else { c * st.dt };
+                    println!("time step     dt = {dt:.6e} (cfl {c} × stable step)");
+                    dt
+                }
+            };
+            let steps = ((p.t_end / dt) - 1e-9).ceil().max(1.0) as u64;
+            println!(
+                "              {steps} steps of {} ({} right-hand sides)",
+                l.scheme_name,
+                steps * l.tableau.stages() as u64
+            );
+        }
+        Err(e) => {
+            println!("stable step   not available: {e}");
+        }
+    }
+    let bytes = memory_estimate(
+        grid.shape(),
+        stencil.half_width(),
+        l.tableau.stages(),
+        p.exact.is_some(),
+    );
+    println!("memory        ≈ {:.1} MiB", bytes as f64 / (1024.0 * 1024.0));
+    ExitCode::SUCCESS
 }

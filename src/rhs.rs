@@ -40,6 +40,19 @@ impl<'a> Fields<'a> {
             len,
         }
     }
+    /// No fields at all (for inputs a computation does not read).
+    pub fn empty() -> Fields<'static> {
+        Fields {
+            data: &[],
+            stride: 0,
+            start: 0,
+            len: 0,
+        }
+    }
+    /// Number of components (axes) stored.
+    pub fn dim(&self) -> usize {
+        self.data.len().checked_div(self.stride).unwrap_or(0)
+    }
     /// Component `d` over the block.
     #[inline]
     pub fn axis(&self, d: usize) -> &'a [f64] {

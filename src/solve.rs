@@ -6,7 +6,7 @@ use crate::integrate::{Integrator, Tableau};
 use crate::kernel::Kernel;
 use crate::metrics::{ErrorReport, ErrorTracker, StepErrors};
 use crate::problem::Problem;
-use crate::rhs::SemiDiscrete;
+use crate::rhs::{Fields, SemiDiscrete};
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -28,6 +28,10 @@ pub enum TimeStep {
     Fixed(f64),
     /// dt = c·ε (then shortened to land on T).
     EpsFraction(f64),
+    /// dt = c × the stable step estimated from the initial state ([`crate::stability`]);
+    /// needs [`Problem::derivatives`]. If f does not depend on ρ at all the estimate is
+    /// infinite and dt = c·ε is used instead.
+    Cfl(f64),
 }
 
 /// Options of a solve.
@@ -98,6 +102,17 @@ pub enum SolveError {
         /// Time step.
         dt: f64,
     },
+    /// A CFL-based step was requested but the problem carries no derivatives of f.
+    #[error("a time step from the stability estimate needs ∂f/∂ρ and ∂f/∂(∇ρ); this problem does not provide them (give a fixed dt)")]
+    NoDerivatives,
+    /// The method has no stable step for this problem.
+    #[error("{scheme} has no stable time step here: {reason}")]
+    NoStableStep {
+        /// The method.
+        scheme: &'static str,
+        /// Why.
+        reason: String,
+    },
     /// The thread pool could not be built.
     #[error("could not start {threads} worker threads: {message}")]
     Threads {
@@ -133,6 +148,8 @@ pub struct Solution {
     pub state: Vec<f64>,
     /// Errors, when the problem has an exact solution and tracking was on.
     pub errors: Option<ErrorReport>,
+    /// The stable-step estimate, when the step was chosen from it.
+    pub stable: Option<crate::stability::StableStep>,
     /// Name of the convolution engine.
     pub engine: &'static str,
     /// Worker threads used.
@@ -174,10 +191,12 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
     let h = positive("h", scheme.h)?;
     let eps = positive("eps", scheme.eps)?;
     let t_end = positive("t_end", problem.t_end)?;
-    let dt_max = match options.time_step {
-        TimeStep::Fixed(dt) => positive("dt", dt)?,
-        TimeStep::EpsFraction(c) => positive("dt/eps", c)? * eps,
-    };
+    if let TimeStep::Cfl(c) = options.time_step {
+        positive("cfl", c)?;
+        if problem.derivatives.is_none() {
+            return Err(SolveError::NoDerivatives);
+        }
+    }
     let grid = Grid::new(&problem.lower, &problem.upper, h)?;
     let n = grid.len();
     let dim = grid.dim();
@@ -187,12 +206,13 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         x[..dim].to_vec()
     };
 
-    // Initial coefficients ρ_i(0) = ρ₀(x_i).
+    // Initial coefficients ρ_i(0) = ρ₀(x_i), evaluated over blocks of points.
+    let coords = grid.coordinates_axis_major();
+    const CH: usize = 2048;
     let mut y0 = vec![0.0; n];
-    y0.par_iter_mut().enumerate().for_each(|(i, v)| {
-        let mut x = [0.0; MAX_DIM];
-        grid.point(i, &mut x);
-        *v = (problem.initial)(&x[..dim]);
+    y0.par_chunks_mut(CH).enumerate().for_each(|(c, chunk)| {
+        let x = Fields::new(&coords, n, c * CH, chunk.len());
+        problem.initial.eval_block(0.0, x, chunk);
     });
     if let Some(i) = y0.iter().position(|v| !v.is_finite()) {
         return Err(SolveError::NonFiniteInitial {
@@ -206,14 +226,36 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
     if track {
         semi.require_values();
     }
-    let steps = ((t_end / dt_max) - 1e-9).ceil().max(1.0) as u64;
-    let dt = t_end / steps as f64;
     let mut exact_buf = vec![0.0; if track { n } else { 0 }];
     let mut tracker = ErrorTracker::new();
     let mut integ = Integrator::new(options.tableau.clone(), 0.0, y0);
 
     let start = Instant::now();
     integ.prime(&mut semi);
+    let mut stable = None;
+    let dt_max = match options.time_step {
+        TimeStep::Fixed(dt) => positive("dt", dt)?,
+        TimeStep::EpsFraction(c) => positive("dt/eps", c)? * eps,
+        TimeStep::Cfl(c) => {
+            let derivatives = problem.derivatives.as_ref().expect("checked above");
+            let est = crate::stability::estimate(&semi, derivatives, 0.0, &options.tableau);
+            let dt = if est.dt.is_infinite() { c * eps } else { c * est.dt };
+            if dt <= 0.0 || !dt.is_finite() {
+                return Err(SolveError::NoStableStep {
+                    scheme: options.tableau.name,
+                    reason: format!(
+                        "its stability region contains no part of the imaginary axis (extent {}) and f \
+                         transports (max |∂f/∂∇ρ| = {:?}); use rk4 or ssprk3, or give a fixed dt",
+                        est.r_imag, est.max_d_grad
+                    ),
+                });
+            }
+            stable = Some(est);
+            dt
+        }
+    };
+    let steps = ((t_end / dt_max) - 1e-9).ceil().max(1.0) as u64;
+    let dt = t_end / steps as f64;
     for step in 1..=steps {
         integ.step(&mut semi, dt);
         let t = if step == steps { t_end } else { integ.t() };
@@ -230,17 +272,12 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         if track {
             let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
             let recon = semi.reconstruction();
-            const CH: usize = 2048;
             let errs = exact_buf
                 .par_chunks_mut(CH)
                 .enumerate()
                 .map(|(c, chunk)| {
                     let off = c * CH;
-                    let mut x = [0.0; MAX_DIM];
-                    for (k, e) in chunk.iter_mut().enumerate() {
-                        grid.point(off + k, &mut x);
-                        *e = exact(t, &x[..dim]);
-                    }
+                    exact.eval_block(t, Fields::new(&coords, n, off, chunk.len()), chunk);
                     StepErrors::of(
                         t,
                         off,
@@ -277,7 +314,45 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         wall_seconds,
         state: integ.state().to_vec(),
         errors,
+        stable,
         engine: semi.engine_name(),
         threads: rayon::current_num_threads(),
     })
+}
+
+/// The stable-step estimate at t = 0 without solving: builds the grid and the initial
+/// coefficients, evaluates the right-hand side once and applies [`crate::stability`].
+pub fn initial_stable_step(
+    problem: &Problem,
+    scheme: &Scheme,
+    tableau: &Tableau,
+) -> Result<crate::stability::StableStep, SolveError> {
+    let derivatives = problem.derivatives.as_ref().ok_or(SolveError::NoDerivatives)?;
+    let h = positive("h", scheme.h)?;
+    let eps = positive("eps", scheme.eps)?;
+    let grid = Grid::new(&problem.lower, &problem.upper, h)?;
+    let n = grid.len();
+    let coords = grid.coordinates_axis_major();
+    let mut y0 = vec![0.0; n];
+    problem.initial.eval_block(0.0, Fields::new(&coords, n, 0, n), &mut y0);
+    if let Some(i) = y0.iter().position(|v| !v.is_finite()) {
+        let mut x = vec![0.0; grid.dim()];
+        grid.point(i, &mut x);
+        return Err(SolveError::NonFiniteInitial { x, value: y0[i] });
+    }
+    let mut semi = SemiDiscrete::new(grid, &scheme.kernel, eps, problem.flux.clone());
+    let mut out = vec![0.0; n];
+    semi.rhs_into(0.0, &y0, &mut out);
+    Ok(crate::stability::estimate(&semi, derivatives, 0.0, tableau))
+}
+
+/// Bytes a solve will hold at its peak, approximately: the state, the stages and stage
+/// buffer of the integrator, the initial copy, [ρ] and ∇[ρ], the coordinates, the padded
+/// array of the direct engine and, when errors are tracked, the exact values.
+pub fn memory_estimate(shape: &[usize], half_width: usize, stages: usize, track_errors: bool) -> u64 {
+    let dim = shape.len() as u64;
+    let n: u64 = shape.iter().map(|&s| s as u64).product();
+    let padded: u64 = shape.iter().map(|&s| (s + 2 * half_width) as u64).product();
+    let vectors = 1 + stages as u64 + 1 + 1 + 1 + dim + dim + u64::from(track_errors);
+    8 * (vectors * n + padded)
 }

@@ -32,7 +32,7 @@ fn a_time_step_allocates_nothing_after_the_first() {
     let problem = burgers(Series::A);
     let grid = Grid::new(&problem.lower, &problem.upper, 2f64.powi(-10)).unwrap();
     let y0: Vec<f64> = (0..grid.len())
-        .map(|i| (problem.initial)(&[grid.coord(0, i)]))
+        .map(|i| problem.initial.at(0.0, &[grid.coord(0, i)]))
         .collect();
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();

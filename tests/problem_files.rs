@@ -66,7 +66,7 @@ fn the_files_initial_data_equal_the_library_benchmark() {
         for i in 0..=200 {
             let x = -1.25 + 2.0 * i as f64 / 200.0;
             let from_file = call(&spec, "psi", &[x]).expect("psi evaluates");
-            let from_lib = (lib.initial)(&[x]);
+            let from_lib = lib.initial.at(0.0, &[x]);
             assert!(
                 (from_file - from_lib).abs() < 1e-13,
                 "{file}: psi({x}) = {from_file} vs library {from_lib}"

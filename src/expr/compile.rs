@@ -315,7 +315,12 @@ impl Builder {
                         self.un(Un::Sqrt, acc)
                     }
                     "if" if ids.len() == 3 => self.intern(Node::Select(ids[0], ids[1], ids[2])),
-                    other => return Err(format!("cannot compile a call of '{other}' with {} argument(s)", ids.len())),
+                    other => {
+                        return Err(format!(
+                            "cannot compile a call of '{other}' with {} argument(s)",
+                            ids.len()
+                        ))
+                    }
                 }
             }
         })
@@ -433,7 +438,10 @@ impl Program {
                 }
             }
         }
-        let outputs = roots.iter().map(|&r| src[r as usize].expect("every root is placed")).collect();
+        let outputs = roots
+            .iter()
+            .map(|&r| src[r as usize].expect("every root is placed"))
+            .collect();
         Ok(Program {
             dim,
             inputs,
@@ -476,7 +484,11 @@ impl Program {
     /// inputs are the coordinates `x`, the values `rho` and the gradient `grad` (each may
     /// be empty if the program does not read it).
     pub fn eval(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]) {
-        assert_eq!(outs.len(), self.outputs.len(), "one output slice per compiled expression");
+        assert_eq!(
+            outs.len(),
+            self.outputs.len(),
+            "one output slice per compiled expression"
+        );
         let len = outs.first().map_or(0, |o| o.len());
         assert!(outs.iter().all(|o| o.len() == len));
         SCRATCH.with(|cell| {
@@ -542,7 +554,13 @@ impl Program {
         gs[..grad.len()].copy_from_slice(grad);
         let mut outs = vec![vec![0.0; 1]; self.outputs.len()];
         let mut refs: Vec<&mut [f64]> = outs.iter_mut().map(|v| v.as_mut_slice()).collect();
-        self.eval(t, Fields::new(&xs, 1, 0, 1), &[rho], Fields::new(&gs, 1, 0, 1), &mut refs);
+        self.eval(
+            t,
+            Fields::new(&xs, 1, 0, 1),
+            &[rho],
+            Fields::new(&gs, 1, 0, 1),
+            &mut refs,
+        );
         outs.into_iter().map(|v| v[0]).collect()
     }
 
@@ -665,8 +683,34 @@ fn run_un(op: Un, a: V<'_>, out: &mut [f64]) {
         Un::Abs => map1!(a, out, |x| x.abs()),
         Un::Sqrt => map1!(a, out, |x| x.sqrt()),
         Un::Sign => map1!(a, out, |x| sign(x)),
+        // Small integer powers as explicit products (powi with a run-time exponent is a
+        // library call per element). The products are those of LLVM's own expansion of
+        // powi by squaring, so the values are identical to `x.powi(k)`.
+        Un::PowI(-1) => map1!(a, out, |x| 1.0 / x),
+        Un::PowI(-2) => map1!(a, out, |x| 1.0 / (x * x)),
         Un::PowI(2) => map1!(a, out, |x| x * x),
         Un::PowI(3) => map1!(a, out, |x| x * x * x),
+        Un::PowI(4) => map1!(a, out, |x| {
+            let x2 = x * x;
+            x2 * x2
+        }),
+        Un::PowI(5) => map1!(a, out, |x| {
+            let x2 = x * x;
+            x * (x2 * x2)
+        }),
+        Un::PowI(6) => map1!(a, out, |x| {
+            let x2 = x * x;
+            x2 * (x2 * x2)
+        }),
+        Un::PowI(7) => map1!(a, out, |x| {
+            let x2 = x * x;
+            x * x2 * (x2 * x2)
+        }),
+        Un::PowI(8) => map1!(a, out, |x| {
+            let x2 = x * x;
+            let x4 = x2 * x2;
+            x4 * x4
+        }),
         Un::PowI(k) => map1!(a, out, |x| x.powi(k)),
         _ => map1!(a, out, |x| un(op, x)),
     }
@@ -690,15 +734,41 @@ mod tests {
     use super::*;
 
     #[test]
+    fn small_integer_powers_equal_powi() {
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let xs: Vec<f64> = (0..1000)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                (state >> 11) as f64 / (1u64 << 53) as f64 * 6.0 - 3.0
+            })
+            .collect();
+        for k in -3..=9 {
+            let mut out = vec![0.0; xs.len()];
+            run_un(Un::PowI(k), V::S(&xs), &mut out);
+            for (x, o) in xs.iter().zip(&out) {
+                assert_eq!(o.to_bits(), x.powi(k).to_bits(), "{x}^{k}");
+            }
+        }
+    }
+
+    #[test]
     fn shares_subexpressions_and_hoists_t() {
         let e = parse("sin(x)*sin(x) + cos(t)*x + sin(x)").unwrap();
-        let p = Program::compile(&[e.clone()], 1).unwrap();
+        let p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
         // sin(x), sin·sin, cos(t)*x, two additions: cos(t) is a scalar.
         assert_eq!(p.instructions(), 5);
         assert!(p.uses_t());
         let xs: Vec<f64> = (0..600).map(|i| i as f64 * 0.01 - 3.0).collect();
         let mut out = vec![0.0; xs.len()];
-        p.eval(0.3, Fields::new(&xs, xs.len(), 0, xs.len()), &[], Fields::new(&[], 0, 0, 0), &mut [&mut out]);
+        p.eval(
+            0.3,
+            Fields::new(&xs, xs.len(), 0, xs.len()),
+            &[],
+            Fields::new(&[], 0, 0, 0),
+            &mut [&mut out],
+        );
         for (x, o) in xs.iter().zip(&out) {
             let want = eval(&e, &|n| if n == "x" { Some(*x) } else { Some(0.3) }, &|_, _| None).unwrap();
             assert_eq!(*o, want);

@@ -169,7 +169,11 @@ impl fmt::Display for ErrorKind {
         match self {
             ErrorKind::Parse(m) => write!(f, "{m}"),
             ErrorKind::UnknownName { name, allowed } => {
-                write!(f, "unknown name '{name}'; the names allowed here are: {}", list(allowed))
+                write!(
+                    f,
+                    "unknown name '{name}'; the names allowed here are: {}",
+                    list(allowed)
+                )
             }
             ErrorKind::NotAllowed { name, what, allowed } => write!(
                 f,
@@ -362,7 +366,9 @@ impl Definitions {
             .at(&key, &value.to_string()));
         }
         if let Some(why) = self.reserved(name) {
-            return Err(LangError::bare(ErrorKind::Definition(format!("cannot define a param here: {why}"))));
+            return Err(LangError::bare(ErrorKind::Definition(format!(
+                "cannot define a param here: {why}"
+            ))));
         }
         if !value.is_finite() {
             return Err(LangError::bare(ErrorKind::NotFinite { value }));
@@ -385,7 +391,9 @@ impl Definitions {
         })?;
         let name = name.trim();
         let inner = rest.strip_suffix(')').ok_or_else(|| {
-            bad(format!("the key \"{signature}\" must end with ')' after the argument list"))
+            bad(format!(
+                "the key \"{signature}\" must end with ')' after the argument list"
+            ))
         })?;
         if !is_identifier(name) {
             return Err(bad(format!("'{name}' is not a valid function name")));
@@ -671,7 +679,8 @@ mod tests {
     fn burgers_defs() -> Definitions {
         let mut d = Definitions::new(1);
         d.add_param("delta", 0.5).unwrap();
-        d.add_helper("phi(r)", "9/16 * max(0, 1 - r)^6 * (35*r^2 + 18*r + 3)").unwrap();
+        d.add_helper("phi(r)", "9/16 * max(0, 1 - r)^6 * (35*r^2 + 18*r + 3)")
+            .unwrap();
         d.add_helper("eta(r)", "-16/9*phi(r) + 125/36*phi(5*r/4)").unwrap();
         d.add_helper("psi(s)", "eta(abs(s)/delta)/delta").unwrap();
         d.add_helper("dpsi(s)", "diff(psi(s), s)").unwrap();
@@ -690,8 +699,8 @@ mod tests {
         let dpsi = d.lower_text("pde.f", "dpsi(x + t)", Allowed::FLUX).unwrap();
         for (x, t) in [(0.1, 0.0), (-0.3, 0.2), (0.45, 0.05), (-0.2, 0.1)] {
             let hstep = 1e-6;
-            let fd = (at(&psi, &[("x", x + hstep), ("t", t)]) - at(&psi, &[("x", x - hstep), ("t", t)]))
-                / (2.0 * hstep);
+            let fd =
+                (at(&psi, &[("x", x + hstep), ("t", t)]) - at(&psi, &[("x", x - hstep), ("t", t)])) / (2.0 * hstep);
             let sym = at(&dpsi, &[("x", x), ("t", t)]);
             assert!((fd - sym).abs() < 1e-6 * sym.abs().max(1.0), "{x}: {fd} vs {sym}");
         }
@@ -701,7 +710,9 @@ mod tests {
     #[test]
     fn errors_name_the_key_and_the_allowed_names() {
         let d = burgers_defs();
-        let e = d.lower_text("pde.initial", "psi(x) + rho", Allowed::INITIAL).unwrap_err();
+        let e = d
+            .lower_text("pde.initial", "psi(x) + rho", Allowed::INITIAL)
+            .unwrap_err();
         assert_eq!(e.key.as_deref(), Some("pde.initial"));
         assert!(matches!(e.kind, ErrorKind::NotAllowed { ref name, .. } if name == "rho"));
         assert!(e.to_string().contains("x, delta, pi, e"), "{e}");
@@ -731,7 +742,10 @@ mod tests {
         assert!(e.key.as_deref().unwrap().contains("c(s)"), "{e}");
         let mut d = Definitions::new(1);
         d.add_helper("f(s)", "f(s)").unwrap();
-        assert!(matches!(d.check_helpers().unwrap_err().kind, ErrorKind::Recursion { .. }));
+        assert!(matches!(
+            d.check_helpers().unwrap_err().kind,
+            ErrorKind::Recursion { .. }
+        ));
     }
 
     #[test]
@@ -758,6 +772,9 @@ mod tests {
         let e = d.lower_text("pde.f", "rho_x1 + rho_y + x2", Allowed::FLUX).unwrap();
         assert_eq!(e.variables(), ["rho_x", "rho_y", "y"]);
         let s = slots_used(&e, 2);
-        assert_eq!(s.into_iter().collect::<Vec<_>>(), [Slot::X(1), Slot::Grad(0), Slot::Grad(1)]);
+        assert_eq!(
+            s.into_iter().collect::<Vec<_>>(),
+            [Slot::X(1), Slot::Grad(0), Slot::Grad(1)]
+        );
     }
 }

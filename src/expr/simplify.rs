@@ -56,7 +56,9 @@ fn fold(e: &Expr) -> Option<f64> {
         | Expr::Or(x, y) => num(x).is_some() && num(y).is_some(),
         Expr::Call(f, args) => {
             args.iter().all(|a| num(a).is_some())
-                && BUILTINS.iter().any(|(name, arity)| name == f && arity.accepts(args.len()))
+                && BUILTINS
+                    .iter()
+                    .any(|(name, arity)| name == f && arity.accepts(args.len()))
         }
     };
     if !all_num {
@@ -64,6 +66,17 @@ fn fold(e: &Expr) -> Option<f64> {
     }
     let v = eval(e, &|_| None, &|_, _| None).ok()?;
     v.is_finite().then_some(v)
+}
+
+/// 1/c if c is a power of two (so that x/c == x·(1/c) exactly for every x), else None.
+fn exact_reciprocal(c: f64) -> Option<f64> {
+    if c == 0.0 || !c.is_finite() {
+        return None;
+    }
+    let r = 1.0 / c;
+    // c = ±2^k with both c and 1/c normal: the mantissa bits are zero.
+    let mantissa = |v: f64| v.to_bits() & ((1u64 << 52) - 1);
+    (mantissa(c) == 0 && mantissa(r) == 0 && c.is_normal() && r.is_normal()).then_some(r)
 }
 
 fn is(e: &Expr, v: f64) -> bool {
@@ -135,6 +148,9 @@ fn rewrite(e: Expr) -> Expr {
                 *x
             } else if is(&x, 0.0) && num(&y).is_some_and(|v| v != 0.0 && v.is_finite()) {
                 Expr::Num(0.0)
+            } else if let Some(r) = num(&y).and_then(exact_reciprocal) {
+                // Dividing by a power of two is multiplying by its exact reciprocal.
+                rewrite(Expr::Mul(b(Expr::Num(r)), x))
             } else {
                 match (*x, *y) {
                     (Expr::Neg(xx), yy) => rewrite(Expr::Neg(b(rewrite(Expr::Div(xx, b(yy)))))),
@@ -155,7 +171,11 @@ fn rewrite(e: Expr) -> Expr {
             if let Some(c) = num(&args[0]) {
                 let truth = c != 0.0 && !c.is_nan();
                 let mut args = args;
-                return if truth { args.swap_remove(1) } else { args.swap_remove(2) };
+                return if truth {
+                    args.swap_remove(1)
+                } else {
+                    args.swap_remove(2)
+                };
             }
             if args[1] == args[2] {
                 let mut args = args;
@@ -188,8 +208,11 @@ mod tests {
         assert_eq!(simp("x*2*3"), simp("6*x"));
         assert_eq!(simp("max(0, 1 - 2)"), Expr::Num(0.0));
         assert_eq!(simp("2*pi"), simp("2*pi")); // pi is not a literal: left alone
-        // Non-finite constants are not folded.
+                                                // Non-finite constants are not folded.
         assert_eq!(simp("1/0"), parse("1/0").unwrap());
         assert_eq!(simp("x - -y"), parse("x + y").unwrap());
+        assert_eq!(simp("x/0.5"), simp("2*x"));
+        assert_eq!(simp("x/4"), simp("0.25*x"));
+        assert_eq!(simp("x/3"), parse("x/3").unwrap());
     }
 }

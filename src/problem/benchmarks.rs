@@ -14,7 +14,7 @@
 //! * Series B: kernel φ_{1,1}; θ(r) = (3/2)(1 − r)₊⁴(4r + 1), the φ_{2,1} shape normalised
 //!   on the line.
 
-use super::Problem;
+use super::{field, Problem};
 use crate::kernel::{Kernel, RadialFunction, Wendland};
 use crate::rhs::PointFlux;
 use std::sync::Arc;
@@ -89,7 +89,8 @@ pub fn burgers(series: Series) -> Problem {
         upper: vec![0.75],
         t_end: 0.5,
         flux: Arc::new(flux),
-        initial: Arc::new(move |x: &[f64]| psi(&*th_i, x[0]).0),
-        exact: Some(Arc::new(move |t: f64, x: &[f64]| psi(&*th_e, x[0] + t).0)),
+        initial: field(move |_t: f64, x: &[f64]| psi(&*th_i, x[0]).0),
+        exact: Some(field(move |t: f64, x: &[f64]| psi(&*th_e, x[0] + t).0)),
+        derivatives: None,
     }
 }

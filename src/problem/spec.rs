@@ -7,13 +7,46 @@
 use serde::Deserialize;
 
 /// A number written either as a TOML number or as a constant expression string.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(untagged)]
+#[derive(Clone, Debug, PartialEq)]
 pub enum NumberOrExpr {
     /// A TOML number (integer or float).
     Number(f64),
     /// An expression such as `"2^-12"` or `"pi/4"`.
     Expr(String),
+}
+
+impl<'de> Deserialize<'de> for NumberOrExpr {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl serde::de::Visitor<'_> for Visit {
+            type Value = NumberOrExpr;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "a number or a constant expression in quotes such as \"2^-12\"")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Self::Value, E> {
+                Ok(NumberOrExpr::Number(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Self::Value, E> {
+                Ok(NumberOrExpr::Number(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Self::Value, E> {
+                Ok(NumberOrExpr::Number(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Self::Value, E> {
+                Ok(NumberOrExpr::Expr(v.to_string()))
+            }
+        }
+        d.deserialize_any(Visit)
+    }
+}
+
+impl std::fmt::Display for NumberOrExpr {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            NumberOrExpr::Number(v) => write!(f, "{v}"),
+            NumberOrExpr::Expr(s) => write!(f, "\"{s}\""),
+        }
+    }
 }
 
 /// A whole problem file.

@@ -1,0 +1,104 @@
+//! Results on disk and on stdout: the JSON summary of a run and atomic file writes.
+
+use crate::problem::load::{Loaded, StepChoice};
+use crate::solve::Solution;
+use serde_json::{json, Value};
+use std::io::Write;
+use std::path::Path;
+
+/// Write `bytes` to `path` atomically: into a temporary file in the same directory, flushed
+/// to disk, then renamed over `path`. A failed write leaves any previous file intact.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// Check that `dir` exists or can be created and that files can be written in it (before a
+/// solve, so that a long run does not end in an unwritable directory).
+pub fn check_writable(dir: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let probe = dir.join(format!(".kpde-write-test-{}", std::process::id()));
+    std::fs::write(&probe, b"")?;
+    std::fs::remove_file(&probe)
+}
+
+/// A finite number, or null (JSON has no NaN).
+fn num(v: f64) -> Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        Value::Null
+    }
+}
+
+/// The summary of a run as one JSON object: the fields scripts rely on (`points`, `steps`,
+/// `dt`, `wall_seconds`, `t_end`, and with an exact solution `linf_error`,
+/// `linf_coef_error`, `linf_error_final`, `l2_error_final`) plus the resolved settings.
+pub fn summary(loaded: &Loaded, sol: &Solution) -> Value {
+    let mut v = json!({
+        "kpde_version": env!("CARGO_PKG_VERSION"),
+        "file": loaded.path.display().to_string(),
+        "title": loaded.problem.title,
+        "dim": loaded.problem.dim,
+        "points": sol.points,
+        "shape": sol.shape,
+        "h": loaded.h,
+        "eps": loaded.eps,
+        "half_width": sol.half_width,
+        "taps": sol.taps,
+        "kernel": {
+            "base": loaded.kernel_settings.base,
+            "k": loaded.kernel_settings.k,
+            "order": loaded.kernel_settings.order,
+            "scales": loaded.kernel_settings.scales,
+        },
+        "scheme": loaded.scheme_name,
+        "steps": sol.steps,
+        "dt": sol.dt,
+        "rhs_evaluations": sol.rhs_evaluations,
+        "t_end": sol.t_end,
+        "wall_seconds": sol.wall_seconds,
+        "threads": sol.threads,
+        "engine": sol.engine,
+    });
+    let o = v.as_object_mut().expect("an object");
+    match loaded.step {
+        StepChoice::Dt(dt) => {
+            o.insert("dt_requested".into(), json!(dt));
+        }
+        StepChoice::Cfl(c) => {
+            o.insert("cfl".into(), json!(c));
+        }
+    }
+    if let Some(s) = &sol.stable {
+        o.insert("stable_dt".into(), num(s.dt));
+    }
+    if let Some(e) = &sol.errors {
+        o.insert("linf_error".into(), num(e.linf_error));
+        o.insert("linf_error_t".into(), num(e.linf_error_t));
+        o.insert("linf_error_x".into(), json!(e.linf_error_x));
+        o.insert("linf_coef_error".into(), num(e.linf_coef_error));
+        o.insert("linf_error_final".into(), num(e.linf_error_final));
+        o.insert("l2_error_final".into(), num(e.l2_error_final));
+        o.insert("linf_coef_error_final".into(), num(e.linf_coef_error_final));
+        o.insert("l2_coef_error_final".into(), num(e.l2_coef_error_final));
+    }
+    v
+}

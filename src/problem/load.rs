@@ -1,0 +1,559 @@
+//! Loading a `.kpde` file: TOML → checked settings → a [`Problem`] with compiled
+//! expressions, plus the discretisation and time-stepping settings.
+//!
+//! Every failure is a [`LoadError`] naming the file, the key (or command-line option), the
+//! offending text and what was expected.
+
+use super::spec::{self, NumberOrExpr, Spec};
+use super::{Field, Problem};
+use crate::expr::{self, names, slots_used, Allowed, Definitions, Expr, LangError, Program, Slot};
+use crate::grid::MAX_DIM;
+use crate::integrate::Tableau;
+use crate::kernel::Kernel;
+use crate::rhs::{Fields, Flux, FluxBlock};
+use crate::stencil::Needs;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A problem file or option that cannot be used, with where and why.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadError {
+    /// The file (as given).
+    pub file: String,
+    /// The key (`discretisation.h`), option (`--h`) or line, if known.
+    pub key: Option<String>,
+    /// What is wrong and what was expected.
+    pub message: String,
+}
+
+impl fmt::Display for LoadError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match &self.key {
+            Some(k) => write!(f, "{}: {}: {}", self.file, k, self.message),
+            None => write!(f, "{}: {}", self.file, self.message),
+        }
+    }
+}
+
+impl std::error::Error for LoadError {}
+
+/// Values given on the command line; each replaces the file's.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    /// `--h`.
+    pub h: Option<String>,
+    /// `--eps`.
+    pub eps: Option<String>,
+    /// `--t-end`.
+    pub t_end: Option<String>,
+    /// `--dt`.
+    pub dt: Option<String>,
+    /// `--cfl`.
+    pub cfl: Option<String>,
+    /// `--scheme`.
+    pub scheme: Option<String>,
+    /// `--out`.
+    pub out: Option<PathBuf>,
+}
+
+/// How the time step is chosen.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum StepChoice {
+    /// A fixed step (shortened to land on t_end).
+    Dt(f64),
+    /// A fraction of the computed stable step.
+    Cfl(f64),
+}
+
+/// The default fraction of the stable step when neither `dt` nor `cfl` is given.
+pub const DEFAULT_CFL: f64 = 0.8;
+
+/// Kernel settings as resolved (defaults filled in).
+#[derive(Clone, Debug, PartialEq)]
+pub struct KernelSettings {
+    /// Base family.
+    pub base: String,
+    /// Smoothness parameter k of φ_{n,k}.
+    pub k: usize,
+    /// Order.
+    pub order: usize,
+    /// Scales a_j (the defaults when not given).
+    pub scales: Vec<f64>,
+}
+
+/// Output settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OutputSettings {
+    /// Directory.
+    pub dir: PathBuf,
+    /// Snapshot interval.
+    pub every: Option<f64>,
+}
+
+/// The compiled flux and the symbolic information about it.
+pub struct FluxInfo {
+    /// f after lowering and simplification.
+    pub expr: Expr,
+    /// The variables f reads.
+    pub slots: Vec<Slot>,
+    /// ∂f/∂ρ, simplified.
+    pub d_rho: Expr,
+    /// ∂f/∂(∂_d ρ) for each axis, simplified.
+    pub d_grad: Vec<Expr>,
+}
+
+/// A problem file, loaded and checked.
+pub struct Loaded {
+    /// The file as given.
+    pub path: PathBuf,
+    /// Its text.
+    pub text: String,
+    /// The continuous problem with compiled expressions.
+    pub problem: Problem,
+    /// The kernel.
+    pub kernel: Kernel,
+    /// Kernel settings.
+    pub kernel_settings: KernelSettings,
+    /// Grid spacing.
+    pub h: f64,
+    /// Kernel scale.
+    pub eps: f64,
+    /// The Runge–Kutta method.
+    pub tableau: Tableau,
+    /// Its name.
+    pub scheme_name: String,
+    /// Time step choice.
+    pub step: StepChoice,
+    /// Output, if any.
+    pub output: Option<OutputSettings>,
+    /// f and its derivatives.
+    pub flux: FluxInfo,
+    /// The lowered initial data.
+    pub initial_expr: Expr,
+    /// The lowered exact solution.
+    pub exact_expr: Option<Expr>,
+    /// Compiled derivatives: outputs ∂f/∂ρ, ∂f/∂ρ_x1, … (for the stable step).
+    pub derivatives: Arc<Program>,
+}
+
+impl fmt::Debug for Loaded {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("Loaded")
+            .field("path", &self.path)
+            .field("problem", &self.problem)
+            .field("h", &self.h)
+            .field("eps", &self.eps)
+            .field("step", &self.step)
+            .finish()
+    }
+}
+
+/// f compiled to a block program.
+pub struct CompiledFlux {
+    dim: usize,
+    needs: Needs,
+    program: Program,
+}
+
+impl CompiledFlux {
+    /// Compile a lowered flux expression.
+    pub fn new(expr: &Expr, dim: usize) -> Result<Self, String> {
+        let program = Program::compile(std::slice::from_ref(expr), dim)?;
+        let mut needs = Needs::none(dim);
+        for s in slots_used(expr, dim) {
+            match s {
+                Slot::Rho => needs.values = true,
+                Slot::Grad(d) => needs.grad[d] = true,
+                _ => {}
+            }
+        }
+        Ok(CompiledFlux { dim, needs, program })
+    }
+}
+
+impl Flux for CompiledFlux {
+    fn dim(&self) -> usize {
+        self.dim
+    }
+    fn needs(&self) -> Needs {
+        self.needs.clone()
+    }
+    fn eval_block(&self, b: &FluxBlock<'_>, out: &mut [f64]) {
+        self.program.eval(b.t, b.x, b.rho, b.grad, &mut [out]);
+    }
+}
+
+/// A function of (t, x) compiled to a block program.
+pub struct CompiledField {
+    program: Program,
+}
+
+impl CompiledField {
+    /// Compile a lowered expression of t and the coordinates.
+    pub fn new(expr: &Expr, dim: usize) -> Result<Self, String> {
+        Ok(CompiledField {
+            program: Program::compile(std::slice::from_ref(expr), dim)?,
+        })
+    }
+}
+
+impl Field for CompiledField {
+    fn eval_block(&self, t: f64, x: Fields<'_>, out: &mut [f64]) {
+        self.program.eval(t, x, &[], Fields::empty(), &mut [out]);
+    }
+}
+
+struct Ctx<'a> {
+    file: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(&self, key: impl Into<String>, message: impl Into<String>) -> LoadError {
+        LoadError {
+            file: self.file.to_string(),
+            key: Some(key.into()),
+            message: message.into(),
+        }
+    }
+    fn lang(&self, e: LangError) -> LoadError {
+        LoadError {
+            file: self.file.to_string(),
+            key: e.key.clone(),
+            message: match &e.text {
+                Some(t) => format!("in \"{t}\": {}", e.kind),
+                None => e.kind.to_string(),
+            },
+        }
+    }
+}
+
+/// Read and load a problem file.
+pub fn load_file(path: &Path, overrides: &Overrides) -> Result<Loaded, LoadError> {
+    let file = path.display().to_string();
+    let fail = |m: String| LoadError {
+        file: file.clone(),
+        key: None,
+        message: m,
+    };
+    if path.is_dir() {
+        return Err(fail("this is a directory; expected a .kpde problem file".into()));
+    }
+    let bytes = std::fs::read(path).map_err(|e| fail(format!("cannot read the file: {e}")))?;
+    let text = String::from_utf8(bytes).map_err(|e| {
+        fail(format!(
+            "the file is not UTF-8 text (invalid byte at offset {}); problem files are TOML",
+            e.utf8_error().valid_up_to()
+        ))
+    })?;
+    load_str(&text, &file, overrides).map(|mut l| {
+        l.path = path.to_path_buf();
+        l
+    })
+}
+
+/// Describe a TOML error in one paragraph: line, the line's text, toml's message.
+fn toml_error(text: &str, file: &str, e: &toml::de::Error) -> LoadError {
+    let message = e.message().trim().replace('\n', " ");
+    let key = e.span().map(|span| {
+        let start = span.start.min(text.len());
+        let line_no = text[..start].matches('\n').count() + 1;
+        let line = text.lines().nth(line_no - 1).unwrap_or("").trim();
+        format!("line {line_no} (`{line}`)")
+    });
+    LoadError {
+        file: file.to_string(),
+        key,
+        message,
+    }
+}
+
+/// Load a problem from its text; `file` names it in messages.
+pub fn load_str(text: &str, file: &str, ov: &Overrides) -> Result<Loaded, LoadError> {
+    let cx = Ctx { file };
+    if text.trim().is_empty() {
+        return Err(LoadError {
+            file: file.into(),
+            key: None,
+            message: "the file is empty; a problem file needs at least dim, [pde] f and initial, [domain] \
+                      lower, upper, t_end and [discretisation] h, eps"
+                .into(),
+        });
+    }
+    let spec: Spec = spec::from_str(text).map_err(|e| toml_error(text, file, &e))?;
+    build(spec, text, &cx, ov)
+}
+
+fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, LoadError> {
+    let dim = spec.dim;
+    if !(1..=MAX_DIM).contains(&dim) {
+        return Err(cx.err("dim", format!("dim = {dim}; expected an integer from 1 to {MAX_DIM}")));
+    }
+
+    // Params in file order, then helpers.
+    let mut defs = Definitions::new(dim);
+    for (name, value) in &spec.params {
+        let key = format!("params.{name}");
+        match value {
+            toml::Value::Integer(i) => defs
+                .add_param(name, *i as f64)
+                .map_err(|e| cx.err(&key, e.kind.to_string()))?,
+            toml::Value::Float(v) => defs.add_param(name, *v).map_err(|e| cx.err(&key, e.kind.to_string()))?,
+            toml::Value::String(s) => {
+                defs.add_param_expr(name, s).map_err(|e| cx.lang(e))?;
+            }
+            other => {
+                return Err(cx.err(
+                    &key,
+                    format!("{name} = {other}; expected a number or a constant expression in quotes (e.g. \"pi/4\")"),
+                ))
+            }
+        }
+    }
+    for (sig, body) in &spec.functions {
+        let key = format!("functions.\"{sig}\"");
+        let body = body.as_str().ok_or_else(|| {
+            cx.err(
+                &key,
+                format!("the body is {body}; expected the expression as a string in quotes"),
+            )
+        })?;
+        defs.add_helper(sig, body).map_err(|e| cx.lang(e))?;
+    }
+    defs.check_helpers().map_err(|e| cx.lang(e))?;
+
+    let constant = |key: &str, v: &NumberOrExpr| -> Result<f64, LoadError> {
+        let value = match v {
+            NumberOrExpr::Number(x) => *x,
+            NumberOrExpr::Expr(s) => defs
+                .constant(s)
+                .map_err(|e| cx.err(key, format!("\"{s}\": {}", e.kind)))?,
+        };
+        if !value.is_finite() {
+            return Err(cx.err(key, format!("{v} is not a finite number")));
+        }
+        Ok(value)
+    };
+    let option = |flag: &str, s: &str| -> Result<f64, LoadError> {
+        defs.constant(s).map_err(|e| {
+            cx.err(
+                flag,
+                format!("'{s}': {}; expected a number or constant expression", e.kind),
+            )
+        })
+    };
+    let positive = |key: &str, v: f64, text: String| -> Result<f64, LoadError> {
+        if v > 0.0 {
+            Ok(v)
+        } else {
+            Err(cx.err(key, format!("{text} = {v}; expected a positive number")))
+        }
+    };
+
+    // Expressions.
+    let f_expr = defs
+        .lower_text("pde.f", &spec.pde.f, Allowed::FLUX)
+        .map_err(|e| cx.lang(e))?;
+    let initial_expr = defs
+        .lower_text("pde.initial", &spec.pde.initial, Allowed::INITIAL)
+        .map_err(|e| cx.lang(e))?;
+    let exact_expr = match &spec.pde.exact {
+        Some(s) => Some(
+            defs.lower_text("pde.exact", s, Allowed::EXACT)
+                .map_err(|e| cx.lang(e))?,
+        ),
+        None => None,
+    };
+    let d_rho = expr::diff(&f_expr, "rho");
+    let d_grad: Vec<Expr> = (0..dim)
+        .map(|d| expr::diff(&f_expr, &names::grad_name(d, dim)))
+        .collect();
+    let compile_err = |key: &str, m: String| cx.err(key, format!("cannot compile: {m}"));
+    let flux = CompiledFlux::new(&f_expr, dim).map_err(|m| compile_err("pde.f", m))?;
+    let initial = CompiledField::new(&initial_expr, dim).map_err(|m| compile_err("pde.initial", m))?;
+    let exact = match &exact_expr {
+        Some(e) => {
+            Some(Arc::new(CompiledField::new(e, dim).map_err(|m| compile_err("pde.exact", m))?) as Arc<dyn Field>)
+        }
+        None => None,
+    };
+    let mut all_d = vec![d_rho.clone()];
+    all_d.extend(d_grad.iter().cloned());
+    let derivatives = Program::compile(&all_d, dim).map_err(|m| compile_err("pde.f", m))?;
+    let derivatives_for_check = Arc::new(derivatives.clone());
+
+    // Domain.
+    let corner = |key: &str, v: &[NumberOrExpr]| -> Result<Vec<f64>, LoadError> {
+        if v.len() != dim {
+            return Err(cx.err(
+                key,
+                format!("has {} entries; expected {dim}, one per axis (dim = {dim})", v.len()),
+            ));
+        }
+        v.iter()
+            .enumerate()
+            .map(|(i, x)| constant(&format!("{key}[{i}]"), x))
+            .collect()
+    };
+    let lower = corner("domain.lower", &spec.domain.lower)?;
+    let upper = corner("domain.upper", &spec.domain.upper)?;
+    for d in 0..dim {
+        if lower[d] >= upper[d] {
+            return Err(cx.err(
+                "domain",
+                format!(
+                    "lower[{d}] = {} is not below upper[{d}] = {}; expected lower < upper on every axis",
+                    lower[d], upper[d]
+                ),
+            ));
+        }
+    }
+    let t_end = match &ov.t_end {
+        Some(s) => positive("--t-end", option("--t-end", s)?, format!("--t-end {s}"))?,
+        None => positive(
+            "domain.t_end",
+            constant("domain.t_end", &spec.domain.t_end)?,
+            format!("t_end = {}", spec.domain.t_end),
+        )?,
+    };
+
+    // Discretisation.
+    let h = match &ov.h {
+        Some(s) => positive("--h", option("--h", s)?, format!("--h {s}"))?,
+        None => positive(
+            "discretisation.h",
+            constant("discretisation.h", &spec.discretisation.h)?,
+            format!("h = {}", spec.discretisation.h),
+        )?,
+    };
+    let eps = match &ov.eps {
+        Some(s) => positive("--eps", option("--eps", s)?, format!("--eps {s}"))?,
+        None => positive(
+            "discretisation.eps",
+            constant("discretisation.eps", &spec.discretisation.eps)?,
+            format!("eps = {}", spec.discretisation.eps),
+        )?,
+    };
+
+    // Kernel.
+    let ks = &spec.kernel;
+    let base = ks.base.clone().unwrap_or_else(|| "wendland".into());
+    if base != "wendland" {
+        return Err(cx.err(
+            "kernel.base",
+            format!("\"{base}\" is not a known kernel family; expected \"wendland\""),
+        ));
+    }
+    let k = ks.k.unwrap_or(2);
+    let order = ks.order.unwrap_or(4);
+    if order < 2 || order % 2 == 1 {
+        return Err(cx.err(
+            "kernel.order",
+            format!("order = {order}; expected an even number ≥ 2 (2 is the base function itself)"),
+        ));
+    }
+    if k > 12 {
+        return Err(cx.err(
+            "kernel.k",
+            format!("k = {k}; expected 0 … 12 (φ_{{n,k}} is C^{{2k}}; beyond 12 the polynomials get unwieldy)"),
+        ));
+    }
+    let kernel = match &ks.scales {
+        Some(s) => Kernel::wendland_with_scales(dim, k, order, s),
+        None => Kernel::wendland(dim, k, order),
+    }
+    .map_err(|e| {
+        let key = if ks.scales.is_some() { "kernel.scales" } else { "kernel" };
+        cx.err(key, e.to_string())
+    })?;
+
+    // Time.
+    let scheme_name = ov
+        .scheme
+        .clone()
+        .or_else(|| spec.time.scheme.clone())
+        .unwrap_or_else(|| "rk4".into());
+    let scheme_key = if ov.scheme.is_some() { "--scheme" } else { "time.scheme" };
+    let tableau = Tableau::by_name(&scheme_name).ok_or_else(|| {
+        cx.err(
+            scheme_key,
+            format!(
+                "\"{scheme_name}\" is not a known scheme; expected one of {}",
+                Tableau::NAMES.join(", ")
+            ),
+        )
+    })?;
+    if ov.dt.is_some() && ov.cfl.is_some() {
+        return Err(cx.err("--dt/--cfl", "give either --dt or --cfl, not both"));
+    }
+    let step = if let Some(s) = &ov.dt {
+        StepChoice::Dt(positive("--dt", option("--dt", s)?, format!("--dt {s}"))?)
+    } else if let Some(s) = &ov.cfl {
+        StepChoice::Cfl(positive("--cfl", option("--cfl", s)?, format!("--cfl {s}"))?)
+    } else {
+        match (&spec.time.dt, spec.time.cfl) {
+            (Some(_), Some(_)) => {
+                return Err(cx.err(
+                    "time",
+                    "both dt and cfl are given; give one (a fixed step, or a fraction of the stable step)",
+                ))
+            }
+            (Some(dt), None) => StepChoice::Dt(positive("time.dt", constant("time.dt", dt)?, format!("dt = {dt}"))?),
+            (None, Some(c)) => StepChoice::Cfl(positive("time.cfl", c, format!("cfl = {c}"))?),
+            (None, None) => StepChoice::Cfl(DEFAULT_CFL),
+        }
+    };
+
+    // Output.
+    if let Some(every) = spec.output.every {
+        positive("output.every", every, format!("every = {every}"))?;
+    }
+    let output = ov
+        .out
+        .clone()
+        .or_else(|| spec.output.dir.as_ref().map(PathBuf::from))
+        .map(|dir| OutputSettings {
+            dir,
+            every: spec.output.every,
+        });
+
+    let slots: Vec<Slot> = slots_used(&f_expr, dim).into_iter().collect();
+    let problem = Problem {
+        title: spec.title.clone().unwrap_or_else(|| cx.file.to_string()),
+        dim,
+        lower,
+        upper,
+        t_end,
+        flux: Arc::new(flux),
+        initial: Arc::new(initial),
+        exact,
+        derivatives: Some(Arc::new(derivatives)),
+    };
+    Ok(Loaded {
+        path: PathBuf::from(cx.file),
+        text: text.to_string(),
+        problem,
+        kernel_settings: KernelSettings {
+            base,
+            k,
+            order,
+            scales: kernel.scales().to_vec(),
+        },
+        kernel,
+        h,
+        eps,
+        tableau,
+        scheme_name,
+        step,
+        output,
+        flux: FluxInfo {
+            expr: f_expr,
+            slots,
+            d_rho,
+            d_grad,
+        },
+        initial_expr,
+        exact_expr,
+        derivatives: derivatives_for_check,
+    })
+}
