@@ -734,6 +734,19 @@ mod tests {
     use super::*;
 
     #[test]
+    fn min_and_max_propagate_nan_in_either_position() {
+        for s in [
+            "min(x, sqrt(-1 - x^2))",
+            "min(sqrt(-1 - x^2), x)",
+            "max(x, ln(-1 - x^2))",
+            "max(ln(-1 - x^2), x, 2)",
+        ] {
+            let p = Program::compile(&[parse(s).unwrap()], 1).unwrap();
+            assert!(p.eval_point(0.0, &[0.5], 0.0, &[0.0])[0].is_nan(), "{s}");
+        }
+    }
+
+    #[test]
     fn small_integer_powers_equal_powi() {
         let mut state = 0x9e3779b97f4a7c15u64;
         let xs: Vec<f64> = (0..1000)

@@ -1,0 +1,329 @@
+//! Property tests of the expression layer against independent oracles, on random
+//! expression trees from a fixed seed (deterministic):
+//! - the compiled block program against the tree-walking evaluator on the same lowered
+//!   expression (the compiler's correctness);
+//! - the lowered expression (helpers inlined, params substituted, simplified) against the
+//!   original expression evaluated with helpers called by the tree-walker (lowering and
+//!   simplification preserve values wherever the original is finite);
+//! - symbolic derivatives against Richardson-extrapolated central differences.
+
+use kpde::expr::{diff, eval, parse, Allowed, Cmp, Definitions, Expr, Program};
+use kpde::rhs::Fields;
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+
+const VARS: [&str; 6] = ["t", "x", "y", "rho", "rho_x", "rho_y"];
+
+const HELPERS: [(&str, &str); 3] = [
+    ("g(a, b)", "a*b - sin(a) + max(a, b)^2"),
+    ("h(s)", "g(s, 2*s)/(1 + s^2)"),
+    ("k()", "pi/3 + c"),
+];
+
+fn definitions() -> Definitions {
+    let mut d = Definitions::new(2);
+    d.add_param("c", 0.75).unwrap();
+    for (sig, body) in HELPERS {
+        d.add_helper(sig, body).unwrap();
+    }
+    d.check_helpers().unwrap();
+    d
+}
+
+fn b(e: Expr) -> Box<Expr> {
+    Box::new(e)
+}
+
+fn leaf() -> impl Strategy<Value = Expr> {
+    prop_oneof![
+        prop::sample::select(vec![1.0, 2.0, 3.0, 0.5, 2.5, -1.25, 0.1]).prop_map(Expr::Num),
+        (-3.0..3.0f64).prop_map(Expr::Num),
+        prop::sample::select(VARS.to_vec()).prop_map(|v| Expr::Var(v.to_string())),
+        Just(Expr::Var("c".into())),
+        Just(Expr::Var("pi".into())),
+    ]
+}
+
+fn call(f: &str, args: Vec<Expr>) -> Expr {
+    Expr::Call(f.to_string(), args)
+}
+
+/// Any expression of the language (with helpers and params).
+fn any_expr() -> impl Strategy<Value = Expr> {
+    leaf().prop_recursive(5, 48, 3, |inner| {
+        let unary = prop::sample::select(vec![
+            "sin", "cos", "tan", "atan", "tanh", "sinh", "exp", "ln", "log10", "sqrt", "cbrt", "abs", "sign", "floor",
+            "ceil", "asin", "acos", "cosh",
+        ]);
+        let cmp = prop::sample::select(vec![Cmp::Lt, Cmp::Le, Cmp::Gt, Cmp::Ge, Cmp::Eq, Cmp::Ne]);
+        prop_oneof![
+            inner.clone().prop_map(|a| Expr::Neg(b(a))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Add(b(a), b(c))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Sub(b(a), b(c))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Mul(b(a), b(c))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Div(b(a), b(c))),
+            (
+                inner.clone(),
+                prop::sample::select(vec![2.0, 3.0, 4.0, 6.0, -1.0, -2.0, 0.5, 1.5, 17.0])
+            )
+                .prop_map(|(a, k)| Expr::Pow(b(a), b(Expr::Num(k)))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Pow(b(a), b(c))),
+            (cmp, inner.clone(), inner.clone()).prop_map(|(o, a, c)| Expr::Cmp(o, b(a), b(c))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::And(b(a), b(c))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Or(b(a), b(c))),
+            inner.clone().prop_map(|a| Expr::Not(b(a))),
+            (unary, inner.clone()).prop_map(|(f, a)| call(f, vec![a])),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| call("atan2", vec![a, c])),
+            prop::collection::vec(inner.clone(), 2..4).prop_map(|v| call("min", v)),
+            prop::collection::vec(inner.clone(), 2..4).prop_map(|v| call("max", v)),
+            prop::collection::vec(inner.clone(), 1..4).prop_map(|v| call("norm", v)),
+            (inner.clone(), inner.clone(), inner.clone()).prop_map(|(c, x, y)| call("if", vec![c, x, y])),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| call("g", vec![a, c])),
+            inner.clone().prop_map(|a| call("h", vec![a])),
+            Just(call("k", vec![])),
+        ]
+    })
+}
+
+/// Smooth expressions of x (and t), for derivative checks away from kinks.
+fn smooth_expr() -> impl Strategy<Value = Expr> {
+    let leaf = prop_oneof![
+        (-2.0..2.0f64).prop_map(Expr::Num),
+        Just(Expr::Var("x".into())),
+        Just(Expr::Var("t".into())),
+    ];
+    leaf.prop_recursive(4, 24, 2, |inner| {
+        let unary = prop::sample::select(vec!["sin", "cos", "atan", "tanh", "sinh"]);
+        prop_oneof![
+            inner.clone().prop_map(|a| Expr::Neg(b(a))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Add(b(a), b(c))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Sub(b(a), b(c))),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Mul(b(a), b(c))),
+            // Division and non-integer powers on a positive denominator / base.
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Div(
+                b(a),
+                b(Expr::Add(b(Expr::Num(1.0)), b(Expr::Pow(b(c), b(Expr::Num(2.0))))))
+            )),
+            (inner.clone(), prop::sample::select(vec![2.0, 3.0, 0.5, 1.5, -1.0])).prop_map(|(a, k)| Expr::Pow(
+                b(Expr::Add(b(Expr::Num(1.5)), b(Expr::Call("sin".into(), vec![a])))),
+                b(Expr::Num(k))
+            )),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Pow(
+                b(Expr::Add(b(Expr::Num(2.0)), b(Expr::Call("cos".into(), vec![a])))),
+                b(Expr::Call("sin".into(), vec![c]))
+            )),
+            inner.clone().prop_map(|a| call("exp", vec![call("sin", vec![a])])),
+            inner.clone().prop_map(|a| call(
+                "ln",
+                vec![Expr::Add(b(Expr::Num(1.0)), b(Expr::Pow(b(a), b(Expr::Num(2.0)))))]
+            )),
+            inner.clone().prop_map(|a| call(
+                "sqrt",
+                vec![Expr::Add(b(Expr::Num(1.0)), b(Expr::Pow(b(a), b(Expr::Num(2.0)))))]
+            )),
+            (unary, inner.clone()).prop_map(|(f, a)| call(f, vec![a])),
+            (inner.clone(), inner.clone()).prop_map(|(a, c)| call("norm", vec![Expr::Num(0.5), a, c])),
+        ]
+    })
+}
+
+fn points(n: usize, seed: u64) -> Vec<[f64; 6]> {
+    let mut s = seed | 1;
+    let mut next = || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+    };
+    (0..n)
+        .map(|_| [next(), next(), next(), next(), next(), next()])
+        .collect()
+}
+
+fn lookup(p: &[f64; 6]) -> impl Fn(&str) -> Option<f64> + '_ {
+    move |n: &str| VARS.iter().position(|v| *v == n).map(|i| p[i])
+}
+
+/// Evaluate with helpers called through the tree-walker (not inlined).
+fn oracle(e: &Expr, p: &[f64; 6]) -> f64 {
+    let helpers: Vec<(String, Vec<String>, Expr)> = HELPERS
+        .iter()
+        .map(|(sig, body)| {
+            let (name, rest) = sig.split_once('(').unwrap();
+            let formals = rest
+                .trim_end_matches(')')
+                .split(',')
+                .map(|s| s.trim().to_string())
+                .filter(|s| !s.is_empty())
+                .collect();
+            (name.to_string(), formals, parse(body).unwrap())
+        })
+        .collect();
+    fn go(e: &Expr, vars: &dyn Fn(&str) -> Option<f64>, helpers: &[(String, Vec<String>, Expr)]) -> f64 {
+        let funcs = |name: &str, args: &[f64]| -> Option<f64> {
+            let (_, formals, body) = helpers.iter().find(|(n, _, _)| n == name)?;
+            let local = |v: &str| {
+                formals
+                    .iter()
+                    .position(|f| f == v)
+                    .map(|i| args[i])
+                    .or(if v == "c" { Some(0.75) } else { None })
+            };
+            Some(go(body, &local, helpers))
+        };
+        let all = |n: &str| if n == "c" { Some(0.75) } else { vars(n) };
+        eval(e, &all, &funcs).unwrap()
+    }
+    go(e, &lookup(p), &helpers)
+}
+
+fn close(a: f64, b: f64, rel: f64) -> bool {
+    if a.is_nan() || b.is_nan() {
+        return a.is_nan() && b.is_nan();
+    }
+    if a == b {
+        return true;
+    }
+    (a - b).abs() <= rel * a.abs().max(b.abs()).max(1.0)
+}
+
+fn runner(cases: u32) -> TestRunner {
+    TestRunner::new_with_rng(
+        Config {
+            cases,
+            failure_persistence: None,
+            ..Config::default()
+        },
+        TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+    )
+}
+
+fn compiled_values(e: &Expr, pts: &[[f64; 6]]) -> Vec<f64> {
+    let prog = Program::compile(std::slice::from_ref(e), 2).unwrap();
+    let n = pts.len();
+    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
+    let t = pts[0][0];
+    let xs = [col(1), col(2)].concat();
+    let rho = col(3);
+    let grads = [col(4), col(5)].concat();
+    let mut out = vec![0.0; n];
+    prog.eval(
+        t,
+        Fields::new(&xs, n, 0, n),
+        &rho,
+        Fields::new(&grads, n, 0, n),
+        &mut [&mut out],
+    );
+    out
+}
+
+#[test]
+fn compiled_programs_equal_the_tree_walker() {
+    let defs = definitions();
+    let mut pts = points(300, 7); // more than one chunk of 256
+    let t = pts[0][0];
+    for p in pts.iter_mut() {
+        p[0] = t; // t is one value per call
+    }
+    runner(400)
+        .run(&any_expr(), |e| {
+            let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
+            let got = compiled_values(&lowered, &pts);
+            for (p, g) in pts.iter().zip(&got) {
+                let want = eval(&lowered, &lookup(p), &|_, _| None).unwrap();
+                // The compiled program uses powi for integer exponents up to 16, which may
+                // differ from powf in the last bit; deep random trees can amplify that a
+                // little, hence 1e-9 rather than exact equality. NaN must match NaN exactly.
+                prop_assert!(
+                    close(*g, want, 1e-9),
+                    "{lowered}\nat {p:?}: compiled {g}, oracle {want}"
+                );
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn lowering_and_simplification_preserve_values() {
+    let defs = definitions();
+    let pts = points(40, 11);
+    runner(400)
+        .run(&any_expr(), |e| {
+            let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
+            for p in &pts {
+                let want = oracle(&e, p);
+                if !want.is_finite() {
+                    // 0·a → 0 and a^0 → 1 may turn a NaN of the original into a number.
+                    continue;
+                }
+                let got = eval(&lowered, &lookup(p), &|_, _| None).unwrap();
+                // Simplification re-associates constant factors (c1·(c2·a) → (c1c2)·a).
+                prop_assert!(close(got, want, 1e-9), "{e}\n→ {lowered}\nat {p:?}: {got} vs {want}");
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn symbolic_derivatives_match_central_differences() {
+    let defs = Definitions::new(1);
+    let pts = [-1.3, -0.4, 0.2, 0.9, 1.7];
+    runner(300)
+        .run(&smooth_expr(), |e| {
+            let f = defs.lower(&e, Allowed::FLUX).unwrap();
+            let df = diff(&f, "x");
+            let at = |e: &Expr, x: f64| {
+                eval(
+                    e,
+                    &|n| match n {
+                        "x" => Some(x),
+                        "t" => Some(0.3),
+                        _ => None,
+                    },
+                    &|_, _| None,
+                )
+                .unwrap()
+            };
+            for &x in &pts {
+                let fd = |h: f64| (at(&f, x + h) - at(&f, x - h)) / (2.0 * h);
+                // Richardson: error O(h⁴) ≈ 1e-12·f⁽⁵⁾; rounding ≈ 1e-16·|f|/h ≈ 1e-13.
+                let h = 1e-3;
+                let richardson = (4.0 * fd(h / 2.0) - fd(h)) / 3.0;
+                let sym = at(&df, x);
+                let scale = 1.0 + at(&f, x).abs() + sym.abs();
+                prop_assert!(
+                    (richardson - sym).abs() <= 1e-6 * scale,
+                    "d/dx {f} at {x}: symbolic {sym} ({df}), differences {richardson}"
+                );
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn parser_semantics() {
+    let v = |s: &str| eval(&parse(s).unwrap(), &|n| (n == "x").then_some(3.0), &|_, _| None).unwrap();
+    assert_eq!(v("9/16"), 0.5625);
+    assert_eq!(v("2^-12"), 0.000244140625);
+    assert_eq!(v("2^3^2"), 512.0);
+    assert_eq!(v("(2^3)^2"), 64.0);
+    assert_eq!(v("-x^2"), -9.0);
+    assert_eq!(v("(-x)^2"), 9.0);
+    assert_eq!(v("2*-x"), -6.0);
+    // The same through lowering and compilation.
+    let defs = Definitions::new(1);
+    for (s, want) in [
+        ("9/16", 0.5625),
+        ("2^-12", 2f64.powi(-12)),
+        ("2^3^2", 512.0),
+        ("-x^2", -9.0),
+        ("(2^3)^2", 64.0),
+    ] {
+        let e = defs.lower_text("pde.f", s, Allowed::FLUX).unwrap();
+        let p = Program::compile(&[e], 1).unwrap();
+        assert_eq!(p.eval_point(0.0, &[3.0], 0.0, &[0.0])[0], want, "{s}");
+    }
+}
