@@ -123,10 +123,17 @@ fn time_step(l: &Loaded) -> TimeStep {
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
-        Err(e) => {
-            let code = if e.use_stderr() { 2 } else { 0 };
+        Err(e) if !e.use_stderr() => {
+            // --help, --version
             let _ = e.print();
-            return ExitCode::from(code);
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            // One paragraph: clap's message (and its tip), then where to find the usage.
+            let rendered = e.render().to_string();
+            let first = rendered.split("\n\n").next().unwrap_or("").trim().replace('\n', " ");
+            let first = first.strip_prefix("error: ").unwrap_or(&first).to_string();
+            return bad_input(format!("{first}; see 'kpde --help' or 'kpde run --help'"));
         }
     };
     match cli.command {
@@ -388,6 +395,11 @@ fn check(args: CommonArgs) -> ExitCode {
         l.tableau.stages(),
         p.exact.is_some(),
     );
-    println!("memory        ≈ {:.1} MiB", bytes as f64 / (1024.0 * 1024.0));
+    let mib = bytes as f64 / (1024.0 * 1024.0);
+    if mib < 1.0 {
+        println!("memory        ≈ {:.0} KiB", bytes as f64 / 1024.0);
+    } else {
+        println!("memory        ≈ {mib:.1} MiB");
+    }
     ExitCode::SUCCESS
 }

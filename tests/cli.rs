@@ -1,0 +1,369 @@
+//! The real `kpde` binary, run in temporary directories: exit codes, messages and JSON.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const KPDE: &str = env!("CARGO_BIN_EXE_kpde");
+
+/// A small valid 1-D transport problem; bad cases are edits of it.
+const GOOD: &str = r#"
+title = "transport"
+dim = 1
+
+[pde]
+f       = "a*rho_x"
+initial = "bump(x)"
+exact   = "bump(x - a*t)"
+
+[params]
+a = 0.5
+
+[functions]
+"bump(s)" = "max(0, 1 - (s/0.25)^2)^4"
+
+[domain]
+lower = [-1]
+upper = [1]
+t_end = 0.25
+
+[kernel]
+k = 2
+order = 4
+
+[discretisation]
+h   = "2^-7"
+eps = "2^-4"
+
+[time]
+cfl = 0.5
+"#;
+
+struct Run {
+    code: i32,
+    stdout: String,
+    stderr: String,
+}
+
+fn run_in(dir: &Path, args: &[&str]) -> Run {
+    let Output { status, stdout, stderr } = Command::new(KPDE).args(args).current_dir(dir).output().unwrap();
+    Run {
+        code: status.code().expect("kpde exited normally, not by a signal"),
+        stdout: String::from_utf8_lossy(&stdout).into_owned(),
+        stderr: String::from_utf8_lossy(&stderr).into_owned(),
+    }
+}
+
+fn with_file(text: &str, args: &[&str]) -> (tempfile::TempDir, Run) {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("p.kpde"), text).unwrap();
+    let mut all = vec![args[0], "p.kpde"];
+    all.extend_from_slice(&args[1..]);
+    let r = run_in(dir.path(), &all);
+    (dir, r)
+}
+
+fn edit(from: &str, to: &str) -> String {
+    assert!(GOOD.contains(from), "the edit '{from}' does not apply");
+    GOOD.replacen(from, to, 1)
+}
+
+#[test]
+fn the_good_problem_runs_and_prints_one_json_object() {
+    let (_d, r) = with_file(GOOD, &["run", "--json"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).expect("stdout is exactly one JSON object");
+    for key in [
+        "points",
+        "steps",
+        "dt",
+        "wall_seconds",
+        "t_end",
+        "linf_error",
+        "linf_coef_error",
+        "linf_error_final",
+        "l2_error_final",
+    ] {
+        assert!(v.get(key).is_some_and(|x| !x.is_null()), "missing {key} in {v}");
+    }
+    assert_eq!(v["points"], 257);
+    assert!((v["t_end"].as_f64().unwrap() - 0.25).abs() < 1e-12);
+    // A smooth bump transported by a 4th-order kernel at ε = 2⁻⁴: small but not zero.
+    let e = v["linf_error"].as_f64().unwrap();
+    assert!(e > 0.0 && e < 2e-2, "linf_error = {e}");
+    assert!(r.stderr.is_empty(), "--json keeps stderr quiet: {}", r.stderr);
+}
+
+#[test]
+fn options_replace_the_files_values() {
+    let (_d, r) = with_file(GOOD, &["run", "--json", "--h", "2^-6", "--eps", "2^-3", "--t-end", "0.125", "--dt", "1/64"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    assert_eq!(v["points"], 129);
+    assert_eq!(v["h"], 2f64.powi(-6));
+    assert_eq!(v["eps"], 0.125);
+    assert_eq!(v["steps"], 8);
+    assert_eq!(v["dt"], 1.0 / 64.0);
+}
+
+#[test]
+fn output_directory_gets_a_summary() {
+    let (d, r) = with_file(GOOD, &["run", "--quiet", "--out", "res"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let text = std::fs::read_to_string(d.path().join("res/summary.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(v["points"], 257);
+    assert!(r.stderr.is_empty(), "--quiet: {}", r.stderr);
+    assert!(r.stdout.contains("linf_error"), "{}", r.stdout);
+}
+
+#[test]
+fn check_shows_the_derived_information() {
+    let (_d, r) = with_file(GOOD, &["check"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    for want in [
+        "dimension     1",
+        "257 points",
+        "m = 7 (eps/h = 8.000), 15 taps",
+        "f             0.5*rho_x",
+        "f reads       rho_x",
+        "[rho] no, dx[rho] yes  (1 of 2 needed)",
+        "df/drho       0",
+        "df/drho_x     0.5",
+        "stable step",
+        "memory",
+    ] {
+        assert!(r.stdout.contains(want), "missing '{want}' in\n{}", r.stdout);
+    }
+}
+
+#[test]
+fn help_shows_worked_examples() {
+    let dir = tempfile::tempdir().unwrap();
+    for args in [vec!["--help"], vec!["run", "--help"], vec!["check", "--help"]] {
+        let r = run_in(dir.path(), &args);
+        assert_eq!(r.code, 0);
+        assert!(r.stdout.contains("Example"), "{args:?}: {}", r.stdout);
+        assert!(r.stdout.contains("kpde "), "{}", r.stdout);
+    }
+}
+
+#[test]
+fn a_solve_that_produces_nan_exits_3_and_says_where() {
+    // ln of a negative number once the bump is there: NaN in the first step.
+    let text = edit(r#"f       = "a*rho_x""#, r#"f       = "ln(rho - 0.5)""#);
+    let (_d, r) = with_file(&text, &["run", "--json"]);
+    assert_eq!(r.code, 3, "{}\n{}", r.stdout, r.stderr);
+    assert!(r.stdout.is_empty(), "no JSON for a failed run: {}", r.stdout);
+    assert!(r.stderr.contains("t = ") && r.stderr.contains("x = "), "{}", r.stderr);
+    assert!(r.stderr.contains("NaN"), "{}", r.stderr);
+    assert!(!r.stderr.contains("panicked"));
+}
+
+/// (description, file text or None for the good file, extra args, texts the message must contain)
+fn bad_cases() -> Vec<(&'static str, Option<String>, Vec<&'static str>, Vec<&'static str>)> {
+    vec![
+        (
+            "unknown variable",
+            Some(edit(r#""a*rho_x""#, r#""a*rho_x + q""#)),
+            vec![],
+            vec!["pde.f", "'q'", "a*rho_x + q", "rho_x"],
+        ),
+        (
+            "wrong arity",
+            Some(edit(r#""a*rho_x""#, r#""sin(rho, 2)*rho_x""#)),
+            vec![],
+            vec!["pde.f", "'sin'", "1 argument", "given 2"],
+        ),
+        (
+            "recursive helper",
+            Some(edit(
+                r#""bump(s)" = "max(0, 1 - (s/0.25)^2)^4""#,
+                r#""loop(s)" = "bump(s)"
+"bump(s)" = "loop(s) + max(0, 1 - (s/0.25)^2)^4""#,
+            )),
+            vec![],
+            vec!["functions.", "themselves", "loop → bump → loop"],
+        ),
+        (
+            "rho_y in 1-D",
+            Some(edit(r#""a*rho_x""#, r#""a*rho_x + rho_y""#)),
+            vec![],
+            vec!["pde.f", "'rho_y'", "dim = 1", "rho_x"],
+        ),
+        (
+            "malformed TOML",
+            Some(edit("[domain]", "[domain")),
+            vec![],
+            vec!["line", "[domain"],
+        ),
+        (
+            "unknown key",
+            Some(edit("dim = 1", "dim = 1\nspeed = 3")),
+            vec![],
+            vec!["speed", "expected one of"],
+        ),
+        (
+            "missing f",
+            Some(edit(r#"f       = "a*rho_x""#, "")),
+            vec![],
+            vec!["missing field `f`"],
+        ),
+        (
+            "non-numeric h",
+            Some(edit(r#"h   = "2^-7""#, "h   = true")),
+            vec![],
+            vec!["h   = true", "a number or a constant expression"],
+        ),
+        (
+            "h is an unknown name",
+            Some(edit(r#"h   = "2^-7""#, r#"h   = "small""#)),
+            vec![],
+            vec!["discretisation.h", "small"],
+        ),
+        (
+            "rho in the initial data",
+            Some(edit(r#"initial = "bump(x)""#, r#"initial = "bump(x) + rho""#)),
+            vec![],
+            vec!["pde.initial", "'rho'", "the initial data"],
+        ),
+        (
+            "t in the initial data",
+            Some(edit(r#"initial = "bump(x)""#, r#"initial = "bump(x - t)""#)),
+            vec![],
+            vec!["pde.initial", "'t'"],
+        ),
+        (
+            "unknown function",
+            Some(edit(r#""a*rho_x""#, r#""a*rho_x + bmp(x)""#)),
+            vec![],
+            vec!["pde.f", "'bmp'", "bump"],
+        ),
+        (
+            "unknown scheme",
+            None,
+            vec!["--scheme", "rk5"],
+            vec!["--scheme", "rk5", "rk4, ssprk3, euler"],
+        ),
+        ("--dt with --cfl", None, vec!["--dt", "0.01", "--cfl", "0.5"], vec!["--dt", "--cfl"]),
+        (
+            "lower of the wrong length",
+            Some(edit("lower = [-1]", "lower = [-1, -1]")),
+            vec![],
+            vec!["domain.lower", "2 entries", "expected 1"],
+        ),
+        (
+            "lower above upper",
+            Some(edit("upper = [1]", "upper = [-2]")),
+            vec![],
+            vec!["domain", "lower[0] = -1", "upper[0] = -2"],
+        ),
+        ("negative h option", None, vec!["--h", "-2^-7"], vec!["--h", "-2^-7", "positive"]),
+        (
+            "zero eps",
+            Some(edit(r#"eps = "2^-4""#, "eps = 0")),
+            vec![],
+            vec!["discretisation.eps", "eps = 0", "positive"],
+        ),
+        (
+            "odd kernel order",
+            Some(edit("order = 4", "order = 3")),
+            vec![],
+            vec!["kernel.order", "order = 3", "even"],
+        ),
+        ("empty file", Some(String::new()), vec![], vec!["p.kpde", "empty"]),
+        (
+            "helper using a problem variable",
+            Some(edit(r#""max(0, 1 - (s/0.25)^2)^4""#, r#""max(0, 1 - (s/0.25)^2)^4 + x""#)),
+            vec![],
+            vec!["bump(s)", "'x'", "argument"],
+        ),
+        (
+            "diff by a non-variable",
+            Some(edit(r#""a*rho_x""#, r#""diff(rho^2, 2*rho)""#)),
+            vec![],
+            vec!["pde.f", "diff", "2*rho"],
+        ),
+        ("option that is not a number", None, vec!["--eps", "abc"], vec!["--eps", "abc"]),
+        ("unknown option", None, vec!["--speed", "3"], vec!["--speed"]),
+        ("dim = 0", Some(edit("dim = 1", "dim = 0")), vec![], vec!["dim", "dim = 0", "1 to"]),
+        (
+            "dt and cfl both in the file",
+            Some(edit("cfl = 0.5", "cfl = 0.5\ndt = 0.01")),
+            vec![],
+            vec!["time", "both dt and cfl"],
+        ),
+        (
+            "scales not distinct",
+            Some(edit("order = 4", "order = 4\nscales = [1.0, 1.0]")),
+            vec![],
+            vec!["kernel.scales"],
+        ),
+        (
+            "helper signature without parentheses",
+            Some(edit(r#""bump(s)" = "#, "\"bump\" = \"1\"\n\"bump2(s)\" = ")),
+            vec![],
+            vec!["functions.\"bump\"", "name(arg1"],
+        ),
+        ("threads 0", None, vec!["--threads", "0"], vec!["--threads"]),
+        (
+            "param that is not a number",
+            Some(edit("a = 0.5", "a = [1, 2]")),
+            vec![],
+            vec!["params.a", "a = [1, 2]", "a number"],
+        ),
+    ]
+}
+
+#[test]
+fn bad_inputs_exit_2_with_one_clear_message() {
+    let cases = bad_cases();
+    assert!(cases.len() >= 15);
+    let mut failures = Vec::new();
+    for (what, text, args, wants) in &cases {
+        let text = text.clone().unwrap_or_else(|| GOOD.to_string());
+        for cmd in ["run", "check"] {
+            let mut all = vec![cmd];
+            all.extend(args.iter().copied());
+            let (_d, r) = with_file(&text, &all);
+            let ok_code = r.code == 2;
+            let missing: Vec<&&str> = wants.iter().filter(|w| !r.stderr.contains(**w)).collect();
+            let panicked = r.stderr.contains("panicked");
+            let one_paragraph = !r.stderr.trim().contains("\n\n");
+            if !ok_code || !missing.is_empty() || panicked || !r.stdout.is_empty() || !one_paragraph {
+                failures.push(format!(
+                    "{what} ({cmd}): exit {} (want 2), missing {missing:?}, stdout {:?}\nstderr: {}",
+                    r.code, r.stdout, r.stderr
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n\n"));
+}
+
+#[test]
+fn files_that_cannot_be_read() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("adir")).unwrap();
+    std::fs::write(dir.path().join("bin.kpde"), [0x64, 0x69, 0x6d, 0xff, 0xfe, 0x0a]).unwrap();
+    for (file, want) in [
+        ("missing.kpde", "cannot read"),
+        ("adir", "directory"),
+        ("bin.kpde", "UTF-8"),
+    ] {
+        let r = run_in(dir.path(), &["run", file]);
+        assert_eq!(r.code, 2, "{file}: {}", r.stderr);
+        assert!(r.stderr.contains(file) && r.stderr.contains(want), "{file}: {}", r.stderr);
+    }
+}
+
+#[test]
+fn an_unwritable_output_directory_is_refused_before_solving() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("p.kpde"), GOOD).unwrap();
+    // A file where the directory should be: create_dir_all fails even as root.
+    std::fs::write(dir.path().join("blocker"), "").unwrap();
+    let r = run_in(dir.path(), &["run", "p.kpde", "--out", "blocker/res"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("blocker/res") && r.stderr.contains("not writable"), "{}", r.stderr);
+    let _ = PathBuf::new();
+}
