@@ -296,6 +296,12 @@ fn check(args: CommonArgs) -> ExitCode {
         stencil.taps()
     );
     println!("f             {}", l.flux.expr);
+    println!(
+        "compiled f    {} vector instructions per block of {} points, {} registers",
+        l.flux.instructions,
+        kpde::expr::CHUNK,
+        l.flux.registers
+    );
     let reads: Vec<String> = l.flux.slots.iter().map(|s| slot_name(*s, dim)).collect();
     println!(
         "f reads       {}",

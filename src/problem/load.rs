@@ -101,6 +101,10 @@ pub struct FluxInfo {
     pub d_rho: Expr,
     /// ∂f/∂(∂_d ρ) for each axis, simplified.
     pub d_grad: Vec<Expr>,
+    /// Vector instructions and registers of the compiled f.
+    pub instructions: usize,
+    /// Registers (of [`CHUNK`](crate::expr::CHUNK) values) of the compiled f.
+    pub registers: usize,
 }
 
 /// A problem file, loaded and checked.
@@ -169,6 +173,13 @@ impl CompiledFlux {
             }
         }
         Ok(CompiledFlux { dim, needs, program })
+    }
+}
+
+impl CompiledFlux {
+    /// The compiled program (for diagnostics).
+    pub fn program(&self) -> &Program {
+        &self.program
     }
 }
 
@@ -370,6 +381,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         .collect();
     let compile_err = |key: &str, m: String| cx.err(key, format!("cannot compile: {m}"));
     let flux = CompiledFlux::new(&f_expr, dim).map_err(|m| compile_err("pde.f", m))?;
+    let (instructions, registers) = (flux.program().instructions(), flux.program().registers());
     let initial = CompiledField::new(&initial_expr, dim).map_err(|m| compile_err("pde.initial", m))?;
     let exact = match &exact_expr {
         Some(e) => {
@@ -551,6 +563,8 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             slots,
             d_rho,
             d_grad,
+            instructions,
+            registers,
         },
         initial_expr,
         exact_expr,
