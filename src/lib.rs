@@ -7,8 +7,31 @@
 //! supported kernel ζ_ε (equations (2.6), (2.7)), and the system
 //! ρ_i' = −f(t, x_i, \[ρ\]_i, ∇\[ρ\]_i) (Theorem 2.2) is integrated with Runge–Kutta.
 //!
-//! Data flows one way: [`problem`] → [`kernel`] + [`grid`] → [`stencil`] → [`rhs`] →
+//! Data flows one way: [`problem`] (a `.kpde` file read by [`problem::load`], its
+//! expressions compiled by [`expr`]) → [`kernel`] + [`grid`] → [`stencil`] → [`rhs`] →
 //! [`integrate`] → [`metrics`]; [`solve::solve`] runs the whole pipeline.
+//!
+//! From a problem file, as `kpde run` does it:
+//!
+//! ```
+//! use kpde::problem::load::{load_file, Overrides, StepChoice};
+//! use kpde::solve::{solve, Scheme, SolveOptions, TimeStep};
+//!
+//! // Series B of the paper at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
+//! let overrides = Overrides { h: Some("2^-9".into()), eps: Some("2^-6".into()), ..Default::default() };
+//! let loaded = load_file("problems/burgers_b.kpde".as_ref(), &overrides).unwrap();
+//! let scheme = Scheme { kernel: loaded.kernel.clone(), h: loaded.h, eps: loaded.eps };
+//! let time_step = match loaded.step {
+//!     StepChoice::Dt(dt) => TimeStep::Fixed(dt),
+//!     StepChoice::Cfl(c) => TimeStep::Cfl(c),
+//! };
+//! let options = SolveOptions { time_step, ..SolveOptions::default() };
+//! let sol = solve(&loaded.problem, &scheme, &options).unwrap();
+//! let err = sol.errors.unwrap().linf_error;
+//! assert!((err / 3.12e-2 - 1.0).abs() < 0.05, "{err}");
+//! ```
+//!
+//! The same with the problem written in Rust:
 //!
 //! ```
 //! use kpde::problem::benchmarks::{burgers, kernel, Series};

@@ -25,10 +25,12 @@ Examples:
   kpde run problems/burgers.kpde
   kpde run problems/burgers_b.kpde --h 2^-12 --eps 2^-8 --json
   kpde run problems/burgers.kpde --dt 2^-14 --scheme ssprk3 --out out/ssp
+  kpde run problems/burgers.kpde --set kernel.order=6 --set params.delta=0.4
 
 Values of --h, --eps, --t-end, --dt and --cfl are numbers or constant expressions
 (2^-13, pi/8, or names from the file's [params]). A command-line value replaces the
-file's; --dt replaces a dt or cfl from [time], and likewise --cfl.";
+file's; --dt replaces a dt or cfl from [time], and likewise --cfl. Any other value of the
+file can be replaced with --set KEY=VALUE (dotted TOML key, TOML value).";
 
 const CHECK_EXAMPLES: &str = "\
 Example:
@@ -79,6 +81,10 @@ struct CommonArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,
+    /// --set 'pde.f="rho_x"' (repeatable; applied after the file, before the options above).
+    #[arg(long, value_name = "KEY=VALUE", allow_hyphen_values = true)]
+    set: Vec<String>,
 }
 
 #[derive(Args)]
@@ -105,6 +111,7 @@ fn overrides(c: &CommonArgs, out: Option<PathBuf>) -> Overrides {
         cfl: c.cfl.clone(),
         scheme: c.scheme.clone(),
         out,
+        set: c.set.clone(),
     }
 }
 

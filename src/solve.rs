@@ -347,7 +347,7 @@ pub fn initial_stable_step(
 }
 
 /// Bytes a solve will hold at its peak, approximately: the state, the stages and stage
-/// buffer of the integrator, the initial copy, [ρ] and ∇[ρ], the coordinates, the padded
+/// buffer of the integrator, the initial copy, \[ρ\] and ∇\[ρ\], the coordinates, the padded
 /// array of the direct engine and, when errors are tracked, the exact values.
 pub fn memory_estimate(shape: &[usize], half_width: usize, stages: usize, track_errors: bool) -> u64 {
     let dim = shape.len() as u64;

@@ -1,7 +1,7 @@
 //! The stable time step, from the spectrum of the stencils, the size of ∂f/∂ρ and
 //! ∂f/∂(∇ρ) over the state, and the stability region of the Runge–Kutta method.
 //!
-//! Linearising ρ_i' = −f(t, x_i, [ρ]_i, ∇[ρ]_i) about the state and freezing coefficients,
+//! Linearising ρ_i' = −f(t, x_i, \[ρ\]_i, ∇\[ρ\]_i) about the state and freezing coefficients,
 //! a Fourier mode e^{ik·θ} is multiplied by
 //!
 //! ```text

@@ -95,7 +95,12 @@ fn the_good_problem_runs_and_prints_one_json_object() {
 
 #[test]
 fn options_replace_the_files_values() {
-    let (_d, r) = with_file(GOOD, &["run", "--json", "--h", "2^-6", "--eps", "2^-3", "--t-end", "0.125", "--dt", "1/64"]);
+    let (_d, r) = with_file(
+        GOOD,
+        &[
+            "run", "--json", "--h", "2^-6", "--eps", "2^-3", "--t-end", "0.125", "--dt", "1/64",
+        ],
+    );
     assert_eq!(r.code, 0, "{}", r.stderr);
     let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
     assert_eq!(v["points"], 129);
@@ -103,6 +108,17 @@ fn options_replace_the_files_values() {
     assert_eq!(v["eps"], 0.125);
     assert_eq!(v["steps"], 8);
     assert_eq!(v["dt"], 1.0 / 64.0);
+    // Any other key through --set.
+    let (_d, r) = with_file(
+        GOOD,
+        &["run", "--json", "--set", "kernel.order=6", "--set", "params.a=0.25"],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+    assert_eq!(v["kernel"]["order"], 6);
+    assert_eq!(v["kernel"]["scales"].as_array().unwrap().len(), 3);
+    let (_d, r) = with_file(GOOD, &["check", "--set", "params.a=0.25"]);
+    assert!(r.stdout.contains("f             0.25*rho_x"), "{}", r.stdout);
 }
 
 #[test]
@@ -160,7 +176,9 @@ fn a_solve_that_produces_nan_exits_3_and_says_where() {
 }
 
 /// (description, file text or None for the good file, extra args, texts the message must contain)
-fn bad_cases() -> Vec<(&'static str, Option<String>, Vec<&'static str>, Vec<&'static str>)> {
+type Case = (&'static str, Option<String>, Vec<&'static str>, Vec<&'static str>);
+
+fn bad_cases() -> Vec<Case> {
     vec![
         (
             "unknown variable",
@@ -244,7 +262,12 @@ fn bad_cases() -> Vec<(&'static str, Option<String>, Vec<&'static str>, Vec<&'st
             vec!["--scheme", "rk5"],
             vec!["--scheme", "rk5", "rk4, ssprk3, euler"],
         ),
-        ("--dt with --cfl", None, vec!["--dt", "0.01", "--cfl", "0.5"], vec!["--dt", "--cfl"]),
+        (
+            "--dt with --cfl",
+            None,
+            vec!["--dt", "0.01", "--cfl", "0.5"],
+            vec!["--dt", "--cfl"],
+        ),
         (
             "lower of the wrong length",
             Some(edit("lower = [-1]", "lower = [-1, -1]")),
@@ -257,7 +280,12 @@ fn bad_cases() -> Vec<(&'static str, Option<String>, Vec<&'static str>, Vec<&'st
             vec![],
             vec!["domain", "lower[0] = -1", "upper[0] = -2"],
         ),
-        ("negative h option", None, vec!["--h", "-2^-7"], vec!["--h", "-2^-7", "positive"]),
+        (
+            "negative h option",
+            None,
+            vec!["--h", "-2^-7"],
+            vec!["--h", "-2^-7", "positive"],
+        ),
         (
             "zero eps",
             Some(edit(r#"eps = "2^-4""#, "eps = 0")),
@@ -273,7 +301,10 @@ fn bad_cases() -> Vec<(&'static str, Option<String>, Vec<&'static str>, Vec<&'st
         ("empty file", Some(String::new()), vec![], vec!["p.kpde", "empty"]),
         (
             "helper using a problem variable",
-            Some(edit(r#""max(0, 1 - (s/0.25)^2)^4""#, r#""max(0, 1 - (s/0.25)^2)^4 + x""#)),
+            Some(edit(
+                r#""max(0, 1 - (s/0.25)^2)^4""#,
+                r#""max(0, 1 - (s/0.25)^2)^4 + x""#,
+            )),
             vec![],
             vec!["bump(s)", "'x'", "argument"],
         ),
@@ -283,9 +314,19 @@ fn bad_cases() -> Vec<(&'static str, Option<String>, Vec<&'static str>, Vec<&'st
             vec![],
             vec!["pde.f", "diff", "2*rho"],
         ),
-        ("option that is not a number", None, vec!["--eps", "abc"], vec!["--eps", "abc"]),
+        (
+            "option that is not a number",
+            None,
+            vec!["--eps", "abc"],
+            vec!["--eps", "abc"],
+        ),
         ("unknown option", None, vec!["--speed", "3"], vec!["--speed"]),
-        ("dim = 0", Some(edit("dim = 1", "dim = 0")), vec![], vec!["dim", "dim = 0", "1 to"]),
+        (
+            "dim = 0",
+            Some(edit("dim = 1", "dim = 0")),
+            vec![],
+            vec!["dim", "dim = 0", "1 to"],
+        ),
         (
             "dt and cfl both in the file",
             Some(edit("cfl = 0.5", "cfl = 0.5\ndt = 0.01")),
@@ -305,6 +346,24 @@ fn bad_cases() -> Vec<(&'static str, Option<String>, Vec<&'static str>, Vec<&'st
             vec!["functions.\"bump\"", "name(arg1"],
         ),
         ("threads 0", None, vec!["--threads", "0"], vec!["--threads"]),
+        (
+            "--set of an unknown key",
+            None,
+            vec!["--set", "kernel.ordr=6"],
+            vec!["--set kernel.ordr=6", "ordr", "expected one of"],
+        ),
+        (
+            "--set without a value",
+            None,
+            vec!["--set", "kernel.order"],
+            vec!["--set kernel.order", "KEY=VALUE"],
+        ),
+        (
+            "--set of a bad expression",
+            None,
+            vec!["--set", "pde.f=rho_x + w"],
+            vec!["pde.f", "'w'"],
+        ),
         (
             "param that is not a number",
             Some(edit("a = 0.5", "a = [1, 2]")),
@@ -352,7 +411,11 @@ fn files_that_cannot_be_read() {
     ] {
         let r = run_in(dir.path(), &["run", file]);
         assert_eq!(r.code, 2, "{file}: {}", r.stderr);
-        assert!(r.stderr.contains(file) && r.stderr.contains(want), "{file}: {}", r.stderr);
+        assert!(
+            r.stderr.contains(file) && r.stderr.contains(want),
+            "{file}: {}",
+            r.stderr
+        );
     }
 }
 
@@ -364,6 +427,10 @@ fn an_unwritable_output_directory_is_refused_before_solving() {
     std::fs::write(dir.path().join("blocker"), "").unwrap();
     let r = run_in(dir.path(), &["run", "p.kpde", "--out", "blocker/res"]);
     assert_eq!(r.code, 2, "{}", r.stderr);
-    assert!(r.stderr.contains("blocker/res") && r.stderr.contains("not writable"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("blocker/res") && r.stderr.contains("not writable"),
+        "{}",
+        r.stderr
+    );
     let _ = PathBuf::new();
 }

@@ -12,6 +12,7 @@ use crate::integrate::Tableau;
 use crate::kernel::Kernel;
 use crate::rhs::{Fields, Flux, FluxBlock};
 use crate::stencil::Needs;
+use serde::Deserialize;
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -55,6 +56,9 @@ pub struct Overrides {
     pub scheme: Option<String>,
     /// `--out`.
     pub out: Option<PathBuf>,
+    /// `--set KEY=VALUE`: any key of the file (dotted path, e.g. `kernel.order=6`,
+    /// `params.delta=0.25`, `functions."psi(s)"="…"`), applied in order after the file.
+    pub set: Vec<String>,
 }
 
 /// How the time step is chosen.
@@ -279,6 +283,46 @@ fn toml_error(text: &str, file: &str, e: &toml::de::Error) -> LoadError {
     }
 }
 
+/// Merge `src` into `dst`, replacing leaves.
+fn merge(dst: &mut toml::Table, src: toml::Table) {
+    for (k, v) in src {
+        match (dst.get_mut(&k), v) {
+            (Some(toml::Value::Table(d)), toml::Value::Table(s)) => merge(d, s),
+            (_, v) => {
+                dst.insert(k, v);
+            }
+        }
+    }
+}
+
+/// The file's table with every `--set KEY=VALUE` applied, deserialised again.
+fn apply_set(text: &str, sets: &[String], cx: &Ctx) -> Result<Spec, LoadError> {
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| cx.err("", e.message().to_string()))?;
+    for item in sets {
+        let key = format!("--set {item}");
+        let (path, value) = item
+            .split_once('=')
+            .ok_or_else(|| cx.err(&key, "expected KEY=VALUE, e.g. --set kernel.order=6"))?;
+        let (path, value) = (path.trim(), value.trim());
+        // A TOML value as written (6, 0.25, "2^-12", [1.0, 0.8]); anything else is a string.
+        let parsed: toml::Table = format!("{path} = {value}")
+            .parse()
+            .or_else(|_| format!("{path} = {}", toml::Value::String(value.to_string())).parse())
+            .map_err(|e: toml::de::Error| {
+                cx.err(&key, format!("'{path}' is not a key path ({})", e.message().trim()))
+            })?;
+        merge(&mut table, parsed);
+    }
+    Spec::deserialize(toml::Value::Table(table)).map_err(|e| {
+        cx.err(
+            format!("--set {}", sets.join(" --set ")),
+            e.message().trim().replace('\n', " "),
+        )
+    })
+}
+
 /// Load a problem from its text; `file` names it in messages.
 pub fn load_str(text: &str, file: &str, ov: &Overrides) -> Result<Loaded, LoadError> {
     let cx = Ctx { file };
@@ -291,7 +335,10 @@ pub fn load_str(text: &str, file: &str, ov: &Overrides) -> Result<Loaded, LoadEr
                 .into(),
         });
     }
-    let spec: Spec = spec::from_str(text).map_err(|e| toml_error(text, file, &e))?;
+    let mut spec: Spec = spec::from_str(text).map_err(|e| toml_error(text, file, &e))?;
+    if !ov.set.is_empty() {
+        spec = apply_set(text, &ov.set, &cx)?;
+    }
     build(spec, text, &cx, ov)
 }
 
