@@ -193,6 +193,7 @@ fn run(args: RunArgs) -> ExitCode {
     };
     let sol = match solve(&loaded.problem, &scheme, &options) {
         Ok(s) => s,
+        Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", loaded.path.display())),
         Err(e) => {
             eprintln!("error: {}: the solve failed: {e}", loaded.path.display());
             return ExitCode::from(3);
@@ -398,6 +399,7 @@ fn check(args: CommonArgs) -> ExitCode {
                 steps * l.tableau.stages() as u64
             );
         }
+        Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", l.path.display())),
         Err(e) => {
             println!("stable step   not available: {e}");
         }

@@ -58,6 +58,22 @@ impl Default for SolveOptions {
     }
 }
 
+impl SolveError {
+    /// True if the cause is the input (parameters, initial data, exact solution, grid size),
+    /// false if the solve itself failed (blow-up, no stable step, threads).
+    pub fn is_input_error(&self) -> bool {
+        matches!(
+            self,
+            SolveError::Grid(_)
+                | SolveError::Parameter { .. }
+                | SolveError::Dimension { .. }
+                | SolveError::NonFiniteInitial { .. }
+                | SolveError::NonFiniteExact { .. }
+                | SolveError::NoDerivatives
+        )
+    }
+}
+
 /// Why a solve failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SolveError {
@@ -83,6 +99,16 @@ pub enum SolveError {
     /// The initial data is not finite somewhere.
     #[error("initial data is {value} at x = {x:?}")]
     NonFiniteInitial {
+        /// The point.
+        x: Vec<f64>,
+        /// The value.
+        value: f64,
+    },
+    /// The exact solution evaluated to NaN or ±∞ (a domain error in its expression).
+    #[error("the exact solution is {value} at t = {t}, x = {x:?}")]
+    NonFiniteExact {
+        /// Time.
+        t: f64,
         /// The point.
         x: Vec<f64>,
         /// The value.
@@ -293,6 +319,18 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
                     },
                     StepErrors::merge,
                 );
+            if !errs.linf_recon.is_finite() {
+                // The state is finite (checked above), so the exact solution is not: a NaN
+                // error wins every comparison, so its index points at the culprit.
+                let i = errs.linf_recon_index;
+                if !exact_buf[i].is_finite() {
+                    return Err(SolveError::NonFiniteExact {
+                        t,
+                        x: point(i),
+                        value: exact_buf[i],
+                    });
+                }
+            }
             tracker.record(errs);
         }
     }

@@ -400,6 +400,22 @@ fn bad_inputs_exit_2_with_one_clear_message() {
 }
 
 #[test]
+fn non_finite_initial_data_or_exact_solution_is_bad_input_with_the_point() {
+    let text = edit(r#"initial = "bump(x)""#, r#"initial = "sqrt(x)""#);
+    for cmd in ["run", "check"] {
+        let (_d, r) = with_file(&text, &[cmd]);
+        assert_eq!(r.code, 2, "{cmd}: {}", r.stderr);
+        assert!(r.stderr.contains("initial data is NaN at x = [-1.0]"), "{}", r.stderr);
+    }
+    // The exact solution is only evaluated while solving.
+    let text = edit(r#"exact   = "bump(x - a*t)""#, r#"exact   = "ln(t - 0.1)""#);
+    let (_d, r) = with_file(&text, &["run", "--dt", "0.05", "--json"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("exact solution is NaN at t = 0.05"), "{}", r.stderr);
+    assert!(r.stdout.is_empty());
+}
+
+#[test]
 fn files_that_cannot_be_read() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir(dir.path().join("adir")).unwrap();
