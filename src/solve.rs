@@ -348,7 +348,8 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         steps,
         dt,
         rhs_evaluations: semi.evaluations(),
-        t_end: integ.t(),
+        // The last step is shortened to land on t_end; report that, not the rounded sum of steps.
+        t_end,
         wall_seconds,
         state: integ.state().to_vec(),
         errors,
