@@ -5,8 +5,9 @@
 use clap::{Args, Parser, Subcommand};
 use kpde::expr::names::slot_name;
 use kpde::expr::Slot;
+use kpde::integrate::Tolerance;
 use kpde::problem::load::{load_file, Loaded, Overrides, StepChoice};
-use kpde::solve::{initial_stable_step, memory_estimate, solve, Scheme, SolveOptions, TimeStep};
+use kpde::solve::{initial_stable_step, memory_estimate, solve, Scheme, SolveOptions};
 use kpde::stencil::Stencil;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -120,10 +121,19 @@ fn bad_input(message: impl std::fmt::Display) -> ExitCode {
     ExitCode::from(2)
 }
 
-fn time_step(l: &Loaded) -> TimeStep {
-    match l.step {
-        StepChoice::Dt(dt) => TimeStep::Fixed(dt),
-        StepChoice::Cfl(c) => TimeStep::Cfl(c),
+fn options(l: &Loaded, threads: Option<usize>) -> SolveOptions {
+    let tolerance = match l.step {
+        StepChoice::Adaptive { rtol, atol, .. } => Tolerance { rtol, atol },
+        _ => SolveOptions::default().tolerance,
+    };
+    SolveOptions {
+        tableau: l.tableau.clone(),
+        time_step: l.step.time_step(),
+        threads,
+        track_errors: true,
+        max_growth: l.max_growth,
+        tolerance,
+        ..SolveOptions::default()
     }
 }
 
@@ -174,6 +184,30 @@ fn run(args: RunArgs) -> ExitCode {
         }
     }
     let talk = !args.quiet && !args.json;
+    if !args.quiet {
+        let fixed = match loaded.step {
+            StepChoice::Dt(dt) => Some(dt),
+            _ => None,
+        };
+        // The stable step is quoted only against a fixed dt; with cfl it sets the step.
+        let stable = match fixed {
+            Some(_) => initial_stable_step(
+                &loaded.problem,
+                &Scheme {
+                    kernel: loaded.kernel.clone(),
+                    h: loaded.h,
+                    eps: loaded.eps,
+                },
+                &loaded.tableau,
+            )
+            .ok()
+            .map(|s| s.dt),
+            None => None,
+        };
+        for w in kpde::stability::regime_warnings(loaded.h, loaded.eps, stable, fixed) {
+            eprintln!("warning: {}: {w}", loaded.path.display());
+        }
+    }
     if talk {
         eprintln!(
             "kpde: solving {} (h = {}, eps = {}, t_end = {}) ...",
@@ -185,17 +219,26 @@ fn run(args: RunArgs) -> ExitCode {
         h: loaded.h,
         eps: loaded.eps,
     };
-    let options = SolveOptions {
-        tableau: loaded.tableau.clone(),
-        time_step: time_step(&loaded),
-        threads: args.common.threads,
-        track_errors: true,
-    };
+    let options = options(&loaded, args.common.threads);
     let sol = match solve(&loaded.problem, &scheme, &options) {
         Ok(s) => s,
         Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", loaded.path.display())),
         Err(e) => {
             eprintln!("error: {}: the solve failed: {e}", loaded.path.display());
+            if let Some(out) = &loaded.output {
+                match kpde::output::write_failure(&loaded, &out.dir, &e) {
+                    Ok(files) if talk => {
+                        for f in files {
+                            eprintln!("kpde: wrote {}", f.display());
+                        }
+                    }
+                    Ok(_) => {}
+                    Err(w) => eprintln!(
+                        "error: could not write the failure report into {}: {w}",
+                        out.dir.display()
+                    ),
+                }
+            }
             return ExitCode::from(3);
         }
     };
@@ -225,22 +268,28 @@ fn print_run(l: &Loaded, s: &kpde::solve::Solution) {
         "  grid     {} points {:?}, h = {}, eps = {}, stencil m = {} ({} taps)",
         s.points, s.shape, l.h, l.eps, s.half_width, s.taps
     );
-    match &s.stable {
-        Some(st) => println!(
-            "  time     {}: {} steps of dt = {:.6e} to t = {} (cfl {} × stable step {:.6e})",
+    let dt_text = if s.dt_min < s.dt * (1.0 - 1e-9) {
+        format!("dt from {:.6e} to {:.6e}", s.dt_min, s.dt)
+    } else {
+        format!("dt = {:.6e}", s.dt)
+    };
+    match (&s.stable, l.step) {
+        (Some(st), StepChoice::Adaptive { cfl, rtol, atol }) => println!(
+            "  time     {} adaptive (rtol {rtol:e}, atol {atol:e}, capped by cfl {cfl} × stable step {:.6e}): \
+             {} steps, {} rejected, {dt_text}, to t = {}",
+            l.scheme_name, st.dt, s.steps, s.rejected_steps, s.t_end
+        ),
+        (Some(st), StepChoice::Cfl(c)) => println!(
+            "  time     {}: {} steps, {dt_text}, to t = {} (cfl {c} × stable step, {:.6e} at t = 0, smallest {:.6e})",
             l.scheme_name,
             s.steps,
-            s.dt,
             s.t_end,
-            match l.step {
-                StepChoice::Cfl(c) => c,
-                StepChoice::Dt(_) => f64::NAN,
-            },
-            st.dt
+            st.dt,
+            s.stable_dt_min.unwrap_or(st.dt)
         ),
-        None => println!(
-            "  time     {}: {} steps of dt = {:.6e} to t = {}",
-            l.scheme_name, s.steps, s.dt, s.t_end
+        _ => println!(
+            "  time     {}: {} steps, {dt_text}, to t = {}",
+            l.scheme_name, s.steps, s.t_end
         ),
     }
     if let Some(e) = &s.errors {
@@ -374,7 +423,7 @@ fn check(args: CommonArgs) -> ExitCode {
             );
             if st.non_finite > 0 {
                 println!(
-                    "              ({} grid points where a derivative of f is not finite were left out)",
+                    "              ({} grid points where a derivative of f is not finite: bounded by difference quotients of f)",
                     st.non_finite
                 );
             }
@@ -388,13 +437,25 @@ fn check(args: CommonArgs) -> ExitCode {
                 }
                 StepChoice::Cfl(c) => {
                     let dt = if st.dt.is_infinite() { c * l.eps } else { c * st.dt };
-                    println!("time step     dt = {dt:.6e} (cfl {c} × stable step)");
+                    println!("time step     dt = {dt:.6e} (cfl {c} × stable step; re-estimated every 10 steps)");
+                    dt
+                }
+                StepChoice::Adaptive { cfl, rtol, atol } => {
+                    let dt = if st.dt.is_infinite() { cfl * l.eps } else { cfl * st.dt };
+                    println!(
+                        "time step     adaptive, rtol {rtol:e}, atol {atol:e}; each step at most {dt:.6e} (cfl {cfl} × stable step)"
+                    );
                     dt
                 }
             };
             let steps = ((p.t_end / dt) - 1e-9).ceil().max(1.0) as u64;
             println!(
-                "              {steps} steps of {} ({} right-hand sides)",
+                "              {}{steps} steps of {} ({} right-hand sides)",
+                if matches!(l.step, StepChoice::Adaptive { .. }) {
+                    "at least "
+                } else {
+                    ""
+                },
                 l.scheme_name,
                 steps * l.tableau.stages() as u64
             );
@@ -415,6 +476,14 @@ fn check(args: CommonArgs) -> ExitCode {
         println!("memory        ≈ {:.0} KiB", bytes as f64 / 1024.0);
     } else {
         println!("memory        ≈ {mib:.1} MiB");
+    }
+    let stable = initial_stable_step(p, &scheme, &l.tableau).ok().map(|s| s.dt);
+    let fixed = match l.step {
+        StepChoice::Dt(dt) => Some(dt),
+        _ => None,
+    };
+    for w in kpde::stability::regime_warnings(l.h, l.eps, stable, fixed) {
+        println!("warning       {w}");
     }
     ExitCode::SUCCESS
 }

@@ -1,12 +1,15 @@
 //! `solve(&problem, &scheme, &options)`: grid, stencil, semi-discrete system, time stepping
 //! and error metrics in one call.
+// `!(a <= b)` is deliberate: it is true for NaN, so a NaN is never taken for a small value.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use crate::grid::{Grid, GridError, MAX_DIM};
-use crate::integrate::{Integrator, Tableau};
+use crate::integrate::{Integrator, PiController, Tableau, Tolerance};
 use crate::kernel::Kernel;
 use crate::metrics::{ErrorReport, ErrorTracker, StepErrors};
 use crate::problem::Problem;
 use crate::rhs::{Fields, SemiDiscrete};
+use crate::stability::StabilityEstimator;
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -28,11 +31,21 @@ pub enum TimeStep {
     Fixed(f64),
     /// dt = c·ε (then shortened to land on T).
     EpsFraction(f64),
-    /// dt = c × the stable step estimated from the initial state ([`crate::stability`]);
-    /// needs [`Problem::derivatives`]. If f does not depend on ρ at all the estimate is
-    /// infinite and dt = c·ε is used instead.
+    /// dt = c × the stable step ([`crate::stability`]), estimated at the start and again
+    /// every [`SolveOptions::reestimate_every`] steps; needs [`Problem::derivatives`]. If f
+    /// does not depend on ρ at all the estimate is infinite and dt = c·ε is used instead.
     Cfl(f64),
+    /// Adaptive steps of an embedded pair (the tableau must have `b_hat`) with the
+    /// tolerances of [`SolveOptions::tolerance`], each step capped by c × the stable step.
+    Adaptive {
+        /// Fraction of the stable step that caps every step.
+        cfl: f64,
+    },
 }
+
+/// Default blow-up threshold: max|ρ_i| beyond 100 × its initial value (or, for zero
+/// initial data, its value after the first step).
+pub const DEFAULT_MAX_GROWTH: f64 = 100.0;
 
 /// Options of a solve.
 #[derive(Clone, Debug)]
@@ -45,6 +58,12 @@ pub struct SolveOptions {
     pub threads: Option<usize>,
     /// Track errors against the exact solution at every step (if the problem has one).
     pub track_errors: bool,
+    /// Stop (as a blow-up) when max|ρ_i| exceeds this factor times its initial value.
+    pub max_growth: f64,
+    /// Re-estimate the stable step every this many steps (CFL and adaptive modes).
+    pub reestimate_every: u64,
+    /// Tolerances of adaptive stepping.
+    pub tolerance: Tolerance,
 }
 
 impl Default for SolveOptions {
@@ -54,11 +73,38 @@ impl Default for SolveOptions {
             time_step: TimeStep::EpsFraction(0.05),
             threads: None,
             track_errors: true,
+            max_growth: DEFAULT_MAX_GROWTH,
+            reestimate_every: 10,
+            tolerance: Tolerance { rtol: 1e-6, atol: 1e-9 },
         }
     }
 }
 
+fn stable_note(dt: Option<f64>) -> String {
+    match dt {
+        Some(d) if d.is_finite() => format!("; the estimated stable step is {d:.4e}"),
+        _ => String::new(),
+    }
+}
+
+/// The state before a failed step, kept so that it can be written out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LastState {
+    /// Its time.
+    pub t: f64,
+    /// Coefficients ρ_i.
+    pub state: Vec<f64>,
+}
+
 impl SolveError {
+    /// The last finite state, for failures that have one.
+    pub fn last_state(&self) -> Option<&LastState> {
+        match self {
+            SolveError::NonFinite { last, .. } | SolveError::BlowUp { last, .. } => Some(last),
+            _ => None,
+        }
+    }
+
     /// True if the cause is the input (parameters, initial data, exact solution, grid size),
     /// false if the solve itself failed (blow-up, no stable step, threads).
     pub fn is_input_error(&self) -> bool {
@@ -115,7 +161,7 @@ pub enum SolveError {
         value: f64,
     },
     /// The solution became non-finite.
-    #[error("solution became {value} at t = {t}, x = {x:?} (step {step}, dt = {dt})")]
+    #[error("the solution became {value} at t = {t:.6}, x = {x:?} (step {step}, dt = {dt:.4e}){}", stable_note(*stable_dt))]
     NonFinite {
         /// Time reached.
         t: f64,
@@ -127,6 +173,46 @@ pub enum SolveError {
         step: u64,
         /// Time step.
         dt: f64,
+        /// The last stable-step estimate, if one was made.
+        stable_dt: Option<f64>,
+        /// The last finite state.
+        last: Box<LastState>,
+    },
+    /// The solution grew beyond the blow-up threshold.
+    #[error(
+        "the solution blew up: max|ρ| = {value:.4e} at t = {t:.6}, x = {x:?} (step {step}, dt = {dt:.4e}) exceeds \
+         {factor} × its reference value {reference:.4e}{}; reduce dt or cfl",
+        stable_note(*stable_dt)
+    )]
+    BlowUp {
+        /// Time reached.
+        t: f64,
+        /// Worst point.
+        x: Vec<f64>,
+        /// max|ρ_i| there.
+        value: f64,
+        /// The reference max|ρ_i| (initial).
+        reference: f64,
+        /// The threshold factor.
+        factor: f64,
+        /// Step number.
+        step: u64,
+        /// Time step.
+        dt: f64,
+        /// The last stable-step estimate, if one was made.
+        stable_dt: Option<f64>,
+        /// The last finite state (the step before).
+        last: Box<LastState>,
+    },
+    /// Adaptive stepping could not meet the tolerances.
+    #[error("adaptive stepping failed at t = {t}: the step fell to {dt:e} after {rejected} rejections in a row")]
+    StepTooSmall {
+        /// Time reached.
+        t: f64,
+        /// The step.
+        dt: f64,
+        /// Consecutive rejections.
+        rejected: u64,
     },
     /// A CFL-based step was requested but the problem carries no derivatives of f.
     #[error("a time step from the stability estimate needs ∂f/∂ρ and ∂f/∂(∇ρ); this problem does not provide them (give a fixed dt)")]
@@ -160,10 +246,14 @@ pub struct Solution {
     pub half_width: usize,
     /// Taps (offsets with non-zero weight).
     pub taps: usize,
-    /// Time steps taken.
+    /// Time steps taken (accepted).
     pub steps: u64,
-    /// The time step used.
+    /// Rejected trial steps (adaptive stepping).
+    pub rejected_steps: u64,
+    /// The largest time step taken.
     pub dt: f64,
+    /// The smallest time step taken (the last step may be shortened to land on T).
+    pub dt_min: f64,
     /// Right-hand-side evaluations.
     pub rhs_evaluations: u64,
     /// Final time reached.
@@ -174,8 +264,10 @@ pub struct Solution {
     pub state: Vec<f64>,
     /// Errors, when the problem has an exact solution and tracking was on.
     pub errors: Option<ErrorReport>,
-    /// The stable-step estimate, when the step was chosen from it.
+    /// The first stable-step estimate, when the step was chosen from it.
     pub stable: Option<crate::stability::StableStep>,
+    /// The smallest stable step estimated during the run.
+    pub stable_dt_min: Option<f64>,
     /// Name of the convolution engine.
     pub engine: &'static str,
     /// Worker threads used.
@@ -217,12 +309,25 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
     let h = positive("h", scheme.h)?;
     let eps = positive("eps", scheme.eps)?;
     let t_end = positive("t_end", problem.t_end)?;
-    if let TimeStep::Cfl(c) = options.time_step {
-        positive("cfl", c)?;
-        if problem.derivatives.is_none() {
-            return Err(SolveError::NoDerivatives);
-        }
+    let cfl = match options.time_step {
+        TimeStep::Cfl(c) | TimeStep::Adaptive { cfl: c } => Some(positive("cfl", c)?),
+        _ => None,
+    };
+    if cfl.is_some() && problem.derivatives.is_none() {
+        return Err(SolveError::NoDerivatives);
     }
+    let adaptive = matches!(options.time_step, TimeStep::Adaptive { .. });
+    if adaptive {
+        if options.tableau.b_hat.is_none() {
+            return Err(SolveError::NoStableStep {
+                scheme: options.tableau.name,
+                reason: "adaptive stepping needs an embedded pair such as bs32".into(),
+            });
+        }
+        positive("rtol", options.tolerance.rtol)?;
+        positive("atol", options.tolerance.atol)?;
+    }
+    positive("max_growth", options.max_growth)?;
     let grid = Grid::new(&problem.lower, &problem.upper, h)?;
     let n = grid.len();
     let dim = grid.dim();
@@ -258,41 +363,126 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
 
     let start = Instant::now();
     integ.prime(&mut semi);
-    let mut stable = None;
-    let dt_max = match options.time_step {
-        TimeStep::Fixed(dt) => positive("dt", dt)?,
-        TimeStep::EpsFraction(c) => positive("dt/eps", c)? * eps,
-        TimeStep::Cfl(c) => {
-            let derivatives = problem.derivatives.as_ref().expect("checked above");
-            let est = crate::stability::estimate(&semi, derivatives, 0.0, &options.tableau);
-            let dt = if est.dt.is_infinite() { c * eps } else { c * est.dt };
-            if dt <= 0.0 || !dt.is_finite() {
-                return Err(SolveError::NoStableStep {
-                    scheme: options.tableau.name,
-                    reason: format!(
-                        "its stability region contains no part of the imaginary axis (extent {}) and f \
-                         transports (max |∂f/∂∇ρ| = {:?}); use rk4 or ssprk3, or give a fixed dt",
-                        est.r_imag, est.max_d_grad
-                    ),
-                });
-            }
-            stable = Some(est);
-            dt
+    // The estimate is made whenever f's derivatives are known: it sets the step in the CFL
+    // and adaptive modes and is reported (and quoted in a blow-up message) for a fixed dt.
+    let estimator = problem
+        .derivatives
+        .as_ref()
+        .map(|d| StabilityEstimator::new(&semi, &options.tableau, d.clone(), problem.flux.clone()));
+    let first_estimate = estimator.as_ref().map(|e| e.estimate(&semi, 0.0));
+    let mut stable_dt = first_estimate.as_ref().map(|e| e.dt);
+    let mut stable_dt_min = stable_dt;
+    // The step the stability estimate allows (c·ε when f does not depend on ρ at all).
+    let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
+        let (Some(c), Some(d)) = (cfl, sd) else {
+            return Ok(f64::INFINITY);
+        };
+        let dt = if d.is_infinite() { c * eps } else { c * d };
+        if dt > 0.0 && dt.is_finite() {
+            Ok(dt)
+        } else {
+            Err(SolveError::NoStableStep {
+                scheme: options.tableau.name,
+                reason: format!(
+                    "its stability region contains no part of the imaginary axis, and f transports \
+                     (max |∂f/∂∇ρ| = {:?}); use rk4, ssprk3 or bs32, or give a fixed dt",
+                    first_estimate
+                        .as_ref()
+                        .map(|e| e.max_d_grad.clone())
+                        .unwrap_or_default()
+                ),
+            })
         }
     };
-    let steps = ((t_end / dt_max) - 1e-9).ceil().max(1.0) as u64;
-    let dt = t_end / steps as f64;
-    for step in 1..=steps {
-        integ.step(&mut semi, dt);
-        let t = if step == steps { t_end } else { integ.t() };
+    let fixed = match options.time_step {
+        TimeStep::Fixed(dt) => Some(positive("dt", dt)?),
+        TimeStep::EpsFraction(c) => Some(positive("dt/eps", c)? * eps),
+        _ => None,
+    };
+    let mut cap = stable_cap(stable_dt)?;
+
+    // Blow-up reference: max|ρ_i(0)|, or after the first step for zero initial data.
+    let mut reference = max_abs(integ.state()).0;
+    let mut controller = PiController::new(options.tableau.order_embedded);
+    let mut dt_try = cap.min(t_end);
+    let (mut steps, mut rejected, mut in_a_row) = (0u64, 0u64, 0u64);
+    let (mut dt_max, mut dt_min) = (0.0f64, f64::INFINITY);
+    let mut t = 0.0;
+    while t < t_end {
+        let left = t_end - t;
+        let dt = if adaptive {
+            let dt = dt_try.min(cap);
+            if dt >= left * (1.0 - 1e-9) {
+                left
+            } else {
+                dt
+            }
+        } else {
+            let target = fixed.unwrap_or(cap);
+            // Equal steps that end exactly at t_end (recomputed when the estimate changes).
+            let n_left = ((left / target) - 1e-9).ceil().max(1.0);
+            left / n_left
+        };
+        if adaptive {
+            let err = integ.try_step(&mut semi, dt, options.tolerance);
+            if !(err <= 1.0) {
+                rejected += 1;
+                in_a_row += 1;
+                dt_try = controller.rejected(dt, err);
+                if in_a_row > 50 || dt_try < 1e-14 * t_end.max(1.0) {
+                    return Err(SolveError::StepTooSmall {
+                        t,
+                        dt: dt_try,
+                        rejected: in_a_row,
+                    });
+                }
+                continue;
+            }
+            in_a_row = 0;
+            integ.accept(&mut semi, dt);
+            dt_try = controller.accepted(dt, err);
+        } else {
+            integ.step(&mut semi, dt);
+        }
+        steps += 1;
+        let last_step = dt >= left * (1.0 - 1e-12);
+        t = if last_step { t_end } else { integ.t() };
+        dt_max = dt_max.max(dt);
+        dt_min = dt_min.min(dt);
+
+        // Stop before a NaN can be written: non-finite values, or growth beyond the threshold.
         let y = integ.state();
-        if let Some(i) = y.iter().position(|v| !v.is_finite()) {
+        let (norm, worst, non_finite) = max_abs(y);
+        let last = || {
+            Box::new(LastState {
+                t: t - dt,
+                state: integ.previous_state().to_vec(),
+            })
+        };
+        if let Some(i) = non_finite {
             return Err(SolveError::NonFinite {
                 t,
                 x: point(i),
                 value: y[i],
-                step,
+                step: steps,
                 dt,
+                stable_dt,
+                last: last(),
+            });
+        }
+        if reference == 0.0 {
+            reference = norm;
+        } else if norm > options.max_growth * reference {
+            return Err(SolveError::BlowUp {
+                t,
+                x: point(worst),
+                value: norm,
+                reference,
+                factor: options.max_growth,
+                step: steps,
+                dt,
+                stable_dt,
+                last: last(),
             });
         }
         if track {
@@ -333,6 +523,14 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
             }
             tracker.record(errs);
         }
+        if let (Some(e), Some(_)) = (&estimator, cfl) {
+            if steps % options.reestimate_every.max(1) == 0 && !last_step {
+                let d = e.estimate(&semi, t).dt;
+                stable_dt = Some(d);
+                stable_dt_min = stable_dt_min.map(|m| m.min(d));
+                cap = stable_cap(stable_dt)?;
+            }
+        }
     }
     let wall_seconds = start.elapsed().as_secs_f64();
     let errors = if track {
@@ -346,17 +544,55 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         half_width: semi.stencil().half_width(),
         taps: semi.stencil().taps(),
         steps,
-        dt,
+        rejected_steps: rejected,
+        dt: dt_max,
+        dt_min,
         rhs_evaluations: semi.evaluations(),
         // The last step is shortened to land on t_end; report that, not the rounded sum of steps.
         t_end,
         wall_seconds,
         state: integ.state().to_vec(),
         errors,
-        stable,
+        stable: first_estimate,
+        stable_dt_min,
         engine: semi.engine_name(),
         threads: rayon::current_num_threads(),
     })
+}
+
+/// (max_i |y_i|, its index, the first non-finite index).
+fn max_abs(y: &[f64]) -> (f64, usize, Option<usize>) {
+    const CH: usize = 16384;
+    y.par_chunks(CH)
+        .enumerate()
+        .map(|(c, chunk)| {
+            let mut best = (0.0f64, c * CH, None);
+            for (k, v) in chunk.iter().enumerate() {
+                if !v.is_finite() {
+                    if best.2.is_none() {
+                        best.2 = Some(c * CH + k);
+                    }
+                } else if v.abs() > best.0 {
+                    best.0 = v.abs();
+                    best.1 = c * CH + k;
+                }
+            }
+            best
+        })
+        .reduce(
+            || (0.0, 0, None),
+            |a, b| {
+                let nf = match (a.2, b.2) {
+                    (Some(i), Some(j)) => Some(i.min(j)),
+                    (x, y) => x.or(y),
+                };
+                if b.0 > a.0 {
+                    (b.0, b.1, nf)
+                } else {
+                    (a.0, a.1, nf)
+                }
+            },
+        )
 }
 
 /// The stable-step estimate at t = 0 without solving: builds the grid and the initial
@@ -382,7 +618,13 @@ pub fn initial_stable_step(
     let mut semi = SemiDiscrete::new(grid, &scheme.kernel, eps, problem.flux.clone());
     let mut out = vec![0.0; n];
     semi.rhs_into(0.0, &y0, &mut out);
-    Ok(crate::stability::estimate(&semi, derivatives, 0.0, tableau))
+    Ok(crate::stability::estimate(
+        &semi,
+        derivatives.clone(),
+        problem.flux.clone(),
+        0.0,
+        tableau,
+    ))
 }
 
 /// Bytes a solve will hold at its peak, approximately: the state, the stages and stage

@@ -10,23 +10,26 @@
 //! ```
 //!
 //! (sums over the stencil's half-offsets; w, g are the value and gradient weights), with
-//! B = ∂f/∂ρ and A_d = ∂f/∂(∂_dρ). Bounding B and A_d by their maxima over the grid, the
-//! spectrum lies in |Re λ| ≤ B·σ_0, |Im λ| ≤ Σ_d A_d·σ_d with σ_0 = max|V|, σ_d = max|S_d|.
-//! The step is the largest dt with dt·B·σ_0/R_re + dt·Σ A_d σ_d/R_im ≤ 1, where R_im and
-//! R_re are the extents of the method's stability region along the imaginary and the
-//! negative real axis (2√2 and 2.785 for RK4).
+//! B = ∂f/∂ρ and A_d = ∂f/∂(∂_dρ), frozen at a grid point. There |Re λ| ≤ |B|·σ_0 with
+//! σ_0 = max|V|, and |Im λ| = |A·S(θ)| ≤ (Σ_d A_d² σ_d²)^{1/2}, σ_d = max|S_d|: for a radial
+//! kernel the continuous symbol of ∇ζ_ε is iξ·ζ̂(ε|ξ|), so max_ξ |A·ξ| |ζ̂(ε|ξ|)| =
+//! |A|·max_r r|ζ̂(εr)| — the Euclidean length of A times the one-axis maximum, which is
+//! attained along A's direction (the lattice adds only aliasing, small when h ≪ ε). The
+//! step is the largest dt with dt·(|B|σ_0/R_re + |Im λ|_max/R_im) ≤ 1 at every grid point,
+//! where R_im and R_re are the extents of the method's stability region along the imaginary
+//! and the negative real axis (2√2 and 2.785 for RK4).
 //!
-//! σ_d is taken along the axis θ = θ_d·e_d. For a radial kernel this is where the symbol
-//! is largest: the continuous symbol of ∂_d ζ_ε is ξ_d·ζ̂(ε|ξ|), and |ξ_d| ≤ |ξ|, so its
-//! maximum over ξ is its maximum along the axis (the lattice adds only aliasing, small
-//! when h ≪ ε). This is a linearised, frozen-coefficient estimate made from the state at
-//! the start of the run.
+//! σ_d is taken along the axis θ = θ_d·e_d. This is a linearised, frozen-coefficient
+//! estimate; the solver repeats it as the solution evolves.
+// `!(a <= b)` is deliberate: it is true for NaN, so a NaN rate is never hidden.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use crate::expr::Program;
 use crate::integrate::Tableau;
-use crate::rhs::{Fields, SemiDiscrete};
+use crate::rhs::{Fields, Flux, FluxBlock, SemiDiscrete};
 use crate::stencil::Stencil;
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// What the stable step is made of.
 #[derive(Clone, Debug, PartialEq)]
@@ -37,17 +40,46 @@ pub struct StableStep {
     pub sigma_values: f64,
     /// max_θ |S_d(θ)| per axis (in 1/length units).
     pub sigma_grad: Vec<f64>,
-    /// max over the grid of |∂f/∂ρ|.
+    /// max over the grid of |∂f/∂ρ| (or its Lipschitz bound).
     pub max_d_rho: f64,
-    /// max over the grid of |∂f/∂(∂_d ρ)| per axis.
+    /// max over the grid of |∂f/∂(∂_d ρ)| (or its Lipschitz bound) per axis.
     pub max_d_grad: Vec<f64>,
     /// Points where a derivative was not finite (non-differentiable points such as |∇ρ| at
-    /// ∇ρ = 0); they are left out of the maxima.
+    /// ∇ρ = 0); a difference-quotient Lipschitz bound was used there.
     pub non_finite: usize,
     /// The method's stability extent along the imaginary axis.
     pub r_imag: f64,
     /// Along the negative real axis.
     pub r_real: f64,
+}
+
+/// Warnings for discretisations the method paper shows not to converge.
+///
+/// At a fixed ratio ε/h the quadrature error of the discrete convolution does not vanish
+/// as h → 0 (the paper's "stationary setting", §6): on the diagonal ε/h = 8 of its Table 3
+/// the error grows from 7.1e-3 to 2.5e-2 as h goes from 2⁻¹⁰ to 2⁻¹³, and ε/h = 16 behaves
+/// alike (1.5e-3 → 5.3e-3); only with h refined faster than ε (Theorem 2.2) does the error
+/// go to zero. kpde warns below ε/h = 8, where the quadrature term dominates every entry of
+/// Tables 3 and 4 (and at 8 and 16 it already grows along the diagonal).
+pub fn regime_warnings(h: f64, eps: f64, stable_dt: Option<f64>, dt: Option<f64>) -> Vec<String> {
+    let mut w = Vec::new();
+    let ratio = eps / h;
+    if ratio < 8.0 {
+        w.push(format!(
+            "eps/h = {ratio:.3} is below 8: the quadrature error of the convolution dominates here and does \
+             not vanish when h and eps are refined together (the paper's stationary setting: at eps/h = 8 its \
+             Table 3 error grows from 7.1e-3 to 2.5e-2 as h goes from 2^-10 to 2^-13); refine h faster than eps"
+        ));
+    }
+    if let (Some(s), Some(dt)) = (stable_dt, dt) {
+        if s.is_finite() && dt > s {
+            w.push(format!(
+                "dt = {dt:.4e} is {:.1} × the estimated stable step {s:.4e}; expect the run to blow up",
+                dt / s
+            ));
+        }
+    }
+    w
 }
 
 /// The stability polynomial R(z) = Σ c_j z^j of an explicit method: c_j = bᵀA^{j−1}𝟙.
@@ -150,74 +182,234 @@ pub fn symbol_maxima(st: &Stencil) -> (f64, Vec<f64>) {
     (sigma0, sigma)
 }
 
-/// The stable step for the state whose convolutions `semi` holds (after a right-hand-side
-/// evaluation at time `t`), with `derivatives` computing ∂f/∂ρ, ∂f/∂(∂_1ρ), … ∂f/∂(∂_nρ).
-pub fn estimate(semi: &SemiDiscrete, derivatives: &Program, t: f64, tableau: &Tableau) -> StableStep {
-    let grid = semi.grid();
-    let dim = grid.dim();
-    let n = grid.len();
-    assert_eq!(derivatives.outputs(), dim + 1);
-    let coords = grid.coordinates_axis_major();
-    let (values, grad) = (semi.reconstruction(), semi.gradient());
-    const CH: usize = 4096;
-    let (maxima, non_finite) = (0..n.div_ceil(CH))
-        .into_par_iter()
-        .map(|c| {
+/// Estimates the stable step as the solution evolves: the stencil symbols and the method's
+/// stability extents are computed once; each [`estimate`](Self::estimate) evaluates ∂f/∂ρ and
+/// ∂f/∂(∇ρ) over the current state.
+///
+/// The bound is taken point by point, rate(x) = (Σ_d (∂f/∂(∂_dρ)(x)·σ_d)²)^{1/2}/R_im +
+/// |∂f/∂ρ(x)|·σ_0/R_re, and dt = 1/max_x rate(x). Where a derivative is not finite (f is
+/// not differentiable there, e.g. |∇ρ| at ∇ρ = 0) the one-sided difference quotients of f
+/// itself, max(|f(p+δ) − f(p)|, |f(p) − f(p−δ)|)/δ, give a local Lipschitz bound instead
+/// (for |∇ρ| at 0 this is 1 in each component).
+pub struct StabilityEstimator {
+    sigma0: f64,
+    sigma: Vec<f64>,
+    r_imag: f64,
+    r_real: f64,
+    derivatives: Arc<Program>,
+    flux: Arc<dyn Flux>,
+    coords: Vec<f64>,
+}
+
+impl StabilityEstimator {
+    /// Precompute what does not depend on the state.
+    pub fn new(semi: &SemiDiscrete, tableau: &Tableau, derivatives: Arc<Program>, flux: Arc<dyn Flux>) -> Self {
+        let (sigma0, sigma) = symbol_maxima(semi.stencil());
+        let (r_imag, r_real) = stability_extents(tableau);
+        assert_eq!(derivatives.outputs(), semi.grid().dim() + 1);
+        StabilityEstimator {
+            sigma0,
+            sigma,
+            r_imag,
+            r_real,
+            derivatives,
+            flux,
+            coords: semi.grid().coordinates_axis_major(),
+        }
+    }
+
+    /// The stable step for the state whose convolutions `semi` holds (after a right-hand-side
+    /// evaluation at time `t`).
+    pub fn estimate(&self, semi: &SemiDiscrete, t: f64) -> StableStep {
+        let grid = semi.grid();
+        let dim = grid.dim();
+        let n = grid.len();
+        let (values, grad) = (semi.reconstruction(), semi.gradient());
+        let coords = &self.coords;
+        const CH: usize = 4096;
+        let part = |c: usize| -> Part {
             let start = c * CH;
             let len = CH.min(n - start);
             let mut bufs = vec![vec![0.0; len]; dim + 1];
             let mut refs: Vec<&mut [f64]> = bufs.iter_mut().map(|b| b.as_mut_slice()).collect();
-            derivatives.eval(
-                t,
-                Fields::new(&coords, n, start, len),
-                &values[start..start + len],
-                Fields::new(grad, n, start, len),
-                &mut refs,
-            );
-            let mut bad = 0usize;
-            let maxima: Vec<f64> = bufs
-                .iter()
-                .map(|b| {
-                    b.iter().fold(0.0f64, |m, v| {
-                        if v.is_finite() {
-                            m.max(v.abs())
-                        } else {
-                            bad += 1;
-                            m
-                        }
-                    })
-                })
-                .collect();
-            (maxima, bad)
-        })
-        .reduce(
-            || (vec![0.0; dim + 1], 0),
-            |(a, x), (b, y)| (a.iter().zip(&b).map(|(p, q)| p.max(*q)).collect(), x + y),
+            let x = Fields::new(coords, n, start, len);
+            let rho = &values[start..start + len];
+            let g = Fields::new(grad, n, start, len);
+            self.derivatives.eval(t, x, rho, g, &mut refs);
+            let bad = (0..len).filter(|&p| bufs.iter().any(|b| !b[p].is_finite())).count();
+            if bad > 0 {
+                self.lipschitz_fallback(t, x, rho, g, &mut bufs);
+            }
+            let mut out = Part {
+                rate: 0.0,
+                max: vec![0.0; dim + 1],
+                non_finite: bad,
+            };
+            for p in 0..len {
+                let imag: f64 = (0..dim)
+                    .map(|d| (bufs[d + 1][p] * self.sigma[d]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                let real = bufs[0][p].abs() * self.sigma0;
+                let r = ratio(imag, self.r_imag) + ratio(real, self.r_real);
+                if !(r <= out.rate) {
+                    out.rate = r;
+                }
+                for (m, b) in out.max.iter_mut().zip(&bufs) {
+                    if b[p].is_finite() {
+                        *m = m.max(b[p].abs());
+                    }
+                }
+            }
+            out
+        };
+        let total = (0..n.div_ceil(CH)).into_par_iter().map(part).reduce(
+            || Part {
+                rate: 0.0,
+                max: vec![0.0; dim + 1],
+                non_finite: 0,
+            },
+            |a, b| Part {
+                rate: if !(b.rate <= a.rate) { b.rate } else { a.rate },
+                max: a.max.iter().zip(&b.max).map(|(p, q)| p.max(*q)).collect(),
+                non_finite: a.non_finite + b.non_finite,
+            },
         );
-    let (sigma0, sigma) = symbol_maxima(semi.stencil());
-    let (r_imag, r_real) = stability_extents(tableau);
-    let imag: f64 = (0..dim).map(|d| maxima[d + 1] * sigma[d]).sum();
-    let real = maxima[0] * sigma0;
-    let rate = |part: f64, r: f64| {
-        if part == 0.0 {
-            0.0
-        } else if r == 0.0 {
-            f64::INFINITY
-        } else {
-            part / r
+        StableStep {
+            dt: if total.rate == 0.0 {
+                f64::INFINITY
+            } else {
+                1.0 / total.rate
+            },
+            sigma_values: self.sigma0,
+            sigma_grad: self.sigma.clone(),
+            max_d_rho: total.max[0],
+            max_d_grad: total.max[1..].to_vec(),
+            non_finite: total.non_finite,
+            r_imag: self.r_imag,
+            r_real: self.r_real,
         }
-    };
-    let total = rate(imag, r_imag) + rate(real, r_real);
-    StableStep {
-        dt: if total == 0.0 { f64::INFINITY } else { 1.0 / total },
-        sigma_values: sigma0,
-        sigma_grad: sigma,
-        max_d_rho: maxima[0],
-        max_d_grad: maxima[1..].to_vec(),
-        non_finite,
-        r_imag,
-        r_real,
     }
+
+    /// Replace non-finite derivatives by difference quotients of f: for ρ the larger
+    /// one-sided quotient, for ∇ρ the largest one-sided quotient over the axis and diagonal
+    /// directions, max_u |f(p + δu) − f(p)|/δ with |u| = 1 — an estimate of the Lipschitz
+    /// constant of f in ∇ρ (1 for |∇ρ| at 0). It is stored as the first gradient component
+    /// (the others 0): the step depends only on the vector's length, every σ_d being equal.
+    fn lipschitz_fallback(&self, t: f64, x: Fields<'_>, rho: &[f64], g: Fields<'_>, bufs: &mut [Vec<f64>]) {
+        let dim = x.dim();
+        let len = rho.len().max(if dim > 0 { x.axis(0).len() } else { 0 });
+        let grad: Vec<f64> = if g.dim() == dim {
+            (0..dim).flat_map(|d| g.axis(d).to_vec()).collect()
+        } else {
+            vec![0.0; dim * len]
+        };
+        let r: Vec<f64> = if rho.len() == len { rho.to_vec() } else { vec![0.0; len] };
+        let eval = |r: &[f64], gr: &[f64], out: &mut [f64]| {
+            let block = FluxBlock {
+                t,
+                x,
+                rho: r,
+                grad: Fields::new(gr, len, 0, len),
+            };
+            self.flux.eval_block(&block, out);
+        };
+        let mut f0 = vec![0.0; len];
+        eval(&r, &grad, &mut f0);
+        let mut f1 = vec![0.0; len];
+        let scale = |v: f64| 1e-7 * (1.0 + v.abs());
+
+        // ρ: one-sided quotients in both directions.
+        if (0..len).any(|p| !bufs[0][p].is_finite()) {
+            let mut q = vec![0.0f64; len];
+            for sign in [1.0, -1.0] {
+                let rp: Vec<f64> = r.iter().map(|v| v + sign * scale(*v)).collect();
+                eval(&rp, &grad, &mut f1);
+                for p in 0..len {
+                    q[p] = q[p].max((f1[p] - f0[p]).abs() / scale(r[p]));
+                }
+            }
+            for p in 0..len {
+                if !bufs[0][p].is_finite() {
+                    bufs[0][p] = if q[p].is_finite() { q[p] } else { 0.0 };
+                }
+            }
+        }
+
+        // ∇ρ: the largest one-sided quotient over unit directions ±e_i and (±e_i ± e_j)/√2.
+        let bad: Vec<usize> = (0..len)
+            .filter(|&p| (1..=dim).any(|k| !bufs[k][p].is_finite()))
+            .collect();
+        if bad.is_empty() {
+            return;
+        }
+        let mut dirs: Vec<Vec<f64>> = Vec::new();
+        for i in 0..dim {
+            for si in [1.0, -1.0] {
+                let mut u = vec![0.0; dim];
+                u[i] = si;
+                dirs.push(u);
+                for j in i + 1..dim {
+                    for sj in [1.0, -1.0] {
+                        let mut u = vec![0.0; dim];
+                        u[i] = si * std::f64::consts::FRAC_1_SQRT_2;
+                        u[j] = sj * std::f64::consts::FRAC_1_SQRT_2;
+                        dirs.push(u);
+                    }
+                }
+            }
+        }
+        let size: Vec<f64> = (0..len)
+            .map(|p| scale((0..dim).map(|d| grad[d * len + p].powi(2)).sum::<f64>().sqrt()))
+            .collect();
+        let mut lip = vec![0.0f64; len];
+        let mut gp = grad.clone();
+        for u in &dirs {
+            for d in 0..dim {
+                for p in 0..len {
+                    gp[d * len + p] = grad[d * len + p] + u[d] * size[p];
+                }
+            }
+            eval(&r, &gp, &mut f1);
+            for p in 0..len {
+                lip[p] = lip[p].max((f1[p] - f0[p]).abs() / size[p]);
+            }
+        }
+        for p in bad {
+            bufs[1][p] = if lip[p].is_finite() { lip[p] } else { 0.0 };
+            for b in bufs[2..=dim].iter_mut() {
+                b[p] = 0.0;
+            }
+        }
+    }
+}
+
+struct Part {
+    rate: f64,
+    max: Vec<f64>,
+    non_finite: usize,
+}
+
+fn ratio(part: f64, r: f64) -> f64 {
+    if part == 0.0 {
+        0.0
+    } else if r == 0.0 {
+        f64::INFINITY
+    } else {
+        part / r
+    }
+}
+
+/// The stable step for the state whose convolutions `semi` holds (one-off convenience for
+/// [`StabilityEstimator`]).
+pub fn estimate(
+    semi: &SemiDiscrete,
+    derivatives: Arc<Program>,
+    flux: Arc<dyn Flux>,
+    t: f64,
+    tableau: &Tableau,
+) -> StableStep {
+    StabilityEstimator::new(semi, tableau, derivatives, flux).estimate(semi, t)
 }
 
 #[cfg(test)]

@@ -3,10 +3,50 @@
 //! The integrator knows nothing of kernels or grids; it advances any [`OdeSystem`].
 //! All stage buffers are allocated when the integrator is built, so a step allocates
 //! nothing.
+// `!(a <= b)` is deliberate: it is true for NaN, so a NaN error rejects a step.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 mod tableau;
 
 pub use tableau::Tableau;
+
+/// Proportional-integral step-size control (Gustafsson's PI controller as in Hairer &
+/// Wanner, *Solving ODEs II*, IV.2): dt_new = dt · safety · err^(−α) · err_prev^(β) with
+/// α = 0.7/k, β = 0.4/k, k = (embedded order) + 1, the factor clamped to [0.2, 5].
+#[derive(Clone, Copy, Debug)]
+pub struct PiController {
+    k: f64,
+    alpha: f64,
+    beta: f64,
+    prev: f64,
+}
+
+impl PiController {
+    /// A controller for a pair whose error estimate has order `embedded_order + 1`.
+    pub fn new(embedded_order: usize) -> Self {
+        let k = (embedded_order + 1) as f64;
+        PiController {
+            k,
+            alpha: 0.7 / k,
+            beta: 0.4 / k,
+            prev: 1.0,
+        }
+    }
+    /// The next step after an accepted step with scaled error `err` (≤ 1).
+    pub fn accepted(&mut self, dt: f64, err: f64) -> f64 {
+        let err = err.max(1e-10);
+        let factor = 0.9 * err.powf(-self.alpha) * self.prev.powf(self.beta);
+        self.prev = err;
+        dt * factor.clamp(0.2, 5.0)
+    }
+    /// The retry after a rejected step with scaled error `err` (> 1, or NaN).
+    pub fn rejected(&mut self, dt: f64, err: f64) -> f64 {
+        if !err.is_finite() {
+            return dt * 0.2;
+        }
+        dt * (0.9 * err.powf(-1.0 / self.k)).clamp(0.2, 0.9)
+    }
+}
 
 use rayon::prelude::*;
 
@@ -39,6 +79,8 @@ pub struct Integrator {
     stage: Vec<f64>,
     k1_valid: bool,
     steps: u64,
+    /// b − b̂ of an embedded pair.
+    err_weights: Option<Vec<f64>>,
 }
 
 impl Integrator {
@@ -46,7 +88,12 @@ impl Integrator {
     pub fn new(tableau: Tableau, t0: f64, y0: Vec<f64>) -> Self {
         let n = y0.len();
         let s = tableau.stages();
+        let err_weights = tableau
+            .b_hat
+            .as_ref()
+            .map(|bh| tableau.b.iter().zip(bh).map(|(b, h)| b - h).collect());
         Integrator {
+            err_weights,
             tableau,
             t: t0,
             y: y0,
@@ -64,6 +111,11 @@ impl Integrator {
     /// Current state.
     pub fn state(&self) -> &[f64] {
         &self.y
+    }
+    /// The state before the last step (valid right after [`step`](Self::step) or
+    /// [`accept`](Self::accept), until the next step starts).
+    pub fn previous_state(&self) -> &[f64] {
+        &self.stage
     }
     /// Steps taken.
     pub fn steps(&self) -> u64 {
@@ -101,6 +153,88 @@ impl Integrator {
     }
 }
 
+/// Tolerances of adaptive stepping: a component's error is measured against
+/// `atol + rtol · max(|y_n|, |y_{n+1}|)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Tolerance {
+    /// Relative tolerance.
+    pub rtol: f64,
+    /// Absolute tolerance.
+    pub atol: f64,
+}
+
+impl Integrator {
+    /// Try a step of an embedded pair: compute the stages and the candidate y_{n+1}, and
+    /// return the error estimate in the max norm scaled by the tolerances (≤ 1: acceptable).
+    /// Nothing changes until [`accept`](Self::accept) is called; a rejected trial leaves the
+    /// integrator as it was (the first stage stays valid).
+    pub fn try_step<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64, tol: Tolerance) -> f64 {
+        assert!(
+            self.err_weights.is_some(),
+            "try_step needs an embedded pair (a tableau with b_hat)"
+        );
+        self.prime(sys);
+        let s = self.tableau.stages();
+        for i in 1..s {
+            combine(&mut self.stage, &self.y, dt, &self.tableau.a[i], &self.k[..i]);
+            let ti = self.t + self.tableau.c[i] * dt;
+            let (_, rest) = self.k.split_at_mut(i);
+            sys.rhs_into(ti, &self.stage, &mut rest[0]);
+        }
+        let e = self.err_weights.as_deref().expect("checked above");
+        combine_with_error(&mut self.stage, &self.y, dt, &self.tableau.b, e, &self.k, tol)
+    }
+
+    /// Accept the last trial of length `dt`: y_{n+1} becomes the state and F is evaluated
+    /// there (for a first-same-as-last pair that evaluation is the last stage, already done).
+    pub fn accept<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
+        std::mem::swap(&mut self.y, &mut self.stage);
+        self.t += dt;
+        self.steps += 1;
+        if self.tableau.fsal() {
+            let s = self.tableau.stages();
+            self.k.swap(0, s - 1);
+        } else {
+            sys.rhs_into(self.t, &self.y, &mut self.k[0]);
+        }
+        self.k1_valid = true;
+    }
+}
+
+/// `out = y + dt Σ_j b_j k_j`, returning max_i |dt Σ_j e_j k_j[i]| / (atol + rtol·max(|y_i|, |out_i|)).
+fn combine_with_error(
+    out: &mut [f64],
+    y: &[f64],
+    dt: f64,
+    b: &[f64],
+    e: &[f64],
+    k: &[Vec<f64>],
+    tol: Tolerance,
+) -> f64 {
+    out.par_chunks_mut(CHUNK)
+        .enumerate()
+        .map(|(c, chunk)| {
+            let start = c * CHUNK;
+            let mut worst = 0.0f64;
+            for (o, i) in chunk.iter_mut().zip(start..) {
+                let (mut acc, mut err) = (0.0, 0.0);
+                for ((bj, ej), kj) in b.iter().zip(e).zip(k) {
+                    acc += bj * kj[i];
+                    err += ej * kj[i];
+                }
+                *o = y[i] + dt * acc;
+                let scale = tol.atol + tol.rtol * y[i].abs().max(o.abs());
+                let r = (dt * err).abs() / scale;
+                // `!(r <= worst)` lets a NaN through, so a NaN stage rejects the step.
+                if !(r <= worst) {
+                    worst = r;
+                }
+            }
+            worst
+        })
+        .reduce(|| 0.0, |a, b| if !(b <= a) { b } else { a })
+}
+
 /// `out = y + dt Σ_j coef_j k_j` (terms with a zero coefficient skipped), in parallel.
 fn combine(out: &mut [f64], y: &[f64], dt: f64, coef: &[f64], k: &[Vec<f64>]) {
     debug_assert_eq!(coef.len(), k.len());
@@ -129,6 +263,39 @@ mod tests {
         }
         fn rhs_into(&mut self, _t: f64, y: &[f64], d: &mut [f64]) {
             d[0] = -y[0];
+        }
+    }
+
+    #[test]
+    fn an_embedded_pair_controls_the_local_error() {
+        // y' = −y from 1 to t = 2 with bs32: the global error follows the tolerance.
+        let mut errors = Vec::new();
+        for rtol in [1e-4, 1e-6, 1e-8] {
+            let tol = Tolerance { rtol, atol: rtol };
+            let mut it = Integrator::new(Tableau::bs32(), 0.0, vec![1.0]);
+            let mut ctl = PiController::new(2);
+            let mut dt: f64 = 0.01;
+            let mut rejected = 0;
+            while it.t() < 2.0 - 1e-12 {
+                dt = dt.min(2.0 - it.t());
+                let err = it.try_step(&mut Decay, dt, tol);
+                if err <= 1.0 {
+                    it.accept(&mut Decay, dt);
+                    dt = ctl.accepted(dt, err);
+                } else {
+                    rejected += 1;
+                    dt = ctl.rejected(dt, err);
+                }
+            }
+            let e = (it.state()[0] - (-2f64).exp()).abs();
+            assert!(e < 20.0 * rtol, "rtol {rtol}: error {e}");
+            assert!(rejected < 5, "{rejected} rejections for a smooth decay");
+            errors.push((e, it.steps()));
+        }
+        // Tighter tolerances take more steps: about 100^(1/3) ≈ 4.6 times more per factor 100.
+        for w in errors.windows(2) {
+            let ratio = w[1].1 as f64 / w[0].1 as f64;
+            assert!((3.0..7.0).contains(&ratio), "{errors:?}");
         }
     }
 

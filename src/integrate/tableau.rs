@@ -6,6 +6,9 @@
 //! k_i     = F(t_n + c_i dt, y_n + dt Σ_{j<i} a_ij k_j),   i = 1..s
 //! y_{n+1} = y_n + dt Σ_i b_i k_i
 //! ```
+//!
+//! An embedded pair also has weights b̂ of a lower order; y_{n+1} − ŷ_{n+1} =
+//! dt Σ_i (b_i − b̂_i) k_i estimates the local error for step-size control.
 
 /// An explicit Runge–Kutta method.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,6 +23,10 @@ pub struct Tableau {
     pub a: Vec<Vec<f64>>,
     /// Weights b_i.
     pub b: Vec<f64>,
+    /// Weights b̂_i of the embedded lower-order method, if this is an embedded pair.
+    pub b_hat: Option<Vec<f64>>,
+    /// Order of the embedded method (0 if none).
+    pub order_embedded: usize,
     /// Where the coefficients come from.
     pub source: &'static str,
 }
@@ -33,6 +40,8 @@ impl Tableau {
             c: vec![0.0, 0.5, 0.5, 1.0],
             a: vec![vec![], vec![0.5], vec![0.0, 0.5], vec![0.0, 0.0, 1.0]],
             b: vec![1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0],
+            b_hat: None,
+            order_embedded: 0,
             source: "W. Kutta (1901); classical RK4",
         }
     }
@@ -46,6 +55,8 @@ impl Tableau {
             c: vec![0.0, 1.0, 0.5],
             a: vec![vec![], vec![1.0], vec![0.25, 0.25]],
             b: vec![1.0 / 6.0, 1.0 / 6.0, 2.0 / 3.0],
+            b_hat: None,
+            order_embedded: 0,
             source: "C.-W. Shu, S. Osher, J. Comput. Phys. 77 (1988), SSP-RK(3,3)",
         }
     }
@@ -58,8 +69,38 @@ impl Tableau {
             c: vec![0.0],
             a: vec![vec![]],
             b: vec![1.0],
+            b_hat: None,
+            order_embedded: 0,
             source: "L. Euler (1768); forward Euler",
         }
+    }
+
+    /// The Bogacki–Shampine 3(2) pair: third order with an embedded second-order method;
+    /// the last stage is evaluated at the new point (first same as last), so an accepted
+    /// step costs three new evaluations.
+    pub fn bs32() -> Self {
+        Tableau {
+            name: "bs32",
+            order: 3,
+            c: vec![0.0, 0.5, 0.75, 1.0],
+            a: vec![
+                vec![],
+                vec![0.5],
+                vec![0.0, 0.75],
+                vec![2.0 / 9.0, 1.0 / 3.0, 4.0 / 9.0],
+            ],
+            b: vec![2.0 / 9.0, 1.0 / 3.0, 4.0 / 9.0, 0.0],
+            b_hat: Some(vec![7.0 / 24.0, 0.25, 1.0 / 3.0, 0.125]),
+            order_embedded: 2,
+            source: "P. Bogacki, L. F. Shampine, Appl. Math. Lett. 2 (1989), the 3(2) pair",
+        }
+    }
+
+    /// True if the last stage is the new point itself (a_s = b, c_s = 1): its evaluation is
+    /// the first stage of the next step.
+    pub fn fsal(&self) -> bool {
+        let s = self.stages();
+        s > 1 && self.c[s - 1] == 1.0 && self.a[s - 1].iter().zip(&self.b).all(|(a, b)| a == b) && self.b[s - 1] == 0.0
     }
 
     /// Look a method up by its name.
@@ -68,12 +109,13 @@ impl Tableau {
             "rk4" => Some(Self::rk4()),
             "ssprk3" => Some(Self::ssprk3()),
             "euler" => Some(Self::euler()),
+            "bs32" => Some(Self::bs32()),
             _ => None,
         }
     }
 
     /// Names accepted by [`by_name`](Self::by_name).
-    pub const NAMES: [&'static str; 3] = ["rk4", "ssprk3", "euler"];
+    pub const NAMES: [&'static str; 4] = ["rk4", "ssprk3", "euler", "bs32"];
 
     /// Number of stages.
     pub fn stages(&self) -> usize {
@@ -111,6 +153,21 @@ impl Tableau {
                 return Err(format!("Σ b_i c_i² = {v}, must be 1/3 for order 3"));
             }
         }
+        if let Some(bh) = &self.b_hat {
+            if bh.len() != s {
+                return Err("b_hat must have one entry per stage".into());
+            }
+            let sum: f64 = bh.iter().sum();
+            if (sum - 1.0).abs() > 1e-14 {
+                return Err(format!("Σ b̂_i = {sum}, must be 1"));
+            }
+            if self.order_embedded >= 2 {
+                let v: f64 = bh.iter().zip(&self.c).map(|(b, c)| b * c).sum();
+                if (v - 0.5).abs() > 1e-14 {
+                    return Err(format!("Σ b̂_i c_i = {v}, must be 1/2 for an embedded order 2"));
+                }
+            }
+        }
         Ok(())
     }
 }
@@ -126,5 +183,7 @@ mod tests {
             t.check().unwrap_or_else(|e| panic!("{name}: {e}"));
         }
         assert!(Tableau::by_name("rk5").is_none());
+        assert!(Tableau::bs32().fsal());
+        assert!(!Tableau::rk4().fsal());
     }
 }

@@ -1,7 +1,8 @@
 //! Results on disk and on stdout: the JSON summary of a run and atomic file writes.
 
+use crate::grid::Grid;
 use crate::problem::load::{Loaded, StepChoice};
-use crate::solve::Solution;
+use crate::solve::{Solution, SolveError};
 use serde_json::{json, Value};
 use std::io::Write;
 use std::path::Path;
@@ -53,6 +54,7 @@ fn num(v: f64) -> Value {
 /// `linf_coef_error`, `linf_error_final`, `l2_error_final`) plus the resolved settings.
 pub fn summary(loaded: &Loaded, sol: &Solution) -> Value {
     let mut v = json!({
+        "status": "ok",
         "kpde_version": env!("CARGO_PKG_VERSION"),
         "file": loaded.path.display().to_string(),
         "title": loaded.problem.title,
@@ -86,9 +88,22 @@ pub fn summary(loaded: &Loaded, sol: &Solution) -> Value {
         StepChoice::Cfl(c) => {
             o.insert("cfl".into(), json!(c));
         }
+        StepChoice::Adaptive { cfl, rtol, atol } => {
+            o.insert("cfl".into(), json!(cfl));
+            o.insert("rtol".into(), json!(rtol));
+            o.insert("atol".into(), json!(atol));
+        }
     }
+    o.insert("dt_min".into(), num(sol.dt_min));
+    o.insert("rejected_steps".into(), json!(sol.rejected_steps));
     if let Some(s) = &sol.stable {
         o.insert("stable_dt".into(), num(s.dt));
+        if s.non_finite > 0 {
+            o.insert("stable_dt_lipschitz_points".into(), json!(s.non_finite));
+        }
+    }
+    if let Some(m) = sol.stable_dt_min {
+        o.insert("stable_dt_min".into(), num(m));
     }
     if let Some(e) = &sol.errors {
         o.insert("linf_error".into(), num(e.linf_error));
@@ -101,4 +116,59 @@ pub fn summary(loaded: &Loaded, sol: &Solution) -> Value {
         o.insert("l2_coef_error_final".into(), num(e.l2_coef_error_final));
     }
     v
+}
+
+/// Values as CSV text: one row per grid point, the coordinates then ρ_i (finite numbers only;
+/// a non-finite value is written as an empty field).
+pub fn state_csv(grid: &Grid, state: &[f64]) -> String {
+    let dim = grid.dim();
+    let mut out = String::new();
+    for d in 0..dim {
+        out.push_str(&crate::expr::names::coord_name(d, dim));
+        out.push(',');
+    }
+    out.push_str("rho\n");
+    let mut x = vec![0.0; dim];
+    for (i, v) in state.iter().enumerate() {
+        grid.point(i, &mut x);
+        for c in &x {
+            out.push_str(&format!("{c:e},"));
+        }
+        if v.is_finite() {
+            out.push_str(&format!("{v:e}"));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// After a failed solve: `summary.json` with the status and the message, and, when the
+/// failure kept the last finite state, `last_finite.csv`. Returns the files written.
+pub fn write_failure(loaded: &Loaded, dir: &Path, error: &SolveError) -> std::io::Result<Vec<std::path::PathBuf>> {
+    let mut files = Vec::new();
+    let mut v = json!({
+        "status": "failed",
+        "message": error.to_string(),
+        "kpde_version": env!("CARGO_PKG_VERSION"),
+        "file": loaded.path.display().to_string(),
+        "title": loaded.problem.title,
+        "h": loaded.h,
+        "eps": loaded.eps,
+        "scheme": loaded.scheme_name,
+    });
+    if let Some(last) = error.last_state() {
+        v.as_object_mut()
+            .expect("an object")
+            .insert("last_finite_t".into(), num(last.t));
+        if let Ok(grid) = Grid::new(&loaded.problem.lower, &loaded.problem.upper, loaded.h) {
+            let path = dir.join("last_finite.csv");
+            write_atomic(&path, state_csv(&grid, &last.state).as_bytes())?;
+            files.push(path);
+        }
+    }
+    let path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(&v).expect("a JSON value serialises") + "\n";
+    write_atomic(&path, text.as_bytes())?;
+    files.push(path);
+    Ok(files)
 }

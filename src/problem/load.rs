@@ -68,7 +68,33 @@ pub enum StepChoice {
     Dt(f64),
     /// A fraction of the computed stable step.
     Cfl(f64),
+    /// Adaptive steps of an embedded pair, capped by a fraction of the stable step.
+    Adaptive {
+        /// The cap's fraction of the stable step.
+        cfl: f64,
+        /// Relative tolerance.
+        rtol: f64,
+        /// Absolute tolerance.
+        atol: f64,
+    },
 }
+
+impl StepChoice {
+    /// The solver's form.
+    pub fn time_step(&self) -> crate::solve::TimeStep {
+        use crate::solve::TimeStep;
+        match *self {
+            StepChoice::Dt(dt) => TimeStep::Fixed(dt),
+            StepChoice::Cfl(c) => TimeStep::Cfl(c),
+            StepChoice::Adaptive { cfl, .. } => TimeStep::Adaptive { cfl },
+        }
+    }
+}
+
+/// Default tolerances of adaptive stepping.
+pub const DEFAULT_RTOL: f64 = 1e-6;
+/// Default absolute tolerance.
+pub const DEFAULT_ATOL: f64 = 1e-9;
 
 /// The default fraction of the stable step when neither `dt` nor `cfl` is given.
 pub const DEFAULT_CFL: f64 = 0.8;
@@ -133,6 +159,8 @@ pub struct Loaded {
     pub scheme_name: String,
     /// Time step choice.
     pub step: StepChoice,
+    /// Blow-up threshold factor.
+    pub max_growth: f64,
     /// Output, if any.
     pub output: Option<OutputSettings>,
     /// f and its derivatives.
@@ -494,6 +522,24 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         )?,
     };
 
+    if eps <= h {
+        let (ek, hk) = (
+            if ov.eps.is_some() {
+                "--eps"
+            } else {
+                "discretisation.eps"
+            },
+            if ov.h.is_some() { "--h" } else { "discretisation.h" },
+        );
+        return Err(cx.err(
+            format!("{ek}/{hk}"),
+            format!(
+                "eps = {eps} is not above h = {h}: the kernel's support then holds no grid point besides the centre, \
+                 so the gradient reconstruction is identically zero; expected eps > h (the paper uses eps/h ≥ 8)"
+            ),
+        ));
+    }
+
     // Kernel.
     let ks = &spec.kernel;
     let base = ks.base.clone().unwrap_or_else(|| "wendland".into());
@@ -563,6 +609,32 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         }
     };
 
+    // Adaptive stepping with an embedded pair (unless a fixed dt is given).
+    let rtol = positive("time.rtol", spec.time.rtol.unwrap_or(DEFAULT_RTOL), "rtol".into())?;
+    let atol = positive("time.atol", spec.time.atol.unwrap_or(DEFAULT_ATOL), "atol".into())?;
+    let step = match step {
+        StepChoice::Cfl(cfl) if tableau.b_hat.is_some() => StepChoice::Adaptive { cfl, rtol, atol },
+        other => {
+            if spec.time.rtol.is_some() || spec.time.atol.is_some() {
+                return Err(cx.err(
+                    "time",
+                    format!(
+                        "rtol/atol apply to adaptive stepping, which needs an embedded pair (scheme = \"bs32\") \
+                         and no fixed dt; the scheme here is {scheme_name}"
+                    ),
+                ));
+            }
+            other
+        }
+    };
+    let max_growth = spec.time.max_growth.unwrap_or(crate::solve::DEFAULT_MAX_GROWTH);
+    if max_growth.is_nan() || max_growth <= 1.0 {
+        return Err(cx.err(
+            "time.max_growth",
+            format!("max_growth = {max_growth}; expected a factor above 1"),
+        ));
+    }
+
     // Output.
     if let Some(every) = spec.output.every {
         positive("output.every", every, format!("every = {every}"))?;
@@ -604,6 +676,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         tableau,
         scheme_name,
         step,
+        max_growth,
         output,
         flux: FluxInfo {
             expr: f_expr,

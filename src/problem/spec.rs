@@ -138,6 +138,12 @@ pub struct TimeSpec {
     pub cfl: Option<f64>,
     /// A fixed time step instead.
     pub dt: Option<NumberOrExpr>,
+    /// Relative tolerance of adaptive stepping (bs32).
+    pub rtol: Option<f64>,
+    /// Absolute tolerance of adaptive stepping.
+    pub atol: Option<f64>,
+    /// Blow-up threshold: max|ρ| beyond this factor times its initial value stops the run.
+    pub max_growth: Option<f64>,
 }
 
 /// `[output]`; every key optional.
