@@ -14,18 +14,15 @@
 //! From a problem file, as `kpde run` does it:
 //!
 //! ```
-//! use kpde::problem::load::{load_file, Overrides, StepChoice};
-//! use kpde::solve::{solve, Scheme, SolveOptions, TimeStep};
+//! use kpde::problem::load::{load_file, Overrides};
+//! use kpde::solve::{solve, Scheme, SolveOptions};
 //!
 //! // Series B of the paper at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
 //! let overrides = Overrides { h: Some("2^-9".into()), eps: Some("2^-6".into()), ..Default::default() };
 //! let loaded = load_file("problems/burgers_b.kpde".as_ref(), &overrides).unwrap();
 //! let scheme = Scheme { kernel: loaded.kernel.clone(), h: loaded.h, eps: loaded.eps };
-//! let time_step = match loaded.step {
-//!     StepChoice::Dt(dt) => TimeStep::Fixed(dt),
-//!     StepChoice::Cfl(c) => TimeStep::Cfl(c),
-//! };
-//! let options = SolveOptions { time_step, ..SolveOptions::default() };
+//! // The file's cfl = 0.5 of the stable step computed from the stencil and ∂f/∂(∇ρ).
+//! let options = SolveOptions { time_step: loaded.step.time_step(), ..SolveOptions::default() };
 //! let sol = solve(&loaded.problem, &scheme, &options).unwrap();
 //! let err = sol.errors.unwrap().linf_error;
 //! assert!((err / 3.12e-2 - 1.0).abs() < 0.05, "{err}");

@@ -88,12 +88,18 @@ fn stable_note(dt: Option<f64>) -> String {
 }
 
 /// The state before a failed step, kept so that it can be written out.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Clone, PartialEq)]
 pub struct LastState {
     /// Its time.
     pub t: f64,
     /// Coefficients ρ_i.
     pub state: Vec<f64>,
+}
+
+impl std::fmt::Debug for LastState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "LastState {{ t: {}, state: [{} values] }}", self.t, self.state.len())
+    }
 }
 
 impl SolveError {

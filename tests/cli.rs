@@ -347,6 +347,18 @@ fn bad_cases() -> Vec<Case> {
         ),
         ("threads 0", None, vec!["--threads", "0"], vec!["--threads"]),
         (
+            "eps not above h",
+            None,
+            vec!["--eps", "2^-7"],
+            vec!["--eps", "not above h"],
+        ),
+        (
+            "unknown rtol for a fixed-step scheme",
+            Some(edit("cfl = 0.5", "cfl = 0.5\nrtol = 1e-6")),
+            vec![],
+            vec!["time", "rtol", "bs32"],
+        ),
+        (
             "--set of an unknown key",
             None,
             vec!["--set", "kernel.ordr=6"],
@@ -413,6 +425,88 @@ fn non_finite_initial_data_or_exact_solution_is_bad_input_with_the_point() {
     assert_eq!(r.code, 2, "{}", r.stderr);
     assert!(r.stderr.contains("exact solution is NaN at t = 0.05"), "{}", r.stderr);
     assert!(r.stdout.is_empty());
+}
+
+#[test]
+fn a_step_far_above_the_limit_exits_3_and_writes_no_nan() {
+    // The example: dt = 0.03 for series A at ε = 2⁻⁷ (the stable step is 8.5e-4).
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string("problems/burgers.kpde").unwrap();
+    std::fs::write(dir.path().join("burgers.kpde"), text).unwrap();
+    let r = run_in(dir.path(), &["run", "burgers.kpde", "--dt", "0.03"]);
+    assert_eq!(r.code, 3, "{}", r.stderr);
+    for want in [
+        "blew up",
+        "t = ",
+        "x = [",
+        "dt = 3.0000e-2",
+        "stable step is 8.53",
+        "reduce dt",
+    ] {
+        assert!(r.stderr.contains(want), "missing '{want}': {}", r.stderr);
+    }
+    assert!(
+        r.stderr.contains("warning") && r.stderr.contains("× the estimated stable step"),
+        "{}",
+        r.stderr
+    );
+    let out = dir.path().join("out/burgers");
+    let summary = std::fs::read_to_string(out.join("summary.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(v["status"], "failed");
+    let last = std::fs::read_to_string(out.join("last_finite.csv")).unwrap();
+    assert_eq!(last.lines().count(), 8194, "header + one line per point");
+    for text in [&summary, &last] {
+        assert!(
+            !text.to_lowercase().contains("nan") && !text.contains("inf"),
+            "non-finite value written"
+        );
+    }
+}
+
+#[test]
+fn every_problem_file_checks_and_has_a_finite_stable_step() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files: Vec<_> = std::fs::read_dir(dir.join("problems"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "kpde"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 9, "{files:?}");
+    for f in files {
+        let r = run_in(dir, &["check", f.to_str().unwrap()]);
+        assert_eq!(r.code, 0, "{}: {}", f.display(), r.stderr);
+        assert!(r.stdout.contains("stable step   "), "{}: {}", f.display(), r.stdout);
+        assert!(
+            !r.stdout.contains("warning"),
+            "{}: defaults should not warn: {}",
+            f.display(),
+            r.stdout
+        );
+    }
+}
+
+/// Every problem file with its own defaults (about a minute in all):
+/// `cargo test --release --test cli -- --ignored every_problem_file_runs`
+#[test]
+#[ignore]
+fn every_problem_file_runs_with_its_defaults() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    for e in std::fs::read_dir(root.join("problems")).unwrap() {
+        let f = e.unwrap().path();
+        let r = run_in(dir.path(), &["run", f.to_str().unwrap(), "--json"]);
+        assert_eq!(r.code, 0, "{}: {}", f.display(), r.stderr);
+        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+        println!(
+            "{}: {} steps, linf_error {}, {} s",
+            f.display(),
+            v["steps"],
+            v["linf_error"],
+            v["wall_seconds"]
+        );
+    }
 }
 
 #[test]

@@ -74,3 +74,54 @@ fn the_files_initial_data_equal_the_library_benchmark() {
         }
     }
 }
+
+/// The Hamilton–Jacobi file writes its source g out (from the verified derivation); kpde's
+/// symbolic `diff` must produce the same g from the exact solution: g = ∂tρ + ½|∇ρ|².
+#[test]
+fn symbolic_source_equals_the_verified_source_of_p2a() {
+    use kpde::expr::{eval, Allowed, Definitions};
+    let spec = from_str(&std::fs::read_to_string("problems/hamilton_jacobi_2d.kpde").unwrap()).unwrap();
+    let mut d = Definitions::new(2);
+    for (sig, body) in &spec.functions {
+        d.add_helper(sig, body.as_str().unwrap()).unwrap();
+    }
+    d.add_helper("rho_ex(t, x, y)", "amp(t)*w(x + 0.3 - 0.4*t, y - 0.2*t)^5")
+        .unwrap();
+    d.add_helper(
+        "g_sym(t, x, y)",
+        "diff(rho_ex(t, x, y), t) + 0.5*(diff(rho_ex(t, x, y), x)^2 + diff(rho_ex(t, x, y), y)^2)",
+    )
+    .unwrap();
+    d.check_helpers().unwrap();
+    let written = d.lower_text("test", "g(t, x, y)", Allowed::EXACT).unwrap();
+    let symbolic = d.lower_text("test", "g_sym(t, x, y)", Allowed::EXACT).unwrap();
+    let mut s = 12345u64;
+    let mut next = || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut inside = 0;
+    for _ in 0..2000 {
+        let (t, x, y) = (1.5 * next(), 2.0 * next() - 1.2, 2.0 * next() - 1.0);
+        let at = |e| {
+            eval(
+                e,
+                &|n| match n {
+                    "t" => Some(t),
+                    "x" => Some(x),
+                    "y" => Some(y),
+                    _ => None,
+                },
+                &|_, _| None,
+            )
+            .unwrap()
+        };
+        let (a, b) = (at(&written), at(&symbolic));
+        assert!(
+            (a - b).abs() <= 1e-12 * (1.0 + a.abs()),
+            "t={t} x={x} y={y}: written {a}, symbolic {b}"
+        );
+        inside += (a != 0.0) as usize;
+    }
+    assert!(inside > 300, "most samples should hit the bump's support: {inside}");
+}

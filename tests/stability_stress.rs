@@ -1,0 +1,185 @@
+//! Stability stress suite (seeded): the computed stable step keeps random transport and
+//! Burgers-type problems stable in 1–3 D, long transport runs do not gain L2 norm, and a
+//! step far above the estimate is stopped as a blow-up before anything non-finite appears.
+
+use kpde::metrics::l2h;
+use kpde::problem::load::{load_str, Loaded, Overrides};
+use kpde::solve::{initial_stable_step, solve, Scheme, SolveError, SolveOptions, TimeStep};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn load(text: &str) -> Loaded {
+    load_str(text, "generated.kpde", &Overrides::default()).unwrap_or_else(|e| panic!("{e}\n{text}"))
+}
+
+fn scheme(l: &Loaded) -> Scheme {
+    Scheme {
+        kernel: l.kernel.clone(),
+        h: l.h,
+        eps: l.eps,
+    }
+}
+
+fn run(l: &Loaded, time_step: TimeStep) -> Result<kpde::solve::Solution, SolveError> {
+    let options = SolveOptions {
+        tableau: l.tableau.clone(),
+        time_step,
+        ..SolveOptions::default()
+    };
+    solve(&l.problem, &scheme(l), &options)
+}
+
+const COORDS: [&str; 3] = ["x", "y", "z"];
+
+/// A random linear transport problem: ∂t ρ + a(x)·∇ρ = 0 with constant or variable speed.
+fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64) {
+    let amplitude = 10f64.powf(rng.gen_range(-1.0..1.0));
+    let mut terms = Vec::new();
+    for d in 0..dim {
+        let c = COORDS[d];
+        let a0 = rng.gen_range(-1.5..1.5);
+        let speed = if rng.gen_bool(0.5) {
+            format!("{a0}")
+        } else {
+            // Variable speed, bounded by |a0| + 0.5.
+            let other = COORDS[(d + 1) % dim];
+            format!("({a0} + 0.5*sin(3*{other} + {}))", rng.gen_range(0.0..6.0))
+        };
+        terms.push(format!("{speed}*rho_{c}"));
+    }
+    let r2: Vec<String> = (0..dim).map(|d| format!("{}^2", COORDS[d])).collect();
+    let (h, ratio) = match dim {
+        1 => (2f64.powi(-8), [8.0, 10.0, 12.0, 16.0, 24.0][rng.gen_range(0..5)]),
+        2 => (2f64.powi(-5), [8.0, 10.0, 12.0][rng.gen_range(0..3)]),
+        _ => (2f64.powi(-4), [8.0, 9.0][rng.gen_range(0..2)]),
+    };
+    let eps = h * ratio;
+    let box_ = vec!["-1.0"; dim].join(", ");
+    let box_up = vec!["1.0"; dim].join(", ");
+    let text = format!(
+        "dim = {dim}\n[pde]\nf = \"{}\"\ninitial = \"{amplitude}*max(0, 1 - ({})/0.16)^5\"\n\
+         [domain]\nlower = [{box_}]\nupper = [{box_up}]\nt_end = 0.4\n\
+         [discretisation]\nh = {h}\neps = {eps}\n",
+        terms.join(" + "),
+        r2.join(" + ")
+    );
+    (text, amplitude)
+}
+
+#[test]
+fn random_transport_problems_stay_stable_with_the_default_cfl() {
+    let mut rng = ChaCha8Rng::seed_from_u64(20261212);
+    for case in 0..15 {
+        let dim = 1 + case % 3;
+        let (text, amplitude) = transport_problem(&mut rng, dim);
+        let l = load(&text);
+        let sol = run(&l, l.step.time_step()).unwrap_or_else(|e| panic!("case {case}: {e}\n{text}"));
+        let max = sol.state.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        // Transport does not amplify: a blow-up would be a factor 100 and growing.
+        assert!(
+            max <= 1.5 * amplitude,
+            "case {case}: max |rho| {max} vs amplitude {amplitude}\n{text}"
+        );
+        assert!(sol.steps >= 2, "case {case}");
+    }
+}
+
+#[test]
+fn burgers_amplitudes_up_to_the_edge_of_the_estimate() {
+    // ρ = A ψ(x + t) solves ∂t ρ − ρ ρx = A ψ'(1 − A ψ): characteristic speeds up to A.
+    for amplitude in [0.5, 2.0, 5.0] {
+        let text = format!(
+            "dim = 1\n[pde]\nf = \"-rho*rho_x - {amplitude}*dpsi(x + t)*(1 - {amplitude}*psi(x + t))\"\n\
+             initial = \"{amplitude}*psi(x)\"\nexact = \"{amplitude}*psi(x + t)\"\n\
+             [functions]\n\"psi(s)\" = \"max(0, 1 - s^2)^5\"\n\"dpsi(s)\" = \"diff(psi(s), s)\"\n\
+             [domain]\nlower = [-2.5]\nupper = [1.5]\nt_end = 1.0\n\
+             [discretisation]\nh = \"2^-9\"\neps = \"2^-5\"\n[time]\ncfl = 0.95\n"
+        );
+        let l = load(&text);
+        let sol = run(&l, l.step.time_step()).unwrap_or_else(|e| panic!("A = {amplitude}: {e}"));
+        let e = sol.errors.unwrap();
+        // Stable and accurate: at this resolution the error is a small fraction of A.
+        assert!(
+            e.linf_error < 1e-2 * amplitude,
+            "A = {amplitude}: linf_error {}",
+            e.linf_error
+        );
+        // The step follows the speed: larger A, smaller dt.
+        let st = sol.stable.unwrap();
+        assert!(
+            (st.max_d_grad[0] - amplitude).abs() < 0.05 * amplitude,
+            "{:?}",
+            st.max_d_grad
+        );
+    }
+}
+
+#[test]
+fn long_transport_runs_do_not_gain_l2_norm() {
+    // 1-D: a bump of diameter 0.25 carried 20 diameters; 2-D: three turns of a rotation.
+    let cases = [
+        (
+            "dim = 1\n[pde]\nf = \"rho_x\"\ninitial = \"max(0, 1 - (x - 4.75)^2/0.015625)^5\"\n\
+             [domain]\nlower = [-0.5]\nupper = [5.5]\nt_end = 5.0\n\
+             [discretisation]\nh = \"2^-7\"\neps = \"2^-4\"\n[time]\ncfl = 0.95\n",
+            1,
+        ),
+        (
+            "dim = 2\n[pde]\nf = \"-y*rho_x + x*rho_y\"\ninitial = \"max(0, 1 - ((x - 0.5)^2 + y^2)/0.16)^5\"\n\
+             [domain]\nlower = [-1.5, -1.5]\nupper = [1.5, 1.5]\nt_end = 18.84955592153876\n\
+             [discretisation]\nh = \"2^-5\"\neps = \"2^-2\"\n[time]\ncfl = 0.95\n",
+            2,
+        ),
+    ];
+    for (text, dim) in cases {
+        let l = load(text);
+        let n0: Vec<f64> = {
+            // Initial coefficients through a zero-length solve would be circular; evaluate ρ₀.
+            let g = kpde::grid::Grid::new(&l.problem.lower, &l.problem.upper, l.h).unwrap();
+            let mut x = vec![0.0; dim];
+            (0..g.len())
+                .map(|i| {
+                    g.point(i, &mut x);
+                    l.problem.initial.at(0.0, &x)
+                })
+                .collect()
+        };
+        let before = l2h(&n0, l.h, dim);
+        let sol = run(&l, l.step.time_step()).unwrap();
+        let after = l2h(&sol.state, l.h, dim);
+        assert!(after <= 1.01 * before, "{dim}-D: L2 norm {before} → {after}");
+        // The scheme is dissipative but not absurdly so.
+        assert!(after > 0.3 * before, "{dim}-D: L2 norm {before} → {after}");
+    }
+}
+
+#[test]
+fn three_times_the_estimate_is_stopped_before_any_nan() {
+    for (text, name) in [
+        (std::fs::read_to_string("problems/burgers.kpde").unwrap(), "burgers"),
+        (
+            std::fs::read_to_string("problems/transport_rotation_2d.kpde").unwrap(),
+            "rotation",
+        ),
+    ] {
+        let ov = Overrides {
+            h: Some(if name == "burgers" { "2^-10" } else { "2^-5" }.into()),
+            eps: Some(if name == "burgers" { "2^-6" } else { "2^-2" }.into()),
+            ..Default::default()
+        };
+        let l = load_str(&text, name, &ov).unwrap();
+        let est = initial_stable_step(&l.problem, &scheme(&l), &l.tableau).unwrap().dt;
+        match run(&l, TimeStep::Fixed(3.0 * est)) {
+            Err(SolveError::BlowUp {
+                value, last, stable_dt, ..
+            }) => {
+                assert!(value.is_finite(), "{name}: the growth check fires before overflow");
+                assert!(last.state.iter().all(|v| v.is_finite()), "{name}");
+                assert_eq!(stable_dt, Some(est));
+            }
+            other => panic!("{name}: expected a blow-up, got {other:?}"),
+        }
+        // and at 0.9 × the estimate the same run succeeds
+        run(&l, TimeStep::Fixed(0.9 * est)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    }
+}
