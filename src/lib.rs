@@ -53,3 +53,4 @@ pub mod rhs;
 pub mod solve;
 pub mod stability;
 pub mod stencil;
+pub mod sweep;

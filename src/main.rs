@@ -55,6 +55,57 @@ enum Command {
     /// Validate a problem file and print what the solver will do, without solving.
     #[command(after_help = CHECK_EXAMPLES)]
     Check(CommonArgs),
+    /// Run a problem over a table of (h, ε) and fit the paper's error model.
+    #[command(after_help = SWEEP_EXAMPLES)]
+    Sweep(SweepArgs),
+}
+
+const SWEEP_EXAMPLES: &str = "\
+Examples:
+  kpde sweep problems/burgers.kpde --h 2^-9:2^-12 --eps 2^-6:2^-9
+  kpde sweep problems/burgers.kpde --paper-table --h 2^-9:2^-14      the paper's Table 3, rows h >= 2^-14
+  kpde sweep problems/burgers_b.kpde --paper-table                   all 46 entries of Table 4 (hours)
+
+A range A:B is every power of two from A to B; a list is comma-separated. Pairs with
+eps <= h are skipped. --paper-table runs the entries the paper printed for the file's
+series (A: order-4 kernel from phi_{1,2}; B: phi_{1,1}), with the paper's dt = 0.05 eps,
+and compares each entry with the paper's value. The table (CSV, Markdown), the fit and a
+heat map of log10(error) go to --out (default out/sweep-<file name>).";
+
+#[derive(Args)]
+struct SweepArgs {
+    /// The problem file (it must give `exact`).
+    file: PathBuf,
+    /// Values of h: A:B (powers of two from A to B) or a comma-separated list.
+    #[arg(long, allow_hyphen_values = true, value_name = "RANGE")]
+    h: Option<String>,
+    /// Values of ε, like --h.
+    #[arg(long, allow_hyphen_values = true, value_name = "RANGE")]
+    eps: Option<String>,
+    /// Omit pairs with ε ≤ h from the table instead of listing them as skipped.
+    #[arg(long)]
+    only_eps_above_h: bool,
+    /// Run the entries of the paper's table for this file's series (restricted by --h/--eps if given).
+    #[arg(long)]
+    paper_table: bool,
+    /// Print each entry beside the paper's value (`paper`).
+    #[arg(long, value_name = "WHAT")]
+    compare: Option<String>,
+    /// Fixed dt = C·ε (default: the paper's 0.05 with --paper-table, else the file's time step).
+    #[arg(long, value_name = "C")]
+    dt_over_eps: Option<f64>,
+    /// Output directory.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Entries run side by side (when each is small).
+    #[arg(long, value_name = "N")]
+    jobs: Option<usize>,
+    /// Replace a value of the file (as for run).
+    #[arg(long, value_name = "KEY=VALUE", allow_hyphen_values = true)]
+    set: Vec<String>,
+    /// No progress lines on stderr.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Args)]
@@ -156,6 +207,7 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Run(args) => run(args),
         Command::Check(args) => check(args),
+        Command::Sweep(args) => sweep(args),
     }
 }
 
@@ -484,6 +536,209 @@ fn check(args: CommonArgs) -> ExitCode {
     };
     for w in kpde::stability::regime_warnings(l.h, l.eps, stable, fixed) {
         println!("warning       {w}");
+    }
+    ExitCode::SUCCESS
+}
+
+fn sweep(args: SweepArgs) -> ExitCode {
+    use kpde::sweep::{csv_table, fit_error_model, markdown_table, paper_entries, parse_range, run_entries};
+    let file = args.file.display().to_string();
+    let base = Overrides {
+        set: args.set.clone(),
+        ..Default::default()
+    };
+    let loaded = match load_file(&args.file, &base) {
+        Ok(l) => l,
+        Err(e) => return bad_input(e),
+    };
+    if loaded.problem.exact.is_none() {
+        return bad_input(format!(
+            "{file}: pde.exact: a sweep measures errors; the file gives no exact solution"
+        ));
+    }
+    let text = loaded.text.clone();
+    let series = {
+        let ks = &loaded.kernel_settings;
+        match (ks.k, ks.order, loaded.problem.dim) {
+            (2, 4, 1) => Some('A'),
+            (1, 2, 1) => Some('B'),
+            _ => None,
+        }
+    };
+    let compare = match args.compare.as_deref() {
+        None => args.paper_table,
+        Some("paper") => true,
+        Some(other) => return bad_input(format!("--compare {other}: expected 'paper'")),
+    };
+    if compare && series.is_none() {
+        return bad_input(format!(
+            "{file}: --compare/--paper-table: the kernel is neither series A's (k = 2, order 4) nor B's (k = 1, order 2) in 1-D"
+        ));
+    }
+    let constant = |s: &str| -> Result<f64, String> {
+        kpde::expr::Definitions::new(1)
+            .constant(s)
+            .map_err(|e| e.kind.to_string())
+    };
+    let range = |flag: &str, v: &Option<String>| -> Result<Option<Vec<f64>>, ExitCode> {
+        match v {
+            None => Ok(None),
+            Some(t) => parse_range(t, &constant)
+                .map(Some)
+                .map_err(|e| bad_input(format!("{flag} {t}: {e}"))),
+        }
+    };
+    let hs = match range("--h", &args.h) {
+        Ok(v) => v,
+        Err(c) => return c,
+    };
+    let es = match range("--eps", &args.eps) {
+        Ok(v) => v,
+        Err(c) => return c,
+    };
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
+    let mut pairs = Vec::new();
+    let mut skipped = Vec::new();
+    if args.paper_table {
+        let s = series.expect("checked above");
+        for e in paper_entries().into_iter().filter(|e| e.series == s) {
+            let (h, eps) = (2f64.powi(e.nu_h), 2f64.powi(e.nu_eps));
+            let keep_h = hs.as_ref().is_none_or(|v| v.iter().any(|x| close(*x, h)));
+            let keep_e = es.as_ref().is_none_or(|v| v.iter().any(|x| close(*x, eps)));
+            if keep_h && keep_e {
+                pairs.push((h, eps));
+            }
+        }
+    } else {
+        let (Some(hs), Some(es)) = (&hs, &es) else {
+            return bad_input(
+                "sweep: give --h and --eps ranges (e.g. --h 2^-9:2^-12 --eps 2^-6:2^-9), or --paper-table",
+            );
+        };
+        for &h in hs {
+            for &eps in es {
+                if eps > h {
+                    pairs.push((h, eps));
+                } else {
+                    skipped.push((h, eps));
+                }
+            }
+        }
+    }
+    if pairs.is_empty() {
+        return bad_input("sweep: no (h, eps) pair with eps > h to run");
+    }
+    let out_dir = args.out.clone().unwrap_or_else(|| {
+        let stem = args
+            .file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        PathBuf::from(format!("out/sweep-{stem}"))
+    });
+    if let Err(e) = kpde::output::check_writable(&out_dir) {
+        return bad_input(format!("output directory '{}' is not writable: {e}", out_dir.display()));
+    }
+    let dt_over_eps = args.dt_over_eps.or(if args.paper_table { Some(0.05) } else { None });
+    let jobs = args.jobs.unwrap_or_else(rayon::current_num_threads).max(1);
+    if !args.quiet {
+        eprintln!(
+            "kpde sweep: {} entries of {}{}, {} at a time when small",
+            pairs.len(),
+            loaded.problem.title,
+            match dt_over_eps {
+                Some(c) => format!(", dt = {c}·eps"),
+                None => String::new(),
+            },
+            jobs
+        );
+        if !skipped.is_empty() && !args.only_eps_above_h {
+            eprintln!("kpde sweep: skipped {} pairs with eps <= h", skipped.len());
+        }
+    }
+    let quiet = args.quiet;
+    let start = std::time::Instant::now();
+    let results = run_entries(&text, &file, &base, &pairs, dt_over_eps, jobs, &|r| {
+        if !quiet {
+            match &r.outcome {
+                Ok(v) => eprintln!(
+                    "  h = {:e}, eps = {:e}: linf_error {:.4e} ({} points, {} steps, {:.1} s)",
+                    r.h, r.eps, v.linf_error, v.points, v.steps, v.wall_seconds
+                ),
+                Err(e) => eprintln!("  h = {:e}, eps = {:e}: failed: {e}", r.h, r.eps),
+            }
+        }
+    });
+    let wall = start.elapsed().as_secs_f64();
+    let paper = if compare { series } else { None };
+    let md = markdown_table(&results, paper);
+    println!("{md}");
+    let data: Vec<(f64, f64, f64)> = results
+        .iter()
+        .filter_map(|r| r.outcome.as_ref().ok().map(|v| (r.h, r.eps, v.linf_error)))
+        .collect();
+    let fit = fit_error_model(&data);
+    let mut fit_text = String::new();
+    match &fit {
+        Some(f) => {
+            fit_text = format!(
+                "fit (least squares of ln error, unweighted, {} entries): error ≈ {:.3}·eps^{:.3} + {:.3}·h^{:.3}/eps^{:.3}; rms of ln(error/fit) = {:.3}",
+                data.len(),
+                f.c1,
+                f.a,
+                f.c2,
+                f.b,
+                f.c,
+                f.rms_log_residual
+            );
+            println!("{fit_text}");
+            if series == Some('A') && compare {
+                println!("paper (series A):  error ≈ 68.7·eps^3.2 + 1.8·h^3.8/eps^4.4");
+            }
+        }
+        None => println!("fit: not enough entries (need 5)"),
+    }
+    println!("{} entries in {wall:.1} s", results.len());
+    let write = |name: &str, bytes: &[u8]| -> Result<(), ExitCode> {
+        let path = out_dir.join(name);
+        kpde::output::write_atomic(&path, bytes).map_err(|e| {
+            eprintln!("error: could not write {}: {e}", path.display());
+            ExitCode::from(3)
+        })
+    };
+    let fit_json = serde_json::json!({
+        "file": file,
+        "entries": data.len(),
+        "wall_seconds": wall,
+        "method": "Levenberg-Marquardt on ln(error) - ln(C1 eps^a + C2 h^b / eps^c), unweighted",
+        "fit": fit.as_ref().map(|f| serde_json::json!({
+            "c1": f.c1, "a": f.a, "c2": f.c2, "b": f.b, "c": f.c,
+            "rms_log_residual": f.rms_log_residual,
+            "residuals": data.iter().zip(&f.residuals).map(|(d, r)| serde_json::json!({"h": d.0, "eps": d.1, "error": d.2, "ln_ratio": r})).collect::<Vec<_>>(),
+        })),
+    });
+    for (name, bytes) in [
+        ("table.csv", csv_table(&results, paper).into_bytes()),
+        ("table.md", format!("{md}\n{fit_text}\n").into_bytes()),
+        (
+            "fit.json",
+            (serde_json::to_string_pretty(&fit_json).expect("serialises") + "\n").into_bytes(),
+        ),
+    ] {
+        if let Err(c) = write(name, &bytes) {
+            return c;
+        }
+    }
+    if let Err(e) = kpde::output::heatmap_png(&out_dir.join("heatmap.png"), &results, &loaded.problem.title) {
+        eprintln!("warning: heat map not written: {e}");
+    } else if !quiet {
+        eprintln!(
+            "kpde sweep: wrote {}/{{table.csv, table.md, fit.json, heatmap.png}}",
+            out_dir.display()
+        );
+    }
+    if results.iter().any(|r| r.outcome.is_err()) {
+        return ExitCode::from(3);
     }
     ExitCode::SUCCESS
 }

@@ -19,7 +19,7 @@ struct Entry {
 }
 
 fn entries(series: &str) -> Vec<Entry> {
-    let text = include_str!("data/paper-tables.csv");
+    let text = include_str!("../data/paper-tables.csv");
     text.lines()
         .skip(1)
         .filter_map(|l| {

@@ -1,4 +1,8 @@
-//! Results on disk and on stdout: the JSON summary of a run and atomic file writes.
+//! Results on disk and on stdout: the JSON summary of a run, atomic file writes, pictures.
+
+mod plot;
+
+pub use plot::font_available;
 
 use crate::grid::Grid;
 use crate::problem::load::{Loaded, StepChoice};
@@ -171,4 +175,14 @@ pub fn write_failure(loaded: &Loaded, dir: &Path, error: &SolveError) -> std::io
     write_atomic(&path, text.as_bytes())?;
     files.push(path);
     Ok(files)
+}
+
+/// The sweep heat map as a PNG, written atomically (see [`plot`]).
+pub fn heatmap_png(path: &Path, results: &[crate::sweep::EntryResult], title: &str) -> Result<(), String> {
+    let tmp = path.with_extension(format!("tmp-{}.png", std::process::id()));
+    plot::heatmap_png(&tmp, results, title)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        e.to_string()
+    })
 }

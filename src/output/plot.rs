@@ -1,0 +1,158 @@
+//! Pictures: the sweep heat map. One style for every plot kpde draws.
+//!
+//! Text needs a font: plotters is built without system font discovery (which would need
+//! fontconfig), so a TrueType font is looked up in the usual places (DejaVu Sans, Liberation
+//! Sans, or the file named by `KPDE_FONT`). Without one, the pictures are drawn without text.
+
+use crate::sweep::{power_of_two, EntryResult};
+use plotters::prelude::*;
+use plotters::style::colors::colormaps::ViridisRGB;
+use std::path::Path;
+use std::sync::OnceLock;
+
+const FONT: &str = "kpde-sans";
+
+/// Register a font once; true if one was found.
+pub fn font_available() -> bool {
+    static FOUND: OnceLock<bool> = OnceLock::new();
+    *FOUND.get_or_init(|| {
+        let mut candidates: Vec<String> = std::env::var("KPDE_FONT").into_iter().collect();
+        candidates.extend(
+            [
+                "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+                "/usr/share/fonts/TTF/DejaVuSans.ttf",
+                "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+                "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+                "/Library/Fonts/Arial.ttf",
+                "C:\\Windows\\Fonts\\arial.ttf",
+            ]
+            .map(String::from),
+        );
+        for c in candidates {
+            if let Ok(bytes) = std::fs::read(&c) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font(FONT, FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
+
+fn err(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+/// A heat map of log10(linf_error) over (ν_ε, ν_h), laid out like the paper's tables (rows
+/// h from coarse to fine downwards, columns ε from large to small to the right).
+pub fn heatmap_png(path: &Path, results: &[EntryResult], title: &str) -> Result<(), String> {
+    let cells: Vec<(i32, i32, f64)> = results
+        .iter()
+        .filter_map(|r| {
+            let v = r.outcome.as_ref().ok()?;
+            Some((power_of_two(r.h)?, power_of_two(r.eps)?, v.linf_error.log10()))
+        })
+        .filter(|c| c.2.is_finite())
+        .collect();
+    if cells.is_empty() {
+        return Err("no entry with h and eps powers of two and a finite error".into());
+    }
+    let (hmin, hmax) = (
+        cells.iter().map(|c| c.0).min().unwrap(),
+        cells.iter().map(|c| c.0).max().unwrap(),
+    );
+    let (emin, emax) = (
+        cells.iter().map(|c| c.1).min().unwrap(),
+        cells.iter().map(|c| c.1).max().unwrap(),
+    );
+    let (vmin, vmax) = cells
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(c.2), b.max(c.2)));
+    let text = font_available();
+    let ncols = (emax - emin + 1) as u32;
+    let nrows = (hmax - hmin + 1) as u32;
+    let cell = 90u32;
+    let (left, top, right, bottom) = (110u32, 70u32, 140u32, 40u32);
+    let (w, h) = (left + ncols * cell + right, top + nrows * cell + bottom);
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let font = |size: f64| (FONT, size).into_font();
+    for &(nh, ne, v) in &cells {
+        // Column: ε from the largest (left) to the smallest; row: h from the largest (top).
+        let col = (emax - ne) as u32;
+        let row = (hmax - nh) as u32;
+        let (x0, y0) = ((left + col * cell) as i32, (top + row * cell) as i32);
+        let color = ViridisRGB::get_color_normalized(v, vmin, vmax);
+        root.draw(&Rectangle::new(
+            [(x0, y0), (x0 + cell as i32, y0 + cell as i32)],
+            color.filled(),
+        ))
+        .map_err(err)?;
+        if text {
+            let fg = if (v - vmin) / (vmax - vmin).max(1e-12) > 0.6 {
+                BLACK
+            } else {
+                WHITE
+            };
+            root.draw(&Text::new(
+                format!("{:.1e}", 10f64.powf(v)),
+                (x0 + 8, y0 + cell as i32 / 2 - 8),
+                font(17.0).color(&fg),
+            ))
+            .map_err(err)?;
+        }
+    }
+    if text {
+        root.draw(&Text::new(
+            format!("{title}: log10 of the error"),
+            (left as i32, 20),
+            font(22.0),
+        ))
+        .map_err(err)?;
+        for ne in emin..=emax {
+            let col = (emax - ne) as u32;
+            root.draw(&Text::new(
+                format!("eps = 2^{ne}"),
+                ((left + col * cell + 8) as i32, top as i32 - 24),
+                font(16.0),
+            ))
+            .map_err(err)?;
+        }
+        for nh in hmin..=hmax {
+            let row = (hmax - nh) as u32;
+            root.draw(&Text::new(
+                format!("h = 2^{nh}"),
+                (12, (top + row * cell + cell / 2 - 8) as i32),
+                font(16.0),
+            ))
+            .map_err(err)?;
+        }
+    }
+    // Colour bar.
+    let bx = (left + ncols * cell + 30) as i32;
+    let steps = 100;
+    let bar_h = (nrows * cell) as i32;
+    for i in 0..steps {
+        let v = vmax - (vmax - vmin) * i as f64 / steps as f64;
+        let y0 = top as i32 + bar_h * i / steps;
+        let y1 = top as i32 + bar_h * (i + 1) / steps;
+        root.draw(&Rectangle::new(
+            [(bx, y0), (bx + 24, y1)],
+            ViridisRGB::get_color_normalized(v, vmin, vmax).filled(),
+        ))
+        .map_err(err)?;
+    }
+    if text {
+        root.draw(&Text::new(format!("{vmax:.1}"), (bx + 30, top as i32), font(15.0)))
+            .map_err(err)?;
+        root.draw(&Text::new(
+            format!("{vmin:.1}"),
+            (bx + 30, top as i32 + bar_h - 15),
+            font(15.0),
+        ))
+        .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}

@@ -1,0 +1,514 @@
+//! Convergence studies over (h, ε): the paper's Tables 3 and 4 and the least-squares fit of
+//! its error model (§6)
+//!
+//! ```text
+//! e(h, ε) ≈ C₁ ε^a + C₂ h^b / ε^c        (paper: 68.7 ε^3.2 + 1.8 h^3.8 / ε^4.4, series A)
+//! ```
+//!
+//! The fit is made in log space without weights: it minimises Σ_i (ln e_i − ln model_i)²,
+//! so every entry counts by its relative error whatever its size (the table spans seven
+//! decades; a fit of the raw errors would see only the largest). Levenberg–Marquardt on the
+//! parameters (ln C₁, a, ln C₂, b, c) from a grid of starting points; the best is kept.
+
+use crate::problem::load::{load_str, Overrides};
+use crate::solve::{solve, Scheme, SolveOptions, TimeStep};
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+/// The Tables 3 and 4 of the method paper (the errata's reading of them): series, ν_h, ν_ε
+/// and the printed error, for h = 2^ν_h, ε = 2^ν_ε.
+pub const PAPER_TABLES: &str = include_str!("../data/paper-tables.csv");
+
+/// One entry of a paper table.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PaperEntry {
+    /// 'A' or 'B'.
+    pub series: char,
+    /// h = 2^nu_h.
+    pub nu_h: i32,
+    /// ε = 2^nu_eps.
+    pub nu_eps: i32,
+    /// The printed error.
+    pub error: f64,
+}
+
+/// Every entry of the paper's tables.
+pub fn paper_entries() -> Vec<PaperEntry> {
+    PAPER_TABLES
+        .lines()
+        .skip(1)
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            PaperEntry {
+                series: f[0].chars().next().expect("a series letter"),
+                nu_h: f[1].parse().expect("an integer"),
+                nu_eps: f[2].parse().expect("an integer"),
+                error: f[3].parse().expect("a number"),
+            }
+        })
+        .collect()
+}
+
+/// The paper's value for (series, ν_h, ν_ε), if it printed one.
+pub fn paper_value(series: char, nu_h: i32, nu_eps: i32) -> Option<f64> {
+    paper_entries()
+        .into_iter()
+        .find(|e| e.series == series && e.nu_h == nu_h && e.nu_eps == nu_eps)
+        .map(|e| e.error)
+}
+
+/// The fitted model C₁ ε^a + C₂ h^b / ε^c.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ErrorFit {
+    /// C₁.
+    pub c1: f64,
+    /// a.
+    pub a: f64,
+    /// C₂.
+    pub c2: f64,
+    /// b.
+    pub b: f64,
+    /// c.
+    pub c: f64,
+    /// Root mean square of ln(e_i / model_i).
+    pub rms_log_residual: f64,
+    /// ln(e_i / model_i) per entry, in input order.
+    pub residuals: Vec<f64>,
+}
+
+impl ErrorFit {
+    /// The model's value.
+    pub fn eval(&self, h: f64, eps: f64) -> f64 {
+        self.c1 * eps.powf(self.a) + self.c2 * h.powf(self.b) / eps.powf(self.c)
+    }
+}
+
+fn model_log(p: &[f64], h: f64, eps: f64) -> f64 {
+    // ln(e^{p0} ε^{p1} + e^{p2} h^{p3} ε^{-p4}), evaluated stably.
+    let t1 = p[0] + p[1] * eps.ln();
+    let t2 = p[2] + p[3] * h.ln() - p[4] * eps.ln();
+    let m = t1.max(t2);
+    m + ((t1 - m).exp() + (t2 - m).exp()).ln()
+}
+
+fn cost(p: &[f64], data: &[(f64, f64, f64)]) -> f64 {
+    data.iter()
+        .map(|&(h, eps, e)| (e.ln() - model_log(p, h, eps)).powi(2))
+        .sum()
+}
+
+fn levenberg_marquardt(mut p: Vec<f64>, data: &[(f64, f64, f64)]) -> (Vec<f64>, f64) {
+    let n = p.len();
+    let mut lambda = 1e-3;
+    let mut current = cost(&p, data);
+    for _ in 0..500 {
+        // Residuals r_i = ln e_i − model_i and the Jacobian of the model by central differences.
+        let r = DVector::from_iterator(
+            data.len(),
+            data.iter().map(|&(h, eps, e)| e.ln() - model_log(&p, h, eps)),
+        );
+        let mut jac = DMatrix::zeros(data.len(), n);
+        for k in 0..n {
+            let step = 1e-6 * (1.0 + p[k].abs());
+            let mut up = p.clone();
+            let mut down = p.clone();
+            up[k] += step;
+            down[k] -= step;
+            for (i, &(h, eps, _)) in data.iter().enumerate() {
+                jac[(i, k)] = (model_log(&up, h, eps) - model_log(&down, h, eps)) / (2.0 * step);
+            }
+        }
+        let jtj = jac.transpose() * &jac;
+        let jtr = jac.transpose() * &r;
+        let mut improved = false;
+        for _ in 0..20 {
+            let mut a = jtj.clone();
+            for k in 0..n {
+                a[(k, k)] += lambda * (1.0 + jtj[(k, k)]);
+            }
+            let Some(delta) = a.lu().solve(&jtr) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let trial: Vec<f64> = p.iter().zip(delta.iter()).map(|(x, d)| x + d).collect();
+            let c = cost(&trial, data);
+            if c.is_finite() && c < current {
+                let gain = current - c;
+                p = trial;
+                current = c;
+                lambda = (lambda / 3.0).max(1e-12);
+                improved = gain > 1e-14 * (1.0 + current);
+                break;
+            }
+            lambda *= 4.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (p, current)
+}
+
+/// Fit C₁ ε^a + C₂ h^b / ε^c to `(h, ε, error)` triples (at least five, all errors > 0).
+pub fn fit_error_model(data: &[(f64, f64, f64)]) -> Option<ErrorFit> {
+    let data: Vec<(f64, f64, f64)> = data.iter().copied().filter(|d| d.2 > 0.0 && d.2.is_finite()).collect();
+    if data.len() < 5 {
+        return None;
+    }
+    let mut best: Option<(Vec<f64>, f64)> = None;
+    // Starting points: a grid over the exponents, constants 1. None is the paper's answer.
+    for a in [1.0, 2.0, 4.0] {
+        for b in [2.0, 4.0, 6.0] {
+            for c in [2.0, 4.0, 6.0] {
+                let (p, cst) = levenberg_marquardt(vec![0.0, a, 0.0, b, c], &data);
+                if best.as_ref().is_none_or(|(_, bc)| cst < *bc) {
+                    best = Some((p, cst));
+                }
+            }
+        }
+    }
+    let (p, cst) = best?;
+    let residuals: Vec<f64> = data.iter().map(|&(h, eps, e)| e.ln() - model_log(&p, h, eps)).collect();
+    Some(ErrorFit {
+        c1: p[0].exp(),
+        a: p[1],
+        c2: p[2].exp(),
+        b: p[3],
+        c: p[4],
+        rms_log_residual: (cst / data.len() as f64).sqrt(),
+        residuals,
+    })
+}
+
+/// The outcome of one (h, ε) entry of a sweep.
+#[derive(Clone, Debug)]
+pub struct EntryResult {
+    /// h.
+    pub h: f64,
+    /// ε.
+    pub eps: f64,
+    /// The paper's error (max over steps of |ρ − [ρ]|), or the failure.
+    pub outcome: Result<EntryValues, String>,
+}
+
+/// Figures of a successful entry.
+#[derive(Clone, Debug)]
+pub struct EntryValues {
+    /// linf_error.
+    pub linf_error: f64,
+    /// linf_coef_error.
+    pub linf_coef_error: f64,
+    /// linf_error_final.
+    pub linf_error_final: f64,
+    /// Grid points.
+    pub points: usize,
+    /// Steps.
+    pub steps: u64,
+    /// Time step.
+    pub dt: f64,
+    /// Wall time of the solve.
+    pub wall_seconds: f64,
+}
+
+/// Run every (h, ε) of `pairs` for the problem file `text`. Entries whose estimated work is
+/// small run side by side, one thread each, on `jobs` workers; large ones one after the
+/// other with every thread. `dt_over_eps` fixes dt = c·ε (the paper's 0.05); otherwise the
+/// file's time step applies. `done` is called as each entry finishes.
+pub fn run_entries(
+    text: &str,
+    file: &str,
+    base: &Overrides,
+    pairs: &[(f64, f64)],
+    dt_over_eps: Option<f64>,
+    jobs: usize,
+    done: &(dyn Fn(&EntryResult) + Sync),
+) -> Vec<EntryResult> {
+    let one = |&(h, eps): &(f64, f64), threads: Option<usize>| -> EntryResult {
+        let ov = Overrides {
+            h: Some(format!("{h:e}")),
+            eps: Some(format!("{eps:e}")),
+            ..base.clone()
+        };
+        let outcome = (|| {
+            let l = load_str(text, file, &ov).map_err(|e| e.to_string())?;
+            let scheme = Scheme {
+                kernel: l.kernel.clone(),
+                h: l.h,
+                eps: l.eps,
+            };
+            let options = SolveOptions {
+                tableau: l.tableau.clone(),
+                time_step: match dt_over_eps {
+                    Some(c) => TimeStep::EpsFraction(c),
+                    None => l.step.time_step(),
+                },
+                threads,
+                max_growth: l.max_growth,
+                ..SolveOptions::default()
+            };
+            let sol = solve(&l.problem, &scheme, &options).map_err(|e| e.to_string())?;
+            let e = sol.errors.ok_or("the problem file gives no exact solution")?;
+            Ok(EntryValues {
+                linf_error: e.linf_error,
+                linf_coef_error: e.linf_coef_error,
+                linf_error_final: e.linf_error_final,
+                points: sol.points,
+                steps: sol.steps,
+                dt: sol.dt,
+                wall_seconds: sol.wall_seconds,
+            })
+        })();
+        let r = EntryResult { h, eps, outcome };
+        done(&r);
+        r
+    };
+    // Work ≈ points × taps × steps ∝ h⁻ⁿ (ε/h)ⁿ ε⁻¹ (the box is the same for every entry).
+    let dim = load_str(text, file, base).map(|l| l.problem.dim as i32).unwrap_or(1);
+    let work = |&(h, eps): &(f64, f64)| (eps / h).powi(dim) / (h.powi(dim) * eps);
+    let small_limit = 2e9;
+    let (small, large): (Vec<usize>, Vec<usize>) = (0..pairs.len()).partition(|&i| work(&pairs[i]) < small_limit);
+    let mut results: Vec<Option<EntryResult>> = vec![None; pairs.len()];
+    if jobs > 1 && small.len() > 1 {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(jobs)
+            .build()
+            .expect("a thread pool");
+        let out: Vec<(usize, EntryResult)> =
+            pool.install(|| small.par_iter().map(|&i| (i, one(&pairs[i], Some(1)))).collect());
+        for (i, r) in out {
+            results[i] = Some(r);
+        }
+    } else {
+        for &i in &small {
+            results[i] = Some(one(&pairs[i], None));
+        }
+    }
+    for &i in &large {
+        results[i] = Some(one(&pairs[i], None));
+    }
+    results.into_iter().map(|r| r.expect("every entry ran")).collect()
+}
+
+/// The table laid out like the paper's: a row per h, a column per ε (descending), each cell
+/// the error, with the paper's value and our/paper ratio when `paper` is given.
+pub fn markdown_table(results: &[EntryResult], paper: Option<char>) -> String {
+    let mut hs: Vec<f64> = results.iter().map(|r| r.h).collect();
+    let mut es: Vec<f64> = results.iter().map(|r| r.eps).collect();
+    hs.sort_by(|a, b| b.partial_cmp(a).expect("finite"));
+    hs.dedup();
+    es.sort_by(|a, b| b.partial_cmp(a).expect("finite"));
+    es.dedup();
+    let label = |v: f64| match power_of_two(v) {
+        Some(k) => format!("2^{k}"),
+        None => format!("{v}"),
+    };
+    let mut out = String::from("| h \\ ε |");
+    for e in &es {
+        out.push_str(&format!(" {} |", label(*e)));
+    }
+    out.push('\n');
+    out.push_str(&"|---".repeat(es.len() + 1));
+    out.push_str("|\n");
+    for h in &hs {
+        out.push_str(&format!("| {} |", label(*h)));
+        for e in &es {
+            let cell = match results.iter().find(|r| r.h == *h && r.eps == *e) {
+                None => String::new(),
+                Some(r) => match &r.outcome {
+                    Err(_) => "failed".into(),
+                    Ok(v) => {
+                        let p = paper.and_then(|s| {
+                            let (nh, ne) = (power_of_two(*h)?, power_of_two(*e)?);
+                            paper_value(s, nh, ne)
+                        });
+                        match p {
+                            Some(p) => format!("{:.3e} ({:.3e}, ×{:.3})", v.linf_error, p, v.linf_error / p),
+                            None => format!("{:.3e}", v.linf_error),
+                        }
+                    }
+                },
+            };
+            out.push_str(&format!(" {cell} |"));
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// CSV of the results: one line per entry.
+pub fn csv_table(results: &[EntryResult], paper: Option<char>) -> String {
+    let mut out = String::from(
+        "h,eps,nu_h,nu_eps,linf_error,linf_coef_error,linf_error_final,points,steps,dt,wall_seconds,paper,ratio,status\n",
+    );
+    for r in results {
+        let (nh, ne) = (power_of_two(r.h), power_of_two(r.eps));
+        let fmt_i = |v: Option<i32>| v.map(|k| k.to_string()).unwrap_or_default();
+        let p = paper.and_then(|s| paper_value(s, nh?, ne?));
+        match &r.outcome {
+            Ok(v) => out.push_str(&format!(
+                "{:e},{:e},{},{},{:e},{:e},{:e},{},{},{:e},{:.3},{},{},ok\n",
+                r.h,
+                r.eps,
+                fmt_i(nh),
+                fmt_i(ne),
+                v.linf_error,
+                v.linf_coef_error,
+                v.linf_error_final,
+                v.points,
+                v.steps,
+                v.dt,
+                v.wall_seconds,
+                p.map(|x| format!("{x:e}")).unwrap_or_default(),
+                p.map(|x| format!("{:.4}", v.linf_error / x)).unwrap_or_default(),
+            )),
+            Err(e) => out.push_str(&format!(
+                "{:e},{:e},{},{},,,,,,,,{},,\"failed: {}\"\n",
+                r.h,
+                r.eps,
+                fmt_i(nh),
+                fmt_i(ne),
+                p.map(|x| format!("{x:e}")).unwrap_or_default(),
+                e.replace('"', "'")
+            )),
+        }
+    }
+    out
+}
+
+/// Parse a list of values: `2^-9:2^-14` (every power of two between the two, inclusive),
+/// or a comma-separated list of constant expressions evaluated by `constant`.
+pub fn parse_range(text: &str, constant: &dyn Fn(&str) -> Result<f64, String>) -> Result<Vec<f64>, String> {
+    if let Some((a, b)) = text.split_once(':') {
+        let (x, y) = (constant(a.trim())?, constant(b.trim())?);
+        let exponent = |v: f64, s: &str| -> Result<i32, String> {
+            let k = v.log2().round();
+            if v > 0.0 && (2f64.powi(k as i32) - v).abs() <= 1e-12 * v {
+                Ok(k as i32)
+            } else {
+                Err(format!(
+                    "'{s}' = {v} is not a power of two; a range A:B runs over the powers of two from A to B"
+                ))
+            }
+        };
+        let (ka, kb) = (exponent(x, a)?, exponent(y, b)?);
+        let ks: Vec<i32> = if ka <= kb {
+            (ka..=kb).collect()
+        } else {
+            (kb..=ka).rev().collect()
+        };
+        Ok(ks.into_iter().map(|k| 2f64.powi(k)).collect())
+    } else {
+        text.split(',').map(|s| constant(s.trim())).collect()
+    }
+}
+
+/// The exponent ν with v = 2^ν, if v is a power of two.
+pub fn power_of_two(v: f64) -> Option<i32> {
+    let k = v.log2().round();
+    ((2f64.powi(k as i32) - v).abs() <= 1e-12 * v).then_some(k as i32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fit_recovers_a_known_model() {
+        // Synthetic data from 50 ε^3 + 2 h^4 / ε^5 on the paper's grid, with ±5 % noise.
+        let mut data = Vec::new();
+        let mut s = 7u64;
+        for nu_h in -18..=-9 {
+            for nu_eps in -13..=-6 {
+                if nu_eps <= nu_h {
+                    continue;
+                }
+                let (h, eps) = (2f64.powi(nu_h), 2f64.powi(nu_eps));
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1);
+                let noise = 1.0 + 0.1 * ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
+                data.push((h, eps, (50.0 * eps.powi(3) + 2.0 * h.powi(4) / eps.powi(5)) * noise));
+            }
+        }
+        let f = fit_error_model(&data).unwrap();
+        assert!(
+            (f.a - 3.0).abs() < 0.05 && (f.b - 4.0).abs() < 0.1 && (f.c - 5.0).abs() < 0.1,
+            "{f:?}"
+        );
+        assert!((f.c1 / 50.0).ln().abs() < 0.2 && (f.c2 / 2.0).ln().abs() < 0.5, "{f:?}");
+        assert!(f.rms_log_residual < 0.05);
+    }
+
+    #[test]
+    fn ranges_and_the_paper_table() {
+        let c = |s: &str| -> Result<f64, String> {
+            crate::expr::Definitions::new(1).constant(s).map_err(|e| e.to_string())
+        };
+        assert_eq!(
+            parse_range("2^-9:2^-11", &c).unwrap(),
+            [2f64.powi(-9), 2f64.powi(-10), 2f64.powi(-11)]
+        );
+        assert_eq!(parse_range("2^-3:2^-2", &c).unwrap(), [0.125, 0.25]);
+        assert_eq!(parse_range("0.1, 0.05", &c).unwrap(), [0.1, 0.05]);
+        assert!(parse_range("0.3:2^-4", &c).is_err());
+        let e = paper_entries();
+        assert_eq!(e.iter().filter(|x| x.series == 'A').count(), 46);
+        assert_eq!(e.iter().filter(|x| x.series == 'B').count(), 46);
+        assert_eq!(paper_value('A', -12, -7), Some(3.39e-5));
+        assert_eq!(power_of_two(0.25), Some(-2));
+        assert_eq!(power_of_two(0.3), None);
+    }
+}
+
+#[cfg(test)]
+mod paper_fit {
+    use super::*;
+
+    fn table(series: char, min_nu_h: i32) -> Vec<(f64, f64, f64)> {
+        paper_entries()
+            .into_iter()
+            .filter(|e| e.series == series && e.nu_h >= min_nu_h)
+            .map(|e| (2f64.powi(e.nu_h), 2f64.powi(e.nu_eps), e.error))
+            .collect()
+    }
+
+    /// The procedure applied to the paper's own Table 3: rows h ≥ 2⁻¹⁴ give exponents within
+    /// 0.3 of the paper's 3.2, 3.8, 4.4; the whole table gives a model that fits better (in
+    /// this measure) than the paper's printed one, with b and c about 0.5 higher. The same
+    /// numbers come out of scipy's least_squares (method "lm") on the same residuals: C₁ = 150,
+    /// a = 3.358, C₂ = 4.73, b = 4.256, c = 4.884 for the whole table.
+    #[test]
+    fn fitting_the_papers_own_table_3() {
+        let rows = table('A', -14);
+        let f = fit_error_model(&rows).unwrap();
+        assert!(
+            (f.a - 3.2).abs() <= 0.3 && (f.b - 3.8).abs() <= 0.3 && (f.c - 4.4).abs() <= 0.3,
+            "{f:?}"
+        );
+        let all = table('A', -18);
+        let f = fit_error_model(&all).unwrap();
+        assert!(
+            (f.a - 3.358).abs() < 0.01 && (f.b - 4.256).abs() < 0.01 && (f.c - 4.884).abs() < 0.01,
+            "{f:?}"
+        );
+        let paper = ErrorFit {
+            c1: 68.7,
+            a: 3.2,
+            c2: 1.8,
+            b: 3.8,
+            c: 4.4,
+            rms_log_residual: 0.0,
+            residuals: vec![],
+        };
+        let rms = (all
+            .iter()
+            .map(|&(h, e, y)| (y / paper.eval(h, e)).ln().powi(2))
+            .sum::<f64>()
+            / all.len() as f64)
+            .sqrt();
+        assert!(
+            f.rms_log_residual < rms,
+            "ours {} vs the paper's model {rms}",
+            f.rms_log_residual
+        );
+    }
+}
