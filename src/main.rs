@@ -6,6 +6,7 @@ use clap::{Args, Parser, Subcommand};
 use kpde::expr::names::slot_name;
 use kpde::expr::Slot;
 use kpde::integrate::Tolerance;
+use kpde::rhs::Engine;
 use kpde::problem::load::{load_file, Loaded, Overrides, StepChoice};
 use kpde::solve::{initial_stable_step, memory_estimate, solve, Scheme, SolveOptions};
 use kpde::stencil::Stencil;
@@ -82,6 +83,10 @@ struct SweepArgs {
     /// Values of ε, like --h.
     #[arg(long, allow_hyphen_values = true, value_name = "RANGE")]
     eps: Option<String>,
+    /// Refine along h = ε/R instead of over a table: one run per ε of --eps, and the observed
+    /// order of the error in ε between successive levels.
+    #[arg(long, value_name = "R", conflicts_with_all = ["h", "paper_table"])]
+    ratio: Option<f64>,
     /// Omit pairs with ε ≤ h from the table instead of listing them as skipped.
     #[arg(long)]
     only_eps_above_h: bool,
@@ -133,6 +138,9 @@ struct CommonArgs {
     /// Worker threads (default: one per core).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// Convolution engine: direct, fft or auto (the cost model's choice; default).
+    #[arg(long, value_name = "E", default_value = "auto")]
+    engine: String,
     /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,
     /// --set 'pde.f="rho_x"' (repeatable; applied after the file, before the options above).
     #[arg(long, value_name = "KEY=VALUE", allow_hyphen_values = true)]
@@ -172,7 +180,7 @@ fn bad_input(message: impl std::fmt::Display) -> ExitCode {
     ExitCode::from(2)
 }
 
-fn options(l: &Loaded, threads: Option<usize>) -> SolveOptions {
+fn options(l: &Loaded, threads: Option<usize>, engine: Engine) -> SolveOptions {
     let tolerance = match l.step {
         StepChoice::Adaptive { rtol, atol, .. } => Tolerance { rtol, atol },
         _ => SolveOptions::default().tolerance,
@@ -184,11 +192,23 @@ fn options(l: &Loaded, threads: Option<usize>) -> SolveOptions {
         track_errors: true,
         max_growth: l.max_growth,
         tolerance,
+        engine,
         ..SolveOptions::default()
     }
 }
 
+fn engine(name: &str) -> Result<Engine, ExitCode> {
+    Engine::by_name(name).ok_or_else(|| bad_input(format!("--engine {name}: expected direct, fft or auto")))
+}
+
 fn main() -> ExitCode {
+    // Die quietly on a closed pipe (`kpde sweep … | head`) like other command-line tools,
+    // instead of panicking in println!.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) if !e.use_stderr() => {
@@ -271,7 +291,11 @@ fn run(args: RunArgs) -> ExitCode {
         h: loaded.h,
         eps: loaded.eps,
     };
-    let options = options(&loaded, args.common.threads);
+    let engine = match engine(&args.common.engine) {
+        Ok(e) => e,
+        Err(c) => return c,
+    };
+    let options = options(&loaded, args.common.threads, engine);
     let sol = match solve(&loaded.problem, &scheme, &options) {
         Ok(s) => s,
         Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", loaded.path.display())),
@@ -609,6 +633,16 @@ fn sweep(args: SweepArgs) -> ExitCode {
                 pairs.push((h, eps));
             }
         }
+    } else if let Some(ratio) = args.ratio {
+        let Some(es) = &es else {
+            return bad_input("sweep --ratio: give the levels of eps with --eps (e.g. --eps 2^-2:2^-4)");
+        };
+        if !(ratio > 1.0) {
+            return bad_input(format!("--ratio {ratio}: expected eps/h above 1"));
+        }
+        for &eps in es {
+            pairs.push((eps / ratio, eps));
+        }
     } else {
         let (Some(hs), Some(es)) = (&hs, &es) else {
             return bad_input(
@@ -671,7 +705,11 @@ fn sweep(args: SweepArgs) -> ExitCode {
     });
     let wall = start.elapsed().as_secs_f64();
     let paper = if compare { series } else { None };
-    let md = markdown_table(&results, paper);
+    let md = if args.ratio.is_some() {
+        convergence_table(&results)
+    } else {
+        markdown_table(&results, paper)
+    };
     println!("{md}");
     let data: Vec<(f64, f64, f64)> = results
         .iter()
@@ -741,4 +779,33 @@ fn sweep(args: SweepArgs) -> ExitCode {
         return ExitCode::from(3);
     }
     ExitCode::SUCCESS
+}
+
+/// Levels h = ε/R: error and observed order in ε between successive levels.
+fn convergence_table(results: &[kpde::sweep::EntryResult]) -> String {
+    let mut out = String::from(
+        "| ε | h | points | steps | linf_error | observed order | linf_error_final | order (final) |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut prev: Option<(f64, f64, f64)> = None;
+    for r in results {
+        match &r.outcome {
+            Ok(v) => {
+                let order = |now: f64, before: f64, eps_before: f64| (before / now).ln() / (eps_before / r.eps).ln();
+                let (o1, o2) = match prev {
+                    Some((pe, pl, pf)) => (format!("{:.2}", order(v.linf_error, pl, pe)), format!("{:.2}", order(v.linf_error_final, pf, pe))),
+                    None => (String::new(), String::new()),
+                };
+                out.push_str(&format!(
+                    "| {:e} | {:e} | {} | {} | {:.4e} | {o1} | {:.4e} | {o2} |\n",
+                    r.eps, r.h, v.points, v.steps, v.linf_error, v.linf_error_final
+                ));
+                prev = Some((r.eps, v.linf_error, v.linf_error_final));
+            }
+            Err(e) => {
+                out.push_str(&format!("| {:e} | {:e} | | | failed: {e} | | | |\n", r.eps, r.h));
+                prev = None;
+            }
+        }
+    }
+    out
 }

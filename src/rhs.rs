@@ -13,7 +13,7 @@
 use crate::grid::{Grid, MAX_DIM};
 use crate::integrate::OdeSystem;
 use crate::kernel::Kernel;
-use crate::stencil::{ConvolutionEngine, DirectEngine, Needs, Stencil};
+use crate::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -154,6 +154,60 @@ where
     }
 }
 
+/// Which convolution engine computes \[ρ\] and ∇\[ρ\].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Engine {
+    /// The direct sum over the stencil ([`DirectEngine`]).
+    Direct,
+    /// Zero-padded FFT ([`FftEngine`]).
+    Fft,
+    /// Whichever the cost model expects to be faster.
+    #[default]
+    Auto,
+}
+
+impl Engine {
+    /// Parse `direct`, `fft` or `auto`.
+    pub fn by_name(s: &str) -> Option<Engine> {
+        match s {
+            "direct" => Some(Engine::Direct),
+            "fft" => Some(Engine::Fft),
+            "auto" => Some(Engine::Auto),
+            _ => None,
+        }
+    }
+
+    /// Direct or FFT for this grid and stencil. The cost model counts multiply-adds: the
+    /// direct engine does (n + 1) per (k, −k) pair and point (it computes every output of a
+    /// block together); the FFT does one forward and one inverse transform per needed output,
+    /// about 2.5·L·log₂L each for L padded points, plus the products. The constants were
+    /// measured on the development machine (`kpde bench`-style runs, BENCHMARKS.md): a direct
+    /// multiply-add costs about a third of an FFT butterfly operation, being vectorised and
+    /// cache-resident.
+    pub fn resolve(self, grid: &Grid, stencil: &Stencil, needs: &Needs) -> Engine {
+        match self {
+            Engine::Auto => {
+                let n = grid.len() as f64;
+                let dim = grid.dim();
+                let direct = n * stencil.pairs() as f64 * (dim + 1) as f64 / 3.0;
+                let l: f64 = grid
+                    .shape()
+                    .iter()
+                    .map(|&s| crate::stencil::fast_size(s + 2 * stencil.half_width()) as f64)
+                    .product();
+                let outputs = needs.count().max(1) as f64;
+                let fft = (1.0 + outputs) * 2.5 * l * l.log2() + outputs * l;
+                if fft < direct {
+                    Engine::Fft
+                } else {
+                    Engine::Direct
+                }
+            }
+            e => e,
+        }
+    }
+}
+
 /// The semi-discrete right-hand side on a grid.
 pub struct SemiDiscrete {
     grid: Grid,
@@ -170,10 +224,18 @@ pub struct SemiDiscrete {
 impl SemiDiscrete {
     /// The system for `flux` on `grid`, with the kernel scaled by `eps`, using the direct engine.
     pub fn new(grid: Grid, kernel: &Kernel, eps: f64, flux: Arc<dyn Flux>) -> Self {
+        Self::with_engine(grid, kernel, eps, flux, Engine::Direct)
+    }
+
+    /// The same with a choice of convolution engine.
+    pub fn with_engine(grid: Grid, kernel: &Kernel, eps: f64, flux: Arc<dyn Flux>, engine: Engine) -> Self {
         assert_eq!(grid.dim(), kernel.dim(), "kernel and grid dimensions differ");
         assert_eq!(grid.dim(), flux.dim(), "flux and grid dimensions differ");
         let stencil = Stencil::new(kernel, grid.h(), eps);
-        let engine: Box<dyn ConvolutionEngine> = Box::new(DirectEngine::new(&grid, &stencil));
+        let engine: Box<dyn ConvolutionEngine> = match engine.resolve(&grid, &stencil, &flux.needs()) {
+            Engine::Fft => Box::new(FftEngine::new(&grid, &stencil)),
+            _ => Box::new(DirectEngine::new(&grid, &stencil)),
+        };
         let n = grid.len();
         let dim = grid.dim();
         SemiDiscrete {

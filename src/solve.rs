@@ -8,7 +8,7 @@ use crate::integrate::{Integrator, PiController, Tableau, Tolerance};
 use crate::kernel::Kernel;
 use crate::metrics::{ErrorReport, ErrorTracker, StepErrors};
 use crate::problem::Problem;
-use crate::rhs::{Fields, SemiDiscrete};
+use crate::rhs::{Engine, Fields, SemiDiscrete};
 use crate::stability::StabilityEstimator;
 use rayon::prelude::*;
 use std::time::Instant;
@@ -64,6 +64,8 @@ pub struct SolveOptions {
     pub reestimate_every: u64,
     /// Tolerances of adaptive stepping.
     pub tolerance: Tolerance,
+    /// Convolution engine.
+    pub engine: Engine,
 }
 
 impl Default for SolveOptions {
@@ -76,6 +78,7 @@ impl Default for SolveOptions {
             max_growth: DEFAULT_MAX_GROWTH,
             reestimate_every: 10,
             tolerance: Tolerance { rtol: 1e-6, atol: 1e-9 },
+            engine: Engine::Direct,
         }
     }
 }
@@ -359,7 +362,7 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
     }
 
     let track = options.track_errors && problem.exact.is_some();
-    let mut semi = SemiDiscrete::new(grid.clone(), &scheme.kernel, eps, problem.flux.clone());
+    let mut semi = SemiDiscrete::with_engine(grid.clone(), &scheme.kernel, eps, problem.flux.clone(), options.engine);
     if track {
         semi.require_values();
     }

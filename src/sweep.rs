@@ -245,6 +245,7 @@ pub fn run_entries(
                 },
                 threads,
                 max_growth: l.max_growth,
+                engine: crate::rhs::Engine::Auto,
                 ..SolveOptions::default()
             };
             let sol = solve(&l.problem, &scheme, &options).map_err(|e| e.to_string())?;

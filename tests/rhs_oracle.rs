@@ -6,7 +6,7 @@ use common::SplitMix;
 use kpde::grid::Grid;
 use kpde::kernel::Kernel;
 use kpde::rhs::{Flux, PointFlux, SemiDiscrete};
-use kpde::stencil::{naive_convolution, ConvolutionEngine, DirectEngine, Needs, Stencil};
+use kpde::stencil::{naive_convolution, ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
 use std::sync::Arc;
 
 /// A flux that reads everything, nonlinearly.
@@ -49,6 +49,36 @@ fn random_state(n: usize, seed: u64) -> Vec<f64> {
 fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
     let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs())).max(1e-300);
     a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+}
+
+#[test]
+fn fft_engine_equals_naive_loop_in_1_2_3_d() {
+    for dim in 1..=3 {
+        let (grid, kernel, eps) = setup(dim);
+        let rho = random_state(grid.len(), 11 + dim as u64);
+        let (nv, ng) = naive_convolution(&grid, &kernel, eps, &rho);
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        let mut eng = FftEngine::new(&grid, &st);
+        let n = grid.len();
+        let mut v = vec![0.0; n];
+        let mut g = vec![0.0; dim * n];
+        eng.apply(&rho, &Needs::all(dim), &mut v, &mut g);
+        // Rounding of the transforms: ~1e-16 × log L relative to the largest output.
+        assert!(max_rel_diff(&v, &nv) < 1e-12, "dim {dim}: values {:e}", max_rel_diff(&v, &nv));
+        for d in 0..dim {
+            let e = max_rel_diff(&g[d * n..(d + 1) * n], &ng[d * n..(d + 1) * n]);
+            assert!(e < 1e-12, "dim {dim}: grad {d} {e:e}");
+        }
+        // Only the requested outputs are written.
+        let mut needs = Needs::none(dim);
+        needs.grad[dim - 1] = true;
+        let mut v2 = vec![7.0; n];
+        let mut g2 = vec![7.0; dim * n];
+        eng.apply(&rho, &needs, &mut v2, &mut g2);
+        assert!(v2.iter().all(|&x| x == 7.0));
+        assert!(g2[..(dim - 1) * n].iter().all(|&x| x == 7.0));
+        assert_eq!(&g2[(dim - 1) * n..], &g[(dim - 1) * n..]);
+    }
 }
 
 #[test]

@@ -15,8 +15,10 @@
 //! The stencil knows nothing of the flux f: it is told which outputs ([`Needs`]) to compute.
 
 mod direct;
+mod fft;
 
 pub use direct::DirectEngine;
+pub use fft::{fast_size, FftEngine};
 
 use crate::grid::{Grid, MAX_DIM};
 use crate::kernel::Kernel;

@@ -1,0 +1,81 @@
+//! Convergence in ε with h refined along (h = ε/R), in 1-D and 2-D: the error must decrease
+//! at every level and its observed order with the order-4 kernel must be at least 2.
+//!
+//! Why a fixed ratio is enough here: the error splits into a smoothing term ∝ ε^a and a
+//! quadrature term ∝ hᵇ/εᶜ = (h/ε)ᵇ ε^{b−c} (paper §6; its fit for series A gives a = 3.2,
+//! b = 3.8, c = 4.4). At fixed h/ε = 1/R the quadrature term grows only like ε^{−0.6}, and at
+//! R = 32 (1-D) or 16 (2-D) it is below the smoothing term on the levels used here — the
+//! test would see the floor as an order collapse otherwise (at R = 32 in 1-D it appears one
+//! level further, at ε = 2⁻⁶). The 3-D case and the problem library's 2-D problems are run
+//! by `kpde sweep … --ratio` (README, BENCHMARKS.md): too slow for the default test run.
+
+use kpde::metrics::observed_orders;
+use kpde::problem::load::{load_str, Overrides};
+use kpde::solve::{solve, Scheme, SolveOptions};
+
+fn errors(text: &str, levels: &[i32], ratio: f64) -> Vec<f64> {
+    levels
+        .iter()
+        .map(|&k| {
+            let eps = 2f64.powi(k);
+            let ov = Overrides {
+                h: Some(format!("{:e}", eps / ratio)),
+                eps: Some(format!("{eps:e}")),
+                ..Default::default()
+            };
+            let l = load_str(text, "convergence", &ov).unwrap();
+            let scheme = Scheme {
+                kernel: l.kernel.clone(),
+                h: l.h,
+                eps: l.eps,
+            };
+            let options = SolveOptions {
+                time_step: l.step.time_step(),
+                ..SolveOptions::default()
+            };
+            solve(&l.problem, &scheme, &options).unwrap().errors.unwrap().linf_error
+        })
+        .collect()
+}
+
+fn check(name: &str, levels: &[i32], errs: &[f64]) {
+    let eps: Vec<f64> = levels.iter().map(|&k| 2f64.powi(k)).collect();
+    let orders = observed_orders(&eps, errs);
+    println!("{name}: errors {errs:?}, observed orders {orders:?}");
+    for w in errs.windows(2) {
+        assert!(w[1] < w[0], "{name}: the error must decrease: {errs:?}");
+    }
+    assert!(orders.iter().all(|&o| o >= 2.0), "{name}: orders {orders:?} (errors {errs:?})");
+}
+
+#[test]
+fn burgers_bump_in_1d_converges_at_order_above_2() {
+    let text = std::fs::read_to_string("problems/burgers_bump.kpde").unwrap();
+    let levels = [-2, -3, -4, -5];
+    let errs = errors(&text, &levels, 32.0);
+    check("P4, 1-D", &levels, &errs);
+}
+
+#[test]
+fn transport_in_2d_converges_at_order_above_2() {
+    // A wide C⁴ bump (radius 1) translated obliquely: at ε = 2⁻¹ … 2⁻³ the kernel is already
+    // small against the bump, as for the library's P1 at ε = 2⁻³ … 2⁻⁵ (whose finest levels
+    // take minutes).
+    let text = r#"
+dim = 2
+[pde]
+f = "0.5*rho_x + 0.3*rho_y"
+initial = "max(0, 1 - (x^2 + y^2))^5"
+exact = "max(0, 1 - ((x - 0.5*t)^2 + (y - 0.3*t)^2))^5"
+[domain]
+lower = [-2.0, -2.0]
+upper = [2.0, 2.0]
+t_end = 0.5
+[discretisation]
+h = 0.1
+eps = 0.5
+"#;
+    let levels = [-1, -2, -3];
+    let errs = errors(text, &levels, 16.0);
+    check("transport, 2-D", &levels, &errs);
+}
