@@ -6,8 +6,8 @@ use clap::{Args, Parser, Subcommand};
 use kpde::expr::names::slot_name;
 use kpde::expr::Slot;
 use kpde::integrate::Tolerance;
-use kpde::rhs::Engine;
 use kpde::problem::load::{load_file, Loaded, Overrides, StepChoice};
+use kpde::rhs::Engine;
 use kpde::solve::{initial_stable_step, memory_estimate, solve, Scheme, SolveOptions};
 use kpde::stencil::Stencil;
 use std::path::PathBuf;
@@ -792,7 +792,10 @@ fn convergence_table(results: &[kpde::sweep::EntryResult]) -> String {
             Ok(v) => {
                 let order = |now: f64, before: f64, eps_before: f64| (before / now).ln() / (eps_before / r.eps).ln();
                 let (o1, o2) = match prev {
-                    Some((pe, pl, pf)) => (format!("{:.2}", order(v.linf_error, pl, pe)), format!("{:.2}", order(v.linf_error_final, pf, pe))),
+                    Some((pe, pl, pf)) => (
+                        format!("{:.2}", order(v.linf_error, pl, pe)),
+                        format!("{:.2}", order(v.linf_error_final, pf, pe)),
+                    ),
                     None => (String::new(), String::new()),
                 };
                 out.push_str(&format!(

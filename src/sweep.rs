@@ -267,16 +267,26 @@ pub fn run_entries(
     // Work ≈ points × taps × steps ∝ h⁻ⁿ (ε/h)ⁿ ε⁻¹ (the box is the same for every entry).
     let dim = load_str(text, file, base).map(|l| l.problem.dim as i32).unwrap_or(1);
     let work = |&(h, eps): &(f64, f64)| (eps / h).powi(dim) / (h.powi(dim) * eps);
-    let small_limit = 2e9;
-    let (small, large): (Vec<usize>, Vec<usize>) = (0..pairs.len()).partition(|&i| work(&pairs[i]) < small_limit);
+    // In 1-D a single solve uses two threads poorly (~1.3×), so every entry runs on one
+    // thread, side by side, the largest first (work stealing balances the tail). In more
+    // dimensions only the small entries do; the large ones get every thread in turn.
+    let small_limit = if dim == 1 { f64::INFINITY } else { 2e9 };
+    let mut order: Vec<usize> = (0..pairs.len()).collect();
+    order.sort_by(|&a, &b| work(&pairs[b]).partial_cmp(&work(&pairs[a])).expect("finite work"));
+    let (small, large): (Vec<usize>, Vec<usize>) = order.into_iter().partition(|&i| work(&pairs[i]) < small_limit);
     let mut results: Vec<Option<EntryResult>> = vec![None; pairs.len()];
     if jobs > 1 && small.len() > 1 {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(jobs)
             .build()
             .expect("a thread pool");
-        let out: Vec<(usize, EntryResult)> =
-            pool.install(|| small.par_iter().map(|&i| (i, one(&pairs[i], Some(1)))).collect());
+        let out: Vec<(usize, EntryResult)> = pool.install(|| {
+            small
+                .par_iter()
+                .with_max_len(1)
+                .map(|&i| (i, one(&pairs[i], Some(1))))
+                .collect()
+        });
         for (i, r) in out {
             results[i] = Some(r);
         }

@@ -13,11 +13,10 @@ use kpde::metrics::observed_orders;
 use kpde::problem::load::{load_str, Overrides};
 use kpde::solve::{solve, Scheme, SolveOptions};
 
-fn errors(text: &str, levels: &[i32], ratio: f64) -> Vec<f64> {
+fn errors(text: &str, levels: &[f64], ratio: f64) -> Vec<f64> {
     levels
         .iter()
-        .map(|&k| {
-            let eps = 2f64.powi(k);
+        .map(|&eps| {
             let ov = Overrides {
                 h: Some(format!("{:e}", eps / ratio)),
                 eps: Some(format!("{eps:e}")),
@@ -31,6 +30,7 @@ fn errors(text: &str, levels: &[i32], ratio: f64) -> Vec<f64> {
             };
             let options = SolveOptions {
                 time_step: l.step.time_step(),
+                engine: kpde::rhs::Engine::Auto,
                 ..SolveOptions::default()
             };
             solve(&l.problem, &scheme, &options).unwrap().errors.unwrap().linf_error
@@ -38,20 +38,26 @@ fn errors(text: &str, levels: &[i32], ratio: f64) -> Vec<f64> {
         .collect()
 }
 
-fn check(name: &str, levels: &[i32], errs: &[f64]) {
-    let eps: Vec<f64> = levels.iter().map(|&k| 2f64.powi(k)).collect();
-    let orders = observed_orders(&eps, errs);
+fn pow2(ks: &[i32]) -> Vec<f64> {
+    ks.iter().map(|&k| 2f64.powi(k)).collect()
+}
+
+fn check(name: &str, eps: &[f64], errs: &[f64]) {
+    let orders = observed_orders(eps, errs);
     println!("{name}: errors {errs:?}, observed orders {orders:?}");
     for w in errs.windows(2) {
         assert!(w[1] < w[0], "{name}: the error must decrease: {errs:?}");
     }
-    assert!(orders.iter().all(|&o| o >= 2.0), "{name}: orders {orders:?} (errors {errs:?})");
+    assert!(
+        orders.iter().all(|&o| o >= 2.0),
+        "{name}: orders {orders:?} (errors {errs:?})"
+    );
 }
 
 #[test]
 fn burgers_bump_in_1d_converges_at_order_above_2() {
     let text = std::fs::read_to_string("problems/burgers_bump.kpde").unwrap();
-    let levels = [-2, -3, -4, -5];
+    let levels = pow2(&[-2, -3, -4, -5]);
     let errs = errors(&text, &levels, 32.0);
     check("P4, 1-D", &levels, &errs);
 }
@@ -75,7 +81,32 @@ t_end = 0.5
 h = 0.1
 eps = 0.5
 "#;
-    let levels = [-1, -2, -3];
+    let levels = pow2(&[-1, -2, -3]);
     let errs = errors(text, &levels, 16.0);
     check("transport, 2-D", &levels, &errs);
+}
+
+#[test]
+fn transport_in_3d_converges_at_order_above_2() {
+    // The same wide bump in 3-D. Levels a factor √2 apart and h = ε/8 keep the finest grid at
+    // 103³ points (the FFT engine makes it a few seconds); at ε/h = 8 the quadrature term is
+    // already visible in 1-D at the finest levels of the paper's table, so this is the
+    // coarsest ratio a convergence test can use — the orders here are what it shows.
+    let text = r#"
+dim = 3
+[pde]
+f = "0.5*rho_x + 0.3*rho_y - 0.2*rho_z"
+initial = "max(0, 1 - (x^2 + y^2 + z^2))^5"
+exact = "max(0, 1 - ((x - 0.5*t)^2 + (y - 0.3*t)^2 + (z + 0.2*t)^2))^5"
+[domain]
+lower = [-1.6, -1.6, -1.6]
+upper = [1.6, 1.6, 1.6]
+t_end = 0.5
+[discretisation]
+h = 0.1
+eps = 0.8
+"#;
+    let levels = [0.5, 0.5 / 2f64.sqrt(), 0.25];
+    let errs = errors(text, &levels, 8.0);
+    check("transport, 3-D", &levels, &errs);
 }

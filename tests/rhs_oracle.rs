@@ -64,7 +64,11 @@ fn fft_engine_equals_naive_loop_in_1_2_3_d() {
         let mut g = vec![0.0; dim * n];
         eng.apply(&rho, &Needs::all(dim), &mut v, &mut g);
         // Rounding of the transforms: ~1e-16 × log L relative to the largest output.
-        assert!(max_rel_diff(&v, &nv) < 1e-12, "dim {dim}: values {:e}", max_rel_diff(&v, &nv));
+        assert!(
+            max_rel_diff(&v, &nv) < 1e-12,
+            "dim {dim}: values {:e}",
+            max_rel_diff(&v, &nv)
+        );
         for d in 0..dim {
             let e = max_rel_diff(&g[d * n..(d + 1) * n], &ng[d * n..(d + 1) * n]);
             assert!(e < 1e-12, "dim {dim}: grad {d} {e:e}");

@@ -15,7 +15,7 @@ use super::{ConvolutionEngine, Needs, Stencil};
 use crate::grid::Grid;
 use rayon::prelude::*;
 use realfft::num_complex::Complex;
-use realfft::{RealFftPlanner, RealToComplex, ComplexToReal};
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
 use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
 
@@ -59,7 +59,10 @@ pub struct FftEngine {
 
 impl std::fmt::Debug for FftEngine {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("FftEngine").field("shape", &self.shape).field("lens", &self.lens).finish()
+        f.debug_struct("FftEngine")
+            .field("shape", &self.shape)
+            .field("lens", &self.lens)
+            .finish()
     }
 }
 
@@ -145,7 +148,8 @@ impl FftEngine {
             .for_each_init(
                 || r2c.make_scratch_vec(),
                 |scratch, (row, out)| {
-                    r2c.process_with_scratch(row, out, scratch).expect("sizes match the plan");
+                    r2c.process_with_scratch(row, out, scratch)
+                        .expect("sizes match the plan");
                 },
             );
         for a in (0..self.dim - 1).rev() {
@@ -173,7 +177,8 @@ impl FftEngine {
                     if last % 2 == 0 {
                         row[clast - 1].im = 0.0;
                     }
-                    c2r.process_with_scratch(row, out, scratch).expect("sizes match the plan");
+                    c2r.process_with_scratch(row, out, scratch)
+                        .expect("sizes match the plan");
                 },
             );
     }
@@ -218,7 +223,12 @@ fn axis_transform(data: &mut [C], shape: &[usize], a: usize, fft: &Arc<dyn Fft<f
     let la = shape[a];
     let inner: usize = shape[a + 1..].iter().product();
     data.par_chunks_mut(la * inner).for_each_init(
-        || (vec![C::new(0.0, 0.0); la], vec![C::new(0.0, 0.0); fft.get_inplace_scratch_len()]),
+        || {
+            (
+                vec![C::new(0.0, 0.0); la],
+                vec![C::new(0.0, 0.0); fft.get_inplace_scratch_len()],
+            )
+        },
         |(line, scratch), block| {
             for j in 0..inner {
                 for i in 0..la {
