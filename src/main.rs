@@ -141,6 +141,9 @@ struct CommonArgs {
     /// Convolution engine: direct, fft or auto (the cost model's choice; default).
     #[arg(long, value_name = "E", default_value = "auto")]
     engine: String,
+    /// Convolve also where the state is zero (turns off the empty-window skip).
+    #[arg(long)]
+    no_skip: bool,
     /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,
     /// --set 'pde.f="rho_x"' (repeatable; applied after the file, before the options above).
     #[arg(long, value_name = "KEY=VALUE", allow_hyphen_values = true)]
@@ -295,7 +298,8 @@ fn run(args: RunArgs) -> ExitCode {
         Ok(e) => e,
         Err(c) => return c,
     };
-    let options = options(&loaded, args.common.threads, engine);
+    let mut options = options(&loaded, args.common.threads, engine);
+    options.skip_empty = !args.common.no_skip;
     let sol = match solve(&loaded.problem, &scheme, &options) {
         Ok(s) => s,
         Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", loaded.path.display())),

@@ -251,6 +251,11 @@ impl SemiDiscrete {
         }
     }
 
+    /// Skip (default) or compute the convolutions on windows where the state is zero.
+    pub fn set_skip_empty(&mut self, on: bool) {
+        self.engine.set_skip_empty(on);
+    }
+
     /// Also compute \[ρ\] on every evaluation even if f does not read it (for error metrics).
     pub fn require_values(&mut self) {
         self.needs.values = true;

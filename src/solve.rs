@@ -66,6 +66,8 @@ pub struct SolveOptions {
     pub tolerance: Tolerance,
     /// Convolution engine.
     pub engine: Engine,
+    /// Skip convolutions over windows where the state is zero (direct engine).
+    pub skip_empty: bool,
 }
 
 impl Default for SolveOptions {
@@ -79,6 +81,7 @@ impl Default for SolveOptions {
             reestimate_every: 10,
             tolerance: Tolerance { rtol: 1e-6, atol: 1e-9 },
             engine: Engine::Direct,
+            skip_empty: true,
         }
     }
 }
@@ -363,6 +366,7 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
 
     let track = options.track_errors && problem.exact.is_some();
     let mut semi = SemiDiscrete::with_engine(grid.clone(), &scheme.kernel, eps, problem.flux.clone(), options.engine);
+    semi.set_skip_empty(options.skip_empty);
     if track {
         semi.require_values();
     }

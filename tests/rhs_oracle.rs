@@ -52,6 +52,49 @@ fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
 }
 
 #[test]
+fn skipping_empty_windows_changes_nothing() {
+    for dim in 1..=3 {
+        let (grid, kernel, eps) = setup(dim);
+        // A state with compact support (most windows empty) and some isolated spikes.
+        let n = grid.len();
+        let mut rho = random_state(n, 23 + dim as u64);
+        let mut x = vec![0.0; dim];
+        for (i, v) in rho.iter_mut().enumerate() {
+            grid.point(i, &mut x);
+            if x[0] > -0.1 && i != n - 1 {
+                *v = 0.0;
+            }
+        }
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        let mut out = Vec::new();
+        for skip in [true, false] {
+            let mut eng = DirectEngine::new(&grid, &st);
+            eng.set_skip_empty(skip);
+            let mut v = vec![1.0; n];
+            let mut g = vec![1.0; dim * n];
+            eng.apply(&rho, &Needs::all(dim), &mut v, &mut g);
+            out.push((v, g));
+        }
+        // Identical (== treats the skipped +0 and a computed −0 alike).
+        assert!(
+            out[0].0.iter().zip(&out[1].0).all(|(a, b)| a == b),
+            "dim {dim}: values differ"
+        );
+        assert!(
+            out[0].1.iter().zip(&out[1].1).all(|(a, b)| a == b),
+            "dim {dim}: gradients differ"
+        );
+        let (nv, _) = naive_convolution(&grid, &kernel, eps, &rho);
+        assert!(max_rel_diff(&out[0].0, &nv) < 1e-12, "dim {dim}");
+        let zeros = out[0].0.iter().filter(|&&v| v == 0.0).count();
+        assert!(
+            zeros > n / 10,
+            "dim {dim}: the test must have empty windows ({zeros} of {n})"
+        );
+    }
+}
+
+#[test]
 fn fft_engine_equals_naive_loop_in_1_2_3_d() {
     for dim in 1..=3 {
         let (grid, kernel, eps) = setup(dim);

@@ -33,6 +33,15 @@ pub struct DirectEngine {
     /// Gradient weights, `dim` per pair.
     g: Vec<f64>,
     fma: bool,
+    /// Skip segments whose whole stencil window is zero (their outputs are zero).
+    skip_empty: bool,
+    /// Per padded row (all axes but the last): the padded columns [first, end) that may hold
+    /// non-zero values (first ≥ end: the row is zero).
+    row_nonzero: Vec<(u32, u32)>,
+    /// Strides of the padded rows (the padded strides divided by the last padded length).
+    row_strides: Vec<usize>,
+    /// Padded row index of each grid line.
+    line_rows: Vec<usize>,
 }
 
 #[derive(Clone, Copy)]
@@ -62,9 +71,25 @@ impl DirectEngine {
             w.push(stencil.value_weight(p));
             g.extend_from_slice(stencil.grad_weight(p));
         }
+        let plast = pshape[dim - 1];
+        let rows = plen / plast;
+        let row_strides: Vec<usize> = pstrides[..dim - 1].iter().map(|s| s / plast).collect();
+        let shape = grid.shape().to_vec();
+        let lines = grid.len() / shape[dim - 1];
+        let line_rows = (0..lines)
+            .map(|line| {
+                let mut rem = line;
+                let mut r = 0;
+                for d in (0..dim - 1).rev() {
+                    r += (rem % shape[d] + m) * row_strides[d];
+                    rem /= shape[d];
+                }
+                r
+            })
+            .collect();
         DirectEngine {
             dim,
-            shape: grid.shape().to_vec(),
+            shape,
             len: grid.len(),
             m,
             padded: vec![0.0; plen],
@@ -74,7 +99,36 @@ impl DirectEngine {
             w,
             g,
             fma: fma_available(),
+            skip_empty: true,
+            row_nonzero: vec![(0, 0); rows],
+            row_strides,
+            line_rows,
         }
+    }
+
+    /// True if every input the outputs `j0 .. j0 + len` of `line` read is zero.
+    fn window_is_zero(&self, line: usize, j0: usize, len: usize) -> bool {
+        let m = self.m as isize;
+        let row0 = self.line_rows[line] as isize;
+        // Padded columns read: j0 − m + m … j0 + len − 1 + m + m, i.e. [j0, j0 + len + 2m).
+        let (a, b) = (j0 as u32, (j0 + len + 2 * self.m) as u32);
+        let nd = self.dim - 1;
+        let side = 2 * self.m + 1;
+        let count = side.pow(nd as u32);
+        for c in 0..count {
+            let mut rem = c;
+            let mut r = row0;
+            for d in (0..nd).rev() {
+                let delta = (rem % side) as isize - m;
+                rem /= side;
+                r += delta * self.row_strides[d] as isize;
+            }
+            let (f, e) = self.row_nonzero[r as usize];
+            if f < e && f < b && a < e {
+                return false;
+            }
+        }
+        true
     }
 
     /// Use (or not) the FMA code path; for tests that compare the two.
@@ -87,7 +141,19 @@ impl DirectEngine {
         let lines = self.len / last;
         for line in 0..lines {
             let base = self.line_base(line);
-            self.padded[base..base + last].copy_from_slice(&rho[line * last..(line + 1) * last]);
+            let src = &rho[line * last..(line + 1) * last];
+            self.padded[base..base + last].copy_from_slice(src);
+            // Non-zero range of the row, in padded columns (the halo is always zero).
+            let first = src.iter().position(|&v| v != 0.0);
+            let range = match first {
+                None => (0, 0),
+                Some(f) => {
+                    let l = src.iter().rposition(|&v| v != 0.0).expect("a non-zero exists");
+                    ((f + self.m) as u32, (l + 1 + self.m) as u32)
+                }
+            };
+            let row = self.line_rows[line];
+            self.row_nonzero[row] = range;
         }
     }
 
@@ -238,6 +304,20 @@ impl DirectEngine {
             let len = SEGMENT.min(last - j0);
             let base = self.line_base(line) + j0;
             let out0 = line * last + j0;
+            if self.skip_empty && self.window_is_zero(line, j0, len) {
+                // SAFETY: as in `segment`: this item's output indices only.
+                unsafe {
+                    if needs.values {
+                        std::slice::from_raw_parts_mut(vals.0.add(out0), len).fill(0.0);
+                    }
+                    for (d, &want) in needs.grad.iter().enumerate() {
+                        if want {
+                            std::slice::from_raw_parts_mut(grads.0.add(d * self.len + out0), len).fill(0.0);
+                        }
+                    }
+                }
+                return;
+            }
             #[cfg(target_arch = "x86_64")]
             if fma {
                 // SAFETY: `fma` is true only when AVX2 and FMA were detected at run time.
@@ -284,5 +364,9 @@ impl ConvolutionEngine for DirectEngine {
 
     fn name(&self) -> &'static str {
         "direct"
+    }
+
+    fn set_skip_empty(&mut self, on: bool) {
+        self.skip_empty = on;
     }
 }

@@ -184,6 +184,8 @@ pub trait ConvolutionEngine: Send {
     fn apply(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64]);
     /// A short name for reports.
     fn name(&self) -> &'static str;
+    /// Skip work on inputs that are zero where the engine can (default: nothing to skip).
+    fn set_skip_empty(&mut self, _on: bool) {}
 }
 
 /// The slow, obviously-correct oracle: for every grid point, sum over every other grid
