@@ -641,7 +641,7 @@ fn sweep(args: SweepArgs) -> ExitCode {
         let Some(es) = &es else {
             return bad_input("sweep --ratio: give the levels of eps with --eps (e.g. --eps 2^-2:2^-4)");
         };
-        if !(ratio > 1.0) {
+        if ratio.is_nan() || ratio <= 1.0 {
             return bad_input(format!("--ratio {ratio}: expected eps/h above 1"));
         }
         for &eps in es {
