@@ -93,6 +93,9 @@ struct SweepArgs {
     /// Run the entries of the paper's table for this file's series (restricted by --h/--eps if given).
     #[arg(long)]
     paper_table: bool,
+    /// With --paper-table: solve nothing, fit the paper's printed values (the fit's check).
+    #[arg(long, requires = "paper_table")]
+    fit_paper_values: bool,
     /// Print each entry beside the paper's value (`paper`).
     #[arg(long, value_name = "WHAT")]
     compare: Option<String>,
@@ -696,7 +699,32 @@ fn sweep(args: SweepArgs) -> ExitCode {
     }
     let quiet = args.quiet;
     let start = std::time::Instant::now();
-    let results = run_entries(&text, &file, &base, &pairs, dt_over_eps, jobs, &|r| {
+    let results = if args.fit_paper_values {
+        let s = series.expect("checked above");
+        pairs
+            .iter()
+            .map(|&(h, eps)| kpde::sweep::EntryResult {
+                h,
+                eps,
+                outcome: kpde::sweep::paper_value(
+                    s,
+                    kpde::sweep::power_of_two(h).expect("paper entries are powers of two"),
+                    kpde::sweep::power_of_two(eps).expect("paper entries are powers of two"),
+                )
+                .map(|e| kpde::sweep::EntryValues {
+                    linf_error: e,
+                    linf_coef_error: f64::NAN,
+                    linf_error_final: f64::NAN,
+                    points: 0,
+                    steps: 0,
+                    dt: 0.0,
+                    wall_seconds: 0.0,
+                })
+                .ok_or_else(|| "not in the paper's table".to_string()),
+            })
+            .collect()
+    } else {
+        run_entries(&text, &file, &base, &pairs, dt_over_eps, jobs, &|r| {
         if !quiet {
             match &r.outcome {
                 Ok(v) => eprintln!(
@@ -706,7 +734,8 @@ fn sweep(args: SweepArgs) -> ExitCode {
                 Err(e) => eprintln!("  h = {:e}, eps = {:e}: failed: {e}", r.h, r.eps),
             }
         }
-    });
+        })
+    };
     let wall = start.elapsed().as_secs_f64();
     let paper = if compare { series } else { None };
     let md = if args.ratio.is_some() {
@@ -737,6 +766,30 @@ fn sweep(args: SweepArgs) -> ExitCode {
             if series == Some('A') && compare {
                 println!("paper (series A):  error ≈ 68.7·eps^3.2 + 1.8·h^3.8/eps^4.4");
             }
+            let mut res = String::from("\nresiduals ln(error/fit):\n| h \\ ε |");
+            let mut es: Vec<f64> = data.iter().map(|d| d.1).collect();
+            es.sort_by(|a, b| b.partial_cmp(a).expect("finite"));
+            es.dedup();
+            let mut hs: Vec<f64> = data.iter().map(|d| d.0).collect();
+            hs.sort_by(|a, b| b.partial_cmp(a).expect("finite"));
+            hs.dedup();
+            let label = |v: f64| kpde::sweep::power_of_two(v).map(|k| format!("2^{k}")).unwrap_or(format!("{v}"));
+            for e in &es {
+                res.push_str(&format!(" {} |", label(*e)));
+            }
+            res.push_str(&format!("\n{}|\n", "|---".repeat(es.len() + 1)));
+            for h in &hs {
+                res.push_str(&format!("| {} |", label(*h)));
+                for e in &es {
+                    match data.iter().position(|d| d.0 == *h && d.1 == *e) {
+                        Some(i) => res.push_str(&format!(" {:+.2} |", f.residuals[i])),
+                        None => res.push_str(" |"),
+                    }
+                }
+                res.push('\n');
+            }
+            println!("{res}");
+            fit_text.push_str(&res);
         }
         None => println!("fit: not enough entries (need 5)"),
     }
