@@ -59,6 +59,41 @@ enum Command {
     /// Run a problem over a table of (h, ε) and fit the paper's error model.
     #[command(after_help = SWEEP_EXAMPLES)]
     Sweep(SweepArgs),
+    /// Work-precision study: error against wall time over a list of (h, ε).
+    #[command(after_help = BENCH_EXAMPLES)]
+    Bench(BenchArgs),
+}
+
+const BENCH_EXAMPLES: &str = "\
+Examples:
+  kpde bench problems/burgers.kpde
+  kpde bench problems/burgers.kpde --h 2^-10,2^-12,2^-14 --eps 2^-6,2^-7,2^-8 --engine direct
+
+--h and --eps are paired in order (the i-th h with the i-th eps). Without them: the file's
+(h, eps) and two coarser levels, (4h, 2 eps) and (2h, sqrt(2) eps). Each run prints and
+writes (bench.csv, bench.png in --out, default out/bench-<file>) the error, wall time,
+points, steps, taps and multiply-adds per second (the direct sum's count: (n + 1) per
+(k, -k) pair and point; for the FFT engine the same count is the direct-equivalent rate).";
+
+#[derive(Args)]
+struct BenchArgs {
+    /// The problem file (with `exact`).
+    file: PathBuf,
+    /// Values of h, comma-separated (paired with --eps).
+    #[arg(long, allow_hyphen_values = true)]
+    h: Option<String>,
+    /// Values of ε, comma-separated.
+    #[arg(long, allow_hyphen_values = true)]
+    eps: Option<String>,
+    /// Convolution engine: direct, fft or auto.
+    #[arg(long, default_value = "auto")]
+    engine: String,
+    /// Worker threads.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Output directory.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 const SWEEP_EXAMPLES: &str = "\
@@ -234,6 +269,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run(args),
         Command::Check(args) => check(args),
         Command::Sweep(args) => sweep(args),
+        Command::Bench(args) => bench(args),
     }
 }
 
@@ -725,15 +761,15 @@ fn sweep(args: SweepArgs) -> ExitCode {
             .collect()
     } else {
         run_entries(&text, &file, &base, &pairs, dt_over_eps, jobs, &|r| {
-        if !quiet {
-            match &r.outcome {
-                Ok(v) => eprintln!(
-                    "  h = {:e}, eps = {:e}: linf_error {:.4e} ({} points, {} steps, {:.1} s)",
-                    r.h, r.eps, v.linf_error, v.points, v.steps, v.wall_seconds
-                ),
-                Err(e) => eprintln!("  h = {:e}, eps = {:e}: failed: {e}", r.h, r.eps),
+            if !quiet {
+                match &r.outcome {
+                    Ok(v) => eprintln!(
+                        "  h = {:e}, eps = {:e}: linf_error {:.4e} ({} points, {} steps, {:.1} s)",
+                        r.h, r.eps, v.linf_error, v.points, v.steps, v.wall_seconds
+                    ),
+                    Err(e) => eprintln!("  h = {:e}, eps = {:e}: failed: {e}", r.h, r.eps),
+                }
             }
-        }
         })
     };
     let wall = start.elapsed().as_secs_f64();
@@ -773,7 +809,11 @@ fn sweep(args: SweepArgs) -> ExitCode {
             let mut hs: Vec<f64> = data.iter().map(|d| d.0).collect();
             hs.sort_by(|a, b| b.partial_cmp(a).expect("finite"));
             hs.dedup();
-            let label = |v: f64| kpde::sweep::power_of_two(v).map(|k| format!("2^{k}")).unwrap_or(format!("{v}"));
+            let label = |v: f64| {
+                kpde::sweep::power_of_two(v)
+                    .map(|k| format!("2^{k}"))
+                    .unwrap_or(format!("{v}"))
+            };
             for e in &es {
                 res.push_str(&format!(" {} |", label(*e)));
             }
@@ -868,4 +908,119 @@ fn convergence_table(results: &[kpde::sweep::EntryResult]) -> String {
         }
     }
     out
+}
+
+fn bench(args: BenchArgs) -> ExitCode {
+    let file = args.file.display().to_string();
+    let base = match load_file(&args.file, &Overrides::default()) {
+        Ok(l) => l,
+        Err(e) => return bad_input(e),
+    };
+    if base.problem.exact.is_none() {
+        return bad_input(format!(
+            "{file}: pde.exact: a work-precision study needs the exact solution"
+        ));
+    }
+    let engine = match engine(&args.engine) {
+        Ok(e) => e,
+        Err(c) => return c,
+    };
+    let constant = |s: &str| -> Result<f64, String> {
+        kpde::expr::Definitions::new(1)
+            .constant(s)
+            .map_err(|e| e.kind.to_string())
+    };
+    let list = |flag: &str, v: &str| -> Result<Vec<f64>, ExitCode> {
+        kpde::sweep::parse_range(v, &constant).map_err(|e| bad_input(format!("{flag} {v}: {e}")))
+    };
+    let pairs: Vec<(f64, f64)> = match (&args.h, &args.eps) {
+        (Some(h), Some(e)) => {
+            let (hs, es) = match (list("--h", h), list("--eps", e)) {
+                (Ok(a), Ok(b)) => (a, b),
+                (Err(c), _) | (_, Err(c)) => return c,
+            };
+            if hs.len() != es.len() {
+                return bad_input(format!(
+                    "--h has {} values and --eps {}; they are paired, so give as many of each",
+                    hs.len(),
+                    es.len()
+                ));
+            }
+            hs.into_iter().zip(es).collect()
+        }
+        (None, None) => vec![
+            (4.0 * base.h, 2.0 * base.eps),
+            (2.0 * base.h, std::f64::consts::SQRT_2 * base.eps),
+            (base.h, base.eps),
+        ],
+        _ => return bad_input("kpde bench: give both --h and --eps, or neither"),
+    };
+    let out_dir = args.out.clone().unwrap_or_else(|| {
+        let stem = args
+            .file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        PathBuf::from(format!("out/bench-{stem}"))
+    });
+    if let Err(e) = kpde::output::check_writable(&out_dir) {
+        return bad_input(format!("output directory '{}' is not writable: {e}", out_dir.display()));
+    }
+    let mut csv = String::from(
+        "h,eps,points,taps,steps,rhs_evaluations,engine,threads,wall_seconds,linf_error,multiply_adds,multiply_adds_per_second\n",
+    );
+    let mut plot = Vec::new();
+    println!("| h | ε | points | taps | steps | engine | wall (s) | linf_error | multiply-adds/s |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (h, eps) in pairs {
+        let ov = Overrides {
+            h: Some(format!("{h:e}")),
+            eps: Some(format!("{eps:e}")),
+            ..Default::default()
+        };
+        let l = match load_file(&args.file, &ov) {
+            Ok(l) => l,
+            Err(e) => return bad_input(e),
+        };
+        let mut o = options(&l, args.threads, engine);
+        o.track_errors = true;
+        let scheme = Scheme {
+            kernel: l.kernel.clone(),
+            h: l.h,
+            eps: l.eps,
+        };
+        let sol = match solve(&l.problem, &scheme, &o) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("error: {file}: h = {h:e}, eps = {eps:e}: the solve failed: {e}");
+                return ExitCode::from(3);
+            }
+        };
+        let err = sol.errors.as_ref().map_or(f64::NAN, |e| e.linf_error);
+        let pairs_n = (sol.taps - 1) / 2;
+        let ma = sol.rhs_evaluations as f64 * sol.points as f64 * pairs_n as f64 * (l.problem.dim + 1) as f64;
+        let rate = ma / sol.wall_seconds;
+        println!(
+            "| {h:e} | {eps:e} | {} | {} | {} | {} | {:.3} | {err:.4e} | {rate:.3e} |",
+            sol.points, sol.taps, sol.steps, sol.engine, sol.wall_seconds
+        );
+        csv.push_str(&format!(
+            "{h:e},{eps:e},{},{},{},{},{},{},{:.4},{err:e},{ma:e},{rate:e}\n",
+            sol.points, sol.taps, sol.steps, sol.rhs_evaluations, sol.engine, sol.threads, sol.wall_seconds
+        ));
+        let label = match (kpde::sweep::power_of_two(h), kpde::sweep::power_of_two(eps)) {
+            (Some(a), Some(b)) => format!("h=2^{a}, eps=2^{b}"),
+            _ => format!("h={h:.3e}, eps={eps:.3e}"),
+        };
+        plot.push((sol.wall_seconds, err, label));
+    }
+    if let Err(e) = kpde::output::write_atomic(&out_dir.join("bench.csv"), csv.as_bytes()) {
+        eprintln!("error: could not write bench.csv: {e}");
+        return ExitCode::from(3);
+    }
+    match kpde::output::work_precision_png(&out_dir.join("bench.png"), &plot, &base.problem.title) {
+        Ok(()) => eprintln!("kpde bench: wrote {}/bench.csv and bench.png", out_dir.display()),
+        Err(e) => eprintln!("warning: plot not written: {e}"),
+    }
+    ExitCode::SUCCESS
 }

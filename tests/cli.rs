@@ -510,6 +510,24 @@ fn every_problem_file_runs_with_its_defaults() {
 }
 
 #[test]
+fn bench_writes_the_work_precision_csv_and_plot() {
+    let (d, r) = with_file(GOOD, &["bench", "--h", "2^-6,2^-7", "--eps", "2^-3,2^-4", "--out", "b"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let csv = std::fs::read_to_string(d.path().join("b/bench.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 3, "{csv}");
+    assert!(lines[0].starts_with("h,eps,points,taps,steps"));
+    // Finer (h, eps): smaller error.
+    let err = |l: &str| l.split(',').nth(9).unwrap().parse::<f64>().unwrap();
+    assert!(err(lines[2]) < err(lines[1]), "{csv}");
+    let png = std::fs::read(d.path().join("b/bench.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let (_d, r) = with_file(GOOD, &["bench", "--h", "2^-6,2^-7", "--eps", "2^-3"]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("paired"), "{}", r.stderr);
+}
+
+#[test]
 fn files_that_cannot_be_read() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir(dir.path().join("adir")).unwrap();

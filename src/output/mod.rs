@@ -186,3 +186,13 @@ pub fn heatmap_png(path: &Path, results: &[crate::sweep::EntryResult], title: &s
         e.to_string()
     })
 }
+
+/// The work-precision diagram of `kpde bench` as a PNG, written atomically.
+pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &str) -> Result<(), String> {
+    let tmp = path.with_extension(format!("tmp-{}.png", std::process::id()));
+    plot::work_precision_png(&tmp, points, title)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        e.to_string()
+    })
+}

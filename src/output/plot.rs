@@ -156,3 +156,63 @@ pub fn heatmap_png(path: &Path, results: &[EntryResult], title: &str) -> Result<
     root.present().map_err(err)?;
     Ok(())
 }
+
+/// A work-precision diagram: error against wall time, both on log scales, one point per
+/// run, labelled with its (h, ε).
+pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &str) -> Result<(), String> {
+    let pts: Vec<&(f64, f64, String)> = points.iter().filter(|p| p.0 > 0.0 && p.1 > 0.0).collect();
+    if pts.is_empty() {
+        return Err("no run with a positive time and error".into());
+    }
+    let (tmin, tmax) = pts
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.0), b.max(p.0)));
+    let (emin, emax) = pts
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.1), b.max(p.1)));
+    let text = font_available();
+    let root = BitMapBackend::new(path, (800, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(20);
+    if text {
+        builder
+            .caption(format!("{title}: error against wall time"), (FONT, 22))
+            .x_label_area_size(45)
+            .y_label_area_size(70);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(
+            (tmin / 2.0..tmax * 2.0).log_scale(),
+            (emin / 3.0..emax * 3.0).log_scale(),
+        )
+        .map_err(err)?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc("wall time (s)")
+            .y_desc("linf_error")
+            .label_style((FONT, 15))
+            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .draw()
+            .map_err(err)?;
+    }
+    let mut sorted: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+    sorted.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite"));
+    chart
+        .draw_series(LineSeries::new(sorted, BLUE.stroke_width(2)))
+        .map_err(err)?;
+    chart
+        .draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 5, BLUE.filled())))
+        .map_err(err)?;
+    if text {
+        chart
+            .draw_series(
+                pts.iter()
+                    .map(|p| Text::new(p.2.clone(), (p.0 * 1.08, p.1), (FONT, 14))),
+            )
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}

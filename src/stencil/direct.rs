@@ -14,6 +14,9 @@ use super::{ConvolutionEngine, Needs, Stencil};
 use crate::grid::Grid;
 use rayon::prelude::*;
 
+/// Relative size below which inputs count as zero for the empty-window skip (2⁻⁶⁰ ≈ 8.7e-19).
+pub const SKIP_THRESHOLD: f64 = 8.673617379884035e-19;
+
 /// Outputs per parallel work item along the last axis.
 const SEGMENT: usize = 512;
 
@@ -139,16 +142,22 @@ impl DirectEngine {
     fn fill_padded(&mut self, rho: &[f64]) {
         let last = *self.shape.last().unwrap();
         let lines = self.len / last;
+        // Inputs below τ·max|ρ| count as zero for the skip: the scheme spreads its support by
+        // one stencil radius per stage, leaving values that fall off super-exponentially
+        // (1e-40 and less a few radii out); a skipped output then differs from the computed
+        // one by at most τ·max|ρ|·Σ|w|.
+        let max = rho.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let tiny = SKIP_THRESHOLD * max;
         for line in 0..lines {
             let base = self.line_base(line);
             let src = &rho[line * last..(line + 1) * last];
             self.padded[base..base + last].copy_from_slice(src);
             // Non-zero range of the row, in padded columns (the halo is always zero).
-            let first = src.iter().position(|&v| v != 0.0);
+            let first = src.iter().position(|&v| v.abs() > tiny);
             let range = match first {
                 None => (0, 0),
                 Some(f) => {
-                    let l = src.iter().rposition(|&v| v != 0.0).expect("a non-zero exists");
+                    let l = src.iter().rposition(|&v| v.abs() > tiny).expect("a non-zero exists");
                     ((f + self.m) as u32, (l + 1 + self.m) as u32)
                 }
             };

@@ -17,7 +17,7 @@
 mod direct;
 mod fft;
 
-pub use direct::DirectEngine;
+pub use direct::{fma_available, DirectEngine};
 pub use fft::{fast_size, FftEngine};
 
 use crate::grid::{Grid, MAX_DIM};

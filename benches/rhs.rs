@@ -1,0 +1,132 @@
+//! Criterion benches: the machine's multiply-add peak (an FMA micro-kernel), the convolution
+//! engines per dimension and stencil half-width m, and one RK4 step of the series-A problem
+//! from the problem file and from hand-written Rust.
+//!
+//!     cargo bench --bench rhs
+//!     cargo bench --bench rhs -- engines/1d     (a subset)
+//!
+//! Throughput is reported in multiply-adds ("elements"): for the engines (n + 1) per (k, −k)
+//! pair and grid point, the direct sum's count, so the FFT figures are direct-equivalent.
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use kpde::grid::Grid;
+use kpde::kernel::Kernel;
+use kpde::problem::benchmarks::{burgers, kernel, Series};
+use kpde::rhs::SemiDiscrete;
+use kpde::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
+use std::hint::black_box;
+use std::time::Duration;
+
+/// 16 independent FMA chains of 4 lanes: enough to cover the FMA latency on two ports.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fma_kernel(iters: usize, seed: f64) -> f64 {
+    use std::arch::x86_64::*;
+    let a = _mm256_set1_pd(1.000000001);
+    let b = _mm256_set1_pd(seed * 1e-9);
+    let mut acc = [_mm256_set1_pd(seed); 16];
+    for _ in 0..iters {
+        for x in acc.iter_mut() {
+            *x = _mm256_fmadd_pd(*x, a, b);
+        }
+    }
+    let mut s = _mm256_setzero_pd();
+    for x in acc {
+        s = _mm256_add_pd(s, x);
+    }
+    let mut out = [0.0; 4];
+    _mm256_storeu_pd(out.as_mut_ptr(), s);
+    out.iter().sum()
+}
+
+fn peak(c: &mut Criterion) {
+    let mut g = c.benchmark_group("peak");
+    let iters = 1 << 16;
+    // Multiply-adds per call: iters × 16 chains × 4 lanes.
+    g.throughput(Throughput::Elements((iters * 64) as u64));
+    #[cfg(target_arch = "x86_64")]
+    if kpde::stencil::fma_available() {
+        g.bench_function("fma_one_core", |b| {
+            // SAFETY: AVX2 and FMA were detected.
+            b.iter(|| unsafe { fma_kernel(black_box(iters), black_box(1.0)) })
+        });
+    }
+    g.finish();
+}
+
+fn state(grid: &Grid) -> Vec<f64> {
+    let mut x = vec![0.0; grid.dim()];
+    (0..grid.len())
+        .map(|i| {
+            grid.point(i, &mut x);
+            let r2: f64 = x.iter().map(|v| v * v).sum();
+            (1.0 - r2).max(0.0).powi(3) + 0.1 * (7.0 * x[0]).sin()
+        })
+        .collect()
+}
+
+fn engines(c: &mut Criterion) {
+    let cases: &[(usize, f64, &[usize])] = &[
+        (1, 2f64.powi(-14), &[2, 8, 32, 128, 512, 1024]),
+        (2, 2f64.powi(-8), &[2, 4, 8, 16, 32, 64]),
+        (3, 2f64.powi(-5), &[2, 4, 8]),
+    ];
+    for &(dim, h, ms) in cases {
+        let mut g = c.benchmark_group(format!("engines/{dim}d"));
+        g.sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(2));
+        let grid = Grid::new(&vec![-1.0; dim], &vec![1.0; dim], h).unwrap();
+        let rho = state(&grid);
+        let kernel = Kernel::wendland(dim, 2, 4).unwrap();
+        let n = grid.len();
+        for &m in ms {
+            // Half-width m: offsets with |k| h < ε, so ε slightly above m·h.
+            let eps = (m as f64 + 0.5) * h;
+            let st = Stencil::new(&kernel, h, eps);
+            let work = n as u64 * st.pairs() as u64 * (dim as u64 + 1);
+            g.throughput(Throughput::Elements(work));
+            let needs = Needs::all(dim);
+            let mut v = vec![0.0; n];
+            let mut gr = vec![0.0; dim * n];
+            let direct_ok = work < 4_000_000_000;
+            if direct_ok {
+                let mut e = DirectEngine::new(&grid, &st);
+                g.bench_with_input(BenchmarkId::new("direct", m), &m, |b, _| {
+                    b.iter(|| e.apply(black_box(&rho), &needs, &mut v, &mut gr))
+                });
+            }
+            let mut f = FftEngine::new(&grid, &st);
+            g.bench_with_input(BenchmarkId::new("fft", m), &m, |b, _| {
+                b.iter(|| f.apply(black_box(&rho), &needs, &mut v, &mut gr))
+            });
+        }
+        g.finish();
+    }
+}
+
+fn rk4_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("rk4_step_series_a");
+    g.sample_size(20).measurement_time(Duration::from_secs(3));
+    let (h, eps) = (2f64.powi(-12), 2f64.powi(-7));
+    let native = burgers(Series::A);
+    let file = kpde::problem::load::load_file(
+        "problems/burgers.kpde".as_ref(),
+        &kpde::problem::load::Overrides::default(),
+    )
+    .unwrap();
+    for (name, problem) in [("native", &native), ("file", &file.problem)] {
+        let grid = Grid::new(&problem.lower, &problem.upper, h).unwrap();
+        let mut semi = SemiDiscrete::new(grid.clone(), &kernel(Series::A), eps, problem.flux.clone());
+        let y0: Vec<f64> = (0..grid.len())
+            .map(|i| problem.initial.at(0.0, &[grid.coord(0, i)]))
+            .collect();
+        let mut it = kpde::integrate::Integrator::new(kpde::integrate::Tableau::rk4(), 0.0, y0);
+        it.step(&mut semi, 1e-4);
+        g.bench_function(name, |b| b.iter(|| it.step(&mut semi, 1e-4)));
+    }
+    g.finish();
+}
+
+criterion_group!(benches, peak, engines, rk4_step);
+criterion_main!(benches);
