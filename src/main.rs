@@ -8,7 +8,7 @@ use kpde::expr::Slot;
 use kpde::integrate::Tolerance;
 use kpde::problem::load::{load_file, Loaded, Overrides, StepChoice};
 use kpde::rhs::Engine;
-use kpde::solve::{initial_stable_step, memory_estimate, solve, Scheme, SolveOptions};
+use kpde::solve::{initial_stable_step, memory_estimate, solve, solve_observed, Observer, Scheme, SolveOptions};
 use kpde::stencil::Stencil;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -62,6 +62,45 @@ enum Command {
     /// Work-precision study: error against wall time over a list of (h, ε).
     #[command(after_help = BENCH_EXAMPLES)]
     Bench(BenchArgs),
+    /// Show a kernel: formula, coefficients, weights, support, smoothness, moments, plot.
+    #[command(
+        after_help = "Example:\n  kpde kernels --dim 1 --k 2 --order 4 --plot k.png   (the paper's Figure 1 kernel)"
+    )]
+    Kernels(KernelArgs),
+    /// Write a commented template problem file that runs as written.
+    #[command(after_help = "Example:\n  kpde new my_problem --dim 2 && kpde run my_problem.kpde")]
+    New(NewArgs),
+}
+
+#[derive(Args)]
+struct KernelArgs {
+    /// Space dimension n.
+    #[arg(long, default_value_t = 1)]
+    dim: usize,
+    /// Smoothness parameter k of φ_{n,k}.
+    #[arg(long, default_value_t = 2)]
+    k: usize,
+    /// Order (even).
+    #[arg(long, default_value_t = 4)]
+    order: usize,
+    /// Scales a_j (comma-separated; default 1, 4/5, 3/5, …).
+    #[arg(long)]
+    scales: Option<String>,
+    /// Plot η and η' into this PNG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct NewArgs {
+    /// Name of the problem (the file is NAME.kpde unless NAME ends in .kpde).
+    name: String,
+    /// Space dimension (1, 2 or 3).
+    #[arg(long, default_value_t = 1)]
+    dim: usize,
+    /// Overwrite an existing file.
+    #[arg(long)]
+    force: bool,
 }
 
 const BENCH_EXAMPLES: &str = "\
@@ -270,6 +309,8 @@ fn main() -> ExitCode {
         Command::Check(args) => check(args),
         Command::Sweep(args) => sweep(args),
         Command::Bench(args) => bench(args),
+        Command::Kernels(args) => kernels(args),
+        Command::New(args) => new_problem(args),
     }
 }
 
@@ -339,7 +380,22 @@ fn run(args: RunArgs) -> ExitCode {
     };
     let mut options = options(&loaded, args.common.threads, engine);
     options.skip_empty = !args.common.no_skip;
-    let sol = match solve(&loaded.problem, &scheme, &options) {
+    let grid = match kpde::grid::Grid::new(&loaded.problem.lower, &loaded.problem.upper, loaded.h) {
+        Ok(g) => g,
+        Err(e) => return bad_input(format!("{}: discretisation.h: {e}", loaded.path.display())),
+    };
+    let mut observer = RunObserver {
+        writer: loaded.output.as_ref().map(|o| {
+            kpde::output::snapshots::SnapshotWriter::new(&o.dir, grid.clone(), o.every, true, &loaded.problem.title)
+        }),
+        bar: progress_bar(talk, loaded.problem.t_end),
+        t_end: loaded.problem.t_end,
+    };
+    let result = solve_observed(&loaded.problem, &scheme, &options, &mut observer);
+    if let Some(b) = &observer.bar {
+        b.finish_and_clear();
+    }
+    let sol = match result {
         Ok(s) => s,
         Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", loaded.path.display())),
         Err(e) => {
@@ -361,7 +417,22 @@ fn run(args: RunArgs) -> ExitCode {
             return ExitCode::from(3);
         }
     };
-    let summary = kpde::output::summary(&loaded, &sol);
+    let mut summary = kpde::output::summary(&loaded, &sol);
+    if let Some(w) = observer.writer.as_mut() {
+        w.finish();
+        if let Some(e) = &w.error {
+            eprintln!("error: writing snapshots failed: {e}");
+            return ExitCode::from(3);
+        }
+        let files: Vec<String> = w
+            .files
+            .iter()
+            .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .collect();
+        summary["files"] = serde_json::json!(files);
+    }
+    summary["problem_fnv1a64"] = serde_json::json!(format!("{:016x}", kpde::output::fnv1a64(loaded.text.as_bytes())));
+    summary["skip_empty"] = serde_json::json!(options.skip_empty);
     if let Some(out) = &loaded.output {
         let path = out.dir.join("summary.json");
         let text = serde_json::to_string_pretty(&summary).expect("a JSON value serialises") + "\n";
@@ -1023,4 +1094,186 @@ fn bench(args: BenchArgs) -> ExitCode {
         Err(e) => eprintln!("warning: plot not written: {e}"),
     }
     ExitCode::SUCCESS
+}
+
+/// Progress on stderr (only when it is a terminal) and snapshots.
+struct RunObserver {
+    writer: Option<kpde::output::snapshots::SnapshotWriter>,
+    bar: Option<indicatif::ProgressBar>,
+    t_end: f64,
+}
+
+fn progress_bar(talk: bool, t_end: f64) -> Option<indicatif::ProgressBar> {
+    use std::io::IsTerminal;
+    if !talk || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new(1000);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} t = {msg} [{elapsed_precise}, ETA {eta}]")
+            .expect("a valid template"),
+    );
+    bar.set_message(format!("0 / {t_end}"));
+    Some(bar)
+}
+
+impl Observer for RunObserver {
+    fn step(&mut self, t: f64, step: u64, dt: f64, linf_error: Option<f64>) {
+        if let Some(w) = self.writer.as_mut() {
+            w.step(t, step, dt, linf_error);
+        }
+        if let Some(b) = &self.bar {
+            if step % 10 == 0 {
+                let t_end = self.t_end;
+                b.set_position(((t / t_end).min(1.0) * 1000.0) as u64);
+                let err = linf_error.map(|e| format!(", error {e:.3e}")).unwrap_or_default();
+                b.set_message(format!("{t:.4} / {t_end}{err} (step {step})"));
+            }
+        }
+    }
+    fn wants_snapshot(&self, t: f64, last: bool) -> bool {
+        self.writer.as_ref().is_some_and(|w| w.wants_snapshot(t, last))
+    }
+    fn needs_reconstruction(&self) -> bool {
+        self.writer.is_some()
+    }
+    fn snapshot(&mut self, t: f64, step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
+        if let Some(w) = self.writer.as_mut() {
+            w.snapshot(t, step, state, recon, exact);
+        }
+    }
+}
+
+fn kernels(args: KernelArgs) -> ExitCode {
+    use kpde::kernel::Kernel;
+    if !(1..=kpde::grid::MAX_DIM).contains(&args.dim) {
+        return bad_input(format!("--dim {}: expected 1 to {}", args.dim, kpde::grid::MAX_DIM));
+    }
+    let kernel = match &args.scales {
+        Some(s) => {
+            let scales: Result<Vec<f64>, _> = s.split(',').map(|v| v.trim().parse::<f64>()).collect();
+            match scales {
+                Ok(v) => Kernel::wendland_with_scales(args.dim, args.k, args.order, &v),
+                Err(e) => return bad_input(format!("--scales {s}: {e}; expected numbers separated by commas")),
+            }
+        }
+        None => Kernel::wendland(args.dim, args.k, args.order),
+    };
+    let kernel = match kernel {
+        Ok(k) => k,
+        Err(e) => return bad_input(format!("kpde kernels: {e}")),
+    };
+    let w = kpde::kernel::Wendland::new(args.dim, args.k);
+    let n = args.dim;
+    println!(
+        "base          φ_{{{n},{}}}(r) = c·(1 − r)₊^{}·p(r), c = {:.12}",
+        args.k,
+        w.exponent(),
+        w.constant()
+    );
+    let coeffs: Vec<String> = w
+        .polynomial()
+        .iter()
+        .enumerate()
+        .map(|(i, c)| format!("{c}·r^{i}"))
+        .collect();
+    println!("p(r)          {}", coeffs.join(" + "));
+    println!("kernel        {}", kernel.describe());
+    println!(
+        "order         {} (scales {:?}, weights {:?})",
+        kernel.order(),
+        kernel.scales(),
+        kernel.weights()
+    );
+    println!("support       |x| < {}", kernel.support());
+    match kernel.smoothness() {
+        Some(s) => println!("smoothness    C^{s}"),
+        None => println!("smoothness    (unknown)"),
+    }
+    // Moments by composite Simpson on the radius (η is a piecewise polynomial; 40 000
+    // intervals put the quadrature error far below the printed digits).
+    let r_max = kernel.support();
+    let m = 40_000;
+    let hq = r_max / m as f64;
+    let radial = |power: i32| -> f64 {
+        let f = |r: f64| r.powi(power + n as i32 - 1) * kernel.eta(r);
+        let mut s = f(0.0) + f(r_max);
+        for i in 1..m {
+            s += if i % 2 == 1 { 4.0 } else { 2.0 } * f(i as f64 * hq);
+        }
+        s * hq / 3.0
+    };
+    // Surface of the unit sphere in Rⁿ: 2π^{n/2}/Γ(n/2).
+    let gamma_half = |k: usize| -> f64 {
+        // Γ(k/2)
+        if k % 2 == 0 {
+            (1..k / 2).map(|i| i as f64).product()
+        } else {
+            let mut g = std::f64::consts::PI.sqrt();
+            let mut x = 0.5;
+            while x < k as f64 / 2.0 - 0.25 {
+                g *= x;
+                x += 1.0;
+            }
+            g
+        }
+    };
+    let sphere = 2.0 * std::f64::consts::PI.powf(n as f64 / 2.0) / gamma_half(n);
+    if n == 1 {
+        let moments: Vec<String> = (0..=kernel.order())
+            .map(|j| {
+                let v = if j % 2 == 1 { 0.0 } else { 2.0 * radial(j as i32) };
+                format!("{v:.3e}")
+            })
+            .collect();
+        println!(
+            "moments       ∫ x^j ζ(x) dx, j = 0 … {}: {}   (odd ones vanish by symmetry)",
+            kernel.order(),
+            moments.join(", ")
+        );
+    } else {
+        let moments: Vec<String> = (0..=kernel.order() / 2)
+            .map(|j| format!("{:.3e}", sphere * radial(2 * j as i32)))
+            .collect();
+        println!(
+            "moments       ∫ |x|^(2j) ζ(x) dx, j = 0 … {}: {}   (monomials of odd degree vanish by symmetry)",
+            kernel.order() / 2,
+            moments.join(", ")
+        );
+    }
+    if let Some(p) = &args.plot {
+        match kpde::output::kernel_png(p, &kernel) {
+            Ok(()) => eprintln!("kpde kernels: wrote {}", p.display()),
+            Err(e) => {
+                eprintln!("error: could not write {}: {e}", p.display());
+                return ExitCode::from(3);
+            }
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+fn new_problem(args: NewArgs) -> ExitCode {
+    if !(1..=3).contains(&args.dim) {
+        return bad_input(format!(
+            "kpde new --dim {}: the template is for 1, 2 or 3 dimensions",
+            args.dim
+        ));
+    }
+    let path = if args.name.ends_with(".kpde") {
+        PathBuf::from(&args.name)
+    } else {
+        PathBuf::from(format!("{}.kpde", args.name))
+    };
+    if path.exists() && !args.force {
+        return bad_input(format!("{} exists; use --force to overwrite it", path.display()));
+    }
+    let text = kpde::problem::template(args.dim, &args.name);
+    match kpde::output::write_atomic(&path, text.as_bytes()) {
+        Ok(()) => {
+            println!("wrote {} — run it with: kpde run {}", path.display(), path.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => bad_input(format!("cannot write {}: {e}", path.display())),
+    }
 }

@@ -286,10 +286,42 @@ pub struct Solution {
     pub threads: usize,
 }
 
+/// Hooks called by the solver as the run advances (progress, snapshots); every method has
+/// a no-op default. The solver never prints or writes files itself.
+pub trait Observer: Send {
+    /// After every accepted step: time, step number, dt and the step's reconstruction error
+    /// (max over grid points of |ρ − [ρ]|) when the problem has an exact solution.
+    fn step(&mut self, _t: f64, _step: u64, _dt: f64, _linf_error: Option<f64>) {}
+    /// Whether a snapshot is wanted at time `t` (`last`: the final step; t = 0 is asked too).
+    fn wants_snapshot(&self, _t: f64, _last: bool) -> bool {
+        false
+    }
+    /// A snapshot: coefficients ρ_i, reconstruction [ρ]_i and, if known, the exact solution.
+    fn snapshot(&mut self, _t: f64, _step: u64, _state: &[f64], _recon: &[f64], _exact: Option<&[f64]>) {}
+    /// True if snapshots will be asked for (the reconstruction is then always computed).
+    fn needs_reconstruction(&self) -> bool {
+        false
+    }
+}
+
+/// An observer that does nothing.
+pub struct NoObserver;
+impl Observer for NoObserver {}
+
 /// Solve `problem` with `scheme` and `options`.
 pub fn solve(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Solution, SolveError> {
+    solve_observed(problem, scheme, options, &mut NoObserver)
+}
+
+/// [`solve`] with an [`Observer`] for progress and snapshots.
+pub fn solve_observed(
+    problem: &Problem,
+    scheme: &Scheme,
+    options: &SolveOptions,
+    observer: &mut dyn Observer,
+) -> Result<Solution, SolveError> {
     match options.threads {
-        None => run(problem, scheme, options),
+        None => run(problem, scheme, options, observer),
         Some(threads) => {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -298,7 +330,7 @@ pub fn solve(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Resu
                     threads,
                     message: e.to_string(),
                 })?;
-            pool.install(|| run(problem, scheme, options))
+            pool.install(|| run(problem, scheme, options, observer))
         }
     }
 }
@@ -311,7 +343,12 @@ fn positive(what: &'static str, value: f64) -> Result<f64, SolveError> {
     }
 }
 
-fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Solution, SolveError> {
+fn run(
+    problem: &Problem,
+    scheme: &Scheme,
+    options: &SolveOptions,
+    observer: &mut dyn Observer,
+) -> Result<Solution, SolveError> {
     if problem.dim != scheme.kernel.dim() {
         return Err(SolveError::Dimension {
             problem: problem.dim,
@@ -367,7 +404,7 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
     let track = options.track_errors && problem.exact.is_some();
     let mut semi = SemiDiscrete::with_engine(grid.clone(), &scheme.kernel, eps, problem.flux.clone(), options.engine);
     semi.set_skip_empty(options.skip_empty);
-    if track {
+    if track || observer.needs_reconstruction() {
         semi.require_values();
     }
     let mut exact_buf = vec![0.0; if track { n } else { 0 }];
@@ -413,6 +450,15 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
         _ => None,
     };
     let mut cap = stable_cap(stable_dt)?;
+    if observer.wants_snapshot(0.0, false) {
+        let y = integ.state();
+        let exact0 = problem.exact.as_ref().map(|exact| {
+            let mut e = vec![0.0; n];
+            exact.eval_block(0.0, Fields::new(&coords, n, 0, n), &mut e);
+            e
+        });
+        observer.snapshot(0.0, 0, y, semi.reconstruction(), exact0.as_deref());
+    }
 
     // Blow-up reference: max|ρ_i(0)|, or after the first step for zero initial data.
     let mut reference = max_abs(integ.state()).0;
@@ -534,7 +580,14 @@ fn run(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Sol
                     });
                 }
             }
+            observer.step(t, steps, dt, Some(errs.linf_recon));
             tracker.record(errs);
+        } else {
+            observer.step(t, steps, dt, None);
+        }
+        if observer.wants_snapshot(t, last_step) {
+            let exact_now = if track { Some(exact_buf.as_slice()) } else { None };
+            observer.snapshot(t, steps, y, semi.reconstruction(), exact_now);
         }
         if let (Some(e), Some(_)) = (&estimator, cfl) {
             if steps % options.reestimate_every.max(1) == 0 && !last_step {

@@ -1,6 +1,7 @@
 //! Results on disk and on stdout: the JSON summary of a run, atomic file writes, pictures.
 
 mod plot;
+pub mod snapshots;
 
 pub use plot::font_available;
 
@@ -195,4 +196,16 @@ pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &st
         let _ = std::fs::remove_file(&tmp);
         e.to_string()
     })
+}
+
+/// 64-bit FNV-1a hash (stable across versions and platforms), for provenance.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x100000001b3)
+    })
+}
+
+/// The kernel picture of `kpde kernels --plot` (η and η'), written atomically.
+pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), String> {
+    plot::kernel_png(path, kernel)
 }

@@ -216,3 +216,214 @@ pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &st
     root.present().map_err(err)?;
     Ok(())
 }
+
+/// Write through a temporary file and rename (pictures are written atomically too).
+fn atomic_png(path: &Path, draw: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), String> {
+    let tmp = path.with_extension(format!("tmp-{}.png", std::process::id()));
+    draw(&tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        e.to_string()
+    })
+}
+
+/// A 1-D snapshot: [ρ] (and the exact solution, dashed) against x.
+pub fn curve_png(
+    path: &Path,
+    grid: &crate::grid::Grid,
+    recon: &[f64],
+    exact: Option<&[f64]>,
+    title: &str,
+) -> Result<(), String> {
+    atomic_png(path, |p| {
+        let xs: Vec<f64> = (0..grid.len()).map(|i| grid.coord(0, i)).collect();
+        let (lo, hi) = recon
+            .iter()
+            .chain(exact.unwrap_or(&[]).iter())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+        let pad = 0.05 * (hi - lo).max(1e-12);
+        let text = font_available();
+        let root = BitMapBackend::new(p, (800, 500)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut b = ChartBuilder::on(&root);
+        b.margin(20);
+        if text {
+            b.caption(title, (FONT, 20)).x_label_area_size(35).y_label_area_size(55);
+        }
+        let mut chart = b
+            .build_cartesian_2d(xs[0]..*xs.last().unwrap_or(&1.0), (lo - pad)..(hi + pad))
+            .map_err(err)?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("x")
+                .label_style((FONT, 14))
+                .draw()
+                .map_err(err)?;
+        }
+        if let Some(e) = exact {
+            chart
+                .draw_series(LineSeries::new(
+                    xs.iter().copied().zip(e.iter().copied()),
+                    RED.stroke_width(3),
+                ))
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                xs.iter().copied().zip(recon.iter().copied()),
+                BLUE.stroke_width(1),
+            ))
+            .map_err(err)?;
+        root.present().map_err(err)
+    })
+}
+
+/// A 2-D snapshot: [ρ] as a heat map over the box (x to the right, y up).
+pub fn field_png(path: &Path, grid: &crate::grid::Grid, values: &[f64], title: &str) -> Result<(), String> {
+    atomic_png(path, |p| {
+        let shape = grid.shape();
+        let (nx, ny) = (shape[0], shape[1]);
+        let (lo, hi) = values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+        let span = (hi - lo).max(1e-300);
+        let px = 512usize;
+        let text = font_available();
+        let (top, left) = (if text { 40 } else { 10 }, 10);
+        let root = BitMapBackend::new(p, ((px + left + 80) as u32, (px + top + 10) as u32)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        for r in 0..px {
+            for c in 0..px {
+                let i = c * nx / px;
+                let j = (px - 1 - r) * ny / px;
+                let v = values[i * ny + j];
+                let col = ViridisRGB::get_color_normalized(v, lo, lo + span);
+                root.draw_pixel(((left + c) as i32, (top + r) as i32), &col)
+                    .map_err(err)?;
+            }
+        }
+        let bx = (left + px + 20) as i32;
+        for r in 0..px {
+            let v = hi - span * r as f64 / px as f64;
+            let col = ViridisRGB::get_color_normalized(v, lo, lo + span);
+            root.draw(&Rectangle::new(
+                [(bx, (top + r) as i32), (bx + 20, (top + r + 1) as i32)],
+                col.filled(),
+            ))
+            .map_err(err)?;
+        }
+        if text {
+            root.draw(&Text::new(title.to_string(), (left as i32, 10), (FONT, 18).into_font()))
+                .map_err(err)?;
+            root.draw(&Text::new(
+                format!("{hi:.2e}"),
+                (bx - 10, top as i32 - 14),
+                (FONT, 12).into_font(),
+            ))
+            .map_err(err)?;
+            root.draw(&Text::new(
+                format!("{lo:.2e}"),
+                (bx - 10, (top + px) as i32 - 2),
+                (FONT, 12).into_font(),
+            ))
+            .map_err(err)?;
+        }
+        root.present().map_err(err)
+    })
+}
+
+/// The error max_i |ρ − [ρ]| after each step, against t (log scale).
+pub fn error_history_png(path: &Path, history: &[(f64, f64)], title: &str) -> Result<(), String> {
+    atomic_png(path, |p| {
+        let pts: Vec<(f64, f64)> = history
+            .iter()
+            .copied()
+            .filter(|(_, e)| *e > 0.0 && e.is_finite())
+            .collect();
+        if pts.is_empty() {
+            return Err("no positive error to plot".into());
+        }
+        let (emin, emax) = pts
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        let t1 = pts.last().map(|p| p.0).unwrap_or(1.0).max(1e-12);
+        let text = font_available();
+        let root = BitMapBackend::new(p, (800, 450)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut b = ChartBuilder::on(&root);
+        b.margin(20);
+        if text {
+            b.caption(format!("{title}: max |rho - [rho]| over time"), (FONT, 20))
+                .x_label_area_size(35)
+                .y_label_area_size(65);
+        }
+        let mut chart = b
+            .build_cartesian_2d(0.0..t1, (emin / 2.0..emax * 2.0).log_scale())
+            .map_err(err)?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("t")
+                .label_style((FONT, 14))
+                .y_label_formatter(&|v| format!("{v:.0e}"))
+                .draw()
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(pts, BLUE.stroke_width(2)))
+            .map_err(err)?;
+        root.present().map_err(err)
+    })
+}
+
+/// η and η' of a kernel against r ∈ [0, support] (like the method paper's Figure 1).
+pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), String> {
+    atomic_png(path, |p| {
+        let r1 = kernel.support();
+        let rs: Vec<f64> = (0..=400).map(|i| r1 * i as f64 / 400.0).collect();
+        let eta: Vec<f64> = rs.iter().map(|&r| kernel.eta(r)).collect();
+        let d: Vec<f64> = rs.iter().map(|&r| kernel.eta_prime(r)).collect();
+        let (lo, hi) = eta
+            .iter()
+            .chain(&d)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+        let pad = 0.05 * (hi - lo);
+        let text = font_available();
+        let root = BitMapBackend::new(p, (800, 500)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let mut b = ChartBuilder::on(&root);
+        b.margin(20);
+        if text {
+            b.caption(
+                format!(
+                    "order-{} kernel in {} D: eta (blue) and eta' (red)",
+                    kernel.order(),
+                    kernel.dim()
+                ),
+                (FONT, 20),
+            )
+            .x_label_area_size(35)
+            .y_label_area_size(50);
+        }
+        let mut chart = b.build_cartesian_2d(0.0..r1, (lo - pad)..(hi + pad)).map_err(err)?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("r")
+                .label_style((FONT, 14))
+                .draw()
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(LineSeries::new(rs.iter().copied().zip(eta), BLUE.stroke_width(2)))
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new(rs.iter().copied().zip(d), RED.stroke_width(2)))
+            .map_err(err)?;
+        chart
+            .draw_series(LineSeries::new([(0.0, 0.0), (r1, 0.0)], BLACK.stroke_width(1)))
+            .map_err(err)?;
+        root.present().map_err(err)
+    })
+}

@@ -85,3 +85,70 @@ impl fmt::Debug for Problem {
             .finish()
     }
 }
+
+/// A commented problem file for `kpde new`: linear transport of a smooth bump in `dim`
+/// dimensions, with its exact solution, small enough to run in a second.
+pub fn template(dim: usize, name: &str) -> String {
+    let coords = ["x", "y", "z"];
+    let speeds = [0.5, -0.3, 0.2];
+    let c: Vec<&str> = coords[..dim].to_vec();
+    let f: Vec<String> = (0..dim).map(|d| format!("{}*rho_{}", speeds[d], c[d])).collect();
+    let r2: Vec<String> = c.iter().map(|v| format!("{v}^2")).collect();
+    let shifted: Vec<String> = (0..dim).map(|d| format!("({} - {}*t)^2", c[d], speeds[d])).collect();
+    let lower = vec!["-1.5"; dim].join(", ");
+    let upper = vec!["1.5"; dim].join(", ");
+    let (h, eps) = match dim {
+        1 => ("2^-9", "2^-5"),
+        2 => ("2^-6", "2^-3"),
+        _ => ("2^-4", "2^-1"),
+    };
+    format!(
+        r#"# {name}: a kpde problem file (TOML). Edit f, initial and exact, then
+#   kpde check {name}.kpde     (what the solver will do)
+#   kpde run {name}.kpde       (solve; --json for a machine-readable summary)
+#
+# The equation is ∂t ρ + f(t, x, ρ, ∇ρ) = 0. This template is linear transport with
+# constant velocity: f = a·∇ρ, whose exact solution is the initial bump moved by a·t.
+title = "{name}"
+dim = {dim}
+
+[pde]
+# Variables: t, {vars}, rho, {grads}; constants pi, e and [params];
+# functions sin cos … min max norm if(c, a, b), helpers from [functions], diff(expr, var).
+f       = "{f}"
+initial = "bump({r2})"
+exact   = "bump({shifted})"          # optional: enables error reports
+
+[params]
+radius = 0.5
+
+[functions]
+"bump(r2)" = "max(0, 1 - r2/radius^2)^5"    # a C⁴ bump of the given radius
+
+[domain]
+lower = [{lower}]
+upper = [{upper}]
+t_end = 1.0
+
+[kernel]                  # Wendland φ_{{n,k}}; order 4 uses the scales 1 and 4/5
+k     = 2
+order = 4
+
+[discretisation]
+h   = "{h}"               # grid spacing
+eps = "{eps}"             # kernel radius; keep eps/h ≥ 8
+
+[time]
+scheme = "rk4"            # or ssprk3, bs32 (adaptive), euler
+cfl    = 0.8              # fraction of the computed stable step
+
+[output]
+dir = "out/{name}"        # summary.json and snapshots
+"#,
+        vars = c.join(", "),
+        grads = c.iter().map(|v| format!("rho_{v}")).collect::<Vec<_>>().join(", "),
+        f = f.join(" + ").replace("+ -", "- "),
+        r2 = r2.join(" + "),
+        shifted = shifted.join(" + ").replace("- -", "+ "),
+    )
+}

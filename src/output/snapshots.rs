@@ -1,0 +1,211 @@
+//! Snapshots of a run: CSV (1-D and 2-D), VTK image data `.vti` with a `.pvd` time series
+//! (2-D and 3-D, for ParaView), PNG pictures (1-D curves, 2-D heat maps) and the error
+//! against time. Every file is written atomically.
+
+use super::write_atomic;
+use crate::expr::names::coord_name;
+use crate::grid::Grid;
+use crate::solve::Observer;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Writes snapshots every `every` in t (and at t = 0 and t_end) into `dir`.
+pub struct SnapshotWriter {
+    dir: PathBuf,
+    grid: Grid,
+    every: Option<f64>,
+    next: f64,
+    index: usize,
+    pictures: bool,
+    /// (t, file name) of every .vti written.
+    vti: Vec<(f64, String)>,
+    /// Every file written, in order.
+    pub files: Vec<PathBuf>,
+    /// (t, max |ρ − [ρ]|) after every step.
+    pub error_history: Vec<(f64, f64)>,
+    /// The first write error, if any (writing stops there; the solve goes on).
+    pub error: Option<String>,
+    title: String,
+}
+
+impl SnapshotWriter {
+    /// A writer for `grid` into `dir`; `every = None` writes only t = 0 and t_end.
+    pub fn new(dir: &Path, grid: Grid, every: Option<f64>, pictures: bool, title: &str) -> Self {
+        SnapshotWriter {
+            dir: dir.to_path_buf(),
+            grid,
+            every,
+            next: 0.0,
+            index: 0,
+            pictures,
+            vti: Vec::new(),
+            files: Vec::new(),
+            error_history: Vec::new(),
+            error: None,
+            title: title.to_string(),
+        }
+    }
+
+    fn put(&mut self, name: &str, bytes: &[u8]) {
+        if self.error.is_some() {
+            return;
+        }
+        let path = self.dir.join(name);
+        match write_atomic(&path, bytes) {
+            Ok(()) => self.files.push(path),
+            Err(e) => self.error = Some(format!("{}: {e}", path.display())),
+        }
+    }
+
+    /// Write the `.pvd` series and the error-against-time picture (after the run).
+    pub fn finish(&mut self) {
+        if !self.vti.is_empty() {
+            let mut pvd = String::from(
+                "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <Collection>\n",
+            );
+            for (t, f) in &self.vti {
+                let _ = writeln!(pvd, "    <DataSet timestep=\"{t:e}\" part=\"0\" file=\"{f}\"/>");
+            }
+            pvd.push_str("  </Collection>\n</VTKFile>\n");
+            self.put("snapshots.pvd", pvd.as_bytes());
+        }
+        if self.pictures && self.error.is_none() && self.error_history.len() > 1 {
+            let path = self.dir.join("error.png");
+            match super::plot::error_history_png(&path, &self.error_history, &self.title) {
+                Ok(()) => self.files.push(path),
+                Err(e) => self.error = Some(e),
+            }
+        }
+    }
+}
+
+/// CSV text of a snapshot: coordinates, ρ_i, [ρ]_i and, if given, the exact value and
+/// [ρ] − exact.
+pub fn snapshot_csv(grid: &Grid, state: &[f64], recon: &[f64], exact: Option<&[f64]>) -> String {
+    let dim = grid.dim();
+    let mut out = String::new();
+    for d in 0..dim {
+        out.push_str(&coord_name(d, dim));
+        out.push(',');
+    }
+    out.push_str("rho_i,rho_rec");
+    if exact.is_some() {
+        out.push_str(",exact,error");
+    }
+    out.push('\n');
+    let mut x = vec![0.0; dim];
+    for i in 0..state.len() {
+        grid.point(i, &mut x);
+        for c in &x {
+            let _ = write!(out, "{c:e},");
+        }
+        let _ = write!(out, "{:e},{:e}", state[i], recon[i]);
+        if let Some(e) = exact {
+            let _ = write!(out, ",{:e},{:e}", e[i], recon[i] - e[i]);
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// VTK XML image data (ASCII) of a snapshot in 2-D or 3-D. VTK orders points with x
+/// fastest; the grid is row-major with the last axis fastest, so points are reordered.
+pub fn snapshot_vti(grid: &Grid, arrays: &[(&str, &[f64])]) -> String {
+    let dim = grid.dim();
+    let shape = grid.shape();
+    let n3 = [
+        shape[0],
+        if dim > 1 { shape[1] } else { 1 },
+        if dim > 2 { shape[2] } else { 1 },
+    ];
+    let mut origin = vec![0.0; dim];
+    grid.point(0, &mut origin);
+    let o = [
+        origin[0],
+        if dim > 1 { origin[1] } else { 0.0 },
+        if dim > 2 { origin[2] } else { 0.0 },
+    ];
+    let h = grid.h();
+    let extent = format!("0 {} 0 {} 0 {}", n3[0] - 1, n3[1] - 1, n3[2] - 1);
+    let mut out = format!(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <ImageData WholeExtent=\"{extent}\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{h:e} {h:e} {h:e}\">\n    <Piece Extent=\"{extent}\">\n      <PointData Scalars=\"{}\">\n",
+        o[0], o[1], o[2], arrays[0].0
+    );
+    for (name, data) in arrays {
+        let _ = writeln!(
+            out,
+            "        <DataArray type=\"Float64\" Name=\"{name}\" format=\"ascii\">"
+        );
+        for k in 0..n3[2] {
+            for j in 0..n3[1] {
+                out.push_str("         ");
+                for i in 0..n3[0] {
+                    // Row-major index of (i, j, k) with the last axis fastest.
+                    let idx = match dim {
+                        2 => i * n3[1] + j,
+                        3 => (i * n3[1] + j) * n3[2] + k,
+                        _ => i,
+                    };
+                    let _ = write!(out, " {:e}", data[idx]);
+                }
+                out.push('\n');
+            }
+        }
+        out.push_str("        </DataArray>\n");
+    }
+    out.push_str("      </PointData>\n    </Piece>\n  </ImageData>\n</VTKFile>\n");
+    out
+}
+
+impl Observer for SnapshotWriter {
+    fn step(&mut self, t: f64, _step: u64, _dt: f64, linf_error: Option<f64>) {
+        if let Some(e) = linf_error {
+            self.error_history.push((t, e));
+        }
+    }
+    fn wants_snapshot(&self, t: f64, last: bool) -> bool {
+        last || t >= self.next - 1e-12 * self.next.abs().max(1.0)
+    }
+    fn needs_reconstruction(&self) -> bool {
+        true
+    }
+    fn snapshot(&mut self, t: f64, _step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
+        let k = self.index;
+        self.index += 1;
+        self.next = match self.every {
+            Some(e) => (self.next + e).max(t + 0.5 * e),
+            None => f64::INFINITY,
+        };
+        let dim = self.grid.dim();
+        if dim <= 2 {
+            let csv = snapshot_csv(&self.grid, state, recon, exact);
+            self.put(&format!("snapshot_{k:04}.csv"), csv.as_bytes());
+        }
+        if dim >= 2 {
+            let err: Option<Vec<f64>> = exact.map(|e| recon.iter().zip(e).map(|(r, x)| r - x).collect());
+            let mut arrays: Vec<(&str, &[f64])> = vec![("rho_rec", recon), ("rho_i", state)];
+            if let (Some(e), Some(er)) = (exact, err.as_ref()) {
+                arrays.push(("exact", e));
+                arrays.push(("error", er));
+            }
+            let name = format!("snapshot_{k:04}.vti");
+            let text = snapshot_vti(&self.grid, &arrays);
+            self.put(&name, text.as_bytes());
+            self.vti.push((t, name));
+        }
+        if self.pictures && self.error.is_none() {
+            let path = self.dir.join(format!("snapshot_{k:04}.png"));
+            let title = format!("{}, t = {t:.4}", self.title);
+            let r = match dim {
+                1 => super::plot::curve_png(&path, &self.grid, recon, exact, &title),
+                2 => super::plot::field_png(&path, &self.grid, recon, &title),
+                _ => Ok(()),
+            };
+            match r {
+                Ok(()) if dim <= 2 => self.files.push(path),
+                Ok(()) => {}
+                Err(e) => self.error = Some(e),
+            }
+        }
+    }
+}
