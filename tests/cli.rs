@@ -528,6 +528,58 @@ fn bench_writes_the_work_precision_csv_and_plot() {
 }
 
 #[test]
+fn kernels_prints_the_moments_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run_in(
+        dir.path(),
+        &["kernels", "--dim", "1", "--k", "2", "--order", "4", "--plot", "k.png"],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stdout.contains("p(r)          1·r^0 + 5·r^1 + 8·r^2"), "{}", r.stdout);
+    assert!(r.stdout.contains("weights [-1.77777"), "{}", r.stdout);
+    // ∫ζ = 1, moments 1–3 vanish, the 4th does not.
+    let line = r.stdout.lines().find(|l| l.starts_with("moments")).unwrap();
+    let vals: Vec<f64> = line
+        .split(": ")
+        .nth(1)
+        .unwrap()
+        .split("   ")
+        .next()
+        .unwrap()
+        .split(", ")
+        .map(|v| v.trim().parse().unwrap())
+        .collect();
+    assert_eq!(vals.len(), 5);
+    assert!(
+        (vals[0] - 1.0).abs() < 1e-9 && vals[1..4].iter().all(|v| v.abs() < 1e-9),
+        "{vals:?}"
+    );
+    assert!(vals[4].abs() > 1e-4, "{vals:?}");
+    assert_eq!(&std::fs::read(dir.path().join("k.png")).unwrap()[1..4], b"PNG");
+    let r = run_in(dir.path(), &["kernels", "--order", "5"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+}
+
+#[test]
+fn new_writes_a_template_that_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    for dim in ["1", "2", "3"] {
+        let name = format!("t{dim}");
+        let r = run_in(dir.path(), &["new", &name, "--dim", dim]);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+        let r = run_in(dir.path(), &["run", &format!("{name}.kpde"), "--json"]);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+        // Coarse on purpose (it runs in seconds): ε is a quarter of the bump's radius in 3-D.
+        let limit = if dim == "3" { 0.15 } else { 0.05 };
+        assert!(v["linf_error"].as_f64().unwrap() < limit, "{dim}-D template: {v}");
+        assert!(r.stderr.is_empty() || !r.stderr.contains("warning"), "{}", r.stderr);
+    }
+    let r = run_in(dir.path(), &["new", "t1"]);
+    assert_eq!(r.code, 2, "an existing file is not overwritten without --force");
+}
+
+#[test]
 fn files_that_cannot_be_read() {
     let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir(dir.path().join("adir")).unwrap();

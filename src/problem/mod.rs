@@ -100,7 +100,7 @@ pub fn template(dim: usize, name: &str) -> String {
     let (h, eps) = match dim {
         1 => ("2^-9", "2^-5"),
         2 => ("2^-6", "2^-3"),
-        _ => ("2^-4", "2^-1"),
+        _ => ("2^-5", "2^-2"),
     };
     format!(
         r#"# {name}: a kpde problem file (TOML). Edit f, initial and exact, then
