@@ -67,6 +67,11 @@ enum Command {
         after_help = "Example:\n  kpde kernels --dim 1 --k 2 --order 4 --plot k.png   (the paper's Figure 1 kernel)"
     )]
     Kernels(KernelArgs),
+    /// Re-draw the pictures of a run from its saved snapshots (CSV) and errors.csv.
+    #[command(
+        after_help = "Example:\n  kpde plot out/transport_rotation_2d --gif   (also an animated GIF of the 2-D snapshots)"
+    )]
+    Plot(PlotArgs),
     /// Write a commented template problem file that runs as written.
     #[command(after_help = "Example:\n  kpde new my_problem --dim 2 && kpde run my_problem.kpde")]
     New(NewArgs),
@@ -86,9 +91,18 @@ struct KernelArgs {
     /// Scales a_j (comma-separated; default 1, 4/5, 3/5, …).
     #[arg(long)]
     scales: Option<String>,
-    /// Plot η and η' into this PNG.
+    /// Plot η and η' into this PNG (or SVG, by the extension).
     #[arg(long)]
     plot: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// The output directory of a run.
+    dir: PathBuf,
+    /// Also write snapshots.gif (2-D).
+    #[arg(long)]
+    gif: bool,
 }
 
 #[derive(Args)]
@@ -311,6 +325,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench(args),
         Command::Kernels(args) => kernels(args),
         Command::New(args) => new_problem(args),
+        Command::Plot(args) => plot(args),
     }
 }
 
@@ -1089,9 +1104,11 @@ fn bench(args: BenchArgs) -> ExitCode {
         eprintln!("error: could not write bench.csv: {e}");
         return ExitCode::from(3);
     }
-    match kpde::output::work_precision_png(&out_dir.join("bench.png"), &plot, &base.problem.title) {
-        Ok(()) => eprintln!("kpde bench: wrote {}/bench.csv and bench.png", out_dir.display()),
-        Err(e) => eprintln!("warning: plot not written: {e}"),
+    for name in ["bench.png", "bench.svg"] {
+        match kpde::output::work_precision_png(&out_dir.join(name), &plot, &base.problem.title) {
+            Ok(()) => eprintln!("kpde bench: wrote {}", out_dir.join(name).display()),
+            Err(e) => eprintln!("warning: {name} not written: {e}"),
+        }
     }
     ExitCode::SUCCESS
 }
@@ -1276,4 +1293,144 @@ fn new_problem(args: NewArgs) -> ExitCode {
         }
         Err(e) => bad_input(format!("cannot write {}: {e}", path.display())),
     }
+}
+
+/// A snapshot read back: its grid, \[ρ\] and (if present) the exact solution.
+type Snapshot = (kpde::grid::Grid, Vec<f64>, Option<Vec<f64>>);
+
+/// A snapshot CSV read back: the grid it lives on and its columns.
+fn read_snapshot(path: &std::path::Path) -> Result<Snapshot, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| e.to_string())?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().ok_or("empty file")?.split(',').collect();
+    let dim = header.iter().position(|h| *h == "rho_i").ok_or("no rho_i column")?;
+    let rec = dim + 1;
+    let exact = header.iter().position(|h| *h == "exact");
+    let mut coords: Vec<Vec<f64>> = vec![Vec::new(); dim];
+    let (mut r, mut e) = (Vec::new(), Vec::new());
+    for (ln, l) in lines.enumerate() {
+        let v: Vec<f64> = l
+            .split(',')
+            .map(|x| x.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|err| format!("line {}: {err}", ln + 2))?;
+        for d in 0..dim {
+            coords[d].push(v[d]);
+        }
+        r.push(v[rec]);
+        if let Some(k) = exact {
+            e.push(v[k]);
+        }
+    }
+    let mut lower = Vec::new();
+    let mut upper = Vec::new();
+    let mut h = f64::INFINITY;
+    for c in &coords {
+        let mut u = c.clone();
+        u.sort_by(|a, b| a.partial_cmp(b).expect("finite"));
+        u.dedup();
+        lower.push(u[0]);
+        upper.push(*u.last().expect("values"));
+        if u.len() > 1 {
+            h = h.min(u[1] - u[0]);
+        }
+    }
+    let grid = kpde::grid::Grid::new(&lower, &upper, h).map_err(|e| e.to_string())?;
+    if grid.len() != r.len() {
+        return Err(format!("{} rows do not form a grid of {} points", r.len(), grid.len()));
+    }
+    Ok((grid, r, exact.map(|_| e)))
+}
+
+fn plot(args: PlotArgs) -> ExitCode {
+    let dir = &args.dir;
+    let mut names: Vec<String> = match std::fs::read_dir(dir) {
+        Ok(d) => d
+            .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+            .filter(|n| n.starts_with("snapshot_") && n.ends_with(".csv"))
+            .collect(),
+        Err(e) => {
+            return bad_input(format!(
+                "{}: {e}; expected the output directory of a run",
+                dir.display()
+            ))
+        }
+    };
+    names.sort();
+    if names.is_empty() {
+        return bad_input(format!(
+            "{}: no snapshot_NNNN.csv files (1-D and 2-D runs write them)",
+            dir.display()
+        ));
+    }
+    let title = std::fs::read_to_string(dir.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["title"].as_str().map(String::from))
+        .unwrap_or_else(|| dir.display().to_string());
+    let times: Vec<f64> = std::fs::read_to_string(dir.join("snapshots.pvd"))
+        .map(|p| {
+            p.split("timestep=\"")
+                .skip(1)
+                .filter_map(|s| s.split('"').next()?.parse().ok())
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut frames = Vec::new();
+    let mut grid2 = None;
+    for (k, name) in names.iter().enumerate() {
+        let path = dir.join(name);
+        let (grid, rec, exact) = match read_snapshot(&path) {
+            Ok(x) => x,
+            Err(e) => return bad_input(format!("{}: {e}", path.display())),
+        };
+        let t = times.get(k).copied();
+        let label = match t {
+            Some(t) => format!("{title}, t = {t:.4}"),
+            None => format!("{title}, {name}"),
+        };
+        let png = path.with_extension("png");
+        let r = match grid.dim() {
+            1 => kpde::output::curve_png(&png, &grid, &rec, exact.as_deref(), &label),
+            _ => kpde::output::field_png(&png, &grid, &rec, &label),
+        };
+        if let Err(e) = r {
+            eprintln!("error: {}: {e}", png.display());
+            return ExitCode::from(3);
+        }
+        println!("wrote {}", png.display());
+        if grid.dim() == 2 {
+            frames.push((t.unwrap_or(k as f64), rec));
+            grid2 = Some(grid);
+        }
+    }
+    if let Ok(text) = std::fs::read_to_string(dir.join("errors.csv")) {
+        let hist: Vec<(f64, f64)> = text
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let mut it = l.split(',');
+                Some((it.next()?.parse().ok()?, it.next()?.parse().ok()?))
+            })
+            .collect();
+        if hist.len() > 1 {
+            match kpde::output::error_history_png(&dir.join("error.png"), &hist, &title) {
+                Ok(()) => println!("wrote {}", dir.join("error.png").display()),
+                Err(e) => eprintln!("warning: error.png: {e}"),
+            }
+        }
+    }
+    if args.gif {
+        match grid2 {
+            Some(g) => match kpde::output::field_gif(&dir.join("snapshots.gif"), &g, &frames, &title) {
+                Ok(()) => println!("wrote {}", dir.join("snapshots.gif").display()),
+                Err(e) => {
+                    eprintln!("error: snapshots.gif: {e}");
+                    return ExitCode::from(3);
+                }
+            },
+            None => return bad_input("--gif: the snapshots are not 2-D"),
+        }
+    }
+    ExitCode::SUCCESS
 }

@@ -290,13 +290,13 @@ pub struct Solution {
 /// a no-op default. The solver never prints or writes files itself.
 pub trait Observer: Send {
     /// After every accepted step: time, step number, dt and the step's reconstruction error
-    /// (max over grid points of |ρ − [ρ]|) when the problem has an exact solution.
+    /// (max over grid points of |ρ − \[ρ\]|) when the problem has an exact solution.
     fn step(&mut self, _t: f64, _step: u64, _dt: f64, _linf_error: Option<f64>) {}
     /// Whether a snapshot is wanted at time `t` (`last`: the final step; t = 0 is asked too).
     fn wants_snapshot(&self, _t: f64, _last: bool) -> bool {
         false
     }
-    /// A snapshot: coefficients ρ_i, reconstruction [ρ]_i and, if known, the exact solution.
+    /// A snapshot: coefficients ρ_i, reconstruction \[ρ\]_i and, if known, the exact solution.
     fn snapshot(&mut self, _t: f64, _step: u64, _state: &[f64], _recon: &[f64], _exact: Option<&[f64]>) {}
     /// True if snapshots will be asked for (the reconstruction is then always computed).
     fn needs_reconstruction(&self) -> bool {

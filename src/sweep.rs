@@ -188,7 +188,7 @@ pub struct EntryResult {
     pub h: f64,
     /// ε.
     pub eps: f64,
-    /// The paper's error (max over steps of |ρ − [ρ]|), or the failure.
+    /// The paper's error (max over steps of |ρ − \[ρ\]|), or the failure.
     pub outcome: Result<EntryValues, String>,
 }
 

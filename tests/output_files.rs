@@ -209,3 +209,36 @@ fn a_run_killed_while_writing_leaves_only_complete_files() {
         "the test must see files written before the kill ({checked})"
     );
 }
+
+#[test]
+fn plot_redraws_from_saved_snapshots_and_makes_a_gif() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("p.kpde"), PROBLEM_2D).unwrap();
+    let (code, _, err) = run(dir.path(), &["run", "p.kpde", "--quiet"]);
+    assert_eq!(code, 0, "{err}");
+    let res = dir.path().join("res");
+    for k in 0..3 {
+        std::fs::remove_file(res.join(format!("snapshot_{k:04}.png"))).unwrap();
+    }
+    let (code, out, err) = run(dir.path(), &["plot", "res", "--gif"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("snapshots.gif"), "{out}");
+    for k in 0..3 {
+        assert_eq!(
+            &std::fs::read(res.join(format!("snapshot_{k:04}.png"))).unwrap()[1..4],
+            b"PNG"
+        );
+    }
+    assert_eq!(&std::fs::read(res.join("snapshots.gif")).unwrap()[..3], b"GIF");
+    let errors = std::fs::read_to_string(res.join("errors.csv")).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(res.join("summary.json")).unwrap()).unwrap();
+    // One line per step after the header.
+    assert!(errors.starts_with("t,linf_error\n"));
+    assert_eq!(errors.lines().count() as u64, 1 + summary["steps"].as_u64().unwrap());
+    assert!(std::fs::read_to_string(res.join("error.svg"))
+        .unwrap()
+        .starts_with("<svg"));
+    let (code, _, err) = run(dir.path(), &["plot", "nowhere"]);
+    assert_eq!(code, 2, "{err}");
+}

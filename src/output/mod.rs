@@ -3,7 +3,7 @@
 mod plot;
 pub mod snapshots;
 
-pub use plot::font_available;
+pub use plot::{curve_png, error_history_png, field_gif, field_png, font_available};
 
 use crate::grid::Grid;
 use crate::problem::load::{Loaded, StepChoice};
@@ -178,7 +178,7 @@ pub fn write_failure(loaded: &Loaded, dir: &Path, error: &SolveError) -> std::io
     Ok(files)
 }
 
-/// The sweep heat map as a PNG, written atomically (see [`plot`]).
+/// The sweep heat map as a PNG, written atomically.
 pub fn heatmap_png(path: &Path, results: &[crate::sweep::EntryResult], title: &str) -> Result<(), String> {
     let tmp = path.with_extension(format!("tmp-{}.png", std::process::id()));
     plot::heatmap_png(&tmp, results, title)?;

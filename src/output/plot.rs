@@ -12,6 +12,19 @@ use std::sync::OnceLock;
 
 const FONT: &str = "kpde-sans";
 
+/// Run `$body` with `root` bound to a bitmap (PNG) or SVG drawing area, by the extension.
+macro_rules! with_backend {
+    ($p:expr, $size:expr, |$root:ident| $body:block) => {{
+        if $p.extension().is_some_and(|e| e == "svg") {
+            let $root = SVGBackend::new($p, $size).into_drawing_area();
+            $body
+        } else {
+            let $root = BitMapBackend::new($p, $size).into_drawing_area();
+            $body
+        }
+    }};
+}
+
 /// Register a font once; true if one was found.
 pub fn font_available() -> bool {
     static FOUND: OnceLock<bool> = OnceLock::new();
@@ -171,55 +184,60 @@ pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &st
         .iter()
         .fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.1), b.max(p.1)));
     let text = font_available();
-    let root = BitMapBackend::new(path, (800, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(err)?;
-    let mut builder = ChartBuilder::on(&root);
-    builder.margin(20);
-    if text {
-        builder
-            .caption(format!("{title}: error against wall time"), (FONT, 22))
-            .x_label_area_size(45)
-            .y_label_area_size(70);
-    }
-    let mut chart = builder
-        .build_cartesian_2d(
-            (tmin / 2.0..tmax * 2.0).log_scale(),
-            (emin / 3.0..emax * 3.0).log_scale(),
-        )
-        .map_err(err)?;
-    if text {
-        chart
-            .configure_mesh()
-            .x_desc("wall time (s)")
-            .y_desc("linf_error")
-            .label_style((FONT, 15))
-            .y_label_formatter(&|v| format!("{v:.0e}"))
-            .draw()
-            .map_err(err)?;
-    }
-    let mut sorted: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
-    sorted.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite"));
-    chart
-        .draw_series(LineSeries::new(sorted, BLUE.stroke_width(2)))
-        .map_err(err)?;
-    chart
-        .draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 5, BLUE.filled())))
-        .map_err(err)?;
-    if text {
-        chart
-            .draw_series(
-                pts.iter()
-                    .map(|p| Text::new(p.2.clone(), (p.0 * 1.08, p.1), (FONT, 14))),
+    with_backend!(path, (800, 600), |root| {
+        root.fill(&WHITE).map_err(err)?;
+        let mut builder = ChartBuilder::on(&root);
+        builder.margin(20);
+        if text {
+            builder
+                .caption(format!("{title}: error against wall time"), (FONT, 22))
+                .x_label_area_size(45)
+                .y_label_area_size(70);
+        }
+        let mut chart = builder
+            .build_cartesian_2d(
+                (tmin / 2.0..tmax * 2.0).log_scale(),
+                (emin / 3.0..emax * 3.0).log_scale(),
             )
             .map_err(err)?;
-    }
-    root.present().map_err(err)?;
-    Ok(())
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("wall time (s)")
+                .y_desc("linf_error")
+                .label_style((FONT, 15))
+                .y_label_formatter(&|v| format!("{v:.0e}"))
+                .draw()
+                .map_err(err)?;
+        }
+        let mut sorted: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+        sorted.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite"));
+        chart
+            .draw_series(LineSeries::new(sorted, BLUE.stroke_width(2)))
+            .map_err(err)?;
+        chart
+            .draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 5, BLUE.filled())))
+            .map_err(err)?;
+        if text {
+            chart
+                .draw_series(
+                    pts.iter()
+                        .map(|p| Text::new(p.2.clone(), (p.0 * 1.08, p.1), (FONT, 14))),
+                )
+                .map_err(err)?;
+        }
+        root.present().map_err(err)?;
+        Ok(())
+    })
 }
 
 /// Write through a temporary file and rename (pictures are written atomically too).
 fn atomic_png(path: &Path, draw: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), String> {
-    let tmp = path.with_extension(format!("tmp-{}.png", std::process::id()));
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "png".into());
+    let tmp = path.with_extension(format!("tmp-{}.{ext}", std::process::id()));
     draw(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
@@ -227,7 +245,8 @@ fn atomic_png(path: &Path, draw: impl FnOnce(&Path) -> Result<(), String>) -> Re
     })
 }
 
-/// A 1-D snapshot: [ρ] (and the exact solution, dashed) against x.
+/// A 1-D snapshot: \[ρ\] (and the exact solution, dashed) against x. PNG, or SVG for a
+/// path ending in `.svg`.
 pub fn curve_png(
     path: &Path,
     grid: &crate::grid::Grid,
@@ -243,97 +262,139 @@ pub fn curve_png(
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
         let pad = 0.05 * (hi - lo).max(1e-12);
         let text = font_available();
-        let root = BitMapBackend::new(p, (800, 500)).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
-        let mut b = ChartBuilder::on(&root);
-        b.margin(20);
-        if text {
-            b.caption(title, (FONT, 20)).x_label_area_size(35).y_label_area_size(55);
-        }
-        let mut chart = b
-            .build_cartesian_2d(xs[0]..*xs.last().unwrap_or(&1.0), (lo - pad)..(hi + pad))
-            .map_err(err)?;
-        if text {
-            chart
-                .configure_mesh()
-                .x_desc("x")
-                .label_style((FONT, 14))
-                .draw()
+        with_backend!(p, (800, 500), |root| {
+            root.fill(&WHITE).map_err(err)?;
+            let mut b = ChartBuilder::on(&root);
+            b.margin(20);
+            if text {
+                b.caption(title, (FONT, 20)).x_label_area_size(35).y_label_area_size(55);
+            }
+            let mut chart = b
+                .build_cartesian_2d(xs[0]..*xs.last().unwrap_or(&1.0), (lo - pad)..(hi + pad))
                 .map_err(err)?;
-        }
-        if let Some(e) = exact {
-            chart
-                .draw_series(LineSeries::new(
-                    xs.iter().copied().zip(e.iter().copied()),
-                    RED.stroke_width(3),
-                ))
-                .map_err(err)?;
-        }
-        chart
-            .draw_series(LineSeries::new(
-                xs.iter().copied().zip(recon.iter().copied()),
-                BLUE.stroke_width(1),
-            ))
-            .map_err(err)?;
-        root.present().map_err(err)
-    })
-}
-
-/// A 2-D snapshot: [ρ] as a heat map over the box (x to the right, y up).
-pub fn field_png(path: &Path, grid: &crate::grid::Grid, values: &[f64], title: &str) -> Result<(), String> {
-    atomic_png(path, |p| {
-        let shape = grid.shape();
-        let (nx, ny) = (shape[0], shape[1]);
-        let (lo, hi) = values
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
-        let span = (hi - lo).max(1e-300);
-        let px = 512usize;
-        let text = font_available();
-        let (top, left) = (if text { 40 } else { 10 }, 10);
-        let root = BitMapBackend::new(p, ((px + left + 80) as u32, (px + top + 10) as u32)).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
-        for r in 0..px {
-            for c in 0..px {
-                let i = c * nx / px;
-                let j = (px - 1 - r) * ny / px;
-                let v = values[i * ny + j];
-                let col = ViridisRGB::get_color_normalized(v, lo, lo + span);
-                root.draw_pixel(((left + c) as i32, (top + r) as i32), &col)
+            if text {
+                chart
+                    .configure_mesh()
+                    .x_desc("x")
+                    .label_style((FONT, 14))
+                    .draw()
                     .map_err(err)?;
             }
-        }
-        let bx = (left + px + 20) as i32;
-        for r in 0..px {
-            let v = hi - span * r as f64 / px as f64;
-            let col = ViridisRGB::get_color_normalized(v, lo, lo + span);
-            root.draw(&Rectangle::new(
-                [(bx, (top + r) as i32), (bx + 20, (top + r + 1) as i32)],
-                col.filled(),
-            ))
-            .map_err(err)?;
-        }
-        if text {
-            root.draw(&Text::new(title.to_string(), (left as i32, 10), (FONT, 18).into_font()))
+            if let Some(e) = exact {
+                chart
+                    .draw_series(LineSeries::new(
+                        xs.iter().copied().zip(e.iter().copied()),
+                        RED.stroke_width(3),
+                    ))
+                    .map_err(err)?;
+            }
+            chart
+                .draw_series(LineSeries::new(
+                    xs.iter().copied().zip(recon.iter().copied()),
+                    BLUE.stroke_width(1),
+                ))
                 .map_err(err)?;
-            root.draw(&Text::new(
-                format!("{hi:.2e}"),
-                (bx - 10, top as i32 - 14),
-                (FONT, 12).into_font(),
-            ))
-            .map_err(err)?;
-            root.draw(&Text::new(
-                format!("{lo:.2e}"),
-                (bx - 10, (top + px) as i32 - 2),
-                (FONT, 12).into_font(),
-            ))
-            .map_err(err)?;
-        }
+            root.present().map_err(err)
+        })
+    })
+}
+
+/// A 2-D snapshot: \[ρ\] as a heat map over the box (x to the right, y up).
+pub fn field_png(path: &Path, grid: &crate::grid::Grid, values: &[f64], title: &str) -> Result<(), String> {
+    atomic_png(path, |p| {
+        let (w, h) = field_size();
+        let root = BitMapBackend::new(p, (w, h)).into_drawing_area();
+        draw_field(&root, grid, values, None, title)?;
         root.present().map_err(err)
     })
 }
 
-/// The error max_i |ρ − [ρ]| after each step, against t (log scale).
+fn field_size() -> (u32, u32) {
+    let text = font_available();
+    (512 + 10 + 80, 512 + if text { 40 } else { 10 } + 10)
+}
+
+/// Draw a heat map of a 2-D field; `range` fixes the colour scale (for animations).
+fn draw_field(
+    root: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    grid: &crate::grid::Grid,
+    values: &[f64],
+    range: Option<(f64, f64)>,
+    title: &str,
+) -> Result<(), String> {
+    let shape = grid.shape();
+    let (nx, ny) = (shape[0], shape[1]);
+    let (lo, hi) = range.unwrap_or_else(|| {
+        values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)))
+    });
+    let span = (hi - lo).max(1e-300);
+    let px = 512usize;
+    let text = font_available();
+    let (top, left) = (if text { 40 } else { 10 }, 10);
+    root.fill(&WHITE).map_err(err)?;
+    for r in 0..px {
+        for c in 0..px {
+            let i = c * nx / px;
+            let j = (px - 1 - r) * ny / px;
+            let v = values[i * ny + j];
+            let col = ViridisRGB::get_color_normalized(v.clamp(lo, hi), lo, lo + span);
+            root.draw_pixel(((left + c) as i32, (top + r) as i32), &col)
+                .map_err(err)?;
+        }
+    }
+    let bx = (left + px + 20) as i32;
+    for r in 0..px {
+        let v = hi - span * r as f64 / px as f64;
+        let col = ViridisRGB::get_color_normalized(v, lo, lo + span);
+        root.draw(&Rectangle::new(
+            [(bx, (top + r) as i32), (bx + 20, (top + r + 1) as i32)],
+            col.filled(),
+        ))
+        .map_err(err)?;
+    }
+    if text {
+        root.draw(&Text::new(title.to_string(), (left as i32, 10), (FONT, 18).into_font()))
+            .map_err(err)?;
+        root.draw(&Text::new(
+            format!("{hi:.2e}"),
+            (bx - 10, top as i32 - 14),
+            (FONT, 12).into_font(),
+        ))
+        .map_err(err)?;
+        root.draw(&Text::new(
+            format!("{lo:.2e}"),
+            (bx - 10, (top + px) as i32 - 14),
+            (FONT, 12).into_font(),
+        ))
+        .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// An animated GIF of 2-D fields (one frame per snapshot, one colour scale for all).
+pub fn field_gif(path: &Path, grid: &crate::grid::Grid, frames: &[(f64, Vec<f64>)], title: &str) -> Result<(), String> {
+    let tmp = path.with_extension(format!("tmp-{}.gif", std::process::id()));
+    let (lo, hi) = frames
+        .iter()
+        .flat_map(|f| f.1.iter())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+    {
+        let (w, h) = field_size();
+        let root = BitMapBackend::gif(&tmp, (w, h), 400).map_err(err)?.into_drawing_area();
+        for (t, v) in frames {
+            draw_field(&root, grid, v, Some((lo, hi)), &format!("{title}, t = {t:.4}"))?;
+            root.present().map_err(err)?;
+        }
+    }
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        e.to_string()
+    })
+}
+
+/// The error max_i |ρ − \[ρ\]| after each step, against t (log scale).
 pub fn error_history_png(path: &Path, history: &[(f64, f64)], title: &str) -> Result<(), String> {
     atomic_png(path, |p| {
         let pts: Vec<(f64, f64)> = history
@@ -349,31 +410,32 @@ pub fn error_history_png(path: &Path, history: &[(f64, f64)], title: &str) -> Re
             .fold((f64::INFINITY, 0.0f64), |(a, b), p| (a.min(p.1), b.max(p.1)));
         let t1 = pts.last().map(|p| p.0).unwrap_or(1.0).max(1e-12);
         let text = font_available();
-        let root = BitMapBackend::new(p, (800, 450)).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
-        let mut b = ChartBuilder::on(&root);
-        b.margin(20);
-        if text {
-            b.caption(format!("{title}: max |rho - [rho]| over time"), (FONT, 20))
-                .x_label_area_size(35)
-                .y_label_area_size(65);
-        }
-        let mut chart = b
-            .build_cartesian_2d(0.0..t1, (emin / 2.0..emax * 2.0).log_scale())
-            .map_err(err)?;
-        if text {
-            chart
-                .configure_mesh()
-                .x_desc("t")
-                .label_style((FONT, 14))
-                .y_label_formatter(&|v| format!("{v:.0e}"))
-                .draw()
+        with_backend!(p, (800, 450), |root| {
+            root.fill(&WHITE).map_err(err)?;
+            let mut b = ChartBuilder::on(&root);
+            b.margin(20);
+            if text {
+                b.caption(format!("{title}: max |rho - [rho]| over time"), (FONT, 20))
+                    .x_label_area_size(35)
+                    .y_label_area_size(65);
+            }
+            let mut chart = b
+                .build_cartesian_2d(0.0..t1, (emin / 2.0..emax * 2.0).log_scale())
                 .map_err(err)?;
-        }
-        chart
-            .draw_series(LineSeries::new(pts, BLUE.stroke_width(2)))
-            .map_err(err)?;
-        root.present().map_err(err)
+            if text {
+                chart
+                    .configure_mesh()
+                    .x_desc("t")
+                    .label_style((FONT, 14))
+                    .y_label_formatter(&|v| format!("{v:.0e}"))
+                    .draw()
+                    .map_err(err)?;
+            }
+            chart
+                .draw_series(LineSeries::new(pts, BLUE.stroke_width(2)))
+                .map_err(err)?;
+            root.present().map_err(err)
+        })
     })
 }
 
@@ -390,40 +452,41 @@ pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), Str
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
         let pad = 0.05 * (hi - lo);
         let text = font_available();
-        let root = BitMapBackend::new(p, (800, 500)).into_drawing_area();
-        root.fill(&WHITE).map_err(err)?;
-        let mut b = ChartBuilder::on(&root);
-        b.margin(20);
-        if text {
-            b.caption(
-                format!(
-                    "order-{} kernel in {} D: eta (blue) and eta' (red)",
-                    kernel.order(),
-                    kernel.dim()
-                ),
-                (FONT, 20),
-            )
-            .x_label_area_size(35)
-            .y_label_area_size(50);
-        }
-        let mut chart = b.build_cartesian_2d(0.0..r1, (lo - pad)..(hi + pad)).map_err(err)?;
-        if text {
+        with_backend!(p, (800, 500), |root| {
+            root.fill(&WHITE).map_err(err)?;
+            let mut b = ChartBuilder::on(&root);
+            b.margin(20);
+            if text {
+                b.caption(
+                    format!(
+                        "order-{} kernel in {} D: eta (blue) and eta' (red)",
+                        kernel.order(),
+                        kernel.dim()
+                    ),
+                    (FONT, 20),
+                )
+                .x_label_area_size(35)
+                .y_label_area_size(50);
+            }
+            let mut chart = b.build_cartesian_2d(0.0..r1, (lo - pad)..(hi + pad)).map_err(err)?;
+            if text {
+                chart
+                    .configure_mesh()
+                    .x_desc("r")
+                    .label_style((FONT, 14))
+                    .draw()
+                    .map_err(err)?;
+            }
             chart
-                .configure_mesh()
-                .x_desc("r")
-                .label_style((FONT, 14))
-                .draw()
+                .draw_series(LineSeries::new(rs.iter().copied().zip(eta), BLUE.stroke_width(2)))
                 .map_err(err)?;
-        }
-        chart
-            .draw_series(LineSeries::new(rs.iter().copied().zip(eta), BLUE.stroke_width(2)))
-            .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new(rs.iter().copied().zip(d), RED.stroke_width(2)))
-            .map_err(err)?;
-        chart
-            .draw_series(LineSeries::new([(0.0, 0.0), (r1, 0.0)], BLACK.stroke_width(1)))
-            .map_err(err)?;
-        root.present().map_err(err)
+            chart
+                .draw_series(LineSeries::new(rs.iter().copied().zip(d), RED.stroke_width(2)))
+                .map_err(err)?;
+            chart
+                .draw_series(LineSeries::new([(0.0, 0.0), (r1, 0.0)], BLACK.stroke_width(1)))
+                .map_err(err)?;
+            root.present().map_err(err)
+        })
     })
 }

@@ -21,7 +21,7 @@ pub struct SnapshotWriter {
     vti: Vec<(f64, String)>,
     /// Every file written, in order.
     pub files: Vec<PathBuf>,
-    /// (t, max |ρ − [ρ]|) after every step.
+    /// (t, max |ρ − \[ρ\]|) after every step.
     pub error_history: Vec<(f64, f64)>,
     /// The first write error, if any (writing stops there; the solve goes on).
     pub error: Option<String>,
@@ -69,18 +69,27 @@ impl SnapshotWriter {
             pvd.push_str("  </Collection>\n</VTKFile>\n");
             self.put("snapshots.pvd", pvd.as_bytes());
         }
+        if !self.error_history.is_empty() {
+            let mut csv = String::from("t,linf_error\n");
+            for (t, e) in &self.error_history {
+                let _ = writeln!(csv, "{t:e},{e:e}");
+            }
+            self.put("errors.csv", csv.as_bytes());
+        }
         if self.pictures && self.error.is_none() && self.error_history.len() > 1 {
-            let path = self.dir.join("error.png");
-            match super::plot::error_history_png(&path, &self.error_history, &self.title) {
-                Ok(()) => self.files.push(path),
-                Err(e) => self.error = Some(e),
+            for name in ["error.png", "error.svg"] {
+                let path = self.dir.join(name);
+                match super::plot::error_history_png(&path, &self.error_history, &self.title) {
+                    Ok(()) => self.files.push(path),
+                    Err(e) => self.error = Some(e),
+                }
             }
         }
     }
 }
 
-/// CSV text of a snapshot: coordinates, ρ_i, [ρ]_i and, if given, the exact value and
-/// [ρ] − exact.
+/// CSV text of a snapshot: coordinates, ρ_i, \[ρ\]_i and, if given, the exact value and
+/// \[ρ\] − exact.
 pub fn snapshot_csv(grid: &Grid, state: &[f64], recon: &[f64], exact: Option<&[f64]>) -> String {
     let dim = grid.dim();
     let mut out = String::new();

@@ -1,7 +1,7 @@
 //! Convolution by FFT: zero-padded linear convolution on the whole grid.
 //!
 //! With the weights w(k) = hⁿζ_ε(kh) and g(k) = hⁿ∇ζ_ε(kh) placed on a periodic array of
-//! L_d ≥ n_d + 2m points per axis (negative offsets wrapped), [ρ] = w ⋆ ρ and ∇[ρ] = g ⋆ ρ are
+//! L_d ≥ n_d + 2m points per axis (negative offsets wrapped), \[ρ\] = w ⋆ ρ and ∇\[ρ\] = g ⋆ ρ are
 //! products in Fourier space and no wrap-around reaches the grid. One forward transform of
 //! ρ per evaluation is shared by the n + 1 outputs; the weights' transforms are computed
 //! once. The cost per evaluation is O(L log L) whatever m, against O(N mⁿ) for the direct

@@ -1,0 +1,60 @@
+//! The library from Rust: a problem built in code (f, ρ₀ and the exact solution as
+//! closures), solved, and its errors read — no problem file.
+//!
+//!     cargo run --release --example library_api
+//!
+//! The problem: ∂t ρ + c·∂x ρ = 0 on [−1, 2] with a C⁴ bump; exact ρ(t, x) = ρ₀(x − c t).
+
+use kpde::kernel::Kernel;
+use kpde::problem::{field, Problem};
+use kpde::rhs::{Engine, PointFlux};
+use kpde::solve::{solve, Scheme, SolveOptions, TimeStep};
+use kpde::stencil::Needs;
+use std::sync::Arc;
+
+fn bump(s: f64) -> f64 {
+    (1.0 - (s / 0.4).powi(2)).max(0.0).powi(5)
+}
+
+fn main() {
+    let c = 0.75;
+    // f(t, x, ρ, ∇ρ) = c·∂xρ. Declaring what f reads lets the solver skip [ρ] itself.
+    let mut needs = Needs::none(1);
+    needs.grad[0] = true;
+    let flux = PointFlux::with_needs(1, needs, move |_t, _x, _rho, grad| c * grad[0]);
+    let problem = Problem {
+        title: "transport written in Rust".into(),
+        dim: 1,
+        lower: vec![-1.0],
+        upper: vec![2.0],
+        t_end: 1.0,
+        flux: Arc::new(flux),
+        initial: field(|_t, x| bump(x[0])),
+        exact: Some(field(move |t, x| bump(x[0] - c * t))),
+        // No symbolic derivatives here, so give a fixed step (the file route computes it).
+        derivatives: None,
+    };
+    println!(
+        "{:>10} {:>10} {:>8} {:>14} {:>14}",
+        "h", "eps", "steps", "linf_error", "final L2,h"
+    );
+    for k in 0..4 {
+        let eps = 0.25 / 2f64.powi(k);
+        let scheme = Scheme {
+            kernel: Kernel::wendland(1, 2, 4).expect("order 4 has default scales"),
+            h: eps / 16.0,
+            eps,
+        };
+        let options = SolveOptions {
+            time_step: TimeStep::EpsFraction(0.2),
+            engine: Engine::Auto,
+            ..SolveOptions::default()
+        };
+        let sol = solve(&problem, &scheme, &options).expect("the run succeeds");
+        let e = sol.errors.expect("the problem has an exact solution");
+        println!(
+            "{:>10.3e} {:>10.3e} {:>8} {:>14.4e} {:>14.4e}",
+            scheme.h, eps, sol.steps, e.linf_error, e.l2_error_final
+        );
+    }
+}
