@@ -42,6 +42,8 @@
 //! assert!((err / 3.12e-2 - 1.0).abs() < 0.05);
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod expr;
 pub mod grid;
 pub mod integrate;
