@@ -235,6 +235,10 @@ struct CommonArgs {
     /// Convolve also where the state is zero (turns off the empty-window skip).
     #[arg(long)]
     no_skip: bool,
+    /// Refuse runs estimated to need more memory than this (GiB; default 80 % of the
+    /// machine's memory).
+    #[arg(long, value_name = "GIB")]
+    max_memory: Option<f64>,
     /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,
     /// --set 'pde.f="rho_x"' (repeatable; applied after the file, before the options above).
     #[arg(long, value_name = "KEY=VALUE", allow_hyphen_values = true)]
@@ -336,6 +340,59 @@ fn threads_ok(t: Option<usize>) -> Result<(), ExitCode> {
     Ok(())
 }
 
+/// Physical memory in bytes (Linux /proc/meminfo), if known.
+fn physical_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Refuse, before anything large is allocated, a run whose stencil or memory is beyond the
+/// limits: offsets (2m+1)ⁿ above 2·10⁸ (the stencil's own construction would take minutes),
+/// or the estimated memory above `--max-memory` GiB (default 80 % of the machine's).
+fn resource_guard(l: &Loaded, max_memory: Option<f64>) -> Result<(), ExitCode> {
+    let dim = l.problem.dim;
+    let m = (l.eps / l.h).ceil();
+    let offsets = (2.0 * m + 1.0).powi(dim as i32);
+    if offsets > 2e8 {
+        return Err(bad_input(format!(
+            "{}: the stencil would have (2m+1)^{dim} = {offsets:.3e} offsets (m = eps/h = {m}); the limit is 2e8 — \
+             reduce eps/h (or use a coarser h)",
+            l.path.display()
+        )));
+    }
+    let shape: Vec<usize> = (0..dim)
+        .map(|d| (((l.problem.upper[d] - l.problem.lower[d]) / l.h).floor() as usize).saturating_add(1))
+        .collect();
+    let points: f64 = shape.iter().map(|&s| s as f64).product();
+    let stages = l.tableau.stages();
+    let mut bytes = memory_estimate(&shape, m as usize, stages, l.problem.exact.is_some()) as f64;
+    // The FFT engine's arrays: the real and two complex work arrays and n + 1 transformed
+    // kernels on the padded grid (counted whichever engine runs).
+    let padded: f64 = shape.iter().map(|&s| s as f64 + 2.0 * m).product();
+    bytes += padded * 8.0 + padded * 16.0 * (dim as f64 + 3.0) / 2.0;
+    let limit = match max_memory {
+        Some(g) if g > 0.0 => g * 1024f64.powi(3),
+        Some(g) => {
+            return Err(bad_input(format!(
+                "--max-memory {g}: expected a positive number of GiB"
+            )))
+        }
+        None => physical_memory().map_or(16.0 * 1024f64.powi(3), |b| 0.8 * b as f64),
+    };
+    if bytes > limit {
+        return Err(bad_input(format!(
+            "{}: the run needs about {:.1} GiB ({points:.3e} grid points, stencil m = {m}, {stages} stages), more than \
+             the limit of {:.1} GiB; use a coarser h, a smaller box, or --max-memory GIB",
+            l.path.display(),
+            bytes / 1024f64.powi(3),
+            limit / 1024f64.powi(3)
+        )));
+    }
+    Ok(())
+}
+
 fn run(args: RunArgs) -> ExitCode {
     if let Err(code) = threads_ok(args.common.threads) {
         return code;
@@ -344,6 +401,9 @@ fn run(args: RunArgs) -> ExitCode {
         Ok(l) => l,
         Err(e) => return bad_input(e),
     };
+    if let Err(code) = resource_guard(&loaded, args.common.max_memory) {
+        return code;
+    }
     if let Some(out) = &loaded.output {
         if let Err(e) = kpde::output::check_writable(&out.dir) {
             return bad_input(format!(
@@ -523,6 +583,9 @@ fn check(args: CommonArgs) -> ExitCode {
         Ok(l) => l,
         Err(e) => return bad_input(e),
     };
+    if let Err(code) = resource_guard(&l, args.max_memory) {
+        return code;
+    }
     let p = &l.problem;
     let dim = p.dim;
     println!("problem       {} ({})", p.title, l.path.display());

@@ -147,6 +147,13 @@ pub enum ErrorKind {
         /// The value.
         value: f64,
     },
+    /// Inlining or differentiation nested the expression beyond a depth limit.
+    TooDeep {
+        /// The depth reached.
+        depth: usize,
+        /// The limit.
+        limit: usize,
+    },
     /// Inlining or differentiation produced an expression beyond [`MAX_NODES`].
     TooLarge {
         /// The size reached.
@@ -208,6 +215,11 @@ impl fmt::Display for ErrorKind {
             ),
             ErrorKind::Definition(m) => write!(f, "{m}"),
             ErrorKind::NotFinite { value } => write!(f, "the value is {value}, not a finite number"),
+            ErrorKind::TooDeep { depth, limit } => write!(
+                f,
+                "after inlining helpers and expanding diff the expression nests {depth} operations deep, more \
+                 than the limit of {limit}"
+            ),
             ErrorKind::TooLarge { nodes, limit } => write!(
                 f,
                 "after inlining helpers and expanding diff the expression has {nodes} nodes, more than \
@@ -633,6 +645,14 @@ impl Definitions {
 }
 
 fn check_size(e: &Expr) -> Result<(), LangError> {
+    // Depth first (size() recurses): helpers nested in helpers can deepen the tree.
+    let depth = super::parse::depth(e);
+    if depth > 4 * super::parse::MAX_DEPTH {
+        return Err(LangError::bare(ErrorKind::TooDeep {
+            depth,
+            limit: 4 * super::parse::MAX_DEPTH,
+        }));
+    }
     let nodes = e.size();
     if nodes > MAX_NODES {
         return Err(LangError::bare(ErrorKind::TooLarge {

@@ -15,17 +15,92 @@ pub struct ParseError {
 
 type N = Node<DefaultNumericTypes>;
 
+/// Longest expression text accepted (characters).
+pub const MAX_TEXT: usize = 100_000;
+/// Deepest nesting accepted, of parentheses in the text and of operations in the tree.
+pub const MAX_DEPTH: usize = 400;
+
+/// Depth of a tree, without recursion (so that a pathological tree cannot overflow the stack).
+pub fn depth(e: &Expr) -> usize {
+    let mut stack = vec![(e, 1usize)];
+    let mut max = 0;
+    while let Some((x, d)) = stack.pop() {
+        max = max.max(d);
+        match x {
+            Expr::Num(_) | Expr::Var(_) => {}
+            Expr::Neg(a) | Expr::Not(a) => stack.push((a, d + 1)),
+            Expr::Add(a, b)
+            | Expr::Sub(a, b)
+            | Expr::Mul(a, b)
+            | Expr::Div(a, b)
+            | Expr::Pow(a, b)
+            | Expr::Cmp(_, a, b)
+            | Expr::And(a, b)
+            | Expr::Or(a, b) => {
+                stack.push((a, d + 1));
+                stack.push((b, d + 1));
+            }
+            Expr::Call(_, args) => stack.extend(args.iter().map(|a| (a, d + 1))),
+        }
+    }
+    max
+}
+
 /// Parse an expression string.
 pub fn parse(text: &str) -> Result<Expr, ParseError> {
     let err = |message: String| ParseError {
-        text: text.to_string(),
+        text: if text.len() > 200 {
+            format!("{}…", text.chars().take(200).collect::<String>())
+        } else {
+            text.to_string()
+        },
         message,
     };
     if text.trim().is_empty() {
         return Err(err("the expression is empty".into()));
     }
+    // Resource guards before the (recursive) parser runs.
+    if text.len() > MAX_TEXT {
+        return Err(err(format!(
+            "the expression has {} characters, more than the limit of {MAX_TEXT}; use [functions] helpers",
+            text.len()
+        )));
+    }
+    let (mut level, mut deepest) = (0usize, 0usize);
+    let mut unary_run = 0usize;
+    let mut longest_unary = 0usize;
+    for c in text.chars() {
+        match c {
+            '(' => {
+                level += 1;
+                deepest = deepest.max(level);
+            }
+            ')' => level = level.saturating_sub(1),
+            _ => {}
+        }
+        if c == '-' || c == '!' {
+            unary_run += 1;
+            longest_unary = longest_unary.max(unary_run);
+        } else if !c.is_whitespace() {
+            unary_run = 0;
+        }
+    }
+    if deepest > MAX_DEPTH || longest_unary > MAX_DEPTH {
+        return Err(err(format!(
+            "the expression nests {} levels deep, more than the limit of {MAX_DEPTH}",
+            deepest.max(longest_unary)
+        )));
+    }
     let tree = build_operator_tree::<DefaultNumericTypes>(text).map_err(|e| err(e.to_string()))?;
-    convert(&tree).map_err(err)
+    let e = convert(&tree).map_err(err)?;
+    let d = depth(&e);
+    if d > MAX_DEPTH {
+        return Err(err(format!(
+            "the expression's tree is {d} operations deep (a long chain such as a + a + … nests too), \
+             more than the limit of {MAX_DEPTH}; split it into [functions] helpers"
+        )));
+    }
+    Ok(e)
 }
 
 fn b(e: Expr) -> Box<Expr> {

@@ -264,6 +264,9 @@ impl Ctx<'_> {
             file: self.file.to_string(),
             key: e.key.clone(),
             message: match &e.text {
+                Some(t) if t.chars().count() > 200 => {
+                    format!("in \"{}…\": {}", t.chars().take(200).collect::<String>(), e.kind)
+                }
                 Some(t) => format!("in \"{t}\": {}", e.kind),
                 None => e.kind.to_string(),
             },
