@@ -7,9 +7,10 @@
 //! use (so the working set stays in cache), and sub-expressions that depend only on `t` and
 //! constants are evaluated once per call rather than once per point.
 //!
-//! Semantics are those of the tree-walking [`eval`](super::eval) except that integer powers
-//! `u^k` with |k| ≤ 16 use repeated multiplication (`powi`), which can differ from `powf`
-//! in the last bits, and that `if` computes both branches and selects (values identical).
+//! Semantics are exactly those of the tree-walking [`eval`](super::eval) — the same
+//! operations in the same order, so results are bitwise equal (tested) — except that `if`
+//! computes both branches and selects (values identical). Literal integer powers `u^k` with
+//! |k| ≤ 16 are repeated multiplication in both.
 
 use super::eval::sign;
 use super::names::{slot_of, Slot};

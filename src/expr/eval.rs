@@ -141,7 +141,12 @@ pub fn eval(
         Expr::Sub(a, b) => r(a)? - r(b)?,
         Expr::Mul(a, b) => r(a)? * r(b)?,
         Expr::Div(a, b) => r(a)? / r(b)?,
-        Expr::Pow(a, b) => r(a)?.powf(r(b)?),
+        // A literal integer exponent up to 16 means repeated multiplication (x^3 = x·x·x),
+        // as in the compiled code; any other exponent is powf.
+        Expr::Pow(a, b) => match **b {
+            Expr::Num(k) if k.fract() == 0.0 && k.abs() <= 16.0 => r(a)?.powi(k as i32),
+            _ => r(a)?.powf(r(b)?),
+        },
         Expr::Cmp(op, a, b) => {
             let (x, y) = (r(a)?, r(b)?);
             let t = match op {
@@ -224,7 +229,9 @@ mod tests {
 
     #[test]
     fn functions_comparisons_and_if() {
-        assert_eq!(val("max(0, 1 - x)^6"), (1.0f64 - 0.7).powf(6.0));
+        // A literal integer exponent is repeated multiplication (powi), not powf.
+        assert_eq!(val("max(0, 1 - x)^6"), (1.0f64 - 0.7).powi(std::hint::black_box(6)));
+        assert_eq!(val("max(0, 1 - x)^6.5"), (1.0f64 - 0.7).powf(6.5));
         assert_eq!(val("min(3, 1, 2)"), 1.0);
         assert_eq!(val("norm(3, 4)"), 5.0);
         assert_eq!(val("if(x < 0.5, 1, 2)"), 2.0);

@@ -132,7 +132,8 @@ fn rewrite(e: Expr) -> Expr {
             } else {
                 match (*x, *y) {
                     // Numbers to the left, negations outward.
-                    (xx, Expr::Num(c)) => rewrite(Expr::Mul(b(Expr::Num(c)), b(xx))),
+                    // (Two numbers reach here only when their product is not finite: leave them.)
+                    (xx, Expr::Num(c)) if num(&xx).is_none() => rewrite(Expr::Mul(b(Expr::Num(c)), b(xx))),
                     (Expr::Neg(xx), yy) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(xx, b(yy)))))),
                     (xx, Expr::Neg(yy)) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(b(xx), yy))))),
                     (Expr::Num(c1), Expr::Mul(p, q)) if num(&p).is_some() => {
@@ -214,5 +215,8 @@ mod tests {
         assert_eq!(simp("x/0.5"), simp("2*x"));
         assert_eq!(simp("x/4"), simp("0.25*x"));
         assert_eq!(simp("x/3"), parse("x/3").unwrap());
+        // Found by fuzzing: a non-finite product of two numbers used to swap them forever.
+        let e = simp("(91e308/16) * 3");
+        assert!(matches!(e, Expr::Mul(..)), "{e:?}");
     }
 }

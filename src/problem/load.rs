@@ -300,7 +300,18 @@ pub fn load_file(path: &Path, overrides: &Overrides) -> Result<Loaded, LoadError
 
 /// Describe a TOML error in one paragraph: line, the line's text, toml's message.
 fn toml_error(text: &str, file: &str, e: &toml::de::Error) -> LoadError {
-    let message = e.message().trim().replace('\n', " ");
+    let mut message = e.message().trim().replace('\n', " ");
+    if message.is_empty() {
+        // Some toml errors carry their text only in Display (found by fuzzing: `eps =`).
+        message = e
+            .to_string()
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty() && !l.trim_start().starts_with('|') && !l.contains("-->"))
+            .unwrap_or("invalid TOML")
+            .trim()
+            .to_string();
+    }
     let key = e.span().map(|span| {
         let start = span.start.min(text.len());
         let line_no = text[..start].matches('\n').count() + 1;
