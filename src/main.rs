@@ -207,7 +207,7 @@ struct SweepArgs {
 #[derive(Args)]
 struct CommonArgs {
     /// The problem file (.kpde, TOML).
-    file: PathBuf,
+    file: Option<PathBuf>,
     /// Grid spacing h (replaces [discretisation] h).
     #[arg(long, allow_hyphen_values = true, value_name = "H")]
     h: Option<String>,
@@ -258,6 +258,33 @@ struct RunArgs {
     /// No messages on stderr except errors.
     #[arg(long)]
     quiet: bool,
+    /// Continue an interrupted run from the checkpoint in its output directory (no FILE).
+    #[arg(long, value_name = "OUT_DIR", conflicts_with = "file")]
+    resume: Option<PathBuf>,
+}
+
+/// Set by SIGINT/SIGTERM; the run stops at the end of the current step.
+static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    // Only an atomic store: async-signal-safe.
+    STOP.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+fn install_signal_handlers() {
+    #[cfg(unix)]
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        let h = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        libc::signal(libc::SIGINT, h);
+        libc::signal(libc::SIGTERM, h);
+    }
+}
+
+fn file_arg(c: &CommonArgs, cmd: &str) -> Result<PathBuf, ExitCode> {
+    c.file
+        .clone()
+        .ok_or_else(|| bad_input(format!("kpde {cmd}: give a problem file (see 'kpde {cmd} --help')")))
 }
 
 fn overrides(c: &CommonArgs, out: Option<PathBuf>) -> Overrides {
@@ -393,14 +420,87 @@ fn resource_guard(l: &Loaded, max_memory: Option<f64>) -> Result<(), ExitCode> {
     Ok(())
 }
 
-fn run(args: RunArgs) -> ExitCode {
+/// What `--resume` needs besides the solver's checkpoint.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ResumeInfo {
+    file: String,
+    text: String,
+    h: Option<String>,
+    eps: Option<String>,
+    t_end: Option<String>,
+    dt: Option<String>,
+    cfl: Option<String>,
+    scheme: Option<String>,
+    set: Vec<String>,
+    engine: String,
+    no_skip: bool,
+    threads: Option<usize>,
+    solver: kpde::solve::Checkpoint,
+    snapshots: Option<serde_json::Value>,
+}
+
+fn run(mut args: RunArgs) -> ExitCode {
     if let Err(code) = threads_ok(args.common.threads) {
         return code;
     }
-    let loaded = match load_file(&args.common.file, &overrides(&args.common, args.out.clone())) {
+    install_signal_handlers();
+    // --resume: the problem, the options and the state come from the checkpoint.
+    let mut resume_info: Option<ResumeInfo> = None;
+    if let Some(dir) = args.resume.clone() {
+        let cp = dir.join("checkpoint");
+        let info: ResumeInfo = match std::fs::read_to_string(cp.join("checkpoint.json"))
+            .map_err(|e| e.to_string())
+            .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        {
+            Ok(i) => i,
+            Err(e) => {
+                return bad_input(format!(
+                    "--resume {}: no usable checkpoint ({e}); expected {}/checkpoint/checkpoint.json from an interrupted run",
+                    dir.display(),
+                    dir.display()
+                ))
+            }
+        };
+        let bytes = match std::fs::read(cp.join("state.bin")) {
+            Ok(b) if b.len() % 8 == 0 => b,
+            Ok(_) => return bad_input(format!("--resume {}: state.bin is truncated", dir.display())),
+            Err(e) => return bad_input(format!("--resume {}: state.bin: {e}", dir.display())),
+        };
+        let mut info = info;
+        info.solver.state = bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect();
+        args.common.h = info.h.clone();
+        args.common.eps = info.eps.clone();
+        args.common.t_end = info.t_end.clone();
+        args.common.dt = info.dt.clone();
+        args.common.cfl = info.cfl.clone();
+        args.common.scheme = info.scheme.clone();
+        args.common.set = info.set.clone();
+        args.common.engine = info.engine.clone();
+        args.common.no_skip = info.no_skip;
+        args.common.threads = info.threads;
+        args.out = Some(dir.clone());
+        resume_info = Some(info);
+    }
+    let loaded = match &resume_info {
+        Some(info) => kpde::problem::load::load_str(&info.text, &info.file, &overrides(&args.common, args.out.clone())),
+        None => {
+            let file = match file_arg(&args.common, "run") {
+                Ok(f) => f,
+                Err(c) => return c,
+            };
+            load_file(&file, &overrides(&args.common, args.out.clone()))
+        }
+    };
+    let mut loaded = match loaded {
         Ok(l) => l,
         Err(e) => return bad_input(e),
     };
+    if let Some(info) = &resume_info {
+        loaded.path = PathBuf::from(&info.file);
+    }
     if let Err(code) = resource_guard(&loaded, args.common.max_memory) {
         return code;
     }
@@ -455,6 +555,9 @@ fn run(args: RunArgs) -> ExitCode {
     };
     let mut options = options(&loaded, args.common.threads, engine);
     options.skip_empty = !args.common.no_skip;
+    if let Some(info) = &resume_info {
+        options.resume = Some(std::sync::Arc::new(info.solver.clone()));
+    }
     let grid = match kpde::grid::Grid::new(&loaded.problem.lower, &loaded.problem.upper, loaded.h) {
         Ok(g) => g,
         Err(e) => return bad_input(format!("{}: discretisation.h: {e}", loaded.path.display())),
@@ -466,6 +569,13 @@ fn run(args: RunArgs) -> ExitCode {
         bar: progress_bar(talk, loaded.problem.t_end),
         t_end: loaded.problem.t_end,
     };
+    if let (Some(w), Some(info)) = (observer.writer.as_mut(), &resume_info) {
+        if let Some(state) = &info.snapshots {
+            if let Err(e) = w.restore_state(state) {
+                return bad_input(format!("--resume: {e}"));
+            }
+        }
+    }
     let result = solve_observed(&loaded.problem, &scheme, &options, &mut observer);
     if let Some(b) = &observer.bar {
         b.finish_and_clear();
@@ -473,6 +583,49 @@ fn run(args: RunArgs) -> ExitCode {
     let sol = match result {
         Ok(s) => s,
         Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", loaded.path.display())),
+        Err(kpde::solve::SolveError::Interrupted { t, step, checkpoint }) => {
+            let dir = loaded.output.as_ref().map(|o| o.dir.clone()).unwrap_or_else(|| {
+                let stem = loaded
+                    .path
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                PathBuf::from(format!("out/{stem}"))
+            });
+            let info = ResumeInfo {
+                file: loaded.path.display().to_string(),
+                text: loaded.text.clone(),
+                h: args.common.h.clone(),
+                eps: args.common.eps.clone(),
+                t_end: args.common.t_end.clone(),
+                dt: args.common.dt.clone(),
+                cfl: args.common.cfl.clone(),
+                scheme: args.common.scheme.clone(),
+                set: args.common.set.clone(),
+                engine: args.common.engine.clone(),
+                no_skip: args.common.no_skip,
+                threads: args.common.threads,
+                solver: (*checkpoint).clone(),
+                snapshots: observer.writer.as_ref().map(|w| w.export_state()),
+            };
+            let cp = dir.join("checkpoint");
+            let state: Vec<u8> = checkpoint.state.iter().flat_map(|v| v.to_le_bytes()).collect();
+            let written = std::fs::create_dir_all(&cp)
+                .and_then(|_| kpde::output::write_atomic(&cp.join("state.bin"), &state))
+                .and_then(|_| {
+                    let text = serde_json::to_string_pretty(&info).expect("serialises") + "\n";
+                    kpde::output::write_atomic(&cp.join("checkpoint.json"), text.as_bytes())
+                });
+            match written {
+                Ok(()) => eprintln!(
+                    "kpde: interrupted at t = {t} after step {step}; checkpoint in {}; continue with: kpde run --resume {}",
+                    cp.display(),
+                    dir.display()
+                ),
+                Err(e) => eprintln!("error: interrupted at t = {t}, but the checkpoint could not be written: {e}"),
+            }
+            return ExitCode::from(130);
+        }
         Err(e) => {
             eprintln!("error: {}: the solve failed: {e}", loaded.path.display());
             if let Some(out) = &loaded.output {
@@ -509,6 +662,16 @@ fn run(args: RunArgs) -> ExitCode {
     summary["problem_fnv1a64"] = serde_json::json!(format!("{:016x}", kpde::output::fnv1a64(loaded.text.as_bytes())));
     summary["skip_empty"] = serde_json::json!(options.skip_empty);
     if let Some(out) = &loaded.output {
+        // The final coefficients, little-endian f64 (for exact comparisons and restarts).
+        let state: Vec<u8> = sol.state.iter().flat_map(|v| v.to_le_bytes()).collect();
+        if let Err(e) = kpde::output::write_atomic(&out.dir.join("state.bin"), &state) {
+            eprintln!("error: could not write state.bin: {e}");
+            return ExitCode::from(3);
+        }
+        if resume_info.is_some() {
+            let _ = std::fs::remove_dir_all(out.dir.join("checkpoint"));
+            summary["resumed"] = serde_json::json!(true);
+        }
         let path = out.dir.join("summary.json");
         let text = serde_json::to_string_pretty(&summary).expect("a JSON value serialises") + "\n";
         if let Err(e) = kpde::output::write_atomic(&path, text.as_bytes()) {
@@ -579,11 +742,18 @@ fn check(args: CommonArgs) -> ExitCode {
     if let Err(code) = threads_ok(args.threads) {
         return code;
     }
-    let l = match load_file(&args.file, &overrides(&args, None)) {
+    let file = match file_arg(&args, "check") {
+        Ok(f) => f,
+        Err(c) => return c,
+    };
+    let l = match load_file(&file, &overrides(&args, None)) {
         Ok(l) => l,
         Err(e) => return bad_input(e),
     };
     if let Err(code) = resource_guard(&l, args.max_memory) {
+        return code;
+    }
+    if let Err(code) = engine(&args.engine) {
         return code;
     }
     let p = &l.problem;
@@ -1216,6 +1386,9 @@ impl Observer for RunObserver {
     }
     fn needs_reconstruction(&self) -> bool {
         self.writer.is_some()
+    }
+    fn should_stop(&self) -> bool {
+        STOP.load(std::sync::atomic::Ordering::SeqCst)
     }
     fn snapshot(&mut self, t: f64, step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
         if let Some(w) = self.writer.as_mut() {

@@ -55,7 +55,7 @@ pub struct ErrorReport {
 }
 
 /// Accumulates the uniform-in-time maxima while stepping (nothing of the history is kept).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ErrorTracker {
     max_recon: f64,
     max_recon_t: f64,
@@ -65,7 +65,7 @@ pub struct ErrorTracker {
 }
 
 /// Errors at one time.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepErrors {
     /// Time.
     pub t: f64,

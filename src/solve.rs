@@ -68,6 +68,8 @@ pub struct SolveOptions {
     pub engine: Engine,
     /// Skip convolutions over windows where the state is zero (direct engine).
     pub skip_empty: bool,
+    /// Continue from a checkpoint instead of the initial data.
+    pub resume: Option<std::sync::Arc<Checkpoint>>,
 }
 
 impl Default for SolveOptions {
@@ -82,6 +84,7 @@ impl Default for SolveOptions {
             tolerance: Tolerance { rtol: 1e-6, atol: 1e-9 },
             engine: Engine::Direct,
             skip_empty: true,
+            resume: None,
         }
     }
 }
@@ -91,6 +94,78 @@ fn stable_note(dt: Option<f64>) -> String {
         Some(d) if d.is_finite() => format!("; the estimated stable step is {d:.4e}"),
         _ => String::new(),
     }
+}
+
+/// Everything the time loop needs to continue a run exactly where it stopped (floating-point
+/// values as their bit patterns, so that infinities survive JSON and nothing is rounded).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Checkpoint {
+    /// t (bits).
+    pub t: u64,
+    /// Accepted steps.
+    pub steps: u64,
+    /// Rejected trial steps.
+    pub rejected: u64,
+    /// Largest and smallest step so far (bits).
+    pub dt_max: u64,
+    /// Smallest step (bits).
+    pub dt_min: u64,
+    /// The last stable-step estimate and the smallest (bits).
+    pub stable_dt: Option<u64>,
+    /// Smallest estimate (bits).
+    pub stable_dt_min: Option<u64>,
+    /// The first estimate, encoded by [`encode_stable`].
+    pub first_estimate: Option<Vec<u64>>,
+    /// Blow-up reference (bits).
+    pub reference: u64,
+    /// Adaptive stepping: the next trial step and the controller's previous error (bits).
+    pub dt_try: u64,
+    /// The controller's memory (bits).
+    pub controller_prev: u64,
+    /// The error tracker.
+    pub tracker: ErrorTracker,
+    /// Wall seconds spent before the interruption.
+    pub wall_seconds: f64,
+    /// Right-hand-side evaluations before the interruption.
+    pub rhs_evaluations: u64,
+    /// The coefficients ρ_i (written separately by the command line; empty in JSON).
+    #[serde(skip)]
+    pub state: Vec<f64>,
+}
+
+/// A stable-step estimate as bit patterns (for checkpoints).
+pub fn encode_stable(s: &crate::stability::StableStep) -> Vec<u64> {
+    let mut v = vec![
+        s.dt.to_bits(),
+        s.sigma_values.to_bits(),
+        s.max_d_rho.to_bits(),
+        s.r_imag.to_bits(),
+        s.r_real.to_bits(),
+        s.non_finite as u64,
+        s.sigma_grad.len() as u64,
+    ];
+    v.extend(s.sigma_grad.iter().map(|x| x.to_bits()));
+    v.extend(s.max_d_grad.iter().map(|x| x.to_bits()));
+    v
+}
+
+/// The inverse of [`encode_stable`].
+pub fn decode_stable(v: &[u64]) -> Option<crate::stability::StableStep> {
+    let n = *v.get(6)? as usize;
+    if v.len() != 7 + 2 * n {
+        return None;
+    }
+    let f = |i: usize| f64::from_bits(v[i]);
+    Some(crate::stability::StableStep {
+        dt: f(0),
+        sigma_values: f(1),
+        max_d_rho: f(2),
+        r_imag: f(3),
+        r_real: f(4),
+        non_finite: v[5] as usize,
+        sigma_grad: (0..n).map(|i| f(7 + i)).collect(),
+        max_d_grad: (0..n).map(|i| f(7 + n + i)).collect(),
+    })
 }
 
 /// The state before a failed step, kept so that it can be written out.
@@ -216,6 +291,16 @@ pub enum SolveError {
         /// The last finite state (the step before).
         last: Box<LastState>,
     },
+    /// The observer asked to stop (e.g. on SIGINT); the checkpoint continues the run.
+    #[error("interrupted at t = {t} after step {step}")]
+    Interrupted {
+        /// Time reached.
+        t: f64,
+        /// Steps taken.
+        step: u64,
+        /// Everything needed to resume.
+        checkpoint: Box<Checkpoint>,
+    },
     /// Adaptive stepping could not meet the tolerances.
     #[error("adaptive stepping failed at t = {t}: the step fell to {dt:e} after {rejected} rejections in a row")]
     StepTooSmall {
@@ -300,6 +385,10 @@ pub trait Observer: Send {
     fn snapshot(&mut self, _t: f64, _step: u64, _state: &[f64], _recon: &[f64], _exact: Option<&[f64]>) {}
     /// True if snapshots will be asked for (the reconstruction is then always computed).
     fn needs_reconstruction(&self) -> bool {
+        false
+    }
+    /// Checked after every step: true stops the run with [`SolveError::Interrupted`].
+    fn should_stop(&self) -> bool {
         false
     }
 }
@@ -408,8 +497,20 @@ fn run(
         semi.require_values();
     }
     let mut exact_buf = vec![0.0; if track { n } else { 0 }];
-    let mut tracker = ErrorTracker::new();
-    let mut integ = Integrator::new(options.tableau.clone(), 0.0, y0);
+    let resume = options.resume.as_deref();
+    if let Some(c) = resume {
+        if c.state.len() != n {
+            return Err(SolveError::Parameter {
+                what: "checkpoint state length",
+                value: c.state.len() as f64,
+            });
+        }
+    }
+    let mut tracker = resume.map_or_else(ErrorTracker::new, |c| c.tracker.clone());
+    let mut integ = match resume {
+        Some(c) => Integrator::new(options.tableau.clone(), f64::from_bits(c.t), c.state.clone()),
+        None => Integrator::new(options.tableau.clone(), 0.0, y0),
+    };
 
     let start = Instant::now();
     integ.prime(&mut semi);
@@ -419,9 +520,18 @@ fn run(
         .derivatives
         .as_ref()
         .map(|d| StabilityEstimator::new(&semi, &options.tableau, d.clone(), problem.flux.clone()));
-    let first_estimate = estimator.as_ref().map(|e| e.estimate(&semi, 0.0));
-    let mut stable_dt = first_estimate.as_ref().map(|e| e.dt);
-    let mut stable_dt_min = stable_dt;
+    let first_estimate = match resume {
+        Some(c) => c.first_estimate.as_deref().and_then(decode_stable),
+        None => estimator.as_ref().map(|e| e.estimate(&semi, 0.0)),
+    };
+    let mut stable_dt = match resume {
+        Some(c) => c.stable_dt.map(f64::from_bits),
+        None => first_estimate.as_ref().map(|e| e.dt),
+    };
+    let mut stable_dt_min = match resume {
+        Some(c) => c.stable_dt_min.map(f64::from_bits),
+        None => stable_dt,
+    };
     // The step the stability estimate allows (c·ε when f does not depend on ρ at all).
     let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
         let (Some(c), Some(d)) = (cfl, sd) else {
@@ -450,7 +560,7 @@ fn run(
         _ => None,
     };
     let mut cap = stable_cap(stable_dt)?;
-    if observer.wants_snapshot(0.0, false) {
+    if resume.is_none() && observer.wants_snapshot(0.0, false) {
         let y = integ.state();
         let exact0 = problem.exact.as_ref().map(|exact| {
             let mut e = vec![0.0; n];
@@ -467,6 +577,22 @@ fn run(
     let (mut steps, mut rejected, mut in_a_row) = (0u64, 0u64, 0u64);
     let (mut dt_max, mut dt_min) = (0.0f64, f64::INFINITY);
     let mut t = 0.0;
+    let mut wall_before = 0.0;
+    let mut evaluations_before = 0;
+    if let Some(c) = resume {
+        // The resumed run re-evaluates the right-hand side at the checkpoint's state (the
+        // first stage of its next step), which the interrupted run had already counted.
+        evaluations_before = c.rhs_evaluations.saturating_sub(1);
+        reference = f64::from_bits(c.reference);
+        controller.restore(f64::from_bits(c.controller_prev));
+        dt_try = f64::from_bits(c.dt_try);
+        steps = c.steps;
+        rejected = c.rejected;
+        dt_max = f64::from_bits(c.dt_max);
+        dt_min = f64::from_bits(c.dt_min);
+        t = f64::from_bits(c.t);
+        wall_before = c.wall_seconds;
+    }
     while t < t_end {
         let left = t_end - t;
         let dt = if adaptive {
@@ -597,8 +723,32 @@ fn run(
                 cap = stable_cap(stable_dt)?;
             }
         }
+        if !last_step && observer.should_stop() {
+            let checkpoint = Checkpoint {
+                t: t.to_bits(),
+                steps,
+                rejected,
+                dt_max: dt_max.to_bits(),
+                dt_min: dt_min.to_bits(),
+                stable_dt: stable_dt.map(f64::to_bits),
+                stable_dt_min: stable_dt_min.map(f64::to_bits),
+                first_estimate: first_estimate.as_ref().map(encode_stable),
+                reference: reference.to_bits(),
+                dt_try: dt_try.to_bits(),
+                controller_prev: controller.memory().to_bits(),
+                tracker: tracker.clone(),
+                wall_seconds: wall_before + start.elapsed().as_secs_f64(),
+                rhs_evaluations: evaluations_before + semi.evaluations(),
+                state: integ.state().to_vec(),
+            };
+            return Err(SolveError::Interrupted {
+                t,
+                step: steps,
+                checkpoint: Box::new(checkpoint),
+            });
+        }
     }
-    let wall_seconds = start.elapsed().as_secs_f64();
+    let wall_seconds = wall_before + start.elapsed().as_secs_f64();
     let errors = if track {
         tracker.report(h.powi(dim as i32), point)
     } else {
@@ -613,7 +763,7 @@ fn run(
         rejected_steps: rejected,
         dt: dt_max,
         dt_min,
-        rhs_evaluations: semi.evaluations(),
+        rhs_evaluations: evaluations_before + semi.evaluations(),
         // The last step is shortened to land on t_end; report that, not the rounded sum of steps.
         t_end,
         wall_seconds,

@@ -347,6 +347,86 @@ fn bad_cases() -> Vec<Case> {
         ),
         ("threads 0", None, vec!["--threads", "0"], vec!["--threads"]),
         (
+            "t_end zero",
+            Some(edit("t_end = 0.25", "t_end = 0")),
+            vec![],
+            vec!["domain.t_end", "positive"],
+        ),
+        (
+            "negative --t-end",
+            None,
+            vec!["--t-end", "-1"],
+            vec!["--t-end", "positive"],
+        ),
+        (
+            "lower as a string",
+            Some(edit("lower = [-1]", "lower = \"-1\"")),
+            vec![],
+            vec!["lower", "expected"],
+        ),
+        (
+            "h as an array",
+            Some(edit(r#"h   = "2^-7""#, "h   = [0.1]")),
+            vec![],
+            vec!["h   = [0.1]", "a number"],
+        ),
+        (
+            "dim too large",
+            Some(edit("dim = 1", "dim = 9")),
+            vec![],
+            vec!["dim", "dim = 9", "1 to 8"],
+        ),
+        (
+            "unknown kernel family",
+            Some(edit("k = 2", "k = 2\nbase = \"gauss\"")),
+            vec![],
+            vec!["kernel.base", "gauss", "wendland"],
+        ),
+        (
+            "kernel k too large",
+            Some(edit("k = 2", "k = 13")),
+            vec![],
+            vec!["kernel.k", "k = 13"],
+        ),
+        (
+            "output.every zero",
+            Some(edit("cfl = 0.5", "cfl = 0.5\n[output]\nevery = 0")),
+            vec![],
+            vec!["output.every", "positive"],
+        ),
+        (
+            "max_growth not above 1",
+            Some(edit("cfl = 0.5", "cfl = 0.5\nmax_growth = 1")),
+            vec![],
+            vec!["time.max_growth", "above 1"],
+        ),
+        ("--cfl zero", None, vec!["--cfl", "0"], vec!["--cfl", "positive"]),
+        ("--dt negative", None, vec!["--dt", "-0.01"], vec!["--dt", "positive"]),
+        (
+            "--max-memory zero",
+            None,
+            vec!["--max-memory", "0"],
+            vec!["--max-memory", "positive"],
+        ),
+        (
+            "unknown engine",
+            None,
+            vec!["--engine", "gpu"],
+            vec!["--engine gpu", "direct, fft or auto"],
+        ),
+        (
+            "helper body not a string",
+            Some(edit(r#""bump(s)" = "max(0, 1 - (s/0.25)^2)^4""#, r#""bump(s)" = 3"#)),
+            vec![],
+            vec!["functions.\"bump(s)\"", "string"],
+        ),
+        (
+            "param clashing with a variable",
+            Some(edit("a = 0.5", "a = 0.5\nx = 2")),
+            vec![],
+            vec!["params.x", "problem variable"],
+        ),
+        (
             "eps not above h",
             None,
             vec!["--eps", "2^-7"],
@@ -577,6 +657,72 @@ fn new_writes_a_template_that_runs() {
     }
     let r = run_in(dir.path(), &["new", "t1"]);
     assert_eq!(r.code, 2, "an existing file is not overwritten without --force");
+}
+
+#[test]
+fn sigint_stops_with_a_checkpoint_and_resume_ends_bitwise_like_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string("problems/burgers.kpde").unwrap();
+    std::fs::write(dir.path().join("burgers.kpde"), text).unwrap();
+    let r = run_in(
+        dir.path(),
+        &["run", "burgers.kpde", "--out", "full", "--quiet", "--threads", "2"],
+    );
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    // The same run, interrupted once its second snapshot (t = 0.1) exists.
+    let mut child = Command::new(KPDE)
+        .args(["run", "burgers.kpde", "--out", "part", "--quiet", "--threads", "2"])
+        .current_dir(dir.path())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !dir.path().join("part/snapshot_0001.csv").exists() && start.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: sending a signal to our own child process.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("interrupted at t = ") && stderr.contains("kpde run --resume part"),
+        "{stderr}"
+    );
+    assert!(dir.path().join("part/checkpoint/state.bin").is_file());
+    assert!(
+        !dir.path().join("part/summary.json").exists(),
+        "no summary before the run ends"
+    );
+
+    let r = run_in(dir.path(), &["run", "--resume", "part", "--quiet"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let full = std::fs::read(dir.path().join("full/state.bin")).unwrap();
+    let part = std::fs::read(dir.path().join("part/state.bin")).unwrap();
+    assert_eq!(full.len(), 8 * 8193);
+    assert!(
+        full == part,
+        "the resumed final state differs from the uninterrupted one"
+    );
+    let read = |p: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join(p)).unwrap()).unwrap()
+    };
+    let (a, b) = (read("full/summary.json"), read("part/summary.json"));
+    for (k, v) in a.as_object().unwrap() {
+        if k == "wall_seconds" {
+            continue;
+        }
+        assert_eq!(Some(v), b.get(k), "summary field {k} differs");
+    }
+    assert_eq!(b["resumed"], true);
+    assert!(
+        !dir.path().join("part/checkpoint").exists(),
+        "the checkpoint is removed once used"
+    );
+    let r = run_in(dir.path(), &["run", "--resume", "part"]);
+    assert_eq!(r.code, 2, "nothing left to resume: {}", r.stderr);
 }
 
 #[test]

@@ -32,6 +32,14 @@ impl PiController {
             prev: 1.0,
         }
     }
+    /// The controller's memory (the previous accepted error), for checkpoints.
+    pub fn memory(&self) -> f64 {
+        self.prev
+    }
+    /// Restore the memory saved by [`memory`](Self::memory).
+    pub fn restore(&mut self, prev: f64) {
+        self.prev = prev;
+    }
     /// The next step after an accepted step with scaled error `err` (≤ 1).
     pub fn accepted(&mut self, dt: f64, err: f64) -> f64 {
         let err = err.max(1e-10);

@@ -57,6 +57,47 @@ impl SnapshotWriter {
         }
     }
 
+    /// The writer's schedule and history, for a checkpoint.
+    pub fn export_state(&self) -> serde_json::Value {
+        serde_json::json!({
+            "next": self.next.to_bits(),
+            "index": self.index,
+            "vti": self.vti.iter().map(|(t, f)| (t.to_bits(), f.clone())).collect::<Vec<_>>(),
+            "files": self.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
+            "error_history": self.error_history.iter().map(|(t, e)| (t.to_bits(), e.to_bits())).collect::<Vec<_>>(),
+        })
+    }
+
+    /// Continue the schedule saved by [`export_state`](Self::export_state).
+    pub fn restore_state(&mut self, v: &serde_json::Value) -> Result<(), String> {
+        let bad = || "the checkpoint's snapshot state is malformed".to_string();
+        self.next = f64::from_bits(v["next"].as_u64().ok_or_else(bad)?);
+        self.index = v["index"].as_u64().ok_or_else(bad)? as usize;
+        let pairs = |key: &str| -> Result<Vec<(u64, serde_json::Value)>, String> {
+            v[key]
+                .as_array()
+                .ok_or_else(bad)?
+                .iter()
+                .map(|p| Ok((p[0].as_u64().ok_or_else(bad)?, p[1].clone())))
+                .collect()
+        };
+        self.vti = pairs("vti")?
+            .into_iter()
+            .map(|(t, f)| Ok((f64::from_bits(t), f.as_str().ok_or_else(bad)?.to_string())))
+            .collect::<Result<_, String>>()?;
+        self.error_history = pairs("error_history")?
+            .into_iter()
+            .map(|(t, e)| Ok((f64::from_bits(t), f64::from_bits(e.as_u64().ok_or_else(bad)?))))
+            .collect::<Result<_, String>>()?;
+        self.files = v["files"]
+            .as_array()
+            .ok_or_else(bad)?
+            .iter()
+            .map(|f| f.as_str().map(PathBuf::from).ok_or_else(bad))
+            .collect::<Result<_, _>>()?;
+        Ok(())
+    }
+
     /// Write the `.pvd` series and the error-against-time picture (after the run).
     pub fn finish(&mut self) {
         if !self.vti.is_empty() {
