@@ -670,7 +670,7 @@ fn sigint_stops_with_a_checkpoint_and_resume_ends_bitwise_like_an_uninterrupted_
     );
     assert_eq!(r.code, 0, "{}", r.stderr);
     // The same run, interrupted once its second snapshot (t = 0.1) exists.
-    let mut child = Command::new(KPDE)
+    let child = Command::new(KPDE)
         .args(["run", "burgers.kpde", "--out", "part", "--quiet", "--threads", "2"])
         .current_dir(dir.path())
         .stderr(std::process::Stdio::piped())
