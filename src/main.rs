@@ -1024,17 +1024,10 @@ fn sweep(args: SweepArgs) -> ExitCode {
     if pairs.is_empty() {
         return bad_input("sweep: no (h, eps) pair with eps > h to run");
     }
-    let out_dir = args.out.clone().unwrap_or_else(|| {
-        let stem = args
-            .file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        PathBuf::from(format!("out/sweep-{stem}"))
-    });
-    if let Err(e) = kpde::output::check_writable(&out_dir) {
-        return bad_input(format!("output directory '{}' is not writable: {e}", out_dir.display()));
-    }
+    let out_dir = match output_dir(&args.out, &args.file, "sweep") {
+        Ok(d) => d,
+        Err(c) => return c,
+    };
     let dt_over_eps = args.dt_over_eps.or(if args.paper_table { Some(0.05) } else { None });
     let jobs = args.jobs.unwrap_or_else(rayon::current_num_threads).max(1);
     if !args.quiet {
@@ -1274,17 +1267,10 @@ fn bench(args: BenchArgs) -> ExitCode {
         ],
         _ => return bad_input("kpde bench: give both --h and --eps, or neither"),
     };
-    let out_dir = args.out.clone().unwrap_or_else(|| {
-        let stem = args
-            .file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        PathBuf::from(format!("out/bench-{stem}"))
-    });
-    if let Err(e) = kpde::output::check_writable(&out_dir) {
-        return bad_input(format!("output directory '{}' is not writable: {e}", out_dir.display()));
-    }
+    let out_dir = match output_dir(&args.out, &args.file, "bench") {
+        Ok(d) => d,
+        Err(c) => return c,
+    };
     let mut csv = String::from(
         "h,eps,points,taps,steps,rhs_evaluations,engine,threads,wall_seconds,linf_error,multiply_adds,multiply_adds_per_second\n",
     );
@@ -1669,4 +1655,19 @@ fn plot(args: PlotArgs) -> ExitCode {
         }
     }
     ExitCode::SUCCESS
+}
+
+/// The output directory of `kpde sweep`/`bench`: `--out`, or `out/<kind>-<file stem>`;
+/// checked for writability.
+fn output_dir(out: &Option<PathBuf>, file: &std::path::Path, kind: &str) -> Result<PathBuf, ExitCode> {
+    let dir = out.clone().unwrap_or_else(|| {
+        let stem = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        PathBuf::from(format!("out/{kind}-{stem}"))
+    });
+    kpde::output::check_writable(&dir)
+        .map_err(|e| bad_input(format!("output directory '{}' is not writable: {e}", dir.display())))?;
+    Ok(dir)
 }

@@ -105,12 +105,11 @@ impl Expr {
         out
     }
 
-    /// Pre-order traversal.
-    pub fn visit(&self, f: &mut dyn FnMut(&Expr)) {
-        f(self);
+    /// The direct sub-expressions, in order.
+    pub fn children(&self) -> Vec<&Expr> {
         match self {
-            Expr::Num(_) | Expr::Var(_) => {}
-            Expr::Neg(a) | Expr::Not(a) => a.visit(f),
+            Expr::Num(_) | Expr::Var(_) => vec![],
+            Expr::Neg(a) | Expr::Not(a) => vec![a],
             Expr::Add(a, b)
             | Expr::Sub(a, b)
             | Expr::Mul(a, b)
@@ -118,11 +117,16 @@ impl Expr {
             | Expr::Pow(a, b)
             | Expr::Cmp(_, a, b)
             | Expr::And(a, b)
-            | Expr::Or(a, b) => {
-                a.visit(f);
-                b.visit(f);
-            }
-            Expr::Call(_, args) => args.iter().for_each(|a| a.visit(f)),
+            | Expr::Or(a, b) => vec![a, b],
+            Expr::Call(_, args) => args.iter().collect(),
+        }
+    }
+
+    /// Pre-order traversal.
+    pub fn visit(&self, f: &mut dyn FnMut(&Expr)) {
+        f(self);
+        for c in self.children() {
+            c.visit(f);
         }
     }
 

@@ -26,22 +26,7 @@ pub fn depth(e: &Expr) -> usize {
     let mut max = 0;
     while let Some((x, d)) = stack.pop() {
         max = max.max(d);
-        match x {
-            Expr::Num(_) | Expr::Var(_) => {}
-            Expr::Neg(a) | Expr::Not(a) => stack.push((a, d + 1)),
-            Expr::Add(a, b)
-            | Expr::Sub(a, b)
-            | Expr::Mul(a, b)
-            | Expr::Div(a, b)
-            | Expr::Pow(a, b)
-            | Expr::Cmp(_, a, b)
-            | Expr::And(a, b)
-            | Expr::Or(a, b) => {
-                stack.push((a, d + 1));
-                stack.push((b, d + 1));
-            }
-            Expr::Call(_, args) => stack.extend(args.iter().map(|a| (a, d + 1))),
-        }
+        stack.extend(x.children().into_iter().map(|c| (c, d + 1)));
     }
     max
 }

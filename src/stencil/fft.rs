@@ -183,20 +183,23 @@ impl FftEngine {
             );
     }
 
+    /// Start, in the padded array, of grid row `r` (all axes but the last fixed).
+    fn row_base(&self, r: usize, rstr: &[usize]) -> usize {
+        let mut rem = r;
+        let mut base = 0;
+        for d in (0..self.dim - 1).rev() {
+            base += (rem % self.shape[d]) * rstr[d];
+            rem /= self.shape[d];
+        }
+        base
+    }
+
     fn scatter_in(&mut self, rho: &[f64]) {
         self.real.iter_mut().for_each(|v| *v = 0.0);
         let rstr = strides(&self.lens);
         let n_last = self.shape[self.dim - 1];
-        let rows = rho.len() / n_last;
-        let mut idx = vec![0usize; self.dim];
-        for r in 0..rows {
-            // Row r of the grid → its start in the padded array.
-            let mut rem = r;
-            for d in (0..self.dim - 1).rev() {
-                idx[d] = rem % self.shape[d];
-                rem /= self.shape[d];
-            }
-            let base: usize = (0..self.dim - 1).map(|d| idx[d] * rstr[d]).sum();
+        for r in 0..rho.len() / n_last {
+            let base = self.row_base(r, &rstr);
             self.real[base..base + n_last].copy_from_slice(&rho[r * n_last..(r + 1) * n_last]);
         }
     }
@@ -204,15 +207,8 @@ impl FftEngine {
     fn gather_out(&self, out: &mut [f64]) {
         let rstr = strides(&self.lens);
         let n_last = self.shape[self.dim - 1];
-        let rows = out.len() / n_last;
-        let mut idx = vec![0usize; self.dim];
-        for r in 0..rows {
-            let mut rem = r;
-            for d in (0..self.dim - 1).rev() {
-                idx[d] = rem % self.shape[d];
-                rem /= self.shape[d];
-            }
-            let base: usize = (0..self.dim - 1).map(|d| idx[d] * rstr[d]).sum();
+        for r in 0..out.len() / n_last {
+            let base = self.row_base(r, &rstr);
             out[r * n_last..(r + 1) * n_last].copy_from_slice(&self.real[base..base + n_last]);
         }
     }
