@@ -142,16 +142,20 @@ impl Integrator {
         }
     }
 
-    /// Advance by `dt`, then evaluate F at the new point (first stage of the next step).
-    pub fn step<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
+    /// Stages 2 … s of a step of length `dt` from the current point (stage 1 is primed).
+    fn stages<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
         self.prime(sys);
-        let s = self.tableau.stages();
-        for i in 1..s {
+        for i in 1..self.tableau.stages() {
             combine(&mut self.stage, &self.y, dt, &self.tableau.a[i], &self.k[..i]);
             let ti = self.t + self.tableau.c[i] * dt;
             let (_, rest) = self.k.split_at_mut(i);
             sys.rhs_into(ti, &self.stage, &mut rest[0]);
         }
+    }
+
+    /// Advance by `dt`, then evaluate F at the new point (first stage of the next step).
+    pub fn step<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
+        self.stages(sys, dt);
         combine(&mut self.stage, &self.y, dt, &self.tableau.b, &self.k);
         std::mem::swap(&mut self.y, &mut self.stage);
         self.t += dt;
@@ -181,14 +185,7 @@ impl Integrator {
             self.err_weights.is_some(),
             "try_step needs an embedded pair (a tableau with b_hat)"
         );
-        self.prime(sys);
-        let s = self.tableau.stages();
-        for i in 1..s {
-            combine(&mut self.stage, &self.y, dt, &self.tableau.a[i], &self.k[..i]);
-            let ti = self.t + self.tableau.c[i] * dt;
-            let (_, rest) = self.k.split_at_mut(i);
-            sys.rhs_into(ti, &self.stage, &mut rest[0]);
-        }
+        self.stages(sys, dt);
         let e = self.err_weights.as_deref().expect("checked above");
         combine_with_error(&mut self.stage, &self.y, dt, &self.tableau.b, e, &self.k, tol)
     }
