@@ -20,7 +20,7 @@
 
 use clap::Parser;
 use kpde::problem::load::{load_file, Loaded, Overrides};
-use kpde::solve::{initial_stable_step, solve, Scheme, SolveError, SolveOptions, TimeStep};
+use kpde::solve::{initial_stable_step, solve, SolveError, SolveOptions, TimeStep};
 
 #[derive(Parser)]
 struct Args {
@@ -41,11 +41,7 @@ struct Args {
 type Case = (String, String, String, Vec<String>);
 
 fn stable(l: &Loaded, c: f64) -> bool {
-    let scheme = Scheme {
-        kernel: l.kernel.clone(),
-        h: l.h,
-        eps: l.eps,
-    };
+    let scheme = l.scheme();
     let options = SolveOptions {
         tableau: l.tableau.clone(),
         time_step: TimeStep::Fixed(c * l.eps),
@@ -113,11 +109,7 @@ fn main() {
             ..Default::default()
         };
         let l = load_file(file.as_ref(), &ov).unwrap_or_else(|e| panic!("{e}"));
-        let scheme = Scheme {
-            kernel: l.kernel.clone(),
-            h: l.h,
-            eps: l.eps,
-        };
+        let scheme = l.scheme();
         let at_start = initial_stable_step(&l.problem, &scheme, &l.tableau).unwrap().dt / l.eps;
         // What the solver uses: the estimate is repeated every 10 steps; take its minimum
         // over a run with the default cfl (0.8).

@@ -15,12 +15,12 @@
 //!
 //! ```
 //! use kpde::problem::load::{load_file, Overrides};
-//! use kpde::solve::{solve, Scheme, SolveOptions};
+//! use kpde::solve::{solve, SolveOptions};
 //!
 //! // Series B of the paper at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
 //! let overrides = Overrides { h: Some("2^-9".into()), eps: Some("2^-6".into()), ..Default::default() };
 //! let loaded = load_file("problems/burgers_b.kpde".as_ref(), &overrides).unwrap();
-//! let scheme = Scheme { kernel: loaded.kernel.clone(), h: loaded.h, eps: loaded.eps };
+//! let scheme = loaded.scheme();
 //! // The file's cfl = 0.5 of the stable step computed from the stencil and ∂f/∂(∇ρ).
 //! let options = SolveOptions { time_step: loaded.step.time_step(), ..SolveOptions::default() };
 //! let sol = solve(&loaded.problem, &scheme, &options).unwrap();

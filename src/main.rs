@@ -8,7 +8,7 @@ use kpde::expr::Slot;
 use kpde::integrate::Tolerance;
 use kpde::problem::load::{load_file, Loaded, Overrides, StepChoice};
 use kpde::rhs::Engine;
-use kpde::solve::{initial_stable_step, memory_estimate, solve, solve_observed, Observer, Scheme, SolveOptions};
+use kpde::solve::{initial_stable_step, memory_estimate, solve, solve_observed, Observer, SolveOptions};
 use kpde::stencil::Stencil;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -521,17 +521,9 @@ fn run(mut args: RunArgs) -> ExitCode {
         };
         // The stable step is quoted only against a fixed dt; with cfl it sets the step.
         let stable = match fixed {
-            Some(_) => initial_stable_step(
-                &loaded.problem,
-                &Scheme {
-                    kernel: loaded.kernel.clone(),
-                    h: loaded.h,
-                    eps: loaded.eps,
-                },
-                &loaded.tableau,
-            )
-            .ok()
-            .map(|s| s.dt),
+            Some(_) => initial_stable_step(&loaded.problem, &loaded.scheme(), &loaded.tableau)
+                .ok()
+                .map(|s| s.dt),
             None => None,
         };
         for w in kpde::stability::regime_warnings(loaded.h, loaded.eps, stable, fixed) {
@@ -544,11 +536,7 @@ fn run(mut args: RunArgs) -> ExitCode {
             loaded.problem.title, loaded.h, loaded.eps, loaded.problem.t_end
         );
     }
-    let scheme = Scheme {
-        kernel: loaded.kernel.clone(),
-        h: loaded.h,
-        eps: loaded.eps,
-    };
+    let scheme = loaded.scheme();
     let engine = match engine(&args.common.engine) {
         Ok(e) => e,
         Err(c) => return c,
@@ -837,12 +825,9 @@ fn check(args: CommonArgs) -> ExitCode {
         Some(e) => println!("exact         {e}"),
         None => println!("exact         (not given: no error report)"),
     }
-    let scheme = Scheme {
-        kernel: l.kernel.clone(),
-        h: l.h,
-        eps: l.eps,
-    };
-    match initial_stable_step(p, &scheme, &l.tableau) {
+    let scheme = l.scheme();
+    let estimate = initial_stable_step(p, &scheme, &l.tableau);
+    match &estimate {
         Ok(st) => {
             let sig: Vec<String> = st.sigma_grad.iter().map(|s| format!("{:.4}/eps", s * l.eps)).collect();
             let dg: Vec<String> = st.max_d_grad.iter().map(|v| format!("{v:.4e}")).collect();
@@ -915,7 +900,7 @@ fn check(args: CommonArgs) -> ExitCode {
     } else {
         println!("memory        ≈ {mib:.1} MiB");
     }
-    let stable = initial_stable_step(p, &scheme, &l.tableau).ok().map(|s| s.dt);
+    let stable = estimate.as_ref().ok().map(|s| s.dt);
     let fixed = match l.step {
         StepChoice::Dt(dt) => Some(dt),
         _ => None,
@@ -1289,11 +1274,7 @@ fn bench(args: BenchArgs) -> ExitCode {
         };
         let mut o = options(&l, args.threads, engine);
         o.track_errors = true;
-        let scheme = Scheme {
-            kernel: l.kernel.clone(),
-            h: l.h,
-            eps: l.eps,
-        };
+        let scheme = l.scheme();
         let sol = match solve(&l.problem, &scheme, &o) {
             Ok(s) => s,
             Err(e) => {

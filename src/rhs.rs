@@ -287,6 +287,10 @@ impl SemiDiscrete {
     pub fn reconstruction(&self) -> &[f64] {
         &self.values
     }
+    /// Coordinates of the grid points, axis-major (`coords[d·N + i]`).
+    pub fn coordinates(&self) -> &[f64] {
+        &self.coords
+    }
     /// ∇\[ρ\] (axis-major) of the last evaluated state, in the components that were needed.
     pub fn gradient(&self) -> &[f64] {
         &self.grad

@@ -198,7 +198,6 @@ pub struct StabilityEstimator {
     r_real: f64,
     derivatives: Arc<Program>,
     flux: Arc<dyn Flux>,
-    coords: Vec<f64>,
 }
 
 impl StabilityEstimator {
@@ -214,7 +213,6 @@ impl StabilityEstimator {
             r_real,
             derivatives,
             flux,
-            coords: semi.grid().coordinates_axis_major(),
         }
     }
 
@@ -225,7 +223,7 @@ impl StabilityEstimator {
         let dim = grid.dim();
         let n = grid.len();
         let (values, grad) = (semi.reconstruction(), semi.gradient());
-        let coords = &self.coords;
+        let coords = semi.coordinates();
         const CH: usize = 4096;
         let part = |c: usize| -> Part {
             let start = c * CH;

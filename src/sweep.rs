@@ -11,7 +11,7 @@
 //! parameters (ln C₁, a, ln C₂, b, c) from a grid of starting points; the best is kept.
 
 use crate::problem::load::{load_str, Overrides};
-use crate::solve::{solve, Scheme, SolveOptions, TimeStep};
+use crate::solve::{solve, SolveOptions, TimeStep};
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
@@ -232,11 +232,7 @@ pub fn run_entries(
         };
         let outcome = (|| {
             let l = load_str(text, file, &ov).map_err(|e| e.to_string())?;
-            let scheme = Scheme {
-                kernel: l.kernel.clone(),
-                h: l.h,
-                eps: l.eps,
-            };
+            let scheme = l.scheme();
             let options = SolveOptions {
                 tableau: l.tableau.clone(),
                 time_step: match dt_over_eps {

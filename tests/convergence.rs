@@ -11,7 +11,7 @@
 
 use kpde::metrics::observed_orders;
 use kpde::problem::load::{load_str, Overrides};
-use kpde::solve::{solve, Scheme, SolveOptions};
+use kpde::solve::{solve, SolveOptions};
 
 fn errors(text: &str, levels: &[f64], ratio: f64) -> Vec<f64> {
     levels
@@ -23,11 +23,7 @@ fn errors(text: &str, levels: &[f64], ratio: f64) -> Vec<f64> {
                 ..Default::default()
             };
             let l = load_str(text, "convergence", &ov).unwrap();
-            let scheme = Scheme {
-                kernel: l.kernel.clone(),
-                h: l.h,
-                eps: l.eps,
-            };
+            let scheme = l.scheme();
             let options = SolveOptions {
                 time_step: l.step.time_step(),
                 engine: kpde::rhs::Engine::Auto,

@@ -13,11 +13,7 @@ fn load(text: &str) -> Loaded {
 }
 
 fn scheme(l: &Loaded) -> Scheme {
-    Scheme {
-        kernel: l.kernel.clone(),
-        h: l.h,
-        eps: l.eps,
-    }
+    l.scheme()
 }
 
 fn run(l: &Loaded, time_step: TimeStep) -> Result<kpde::solve::Solution, SolveError> {

@@ -45,21 +45,15 @@ fn fold(e: &Expr) -> Option<f64> {
     let all_num = match e {
         Expr::Num(_) => return num(e),
         Expr::Var(_) => false,
-        Expr::Neg(a) | Expr::Not(a) => num(a).is_some(),
-        Expr::Add(x, y)
-        | Expr::Sub(x, y)
-        | Expr::Mul(x, y)
-        | Expr::Div(x, y)
-        | Expr::Pow(x, y)
-        | Expr::Cmp(_, x, y)
-        | Expr::And(x, y)
-        | Expr::Or(x, y) => num(x).is_some() && num(y).is_some(),
-        Expr::Call(f, args) => {
-            args.iter().all(|a| num(a).is_some())
-                && BUILTINS
-                    .iter()
-                    .any(|(name, arity)| name == f && arity.accepts(args.len()))
+        // A call of a helper (not yet inlined) is not folded; the evaluator would not know it.
+        Expr::Call(f, args)
+            if !BUILTINS
+                .iter()
+                .any(|(name, arity)| name == f && arity.accepts(args.len())) =>
+        {
+            false
         }
+        _ => e.children().iter().all(|c| num(c).is_some()),
     };
     if !all_num {
         return None;

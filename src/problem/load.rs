@@ -173,6 +173,17 @@ pub struct Loaded {
     pub derivatives: Arc<Program>,
 }
 
+impl Loaded {
+    /// The discretisation the file asks for: its kernel, h and ε.
+    pub fn scheme(&self) -> crate::solve::Scheme {
+        crate::solve::Scheme {
+            kernel: self.kernel.clone(),
+            h: self.h,
+            eps: self.eps,
+        }
+    }
+}
+
 impl fmt::Debug for Loaded {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Loaded")
