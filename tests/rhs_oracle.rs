@@ -53,15 +53,25 @@ fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
 
 #[test]
 fn skipping_empty_windows_changes_nothing() {
-    for dim in 1..=3 {
+    // Supports cut along the first axis (whole rows empty) and along the last axis (rows
+    // non-zero only in part of their columns, which the skip trims per row).
+    type Support = fn(&[f64]) -> bool;
+    let cuts: [Support; 2] = [
+        |x| x[0] <= -0.1,
+        |x| {
+            let l = x[x.len() - 1];
+            l > -0.3 && l < 0.1 && x[0] < 0.4
+        },
+    ];
+    for (dim, cut) in (1..=3).flat_map(|d| cuts.iter().map(move |c| (d, c))) {
         let (grid, kernel, eps) = setup(dim);
-        // A state with compact support (most windows empty) and some isolated spikes.
+        // A state with compact support (most windows empty) and an isolated spike.
         let n = grid.len();
         let mut rho = random_state(n, 23 + dim as u64);
         let mut x = vec![0.0; dim];
         for (i, v) in rho.iter_mut().enumerate() {
             grid.point(i, &mut x);
-            if x[0] > -0.1 && i != n - 1 {
+            if !cut(&x) && i != n - 1 {
                 *v = 0.0;
             }
         }

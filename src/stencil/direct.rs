@@ -109,15 +109,17 @@ impl DirectEngine {
         }
     }
 
-    /// True if every input the outputs `j0 .. j0 + len` of `line` read is zero.
-    fn window_is_zero(&self, line: usize, j0: usize, len: usize) -> bool {
+    /// The outputs `j0 .. j0 + len` of `line` that may be non-zero, as a sub-range
+    /// `[a, b)` of `j0 .. j0 + len` (a ≥ b: every input they read is zero). An output j
+    /// reads the padded columns `[j, j + 2m]` of the rows in its window; it is kept if one
+    /// of those rows has a non-zero range `[f, e)` meeting them, i.e. if `f − 2m ≤ j < e`.
+    fn live_range(&self, line: usize, j0: usize, len: usize) -> (usize, usize) {
         let m = self.m as isize;
         let row0 = self.line_rows[line] as isize;
-        // Padded columns read: j0 − m + m … j0 + len − 1 + m + m, i.e. [j0, j0 + len + 2m).
-        let (a, b) = (j0 as u32, (j0 + len + 2 * self.m) as u32);
         let nd = self.dim - 1;
         let side = 2 * self.m + 1;
         let count = side.pow(nd as u32);
+        let (mut lo, mut hi) = (usize::MAX, 0usize);
         for c in 0..count {
             let mut rem = c;
             let mut r = row0;
@@ -127,11 +129,12 @@ impl DirectEngine {
                 r += delta * self.row_strides[d] as isize;
             }
             let (f, e) = self.row_nonzero[r as usize];
-            if f < e && f < b && a < e {
-                return false;
+            if f < e {
+                lo = lo.min((f as usize).saturating_sub(2 * self.m));
+                hi = hi.max(e as usize);
             }
         }
-        true
+        (lo.max(j0), hi.min(j0 + len))
     }
 
     /// Use (or not) the FMA code path; for tests that compare the two.
@@ -313,20 +316,37 @@ impl DirectEngine {
             let len = SEGMENT.min(last - j0);
             let base = self.line_base(line) + j0;
             let out0 = line * last + j0;
-            if self.skip_empty && self.window_is_zero(line, j0, len) {
+            // With the skip, only the outputs whose window holds a non-zero input are
+            // computed; the others are set to zero.
+            let (a, b) = if self.skip_empty {
+                self.live_range(line, j0, len)
+            } else {
+                (j0, j0 + len)
+            };
+            let zero = |from: usize, to: usize| {
+                if from >= to {
+                    return;
+                }
                 // SAFETY: as in `segment`: this item's output indices only.
                 unsafe {
                     if needs.values {
-                        std::slice::from_raw_parts_mut(vals.0.add(out0), len).fill(0.0);
+                        std::slice::from_raw_parts_mut(vals.0.add(line * last + from), to - from).fill(0.0);
                     }
                     for (d, &want) in needs.grad.iter().enumerate() {
                         if want {
-                            std::slice::from_raw_parts_mut(grads.0.add(d * self.len + out0), len).fill(0.0);
+                            let at = d * self.len + line * last + from;
+                            std::slice::from_raw_parts_mut(grads.0.add(at), to - from).fill(0.0);
                         }
                     }
                 }
+            };
+            if a >= b {
+                zero(j0, j0 + len);
                 return;
             }
+            zero(j0, a);
+            zero(b, j0 + len);
+            let (base, len, out0) = (base + (a - j0), b - a, out0 + (a - j0));
             #[cfg(target_arch = "x86_64")]
             if fma {
                 // SAFETY: `fma` is true only when AVX2 and FMA were detected at run time.
