@@ -14,18 +14,16 @@ use crate::grid::{Grid, MAX_DIM};
 use crate::integrate::OdeSystem;
 use crate::kernel::Kernel;
 use crate::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
-use rayon::prelude::*;
 use std::sync::Arc;
 
 /// Points per flux block.
 pub const BLOCK: usize = 256;
 
-/// A view of `dim` axis-major fields restricted to a block of points.
+/// A view of `dim` fields (one slice per axis) restricted to a block of points.
 #[derive(Clone, Copy, Debug)]
 pub struct Fields<'a> {
-    data: &'a [f64],
-    stride: usize,
-    start: usize,
+    axes: [&'a [f64]; MAX_DIM],
+    dim: usize,
     len: usize,
 }
 
@@ -33,30 +31,46 @@ impl<'a> Fields<'a> {
     /// Fields stored axis-major with `stride` values per axis, restricted to
     /// points `start .. start + len`.
     pub fn new(data: &'a [f64], stride: usize, start: usize, len: usize) -> Self {
+        let dim = data.len().checked_div(stride).unwrap_or(0);
+        assert!(dim <= MAX_DIM);
+        let mut axes: [&'a [f64]; MAX_DIM] = [&[]; MAX_DIM];
+        for (d, a) in axes.iter_mut().enumerate().take(dim) {
+            *a = &data[d * stride + start..][..len];
+        }
+        Fields { axes, dim, len }
+    }
+    /// Fields given as one slice per axis, all of the same length.
+    pub fn from_axes(slices: &[&'a [f64]]) -> Self {
+        assert!(slices.len() <= MAX_DIM);
+        let len = slices.first().map_or(0, |s| s.len());
+        let mut axes: [&'a [f64]; MAX_DIM] = [&[]; MAX_DIM];
+        for (a, s) in axes.iter_mut().zip(slices) {
+            assert_eq!(s.len(), len, "fields of different lengths");
+            *a = s;
+        }
         Fields {
-            data,
-            stride,
-            start,
+            axes,
+            dim: slices.len(),
             len,
         }
     }
     /// No fields at all (for inputs a computation does not read).
     pub fn empty() -> Fields<'static> {
         Fields {
-            data: &[],
-            stride: 0,
-            start: 0,
+            axes: [&[]; MAX_DIM],
+            dim: 0,
             len: 0,
         }
     }
     /// Number of components (axes) stored.
     pub fn dim(&self) -> usize {
-        self.data.len().checked_div(self.stride).unwrap_or(0)
+        self.dim
     }
     /// Component `d` over the block.
     #[inline]
     pub fn axis(&self, d: usize) -> &'a [f64] {
-        &self.data[d * self.stride + self.start..][..self.len]
+        assert!(d < self.dim, "axis {d} of {} fields", self.dim);
+        self.axes[d]
     }
     /// Number of points.
     pub fn len(&self) -> usize {
@@ -302,34 +316,56 @@ impl SemiDiscrete {
     }
 
     /// `out = −f(t, x_i, \[ρ\]_i, ∇\[ρ\]_i)` for every grid point.
+    ///
+    /// f is evaluated piece by piece as the engine finishes the convolutions of a piece
+    /// ([`ConvolutionEngine::apply_then`]): one parallel phase per evaluation, on outputs
+    /// still in cache.
     pub fn rhs_into(&mut self, t: f64, rho: &[f64], out: &mut [f64]) {
         assert_eq!(out.len(), self.grid.len());
-        self.convolve(rho);
         self.evaluations += 1;
         let n = self.grid.len();
         let flux = &*self.flux;
         let coords = &self.coords;
-        let values = &self.values;
-        let grad = &self.grad;
-        // Blocks are small for cache reuse inside f; tasks group 16 of them so that the
-        // scheduling cost stays far below the work.
-        out.par_chunks_mut(BLOCK)
-            .enumerate()
-            .with_min_len(16)
-            .for_each(|(b, chunk)| {
-                let start = b * BLOCK;
-                let len = chunk.len();
+        let out_ptr = OutPtr(out.as_mut_ptr());
+        let done = move |start: usize, vals: &[f64], grads: &[&[f64]]| {
+            let len = vals.len();
+            assert!(start + len <= n);
+            // SAFETY: the engine hands out disjoint pieces of 0..n, each once, and `out`
+            // (length n) is borrowed mutably for the whole call.
+            let chunk = unsafe { std::slice::from_raw_parts_mut(out_ptr.get().add(start), len) };
+            let mut gs: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
+            for b in (0..len).step_by(BLOCK) {
+                let bl = BLOCK.min(len - b);
+                for (g, src) in gs.iter_mut().zip(grads) {
+                    *g = &src[b..b + bl];
+                }
                 let block = FluxBlock {
                     t,
-                    x: Fields::new(coords, n, start, len),
-                    rho: &values[start..start + len],
-                    grad: Fields::new(grad, n, start, len),
+                    x: Fields::new(coords, n, start + b, bl),
+                    rho: &vals[b..b + bl],
+                    grad: Fields::from_axes(&gs[..grads.len()]),
                 };
-                flux.eval_block(&block, chunk);
-                for o in chunk.iter_mut() {
-                    *o = -*o;
+                let o = &mut chunk[b..b + bl];
+                flux.eval_block(&block, o);
+                for v in o.iter_mut() {
+                    *v = -*v;
                 }
-            });
+            }
+        };
+        self.engine
+            .apply_then(rho, &self.needs, &mut self.values, &mut self.grad, &done);
+    }
+}
+
+/// The output buffer shared by the pieces of [`SemiDiscrete::rhs_into`].
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f64);
+// SAFETY: pieces write disjoint index ranges (see `rhs_into`).
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+impl OutPtr {
+    fn get(self) -> *mut f64 {
+        self.0
     }
 }
 

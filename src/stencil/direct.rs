@@ -10,8 +10,8 @@
 //! Every output is computed by the same sequence of operations whatever the block and
 //! thread decomposition, so results are bitwise reproducible across thread counts.
 
-use super::{ConvolutionEngine, Needs, Stencil};
-use crate::grid::Grid;
+use super::{ConvolutionEngine, Done, Needs, Stencil};
+use crate::grid::{Grid, MAX_DIM};
 use rayon::prelude::*;
 
 /// Relative size below which inputs count as zero for the empty-window skip (2⁻⁶⁰ ≈ 8.7e-19).
@@ -304,7 +304,7 @@ unsafe fn segment_avx2<const D: usize, const B: usize>(
 }
 
 impl DirectEngine {
-    fn run<const D: usize, const B: usize>(&self, needs: &Needs, vals: OutPtr, grads: OutPtr) {
+    fn run<const D: usize, const B: usize>(&self, needs: &Needs, vals: OutPtr, grads: OutPtr, done: Option<&Done<'_>>) {
         let last = *self.shape.last().unwrap();
         let lines = self.len / last;
         let nseg = last.div_ceil(SEGMENT);
@@ -314,6 +314,43 @@ impl DirectEngine {
             let line = s / nseg;
             let j0 = (s % nseg) * SEGMENT;
             let len = SEGMENT.min(last - j0);
+            let out0 = line * last + j0;
+            self.compute_segment::<D, B>(needs, vals, grads, line, j0, len, fma);
+            if let Some(done) = done {
+                // SAFETY: this item has just written outputs out0 .. out0 + len (of every
+                // component) and no other item touches them; the buffers have length n and
+                // dim·n (checked in `apply_then`).
+                unsafe {
+                    let v = std::slice::from_raw_parts(vals.0.add(out0), len);
+                    let mut gs: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
+                    for (d, g) in gs.iter_mut().enumerate().take(D) {
+                        *g = std::slice::from_raw_parts(grads.0.add(d * self.len + out0), len);
+                    }
+                    done(out0, v, &gs[..D]);
+                }
+            }
+        };
+        // Cost per item ≈ SEGMENT × pairs; keep at least ~2^16 operations per task.
+        let min_len = (65536 / (SEGMENT * (self.offs.len() + 1))).max(1);
+        (0..items).into_par_iter().with_min_len(min_len).for_each(work);
+    }
+
+    /// Compute (or, with the skip, zero where the window is empty) the outputs `j0 .. j0 +
+    /// len` of `line`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn compute_segment<const D: usize, const B: usize>(
+        &self,
+        needs: &Needs,
+        vals: OutPtr,
+        grads: OutPtr,
+        line: usize,
+        j0: usize,
+        len: usize,
+        fma: bool,
+    ) {
+        let last = *self.shape.last().unwrap();
+        {
             let base = self.line_base(line) + j0;
             let out0 = line * last + j0;
             // With the skip, only the outputs whose window holds a non-zero input are
@@ -355,40 +392,50 @@ impl DirectEngine {
             }
             let _ = fma;
             segment::<D, B, false>(self, base, len, out0, vals, grads, needs.values, &needs.grad);
-        };
-        // Cost per item ≈ SEGMENT × pairs; keep at least ~2^16 operations per task.
-        let min_len = (65536 / (SEGMENT * (self.offs.len() + 1))).max(1);
-        (0..items).into_par_iter().with_min_len(min_len).for_each(work);
+        }
     }
 }
 
-impl ConvolutionEngine for DirectEngine {
-    fn apply(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64]) {
+impl DirectEngine {
+    fn dispatch(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64], done: Option<&Done<'_>>) {
         assert_eq!(rho.len(), self.len);
         assert_eq!(needs.grad.len(), self.dim);
-        if needs.values {
+        if needs.values || done.is_some() {
             assert_eq!(values.len(), self.len);
         }
-        if needs.grad.iter().any(|&g| g) {
+        if needs.grad.iter().any(|&g| g) || done.is_some() {
             assert_eq!(grad.len(), self.dim * self.len);
         }
         if needs.count() == 0 {
+            if let Some(done) = done {
+                super::pieces_then(self.dim, values, grad, done);
+            }
             return;
         }
         self.fill_padded(rho);
         let vals = OutPtr(values.as_mut_ptr());
         let grads = OutPtr(grad.as_mut_ptr());
         match self.dim {
-            1 => self.run::<1, 16>(needs, vals, grads),
-            2 => self.run::<2, 8>(needs, vals, grads),
-            3 => self.run::<3, 8>(needs, vals, grads),
-            4 => self.run::<4, 4>(needs, vals, grads),
-            5 => self.run::<5, 4>(needs, vals, grads),
-            6 => self.run::<6, 4>(needs, vals, grads),
-            7 => self.run::<7, 4>(needs, vals, grads),
-            8 => self.run::<8, 4>(needs, vals, grads),
+            1 => self.run::<1, 16>(needs, vals, grads, done),
+            2 => self.run::<2, 8>(needs, vals, grads, done),
+            3 => self.run::<3, 8>(needs, vals, grads, done),
+            4 => self.run::<4, 4>(needs, vals, grads, done),
+            5 => self.run::<5, 4>(needs, vals, grads, done),
+            6 => self.run::<6, 4>(needs, vals, grads, done),
+            7 => self.run::<7, 4>(needs, vals, grads, done),
+            8 => self.run::<8, 4>(needs, vals, grads, done),
             d => unreachable!("grid dimension {d} exceeds MAX_DIM"),
         }
+    }
+}
+
+impl ConvolutionEngine for DirectEngine {
+    fn apply(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64]) {
+        self.dispatch(rho, needs, values, grad, None);
+    }
+
+    fn apply_then(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64], done: &Done<'_>) {
+        self.dispatch(rho, needs, values, grad, Some(done));
     }
 
     fn name(&self) -> &'static str {

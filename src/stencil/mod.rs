@@ -186,6 +186,44 @@ pub trait ConvolutionEngine: Send {
     fn name(&self) -> &'static str;
     /// Skip work on inputs that are zero where the engine can (default: nothing to skip).
     fn set_skip_empty(&mut self, _on: bool) {}
+
+    /// [`apply`](Self::apply), then `done(start, values, grad)` for consecutive pieces of
+    /// the outputs covering the whole grid: `values` is \[ρ\] at the points
+    /// `start .. start + values.len()` and `grad[d]` is ∂_d\[ρ\] there. `values` must have
+    /// the grid's length and `grad` dim times that, whatever `needs` says; outputs not
+    /// needed are passed as they are in the buffers.
+    ///
+    /// Pieces are handed out in parallel. An engine that computes its outputs piece by piece
+    /// calls `done` on a piece as soon as it is finished, on the same thread, while the
+    /// outputs are still in cache and without a second parallel phase (the direct engine
+    /// does); the default computes everything first.
+    fn apply_then(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64], done: &Done<'_>) {
+        self.apply(rho, needs, values, grad);
+        pieces_then(needs.grad.len(), values, grad, done);
+    }
+}
+
+/// The callback of [`ConvolutionEngine::apply_then`]: first output index, \[ρ\] and one
+/// slice per gradient component over the piece.
+pub type Done<'a> = dyn Fn(usize, &[f64], &[&[f64]]) + Sync + 'a;
+
+/// Points per piece handed to [`Done`] by engines without their own decomposition.
+const PIECE: usize = 4096;
+
+/// Call `done` on pieces of already computed outputs, in parallel.
+pub(crate) fn pieces_then(dim: usize, values: &[f64], grad: &[f64], done: &Done<'_>) {
+    use rayon::prelude::*;
+    let n = values.len();
+    assert_eq!(grad.len(), dim * n);
+    (0..n.div_ceil(PIECE)).into_par_iter().for_each(|c| {
+        let start = c * PIECE;
+        let len = PIECE.min(n - start);
+        let mut gs: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
+        for (d, g) in gs.iter_mut().enumerate().take(dim) {
+            *g = &grad[d * n + start..][..len];
+        }
+        done(start, &values[start..start + len], &gs[..dim]);
+    });
 }
 
 /// The slow, obviously-correct oracle: for every grid point, sum over every other grid
