@@ -120,6 +120,30 @@ impl Grid {
         })
     }
 
+    /// The sub-grid of the points with multi-indices `lo .. lo + shape` (same spacing; the
+    /// coordinates are the same numbers as in `self`, computed from the same integers).
+    pub fn block(&self, lo: &[usize], shape: &[usize]) -> Grid {
+        assert_eq!(lo.len(), self.dim());
+        assert_eq!(shape.len(), self.dim());
+        for d in 0..self.dim() {
+            assert!(
+                shape[d] > 0 && lo[d] + shape[d] <= self.shape[d],
+                "block outside the grid"
+            );
+        }
+        let dim = self.dim();
+        let mut strides = vec![1usize; dim];
+        for d in (0..dim.saturating_sub(1)).rev() {
+            strides[d] = strides[d + 1] * shape[d + 1];
+        }
+        Grid {
+            h: self.h,
+            first: self.first.iter().zip(lo).map(|(&f, &l)| f + l as i64).collect(),
+            shape: shape.to_vec(),
+            strides,
+        }
+    }
+
     /// Dimension n.
     pub fn dim(&self) -> usize {
         self.shape.len()

@@ -44,6 +44,9 @@
 
 #![warn(missing_docs)]
 
+pub mod decomposition;
+#[cfg(feature = "mpi")]
+pub mod distributed;
 pub mod expr;
 pub mod grid;
 pub mod integrate;

@@ -326,6 +326,9 @@ fn engine(name: &str) -> Result<Engine, ExitCode> {
     Engine::by_name(name).ok_or_else(|| bad_input(format!("--engine {name}: expected direct, fft or auto")))
 }
 
+#[cfg(feature = "mpi")]
+mod mpi_run;
+
 fn main() -> ExitCode {
     // Die quietly on a closed pipe (`kpde sweep … | head`) like other command-line tools,
     // instead of panicking in println!.
@@ -350,6 +353,8 @@ fn main() -> ExitCode {
         }
     };
     match cli.command {
+        #[cfg(feature = "mpi")]
+        Command::Run(args) if mpi_run::launched() => mpi_run::run(args),
         Command::Run(args) => run(args),
         Command::Check(args) => check(args),
         Command::Sweep(args) => sweep(args),

@@ -198,6 +198,7 @@ impl SolveError {
         matches!(
             self,
             SolveError::Grid(_)
+                | SolveError::Unsupported { .. }
                 | SolveError::Parameter { .. }
                 | SolveError::Dimension { .. }
                 | SolveError::NonFiniteInitial { .. }
@@ -213,6 +214,12 @@ pub enum SolveError {
     /// The grid could not be built.
     #[error(transparent)]
     Grid(#[from] GridError),
+    /// A feature the chosen mode of running does not offer (a distributed run's limits).
+    #[error("{what}")]
+    Unsupported {
+        /// What is not available, and what to do instead.
+        what: String,
+    },
     /// Parameters of the scheme are unusable.
     #[error("{what} = {value} must be positive and finite")]
     Parameter {

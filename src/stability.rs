@@ -219,6 +219,12 @@ impl StabilityEstimator {
     /// The stable step for the state whose convolutions `semi` holds (after a right-hand-side
     /// evaluation at time `t`).
     pub fn estimate(&self, semi: &SemiDiscrete, t: f64) -> StableStep {
+        self.estimate_where(semi, t, &|_| true)
+    }
+
+    /// [`estimate`](Self::estimate) over the grid points `include` accepts (flat indices of
+    /// `semi`'s grid): a process of a distributed run counts only the points it owns.
+    pub fn estimate_where(&self, semi: &SemiDiscrete, t: f64, include: &(dyn Fn(usize) -> bool + Sync)) -> StableStep {
         let grid = semi.grid();
         let dim = grid.dim();
         let n = grid.len();
@@ -234,7 +240,9 @@ impl StabilityEstimator {
             let rho = &values[start..start + len];
             let g = Fields::new(grad, n, start, len);
             self.derivatives.eval(t, x, rho, g, &mut refs);
-            let bad = (0..len).filter(|&p| bufs.iter().any(|b| !b[p].is_finite())).count();
+            let bad = (0..len)
+                .filter(|&p| include(start + p) && bufs.iter().any(|b| !b[p].is_finite()))
+                .count();
             if bad > 0 {
                 self.lipschitz_fallback(t, x, rho, g, &mut bufs);
             }
@@ -243,7 +251,7 @@ impl StabilityEstimator {
                 max: vec![0.0; dim + 1],
                 non_finite: bad,
             };
-            for p in 0..len {
+            for p in (0..len).filter(|&p| include(start + p)) {
                 let imag: f64 = (0..dim)
                     .map(|d| (bufs[d + 1][p] * self.sigma[d]).powi(2))
                     .sum::<f64>()

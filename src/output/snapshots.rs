@@ -161,24 +161,34 @@ pub fn snapshot_csv(grid: &Grid, state: &[f64], recon: &[f64], exact: Option<&[f
 /// VTK XML image data (ASCII) of a snapshot in 2-D or 3-D. VTK orders points with x
 /// fastest; the grid is row-major with the last axis fastest, so points are reordered.
 pub fn snapshot_vti(grid: &Grid, arrays: &[(&str, &[f64])]) -> String {
-    let dim = grid.dim();
-    let shape = grid.shape();
-    let n3 = [
-        shape[0],
-        if dim > 1 { shape[1] } else { 1 },
-        if dim > 2 { shape[2] } else { 1 },
-    ];
-    let mut origin = vec![0.0; dim];
-    grid.point(0, &mut origin);
-    let o = [
-        origin[0],
-        if dim > 1 { origin[1] } else { 0.0 },
-        if dim > 2 { origin[2] } else { 0.0 },
-    ];
-    let h = grid.h();
-    let extent = format!("0 {} 0 {} 0 {}", n3[0] - 1, n3[1] - 1, n3[2] - 1);
+    piece_vti(grid, &vec![0; grid.dim()], grid.shape(), arrays)
+}
+
+/// Pad a multi-index or shape to VTK's three axes.
+fn three(v: &[usize], fill: usize) -> [usize; 3] {
+    [v[0], *v.get(1).unwrap_or(&fill), *v.get(2).unwrap_or(&fill)]
+}
+
+/// VTK XML image data of the box `lo .. lo + shape` of `global` (one process's piece of a
+/// distributed run); extents are in global point indices, so pieces fit together under a
+/// `.pvti` master ([`pvti`]). `arrays` hold the box's values in its own row-major order.
+pub fn piece_vti(global: &Grid, lo: &[usize], shape: &[usize], arrays: &[(&str, &[f64])]) -> String {
+    let dim = global.dim();
+    let n3 = three(shape, 1);
+    let whole = whole_extent(global);
+    let l3 = three(lo, 0);
+    let extent = format!(
+        "{} {} {} {} {} {}",
+        l3[0],
+        l3[0] + n3[0] - 1,
+        l3[1],
+        l3[1] + n3[1] - 1,
+        l3[2],
+        l3[2] + n3[2] - 1
+    );
+    let (o, h) = (origin(global), global.h());
     let mut out = format!(
-        "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <ImageData WholeExtent=\"{extent}\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{h:e} {h:e} {h:e}\">\n    <Piece Extent=\"{extent}\">\n      <PointData Scalars=\"{}\">\n",
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <ImageData WholeExtent=\"{whole}\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{h:e} {h:e} {h:e}\">\n    <Piece Extent=\"{extent}\">\n      <PointData Scalars=\"{}\">\n",
         o[0], o[1], o[2], arrays[0].0
     );
     for (name, data) in arrays {
@@ -204,6 +214,55 @@ pub fn snapshot_vti(grid: &Grid, arrays: &[(&str, &[f64])]) -> String {
         out.push_str("        </DataArray>\n");
     }
     out.push_str("      </PointData>\n    </Piece>\n  </ImageData>\n</VTKFile>\n");
+    out
+}
+
+fn whole_extent(global: &Grid) -> String {
+    let s = three(global.shape(), 1);
+    format!("0 {} 0 {} 0 {}", s[0] - 1, s[1] - 1, s[2] - 1)
+}
+
+fn origin(global: &Grid) -> [f64; 3] {
+    let dim = global.dim();
+    let mut first = vec![0.0; dim];
+    global.point(0, &mut first);
+    [
+        first[0],
+        if dim > 1 { first[1] } else { 0.0 },
+        if dim > 2 { first[2] } else { 0.0 },
+    ]
+}
+
+/// The `.pvti` master of pieces written by [`piece_vti`]: `pieces` are (lo, shape, file
+/// name relative to the master), `names` the point-data arrays every piece holds.
+pub fn pvti(global: &Grid, pieces: &[(Vec<usize>, Vec<usize>, String)], names: &[&str]) -> String {
+    let (o, h) = (origin(global), global.h());
+    let mut out = format!(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"PImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <PImageData WholeExtent=\"{}\" GhostLevel=\"0\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{h:e} {h:e} {h:e}\">\n    <PPointData Scalars=\"{}\">\n",
+        whole_extent(global),
+        o[0],
+        o[1],
+        o[2],
+        names[0]
+    );
+    for name in names {
+        let _ = writeln!(out, "      <PDataArray type=\"Float64\" Name=\"{name}\"/>");
+    }
+    out.push_str("    </PPointData>\n");
+    for (lo, shape, file) in pieces {
+        let (l3, n3) = (three(lo, 0), three(shape, 1));
+        let _ = writeln!(
+            out,
+            "    <Piece Extent=\"{} {} {} {} {} {}\" Source=\"{file}\"/>",
+            l3[0],
+            l3[0] + n3[0] - 1,
+            l3[1],
+            l3[1] + n3[1] - 1,
+            l3[2],
+            l3[2] + n3[2] - 1
+        );
+    }
+    out.push_str("  </PImageData>\n</VTKFile>\n");
     out
 }
 

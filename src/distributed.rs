@@ -1,0 +1,532 @@
+//! Domain-decomposed solves over MPI (`--features mpi`).
+//!
+//! The grid is split into boxes over a Cartesian communicator (`MPI_Dims_create` chooses
+//! the arrangement, [`crate::decomposition::Block`] the boxes). Every process holds its box
+//! plus a halo of m = stencil half-width points on each side, integrates the whole extended
+//! array with the ordinary [`SemiDiscrete`] system and [`Integrator`], and before every
+//! right-hand-side evaluation overwrites the halo of the stage input with its neighbours'
+//! owned values (non-blocking sends, one axis after the other so corners travel too). The
+//! values at the owned points therefore see exactly the inputs of a single-process run; the
+//! halo's own updates are never used. Rayon threads work inside each process as usual.
+//!
+//! Global quantities are reductions over owned points only: the stable step (min), the
+//! blow-up check (max |ρ_i| with its place, any non-finite value), the error metrics (max
+//! and sums, merged in rank order so every process gets the same numbers).
+//!
+//! Not supported here (refused with a message): adaptive stepping, checkpoints and resume,
+//! snapshots during the run (pieces of the final state are written instead).
+
+use crate::decomposition::Block;
+use crate::grid::{Grid, MAX_DIM};
+use crate::integrate::{Integrator, OdeSystem};
+use crate::metrics::{ErrorTracker, StepErrors};
+use crate::problem::Problem;
+use crate::rhs::{Fields, SemiDiscrete};
+use crate::solve::{Scheme, Solution, SolveError, SolveOptions, TimeStep};
+use crate::stability::{StabilityEstimator, StableStep};
+use crate::stencil::Stencil;
+use mpi::collective::SystemOperation;
+use mpi::topology::{CartesianCommunicator, Communicator, SimpleCommunicator};
+use mpi::traits::*;
+use std::time::Instant;
+
+/// The processes' arrangement and this process's box.
+pub struct Decomposed {
+    comm: CartesianCommunicator,
+    /// This process's box.
+    pub block: Block,
+    /// (lower, upper) neighbour ranks per axis.
+    neighbours: Vec<(Option<i32>, Option<i32>)>,
+    /// Per axis: indices of the slabs sent to / received from (lower, upper).
+    send: Vec<[Vec<usize>; 2]>,
+    recv: Vec<[Vec<usize>; 2]>,
+    /// (extended index, global index) of every owned point.
+    owned: Vec<(usize, usize)>,
+    /// Extended index → owned?
+    is_owned: Vec<bool>,
+}
+
+/// `MPI_Dims_create`: a balanced arrangement of `size` processes over `dim` axes.
+pub fn dims_create(size: usize, dim: usize) -> Vec<usize> {
+    let mut dims = vec![0i32; dim];
+    // SAFETY: `dims` has `dim` entries, as MPI_Dims_create requires; MPI is initialised
+    // (a communicator exists whenever this module is used).
+    unsafe {
+        mpi::ffi::MPI_Dims_create(size as i32, dim as i32, dims.as_mut_ptr());
+    }
+    dims.into_iter().map(|d| d as usize).collect()
+}
+
+impl Decomposed {
+    /// Split `grid` over the processes of `world` with halos of width `halo`.
+    pub fn new(world: &SimpleCommunicator, grid: &Grid, halo: usize) -> Result<Decomposed, String> {
+        let dim = grid.dim();
+        let dims = dims_create(world.size() as usize, dim);
+        let idims: Vec<i32> = dims.iter().map(|&d| d as i32).collect();
+        let comm = world
+            .create_cartesian_communicator(&idims, &vec![false; dim], false)
+            .ok_or("MPI_Cart_create returned no communicator")?;
+        let coords: Vec<usize> = comm
+            .rank_to_coordinates(comm.rank())
+            .into_iter()
+            .map(|c| c as usize)
+            .collect();
+        let block = Block::new(grid.shape(), &dims, &coords, halo)?;
+        let neighbours = (0..dim).map(|d| comm.shift(d as i32, 1)).collect();
+        let send = (0..dim)
+            .map(|d| [block.slab(d, false, true), block.slab(d, true, true)])
+            .collect();
+        let recv = (0..dim)
+            .map(|d| [block.slab(d, false, false), block.slab(d, true, false)])
+            .collect();
+        let owned = block.owned_indices();
+        let mut is_owned = vec![false; block.ext_len()];
+        for &(e, _) in &owned {
+            is_owned[e] = true;
+        }
+        Ok(Decomposed {
+            comm,
+            block,
+            neighbours,
+            send,
+            recv,
+            owned,
+            is_owned,
+        })
+    }
+
+    /// This process's rank.
+    pub fn rank(&self) -> i32 {
+        self.comm.rank()
+    }
+    /// Number of processes.
+    pub fn size(&self) -> i32 {
+        self.comm.size()
+    }
+    /// The communicator.
+    pub fn comm(&self) -> &CartesianCommunicator {
+        &self.comm
+    }
+    /// (extended index, global index) of every owned point.
+    pub fn owned(&self) -> &[(usize, usize)] {
+        &self.owned
+    }
+
+    /// Overwrite the halo of `y` (an extended-box array) with the neighbours' owned values.
+    pub fn exchange(&self, y: &mut [f64]) {
+        for d in 0..self.block.dim() {
+            let (lower, upper) = self.neighbours[d];
+            let pack = |side: usize| -> Vec<f64> { self.send[d][side].iter().map(|&i| y[i]).collect() };
+            let out_lo = lower.map(|_| pack(0));
+            let out_hi = upper.map(|_| pack(1));
+            let mut in_lo = vec![0.0; if lower.is_some() { self.recv[d][0].len() } else { 0 }];
+            let mut in_hi = vec![0.0; if upper.is_some() { self.recv[d][1].len() } else { 0 }];
+            // Tag 2d: travelling down the axis, 2d + 1: travelling up.
+            let (down, up) = (2 * d as i32, 2 * d as i32 + 1);
+            mpi::request::scope(|scope| {
+                let s_lo = match (lower, &out_lo) {
+                    (Some(r), Some(b)) => Some(self.comm.process_at_rank(r).immediate_send_with_tag(
+                        scope,
+                        &b[..],
+                        down,
+                    )),
+                    _ => None,
+                };
+                let s_hi = match (upper, &out_hi) {
+                    (Some(r), Some(b)) => Some(self.comm.process_at_rank(r).immediate_send_with_tag(scope, &b[..], up)),
+                    _ => None,
+                };
+                if let Some(r) = lower {
+                    self.comm.process_at_rank(r).receive_into_with_tag(&mut in_lo[..], up);
+                }
+                if let Some(r) = upper {
+                    self.comm.process_at_rank(r).receive_into_with_tag(&mut in_hi[..], down);
+                }
+                if let Some(s) = s_lo {
+                    s.wait();
+                }
+                if let Some(s) = s_hi {
+                    s.wait();
+                }
+            });
+            for (&i, &v) in self.recv[d][0].iter().zip(&in_lo) {
+                y[i] = v;
+            }
+            for (&i, &v) in self.recv[d][1].iter().zip(&in_hi) {
+                y[i] = v;
+            }
+        }
+    }
+
+    /// Every process's `values`, concatenated in rank order.
+    fn gather(&self, values: &[f64]) -> Vec<Vec<f64>> {
+        let k = values.len();
+        let mut all = vec![0.0; k * self.size() as usize];
+        self.comm.all_gather_into(values, &mut all[..]);
+        all.chunks(k).map(|c| c.to_vec()).collect()
+    }
+
+    fn min(&self, v: f64) -> f64 {
+        let mut out = 0.0;
+        self.comm.all_reduce_into(&v, &mut out, SystemOperation::min());
+        out
+    }
+}
+
+/// The semi-discrete system on the extended box with the halo exchange before each
+/// evaluation.
+struct HaloSystem<'a> {
+    semi: SemiDiscrete,
+    buf: Vec<f64>,
+    dec: &'a Decomposed,
+}
+
+impl OdeSystem for HaloSystem<'_> {
+    fn len(&self) -> usize {
+        self.buf.len()
+    }
+    fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
+        self.buf.copy_from_slice(y);
+        self.dec.exchange(&mut self.buf);
+        self.semi.rhs_into(t, &self.buf, dydt);
+    }
+}
+
+/// A distributed solve's result: the global figures (identical on every process) and this
+/// process's owned part of the final state.
+pub struct DistributedSolution {
+    /// As from [`crate::solve::solve`], with `state` holding this process's owned points
+    /// (row-major order of its box) and `points`/`shape` the global grid's.
+    pub solution: Solution,
+    /// \[ρ\] at the owned points at t_end.
+    pub reconstruction: Vec<f64>,
+    /// The exact solution at the owned points at t_end, when known.
+    pub exact: Option<Vec<f64>>,
+}
+
+/// The decomposition a distributed solve of `problem` with `scheme` uses: the grid split
+/// over the processes of `world`, halos as wide as the stencil.
+pub fn decompose(problem: &Problem, scheme: &Scheme, world: &SimpleCommunicator) -> Result<Decomposed, SolveError> {
+    let h = positive("h", scheme.h)?;
+    let eps = positive("eps", scheme.eps)?;
+    let grid = Grid::new(&problem.lower, &problem.upper, h)?;
+    let stencil = Stencil::new(&scheme.kernel, h, eps);
+    Decomposed::new(world, &grid, stencil.half_width()).map_err(|what| SolveError::Unsupported { what })
+}
+
+/// Solve over the processes of `dec` (from [`decompose`]). Every process must call this
+/// with the same problem and options. The time step, errors and the blow-up decision are
+/// global.
+///
+/// MPI is called from the calling thread only; rayon's workers only compute, and they come
+/// from the global pool (`options.threads` is not used: size the global pool before the
+/// first parallel call, as `kpde run` under mpirun does).
+pub fn solve(
+    problem: &Problem,
+    scheme: &Scheme,
+    options: &SolveOptions,
+    dec: &Decomposed,
+) -> Result<DistributedSolution, SolveError> {
+    solve_inner(problem, scheme, options, dec)
+}
+
+fn positive(what: &'static str, value: f64) -> Result<f64, SolveError> {
+    if value > 0.0 && value.is_finite() {
+        Ok(value)
+    } else {
+        Err(SolveError::Parameter { what, value })
+    }
+}
+
+fn solve_inner(
+    problem: &Problem,
+    scheme: &Scheme,
+    options: &SolveOptions,
+    dec: &Decomposed,
+) -> Result<DistributedSolution, SolveError> {
+    let unsupported = |what: &str| SolveError::Unsupported { what: what.to_string() };
+    if matches!(options.time_step, TimeStep::Adaptive { .. }) {
+        return Err(unsupported(
+            "adaptive stepping is not available in distributed (MPI) runs; use cfl or dt",
+        ));
+    }
+    if options.resume.is_some() {
+        return Err(unsupported(
+            "checkpoints and --resume are not available in distributed (MPI) runs",
+        ));
+    }
+    if problem.dim != scheme.kernel.dim() {
+        return Err(SolveError::Dimension {
+            problem: problem.dim,
+            kernel: scheme.kernel.dim(),
+        });
+    }
+    let h = positive("h", scheme.h)?;
+    let eps = positive("eps", scheme.eps)?;
+    let t_end = positive("t_end", problem.t_end)?;
+    let cfl = match options.time_step {
+        TimeStep::Cfl(c) => Some(positive("cfl", c)?),
+        _ => None,
+    };
+    if cfl.is_some() && problem.derivatives.is_none() {
+        return Err(SolveError::NoDerivatives);
+    }
+    positive("max_growth", options.max_growth)?;
+    let grid = Grid::new(&problem.lower, &problem.upper, h)?;
+    let dim = grid.dim();
+    let n = grid.len();
+    let point = |i: usize| {
+        let mut x = [0.0; MAX_DIM];
+        grid.point(i, &mut x);
+        x[..dim].to_vec()
+    };
+    let stencil = Stencil::new(&scheme.kernel, h, eps);
+    assert_eq!(dec.block.global, grid.shape(), "the decomposition is of another grid");
+    assert_eq!(
+        dec.block.halo,
+        stencil.half_width(),
+        "the decomposition has another halo width"
+    );
+    let block = &dec.block;
+    let local = grid.block(&block.ext_lo, &block.ext_shape);
+    let ne = local.len();
+    // The engine is chosen for the global grid, so every process uses the same one as a
+    // single-process run would.
+    let engine = options.engine.resolve(&grid, &stencil, &problem.flux.needs());
+    let track = options.track_errors && problem.exact.is_some();
+    let mut semi = SemiDiscrete::with_engine(local.clone(), &scheme.kernel, eps, problem.flux.clone(), engine);
+    semi.set_skip_empty(options.skip_empty);
+    if track {
+        semi.require_values();
+    }
+    let coords = local.coordinates_axis_major();
+    let mut y0 = vec![0.0; ne];
+    problem
+        .initial
+        .eval_block(0.0, Fields::new(&coords, ne, 0, ne), &mut y0);
+    // Non-finite initial data anywhere stops every process with the first bad point.
+    let bad = dec
+        .owned()
+        .iter()
+        .find(|&&(e, _)| !y0[e].is_finite())
+        .map_or(-1.0, |&(_, g)| g as f64);
+    if let Some(g) = dec.gather(&[bad]).iter().map(|v| v[0]).find(|&g| g >= 0.0) {
+        let g = g as usize;
+        let mut x = vec![0.0; dim];
+        grid.point(g, &mut x);
+        return Err(SolveError::NonFiniteInitial { x, value: f64::NAN });
+    }
+    let mut integ = Integrator::new(options.tableau.clone(), 0.0, y0);
+    let start = Instant::now();
+    let mut sys = HaloSystem {
+        semi,
+        buf: vec![0.0; ne],
+        dec,
+    };
+    integ.prime(&mut sys);
+    let estimator = problem
+        .derivatives
+        .as_ref()
+        .map(|d| StabilityEstimator::new(&sys.semi, &options.tableau, d.clone(), problem.flux.clone()));
+    let estimate = |sys: &HaloSystem<'_>, t: f64| -> Option<StableStep> {
+        let e = estimator.as_ref()?;
+        let owned = dec.is_owned.as_slice();
+        let mut s = e.estimate_where(&sys.semi, t, &|i| owned[i]);
+        // Global: the smallest step, the largest derivatives.
+        let mut local: Vec<f64> = vec![s.max_d_rho, s.non_finite as f64];
+        local.extend_from_slice(&s.max_d_grad);
+        let all = dec.gather(&local);
+        s.dt = dec.min(s.dt);
+        s.max_d_rho = all.iter().map(|v| v[0]).fold(0.0, f64::max);
+        s.non_finite = all.iter().map(|v| v[1] as usize).sum();
+        for d in 0..dim {
+            s.max_d_grad[d] = all.iter().map(|v| v[2 + d]).fold(0.0, f64::max);
+        }
+        Some(s)
+    };
+    let first_estimate = estimate(&sys, 0.0);
+    let mut stable_dt = first_estimate.as_ref().map(|e| e.dt);
+    let mut stable_dt_min = stable_dt;
+    let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
+        let (Some(c), Some(d)) = (cfl, sd) else {
+            return Ok(f64::INFINITY);
+        };
+        let dt = if d.is_infinite() { c * eps } else { c * d };
+        if dt > 0.0 && dt.is_finite() {
+            Ok(dt)
+        } else {
+            Err(SolveError::NoStableStep {
+                scheme: options.tableau.name,
+                reason: "its stability region contains no part of the imaginary axis and f transports; \
+                         use rk4, ssprk3 or bs32, or give a fixed dt"
+                    .into(),
+            })
+        }
+    };
+    let fixed = match options.time_step {
+        TimeStep::Fixed(dt) => Some(positive("dt", dt)?),
+        TimeStep::EpsFraction(c) => Some(positive("dt/eps", c)? * eps),
+        _ => None,
+    };
+    let mut cap = stable_cap(stable_dt)?;
+    let global_max = |y: &[f64]| -> (f64, usize, Option<usize>) {
+        let mut best = (0.0f64, 0usize, None);
+        for &(e, g) in dec.owned() {
+            let v = y[e];
+            if !v.is_finite() {
+                if best.2.is_none() {
+                    best.2 = Some(g);
+                }
+            } else if v.abs() > best.0 {
+                best = (v.abs(), g, best.2);
+            }
+        }
+        let local = [best.0, best.1 as f64, best.2.map_or(-1.0, |g| g as f64)];
+        let mut out = (0.0f64, 0usize, None::<usize>);
+        for v in dec.gather(&local) {
+            if v[2] >= 0.0 && out.2.is_none() {
+                out.2 = Some(v[2] as usize);
+            }
+            if v[0] > out.0 {
+                out.0 = v[0];
+                out.1 = v[1] as usize;
+            }
+        }
+        out
+    };
+    let mut reference = global_max(integ.state()).0;
+    let mut tracker = ErrorTracker::new();
+    let mut exact_buf = vec![0.0; if track { ne } else { 0 }];
+    let (mut steps, mut t) = (0u64, 0.0f64);
+    let (mut dt_max, mut dt_min) = (0.0f64, f64::INFINITY);
+    while t < t_end {
+        let left = t_end - t;
+        let target = fixed.unwrap_or(cap);
+        let n_left = ((left / target) - 1e-9).ceil().max(1.0);
+        let dt = left / n_left;
+        integ.step(&mut sys, dt);
+        steps += 1;
+        let last_step = dt >= left * (1.0 - 1e-12);
+        t = if last_step { t_end } else { integ.t() };
+        dt_max = dt_max.max(dt);
+        dt_min = dt_min.min(dt);
+        let (norm, worst, non_finite) = global_max(integ.state());
+        if let Some(g) = non_finite {
+            return Err(SolveError::NonFinite {
+                t,
+                x: point(g),
+                value: f64::NAN,
+                step: steps,
+                dt,
+                stable_dt,
+                last: Box::new(crate::solve::LastState {
+                    t: t - dt,
+                    state: Vec::new(),
+                }),
+            });
+        }
+        if reference == 0.0 {
+            reference = norm;
+        } else if norm > options.max_growth * reference {
+            return Err(SolveError::BlowUp {
+                t,
+                x: point(worst),
+                value: norm,
+                reference,
+                factor: options.max_growth,
+                step: steps,
+                dt,
+                stable_dt,
+                last: Box::new(crate::solve::LastState {
+                    t: t - dt,
+                    state: Vec::new(),
+                }),
+            });
+        }
+        if track {
+            let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
+            exact.eval_block(t, Fields::new(&coords, ne, 0, ne), &mut exact_buf);
+            let recon = sys.semi.reconstruction();
+            let y = integ.state();
+            let pick = |a: &[f64]| -> Vec<f64> { dec.owned().iter().map(|&(e, _)| a[e]).collect() };
+            let mut e = StepErrors::of(t, 0, &pick(&exact_buf), &pick(recon), &pick(y));
+            // Owned-order index → global index.
+            e.linf_recon_index = dec.owned()[e.linf_recon_index].1;
+            let local = [
+                e.linf_recon,
+                e.linf_recon_index as f64,
+                e.linf_coef,
+                e.sum_sq_recon,
+                e.sum_sq_coef,
+            ];
+            let mut global = StepErrors {
+                t,
+                ..Default::default()
+            };
+            for (r, v) in dec.gather(&local).into_iter().enumerate() {
+                let part = StepErrors {
+                    t,
+                    linf_recon: v[0],
+                    linf_recon_index: v[1] as usize,
+                    linf_coef: v[2],
+                    sum_sq_recon: v[3],
+                    sum_sq_coef: v[4],
+                };
+                global = if r == 0 { part } else { global.merge(part) };
+            }
+            if !global.linf_recon.is_finite() {
+                return Err(SolveError::NonFiniteExact {
+                    t,
+                    x: point(global.linf_recon_index),
+                    value: global.linf_recon,
+                });
+            }
+            tracker.record(global);
+        }
+        if let (Some(_), Some(_)) = (&estimator, cfl) {
+            if steps % options.reestimate_every.max(1) == 0 && !last_step {
+                let d = estimate(&sys, t).map(|s| s.dt);
+                stable_dt = d;
+                stable_dt_min = match (stable_dt_min, d) {
+                    (Some(m), Some(d)) => Some(m.min(d)),
+                    (m, d) => m.or(d),
+                };
+                cap = stable_cap(stable_dt)?;
+            }
+        }
+    }
+    let wall_seconds = start.elapsed().as_secs_f64();
+    let errors = if track {
+        tracker.report(h.powi(dim as i32), point)
+    } else {
+        None
+    };
+    let y = integ.state();
+    let state: Vec<f64> = dec.owned().iter().map(|&(e, _)| y[e]).collect();
+    let reconstruction: Vec<f64> = dec.owned().iter().map(|&(e, _)| sys.semi.reconstruction()[e]).collect();
+    let exact = track.then(|| dec.owned().iter().map(|&(e, _)| exact_buf[e]).collect());
+    let solution = Solution {
+        points: n,
+        shape: grid.shape().to_vec(),
+        half_width: stencil.half_width(),
+        taps: stencil.taps(),
+        steps,
+        rejected_steps: 0,
+        dt: dt_max,
+        dt_min,
+        rhs_evaluations: sys.semi.evaluations(),
+        t_end,
+        wall_seconds,
+        state,
+        errors,
+        stable: first_estimate,
+        stable_dt_min,
+        engine: sys.semi.engine_name(),
+        threads: rayon::current_num_threads(),
+    };
+    Ok(DistributedSolution {
+        solution,
+        reconstruction,
+        exact,
+    })
+}
