@@ -1,5 +1,5 @@
 //! Block decomposition of a grid over a Cartesian arrangement of processes, and the halo
-//! layout the distributed solver exchanges (`--features mpi`, [`crate::distributed`]).
+//! layout the distributed solver exchanges (`--features mpi`, module `distributed`).
 //!
 //! The pure index arithmetic lives here, without MPI, so that the default build tests it:
 //! every process owns a box of grid points and keeps, around it, a halo of m = stencil
