@@ -22,7 +22,7 @@ use crate::integrate::{Integrator, OdeSystem};
 use crate::metrics::{ErrorTracker, StepErrors};
 use crate::problem::Problem;
 use crate::rhs::{Fields, SemiDiscrete};
-use crate::solve::{Scheme, Solution, SolveError, SolveOptions, TimeStep};
+use crate::solve::{positive, Scheme, Solution, SolveError, SolveOptions, TimeStep};
 use crate::stability::{StabilityEstimator, StableStep};
 use crate::stencil::Stencil;
 use mpi::collective::SystemOperation;
@@ -230,14 +230,6 @@ pub fn solve(
     solve_inner(problem, scheme, options, dec)
 }
 
-fn positive(what: &'static str, value: f64) -> Result<f64, SolveError> {
-    if value > 0.0 && value.is_finite() {
-        Ok(value)
-    } else {
-        Err(SolveError::Parameter { what, value })
-    }
-}
-
 fn solve_inner(
     problem: &Problem,
     scheme: &Scheme,
@@ -419,10 +411,7 @@ fn solve_inner(
                 step: steps,
                 dt,
                 stable_dt,
-                last: Box::new(crate::solve::LastState {
-                    t: t - dt,
-                    state: Vec::new(),
-                }),
+                last: no_last_state(t - dt),
             });
         }
         if reference == 0.0 {
@@ -437,10 +426,7 @@ fn solve_inner(
                 step: steps,
                 dt,
                 stable_dt,
-                last: Box::new(crate::solve::LastState {
-                    t: t - dt,
-                    state: Vec::new(),
-                }),
+                last: no_last_state(t - dt),
             });
         }
         if track {
@@ -529,4 +515,10 @@ fn solve_inner(
         reconstruction,
         exact,
     })
+}
+
+/// A distributed run keeps no copy of the step before a failure (each rank holds only its
+/// box), so the failure carries the time and an empty state.
+fn no_last_state(t: f64) -> Box<crate::solve::LastState> {
+    Box::new(crate::solve::LastState { t, state: Vec::new() })
 }

@@ -431,7 +431,8 @@ pub fn solve_observed(
     }
 }
 
-fn positive(what: &'static str, value: f64) -> Result<f64, SolveError> {
+/// `value` if positive and finite, else [`SolveError::Parameter`] naming `what`.
+pub(crate) fn positive(what: &'static str, value: f64) -> Result<f64, SolveError> {
     if value > 0.0 && value.is_finite() {
         Ok(value)
     } else {
