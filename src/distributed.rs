@@ -13,8 +13,12 @@
 //! blow-up check (max |ρ_i| with its place, any non-finite value), the error metrics (max
 //! and sums, merged in rank order so every process gets the same numbers).
 //!
-//! Not supported here (refused with a message): adaptive stepping, checkpoints and resume,
-//! snapshots during the run (pieces of the final state are written instead).
+//! An [`Observer`] sees this process's owned points only (snapshots are pieces); its
+//! `should_stop` is combined over all processes after every step, so every process stops
+//! at the same step and a checkpoint (each process's owned state plus the global figures)
+//! is consistent. Resuming needs the same decomposition, hence the same number of processes.
+//!
+//! Not supported here (refused with a message): adaptive stepping.
 
 use crate::decomposition::Block;
 use crate::grid::{Grid, MAX_DIM};
@@ -22,7 +26,10 @@ use crate::integrate::{Integrator, OdeSystem};
 use crate::metrics::{ErrorTracker, StepErrors};
 use crate::problem::Problem;
 use crate::rhs::{Fields, SemiDiscrete};
-use crate::solve::{positive, Scheme, Solution, SolveError, SolveOptions, TimeStep};
+use crate::solve::{
+    decode_stable, encode_stable, positive, Checkpoint, NoObserver, Observer, Scheme, Solution, SolveError,
+    SolveOptions, TimeStep,
+};
 use crate::stability::{StabilityEstimator, StableStep};
 use crate::stencil::Stencil;
 use mpi::collective::SystemOperation;
@@ -171,6 +178,19 @@ impl Decomposed {
         self.comm.all_reduce_into(&v, &mut out, SystemOperation::min());
         out
     }
+
+    /// True on every process if `flag` is true on any.
+    fn any(&self, flag: bool) -> bool {
+        let mut out = 0i32;
+        self.comm
+            .all_reduce_into(&(flag as i32), &mut out, SystemOperation::max());
+        out != 0
+    }
+
+    /// The owned values of an extended-box array, in the box's row-major order.
+    pub fn pick(&self, a: &[f64]) -> Vec<f64> {
+        self.owned.iter().map(|&(e, _)| a[e]).collect()
+    }
 }
 
 /// The semi-discrete system on the extended box with the halo exchange before each
@@ -179,6 +199,8 @@ struct HaloSystem<'a> {
     semi: SemiDiscrete,
     buf: Vec<f64>,
     dec: &'a Decomposed,
+    /// The empty-window skip is on: its threshold is made global.
+    skip: bool,
 }
 
 impl OdeSystem for HaloSystem<'_> {
@@ -188,6 +210,20 @@ impl OdeSystem for HaloSystem<'_> {
     fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
         self.buf.copy_from_slice(y);
         self.dec.exchange(&mut self.buf);
+        if self.skip {
+            // The skip counts inputs below a tiny fraction of max|ρ_i| as zero; with the
+            // global maximum every process skips exactly what a single process would.
+            let local = self
+                .dec
+                .owned
+                .iter()
+                .fold(0.0f64, |m, &(e, _)| m.max(self.buf[e].abs()));
+            let mut global = 0.0;
+            self.dec
+                .comm
+                .all_reduce_into(&local, &mut global, SystemOperation::max());
+            self.semi.set_skip_scale(Some(global));
+        }
         self.semi.rhs_into(t, &self.buf, dydt);
     }
 }
@@ -227,24 +263,25 @@ pub fn solve(
     options: &SolveOptions,
     dec: &Decomposed,
 ) -> Result<DistributedSolution, SolveError> {
-    solve_inner(problem, scheme, options, dec)
+    solve_observed(problem, scheme, options, dec, &mut NoObserver)
 }
 
-fn solve_inner(
+/// [`solve`] with an observer. Its snapshots receive this process's owned points (row-major
+/// order of its box); `step` receives the global error; `should_stop` is asked on every
+/// process after every step and the run stops everywhere if any process says yes, with
+/// [`SolveError::Interrupted`] carrying this process's owned state. `options.resume` takes
+/// such a checkpoint (of this process, from a run with the same decomposition).
+pub fn solve_observed(
     problem: &Problem,
     scheme: &Scheme,
     options: &SolveOptions,
     dec: &Decomposed,
+    observer: &mut dyn Observer,
 ) -> Result<DistributedSolution, SolveError> {
     let unsupported = |what: &str| SolveError::Unsupported { what: what.to_string() };
     if matches!(options.time_step, TimeStep::Adaptive { .. }) {
         return Err(unsupported(
             "adaptive stepping is not available in distributed (MPI) runs; use cfl or dt",
-        ));
-    }
-    if options.resume.is_some() {
-        return Err(unsupported(
-            "checkpoints and --resume are not available in distributed (MPI) runs",
         ));
     }
     if problem.dim != scheme.kernel.dim() {
@@ -288,10 +325,19 @@ fn solve_inner(
     let track = options.track_errors && problem.exact.is_some();
     let mut semi = SemiDiscrete::with_engine(local.clone(), &scheme.kernel, eps, problem.flux.clone(), engine);
     semi.set_skip_empty(options.skip_empty);
-    if track {
+    if track || observer.needs_reconstruction() {
         semi.require_values();
     }
     let coords = local.coordinates_axis_major();
+    let resume = options.resume.as_deref();
+    if let Some(c) = resume {
+        if c.state.len() != dec.owned().len() {
+            return Err(SolveError::Parameter {
+                what: "checkpoint state length (points owned by this process)",
+                value: c.state.len() as f64,
+            });
+        }
+    }
     let mut y0 = vec![0.0; ne];
     problem
         .initial
@@ -308,12 +354,24 @@ fn solve_inner(
         grid.point(g, &mut x);
         return Err(SolveError::NonFiniteInitial { x, value: f64::NAN });
     }
-    let mut integ = Integrator::new(options.tableau.clone(), 0.0, y0);
+    let mut integ = match resume {
+        Some(c) => {
+            // The halo is overwritten by the exchange before every evaluation, so only the
+            // owned values matter.
+            let mut y = vec![0.0; ne];
+            for (&(e, _), &v) in dec.owned().iter().zip(&c.state) {
+                y[e] = v;
+            }
+            Integrator::new(options.tableau.clone(), f64::from_bits(c.t), y)
+        }
+        None => Integrator::new(options.tableau.clone(), 0.0, y0),
+    };
     let start = Instant::now();
     let mut sys = HaloSystem {
         semi,
         buf: vec![0.0; ne],
         dec,
+        skip: options.skip_empty,
     };
     integ.prime(&mut sys);
     let estimator = problem
@@ -336,9 +394,18 @@ fn solve_inner(
         }
         Some(s)
     };
-    let first_estimate = estimate(&sys, 0.0);
-    let mut stable_dt = first_estimate.as_ref().map(|e| e.dt);
-    let mut stable_dt_min = stable_dt;
+    let first_estimate = match resume {
+        Some(c) => c.first_estimate.as_deref().and_then(decode_stable),
+        None => estimate(&sys, 0.0),
+    };
+    let mut stable_dt = match resume {
+        Some(c) => c.stable_dt.map(f64::from_bits),
+        None => first_estimate.as_ref().map(|e| e.dt),
+    };
+    let mut stable_dt_min = match resume {
+        Some(c) => c.stable_dt_min.map(f64::from_bits),
+        None => stable_dt,
+    };
     let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
         let (Some(c), Some(d)) = (cfl, sd) else {
             return Ok(f64::INFINITY);
@@ -386,11 +453,38 @@ fn solve_inner(
         }
         out
     };
-    let mut reference = global_max(integ.state()).0;
-    let mut tracker = ErrorTracker::new();
     let mut exact_buf = vec![0.0; if track { ne } else { 0 }];
+    if resume.is_none() && observer.wants_snapshot(0.0, false) {
+        let exact0 = problem.exact.as_ref().map(|exact| {
+            let mut e = vec![0.0; ne];
+            exact.eval_block(0.0, Fields::new(&coords, ne, 0, ne), &mut e);
+            dec.pick(&e)
+        });
+        let y = integ.state();
+        observer.snapshot(
+            0.0,
+            0,
+            &dec.pick(y),
+            &dec.pick(sys.semi.reconstruction()),
+            exact0.as_deref(),
+        );
+    }
+    let mut reference = global_max(integ.state()).0;
+    let mut tracker = resume.map_or_else(ErrorTracker::new, |c| c.tracker.clone());
     let (mut steps, mut t) = (0u64, 0.0f64);
     let (mut dt_max, mut dt_min) = (0.0f64, f64::INFINITY);
+    let (mut wall_before, mut evaluations_before) = (0.0, 0);
+    if let Some(c) = resume {
+        // The resumed run evaluates the right-hand side at the checkpoint's state again
+        // (the first stage of its next step), which the interrupted run had counted.
+        evaluations_before = c.rhs_evaluations.saturating_sub(1);
+        reference = f64::from_bits(c.reference);
+        steps = c.steps;
+        dt_max = f64::from_bits(c.dt_max);
+        dt_min = f64::from_bits(c.dt_min);
+        t = f64::from_bits(c.t);
+        wall_before = c.wall_seconds;
+    }
     while t < t_end {
         let left = t_end - t;
         let target = fixed.unwrap_or(cap);
@@ -434,8 +528,7 @@ fn solve_inner(
             exact.eval_block(t, Fields::new(&coords, ne, 0, ne), &mut exact_buf);
             let recon = sys.semi.reconstruction();
             let y = integ.state();
-            let pick = |a: &[f64]| -> Vec<f64> { dec.owned().iter().map(|&(e, _)| a[e]).collect() };
-            let mut e = StepErrors::of(t, 0, &pick(&exact_buf), &pick(recon), &pick(y));
+            let mut e = StepErrors::of(t, 0, &dec.pick(&exact_buf), &dec.pick(recon), &dec.pick(y));
             // Owned-order index → global index.
             e.linf_recon_index = dec.owned()[e.linf_recon_index].1;
             let local = [
@@ -467,7 +560,21 @@ fn solve_inner(
                     value: global.linf_recon,
                 });
             }
+            observer.step(t, steps, dt, Some(global.linf_recon));
             tracker.record(global);
+        } else {
+            observer.step(t, steps, dt, None);
+        }
+        if observer.wants_snapshot(t, last_step) {
+            let y = integ.state();
+            let exact_now = track.then(|| dec.pick(&exact_buf));
+            observer.snapshot(
+                t,
+                steps,
+                &dec.pick(y),
+                &dec.pick(sys.semi.reconstruction()),
+                exact_now.as_deref(),
+            );
         }
         if let (Some(_), Some(_)) = (&estimator, cfl) {
             if steps % options.reestimate_every.max(1) == 0 && !last_step {
@@ -480,17 +587,41 @@ fn solve_inner(
                 cap = stable_cap(stable_dt)?;
             }
         }
+        // Every process takes part in the decision, so all stop after the same step.
+        if !last_step && dec.any(observer.should_stop()) {
+            let checkpoint = Checkpoint {
+                t: t.to_bits(),
+                steps,
+                rejected: 0,
+                dt_max: dt_max.to_bits(),
+                dt_min: dt_min.to_bits(),
+                stable_dt: stable_dt.map(f64::to_bits),
+                stable_dt_min: stable_dt_min.map(f64::to_bits),
+                first_estimate: first_estimate.as_ref().map(encode_stable),
+                reference: reference.to_bits(),
+                dt_try: 0,
+                controller_prev: 0,
+                tracker: tracker.clone(),
+                wall_seconds: wall_before + start.elapsed().as_secs_f64(),
+                rhs_evaluations: evaluations_before + sys.semi.evaluations(),
+                state: dec.pick(integ.state()),
+            };
+            return Err(SolveError::Interrupted {
+                t,
+                step: steps,
+                checkpoint: Box::new(checkpoint),
+            });
+        }
     }
-    let wall_seconds = start.elapsed().as_secs_f64();
+    let wall_seconds = wall_before + start.elapsed().as_secs_f64();
     let errors = if track {
         tracker.report(h.powi(dim as i32), point)
     } else {
         None
     };
-    let y = integ.state();
-    let state: Vec<f64> = dec.owned().iter().map(|&(e, _)| y[e]).collect();
-    let reconstruction: Vec<f64> = dec.owned().iter().map(|&(e, _)| sys.semi.reconstruction()[e]).collect();
-    let exact = track.then(|| dec.owned().iter().map(|&(e, _)| exact_buf[e]).collect());
+    let state = dec.pick(integ.state());
+    let reconstruction = dec.pick(sys.semi.reconstruction());
+    let exact = track.then(|| dec.pick(&exact_buf));
     let solution = Solution {
         points: n,
         shape: grid.shape().to_vec(),
@@ -500,7 +631,7 @@ fn solve_inner(
         rejected_steps: 0,
         dt: dt_max,
         dt_min,
-        rhs_evaluations: sys.semi.evaluations(),
+        rhs_evaluations: evaluations_before + sys.semi.evaluations(),
         t_end,
         wall_seconds,
         state,

@@ -263,7 +263,7 @@ struct RunArgs {
     resume: Option<PathBuf>,
 }
 
-/// Set by SIGINT/SIGTERM; the run stops at the end of the current step.
+/// Set by SIGINT/SIGTERM/SIGUSR1; the run stops at the end of the current step.
 static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 extern "C" fn on_signal(_: libc::c_int) {
@@ -278,6 +278,9 @@ fn install_signal_handlers() {
         let h = on_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
         libc::signal(libc::SIGINT, h);
         libc::signal(libc::SIGTERM, h);
+        // OpenMPI's mpirun forwards SIGUSR1 to every rank (SIGINT it turns into SIGTERM
+        // followed by SIGKILL), so this is the signal to checkpoint a distributed run.
+        libc::signal(libc::SIGUSR1, h);
     }
 }
 
@@ -442,6 +445,98 @@ struct ResumeInfo {
     threads: Option<usize>,
     solver: kpde::solve::Checkpoint,
     snapshots: Option<serde_json::Value>,
+    /// Distributed runs: the number of ranks and their arrangement (the state is then in
+    /// one file per rank, `state_rankRRRR.bin`).
+    #[serde(default)]
+    ranks: Option<usize>,
+    #[serde(default)]
+    decomposition: Option<Vec<usize>>,
+}
+
+impl ResumeInfo {
+    /// What a resumed run needs to repeat `args` on `loaded` from `checkpoint`.
+    fn of(
+        loaded: &kpde::problem::load::Loaded,
+        args: &RunArgs,
+        checkpoint: &kpde::solve::Checkpoint,
+        snapshots: Option<serde_json::Value>,
+    ) -> ResumeInfo {
+        ResumeInfo {
+            file: loaded.path.display().to_string(),
+            text: loaded.text.clone(),
+            h: args.common.h.clone(),
+            eps: args.common.eps.clone(),
+            t_end: args.common.t_end.clone(),
+            dt: args.common.dt.clone(),
+            cfl: args.common.cfl.clone(),
+            scheme: args.common.scheme.clone(),
+            set: args.common.set.clone(),
+            engine: args.common.engine.clone(),
+            no_skip: args.common.no_skip,
+            threads: args.common.threads,
+            solver: checkpoint.clone(),
+            snapshots,
+            ranks: None,
+            decomposition: None,
+        }
+    }
+}
+
+/// Where an interrupted run leaves its checkpoint: its output directory, or `out/STEM`.
+fn checkpoint_dir(loaded: &Loaded) -> PathBuf {
+    loaded.output.as_ref().map(|o| o.dir.clone()).unwrap_or_else(|| {
+        let stem = loaded
+            .path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        PathBuf::from(format!("out/{stem}"))
+    })
+}
+
+/// Read `DIR/checkpoint/checkpoint.json`.
+fn read_resume_info(dir: &std::path::Path) -> Result<ResumeInfo, String> {
+    std::fs::read_to_string(dir.join("checkpoint").join("checkpoint.json"))
+        .map_err(|e| e.to_string())
+        .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        .map_err(|e| {
+            format!(
+                "--resume {}: no usable checkpoint ({e}); expected {}/checkpoint/checkpoint.json from an interrupted run",
+                dir.display(),
+                dir.display()
+            )
+        })
+}
+
+/// Little-endian f64 values of a checkpoint's state file.
+fn read_state(path: &std::path::Path, dir: &std::path::Path) -> Result<Vec<f64>, String> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    match std::fs::read(path) {
+        Ok(b) if b.len() % 8 == 0 => Ok(b
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+            .collect()),
+        Ok(_) => Err(format!("--resume {}: {name} is truncated", dir.display())),
+        Err(e) => Err(format!("--resume {}: {name}: {e}", dir.display())),
+    }
+}
+
+/// Repeat the interrupted run's options.
+fn apply_resume(args: &mut RunArgs, info: &ResumeInfo, dir: &std::path::Path) {
+    args.common.h = info.h.clone();
+    args.common.eps = info.eps.clone();
+    args.common.t_end = info.t_end.clone();
+    args.common.dt = info.dt.clone();
+    args.common.cfl = info.cfl.clone();
+    args.common.scheme = info.scheme.clone();
+    args.common.set = info.set.clone();
+    args.common.engine = info.engine.clone();
+    args.common.no_skip = info.no_skip;
+    args.common.threads = info.threads;
+    args.out = Some(dir.to_path_buf());
 }
 
 fn run(mut args: RunArgs) -> ExitCode {
@@ -452,41 +547,24 @@ fn run(mut args: RunArgs) -> ExitCode {
     // --resume: the problem, the options and the state come from the checkpoint.
     let mut resume_info: Option<ResumeInfo> = None;
     if let Some(dir) = args.resume.clone() {
-        let cp = dir.join("checkpoint");
-        let info: ResumeInfo = match std::fs::read_to_string(cp.join("checkpoint.json"))
-            .map_err(|e| e.to_string())
-            .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
-        {
+        let mut info = match read_resume_info(&dir) {
             Ok(i) => i,
-            Err(e) => {
-                return bad_input(format!(
-                    "--resume {}: no usable checkpoint ({e}); expected {}/checkpoint/checkpoint.json from an interrupted run",
-                    dir.display(),
-                    dir.display()
-                ))
-            }
+            Err(e) => return bad_input(e),
         };
-        let bytes = match std::fs::read(cp.join("state.bin")) {
-            Ok(b) if b.len() % 8 == 0 => b,
-            Ok(_) => return bad_input(format!("--resume {}: state.bin is truncated", dir.display())),
-            Err(e) => return bad_input(format!("--resume {}: state.bin: {e}", dir.display())),
+        if let Some(ranks) = info.ranks {
+            return bad_input(format!(
+                "--resume {}: the checkpoint was written by a distributed run on {ranks} ranks \
+                 (decomposition {:?}); resume it with the same number: mpirun -np {ranks} kpde run --resume {}",
+                dir.display(),
+                info.decomposition.clone().unwrap_or_default(),
+                dir.display()
+            ));
+        }
+        info.solver.state = match read_state(&dir.join("checkpoint").join("state.bin"), &dir) {
+            Ok(s) => s,
+            Err(e) => return bad_input(e),
         };
-        let mut info = info;
-        info.solver.state = bytes
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
-            .collect();
-        args.common.h = info.h.clone();
-        args.common.eps = info.eps.clone();
-        args.common.t_end = info.t_end.clone();
-        args.common.dt = info.dt.clone();
-        args.common.cfl = info.cfl.clone();
-        args.common.scheme = info.scheme.clone();
-        args.common.set = info.set.clone();
-        args.common.engine = info.engine.clone();
-        args.common.no_skip = info.no_skip;
-        args.common.threads = info.threads;
-        args.out = Some(dir.clone());
+        apply_resume(&mut args, &info, &dir);
         resume_info = Some(info);
     }
     let loaded = match &resume_info {
@@ -577,30 +655,13 @@ fn run(mut args: RunArgs) -> ExitCode {
         Ok(s) => s,
         Err(e) if e.is_input_error() => return bad_input(format!("{}: {e}", loaded.path.display())),
         Err(kpde::solve::SolveError::Interrupted { t, step, checkpoint }) => {
-            let dir = loaded.output.as_ref().map(|o| o.dir.clone()).unwrap_or_else(|| {
-                let stem = loaded
-                    .path
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                PathBuf::from(format!("out/{stem}"))
-            });
-            let info = ResumeInfo {
-                file: loaded.path.display().to_string(),
-                text: loaded.text.clone(),
-                h: args.common.h.clone(),
-                eps: args.common.eps.clone(),
-                t_end: args.common.t_end.clone(),
-                dt: args.common.dt.clone(),
-                cfl: args.common.cfl.clone(),
-                scheme: args.common.scheme.clone(),
-                set: args.common.set.clone(),
-                engine: args.common.engine.clone(),
-                no_skip: args.common.no_skip,
-                threads: args.common.threads,
-                solver: (*checkpoint).clone(),
-                snapshots: observer.writer.as_ref().map(|w| w.export_state()),
-            };
+            let dir = checkpoint_dir(&loaded);
+            let info = ResumeInfo::of(
+                &loaded,
+                &args,
+                &checkpoint,
+                observer.writer.as_ref().map(|w| w.export_state()),
+            );
             let cp = dir.join("checkpoint");
             let state: Vec<u8> = checkpoint.state.iter().flat_map(|v| v.to_le_bytes()).collect();
             let written = std::fs::create_dir_all(&cp)

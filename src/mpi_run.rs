@@ -1,12 +1,81 @@
 //! `kpde run` under `mpirun` (built with `--features mpi`): the domain-decomposed solve of
 //! [`kpde::distributed`]. Rank 0 prints and writes `summary.json` (with the ranks and the
-//! decomposition); every rank writes its piece of the final state as `.vti`, rank 0 the
-//! `.pvti` master.
+//! decomposition); every rank writes its piece of the final state as `.vti` (and
+//! `state_rankRRRR.bin`), rank 0 the `.pvti` master; snapshots are written the same way.
+//!
+//! SIGUSR1 (which mpirun forwards to every rank), SIGTERM or SIGINT delivered to the ranks
+//! stop the run at the end of a step with a checkpoint: every rank writes
+//! `checkpoint/state_rankRRRR.bin`, then rank 0 `checkpoint/checkpoint.json` with the number
+//! of ranks and the decomposition. `--resume` needs the same number of ranks.
 
-use super::{bad_input, engine, file_arg, options, overrides, print_run, threads_ok, RunArgs};
+use super::{
+    apply_resume, bad_input, checkpoint_dir, engine, file_arg, install_signal_handlers, options, overrides, print_run,
+    read_resume_info, read_state, threads_ok, ResumeInfo, RunArgs, STOP,
+};
+use kpde::output::snapshots::SnapshotWriter;
 use kpde::problem::load::{load_file, StepChoice};
+use kpde::solve::Observer;
+use mpi::collective::SystemOperation;
+use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
+use std::path::PathBuf;
 use std::process::ExitCode;
+
+/// Snapshots (as pieces) and the stop flag of a distributed run.
+struct RankObserver {
+    writer: Option<SnapshotWriter>,
+}
+
+impl Observer for RankObserver {
+    fn step(&mut self, t: f64, step: u64, dt: f64, linf_error: Option<f64>) {
+        if let Some(w) = self.writer.as_mut() {
+            w.step(t, step, dt, linf_error);
+        }
+    }
+    fn wants_snapshot(&self, t: f64, last: bool) -> bool {
+        self.writer.as_ref().is_some_and(|w| w.wants_snapshot(t, last))
+    }
+    fn needs_reconstruction(&self) -> bool {
+        self.writer.is_some()
+    }
+    fn should_stop(&self) -> bool {
+        STOP.load(std::sync::atomic::Ordering::SeqCst)
+    }
+    fn snapshot(&mut self, t: f64, step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
+        if let Some(w) = self.writer.as_mut() {
+            w.snapshot(t, step, state, recon, exact);
+        }
+    }
+}
+
+/// The worst of every rank's status (0 = fine), on every rank.
+fn worst(world: &SimpleCommunicator, status: u8) -> u8 {
+    let mut out = 0i32;
+    world.all_reduce_into(&(status as i32), &mut out, SystemOperation::max());
+    out as u8
+}
+
+/// Every rank's box (lo, shape), in rank order.
+fn boxes(dec: &kpde::distributed::Decomposed) -> Vec<(Vec<usize>, Vec<usize>)> {
+    let b = &dec.block;
+    (0..dec.size())
+        .map(|r| {
+            let coords: Vec<usize> = dec
+                .comm()
+                .rank_to_coordinates(r)
+                .into_iter()
+                .map(|c| c as usize)
+                .collect();
+            let pb = kpde::decomposition::Block::new(&b.global, &b.dims, &coords, b.halo)
+                .expect("the same decomposition on every rank");
+            (pb.owned_lo, pb.owned_shape)
+        })
+        .collect()
+}
+
+fn state_bytes(state: &[f64]) -> Vec<u8> {
+    state.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
 
 /// True when this process was started by an MPI launcher (OpenMPI's or a PMI one).
 pub fn launched() -> bool {
@@ -23,7 +92,7 @@ fn local_ranks() -> usize {
         .unwrap_or(1)
 }
 
-pub fn run(args: RunArgs) -> ExitCode {
+pub fn run(mut args: RunArgs) -> ExitCode {
     let Some((universe, _threading)) = mpi::initialize_with_threading(mpi::Threading::Funneled) else {
         return bad_input("MPI could not be initialised (kpde was started by mpirun, but MPI_Init_thread failed)");
     };
@@ -39,11 +108,48 @@ pub fn run(args: RunArgs) -> ExitCode {
     if let Err(code) = threads_ok(args.common.threads) {
         return code;
     }
-    if args.resume.is_some() {
-        return fail(
-            2,
-            "--resume: checkpoints are not available in distributed (MPI) runs; run without mpirun to resume".into(),
-        );
+    install_signal_handlers();
+    let rank = world.rank();
+    let size = world.size() as usize;
+    // --resume: every rank reads the common part and its own state.
+    let mut resume_info: Option<ResumeInfo> = None;
+    if let Some(dir) = args.resume.clone() {
+        let read = read_resume_info(&dir).and_then(|mut info| {
+            match info.ranks {
+                Some(n) if n == size => {}
+                Some(n) => return Err(format!(
+                    "--resume {}: the checkpoint was written by {n} ranks (decomposition {:?}), this run has {size}; \
+                         each rank's state is its own box of the grid, so resume with mpirun -np {n}",
+                    dir.display(),
+                    info.decomposition.clone().unwrap_or_default()
+                )),
+                None => {
+                    return Err(format!(
+                        "--resume {}: the checkpoint was written by a single-process run; resume it without mpirun",
+                        dir.display()
+                    ))
+                }
+            }
+            info.solver.state = read_state(&dir.join("checkpoint").join(format!("state_rank{rank:04}.bin")), &dir)?;
+            Ok(info)
+        });
+        // Every rank must agree before anything else happens.
+        let ok = read.is_ok();
+        if worst(&world, (!ok) as u8) != 0 {
+            return match read {
+                Err(e) => fail(2, e),
+                Ok(_) => fail(
+                    2,
+                    format!(
+                        "--resume {}: another rank could not read its part of the checkpoint",
+                        dir.display()
+                    ),
+                ),
+            };
+        }
+        let info = read.expect("checked");
+        apply_resume(&mut args, &info, &dir);
+        resume_info = Some(info);
     }
     // Threads per rank: the machine's cores shared among this machine's ranks. The global
     // pool is sized before anything runs in parallel.
@@ -54,14 +160,23 @@ pub fn run(args: RunArgs) -> ExitCode {
     if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global() {
         return fail(3, format!("could not start {threads} worker threads: {e}"));
     }
-    let file = match file_arg(&args.common, "run") {
-        Ok(f) => f,
-        Err(c) => return c,
+    let loaded = match &resume_info {
+        Some(info) => kpde::problem::load::load_str(&info.text, &info.file, &overrides(&args.common, args.out.clone())),
+        None => {
+            let file = match file_arg(&args.common, "run") {
+                Ok(f) => f,
+                Err(c) => return c,
+            };
+            load_file(&file, &overrides(&args.common, args.out.clone()))
+        }
     };
-    let loaded = match load_file(&file, &overrides(&args.common, args.out.clone())) {
+    let mut loaded = match loaded {
         Ok(l) => l,
         Err(e) => return fail(2, e.to_string()),
     };
+    if let Some(info) = &resume_info {
+        loaded.path = PathBuf::from(&info.file);
+    }
     if let StepChoice::Adaptive { .. } = loaded.step {
         return fail(
             2,
@@ -90,6 +205,9 @@ pub fn run(args: RunArgs) -> ExitCode {
     };
     let mut options = options(&loaded, Some(threads), engine);
     options.skip_empty = !args.common.no_skip;
+    if let Some(info) = &resume_info {
+        options.resume = Some(std::sync::Arc::new(info.solver.clone()));
+    }
     let scheme = loaded.scheme();
     let dec = match kpde::distributed::decompose(&loaded.problem, &scheme, &world) {
         Ok(d) => d,
@@ -104,9 +222,71 @@ pub fn run(args: RunArgs) -> ExitCode {
             threads
         );
     }
-    let sol = match kpde::distributed::solve(&loaded.problem, &scheme, &options, &dec) {
+    let grid = kpde::grid::Grid::new(&loaded.problem.lower, &loaded.problem.upper, loaded.h)
+        .expect("checked by the decomposition");
+    let mut observer = RankObserver {
+        writer: loaded.output.as_ref().map(|o| {
+            SnapshotWriter::pieces(
+                &o.dir,
+                grid.clone(),
+                o.every,
+                true,
+                &loaded.problem.title,
+                rank as usize,
+                boxes(&dec),
+            )
+        }),
+    };
+    if let (Some(w), Some(info)) = (observer.writer.as_mut(), &resume_info) {
+        if let Some(state) = &info.snapshots {
+            if let Err(e) = w.restore_state(state) {
+                return fail(2, format!("--resume: {e}"));
+            }
+        }
+    }
+    let sol = match kpde::distributed::solve_observed(&loaded.problem, &scheme, &options, &dec, &mut observer) {
         Ok(s) => s,
         Err(e) if e.is_input_error() => return fail(2, format!("{}: {e}", loaded.path.display())),
+        Err(kpde::solve::SolveError::Interrupted { t, step, checkpoint }) => {
+            // Every rank stopped after the same step (the decision is global).
+            let dir = checkpoint_dir(&loaded);
+            let cp = dir.join("checkpoint");
+            let mine = std::fs::create_dir_all(&cp).and_then(|_| {
+                kpde::output::write_atomic(
+                    &cp.join(format!("state_rank{rank:04}.bin")),
+                    &state_bytes(&checkpoint.state),
+                )
+            });
+            if let Err(e) = &mine {
+                eprintln!("error: rank {rank}: could not write its checkpoint state: {e}");
+            }
+            // The common part is written last, and only when every piece exists.
+            let all_written = worst(&world, mine.is_err() as u8) == 0;
+            if root && all_written {
+                let mut info = ResumeInfo::of(
+                    &loaded,
+                    &args,
+                    &checkpoint,
+                    observer.writer.as_ref().map(|w| w.export_state()),
+                );
+                info.threads = args.common.threads;
+                info.ranks = Some(size);
+                info.decomposition = Some(dec.block.dims.clone());
+                let text = serde_json::to_string_pretty(&info).expect("serialises") + "\n";
+                match kpde::output::write_atomic(&cp.join("checkpoint.json"), text.as_bytes()) {
+                    Ok(()) => eprintln!(
+                        "kpde: interrupted at t = {t} after step {step}; checkpoint of {size} ranks in {}; \
+                         continue with: mpirun -np {size} kpde run --resume {}",
+                        cp.display(),
+                        dir.display()
+                    ),
+                    Err(e) => eprintln!("error: interrupted at t = {t}, but the checkpoint could not be written: {e}"),
+                }
+            } else if root {
+                eprintln!("error: interrupted at t = {t}, but not every rank could write its checkpoint state");
+            }
+            return ExitCode::from(130);
+        }
         Err(e) => return fail(3, format!("{}: the solve failed: {e}", loaded.path.display())),
     };
     let mut summary = kpde::output::summary(&loaded, &sol.solution);
@@ -117,8 +297,6 @@ pub fn run(args: RunArgs) -> ExitCode {
     summary["problem_fnv1a64"] = serde_json::json!(format!("{:016x}", kpde::output::fnv1a64(loaded.text.as_bytes())));
     let mut status = 0u8;
     if let Some(out) = &loaded.output {
-        let grid = kpde::grid::Grid::new(&loaded.problem.lower, &loaded.problem.upper, loaded.h)
-            .expect("checked by the solve");
         let b = &dec.block;
         let error: Option<Vec<f64>> = sol
             .exact
@@ -131,29 +309,48 @@ pub fn run(args: RunArgs) -> ExitCode {
         }
         let name = |r: i32| format!("final_rank{r:04}.vti");
         let text = kpde::output::snapshots::piece_vti(&grid, &b.owned_lo, &b.owned_shape, &arrays);
-        if let Err(e) = kpde::output::write_atomic(&out.dir.join(name(world.rank())), text.as_bytes()) {
-            eprintln!("error: rank {}: could not write its piece: {e}", world.rank());
+        // The final coefficients of this rank's box, little-endian f64 (exact comparisons).
+        let written = kpde::output::write_atomic(&out.dir.join(name(rank)), text.as_bytes()).and_then(|_| {
+            kpde::output::write_atomic(
+                &out.dir.join(format!("state_rank{rank:04}.bin")),
+                &state_bytes(&sol.solution.state),
+            )
+        });
+        if let Err(e) = written {
+            eprintln!("error: rank {rank}: could not write its piece: {e}");
             status = 3;
         }
+        if let Some(w) = observer.writer.as_mut() {
+            w.finish();
+            if let Some(e) = &w.error {
+                eprintln!("error: rank {rank}: writing snapshots failed: {e}");
+                status = 3;
+            }
+        }
         if root {
-            let pieces: Vec<_> = (0..world.size())
-                .map(|r| {
-                    let coords: Vec<usize> = dec
-                        .comm()
-                        .rank_to_coordinates(r)
-                        .into_iter()
-                        .map(|c| c as usize)
-                        .collect();
-                    let pb = kpde::decomposition::Block::new(&b.global, &b.dims, &coords, b.halo)
-                        .expect("the same decomposition on every rank");
-                    (pb.owned_lo, pb.owned_shape, name(r))
-                })
+            let pieces: Vec<_> = boxes(&dec)
+                .into_iter()
+                .enumerate()
+                .map(|(r, (lo, shape))| (lo, shape, name(r as i32)))
                 .collect();
             let names: Vec<&str> = arrays.iter().map(|a| a.0).collect();
             let master = kpde::output::snapshots::pvti(&grid, &pieces, &names);
-            let mut files: Vec<String> = pieces.iter().map(|p| p.2.clone()).collect();
+            let mut files: Vec<String> = observer
+                .writer
+                .as_ref()
+                .map(|w| {
+                    w.files
+                        .iter()
+                        .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
+                        .collect()
+                })
+                .unwrap_or_default();
+            files.extend(pieces.iter().map(|p| p.2.clone()));
             files.push("final.pvti".into());
             summary["files"] = serde_json::json!(files);
+            if resume_info.is_some() {
+                summary["resumed"] = serde_json::json!(true);
+            }
             let written = kpde::output::write_atomic(&out.dir.join("final.pvti"), master.as_bytes()).and_then(|_| {
                 let text = serde_json::to_string_pretty(&summary).expect("a JSON value serialises") + "\n";
                 kpde::output::write_atomic(&out.dir.join("summary.json"), text.as_bytes())
@@ -163,12 +360,15 @@ pub fn run(args: RunArgs) -> ExitCode {
                 status = 3;
             }
         }
+        // The checkpoint was read by every rank before the solve; it is used up now.
+        if root && resume_info.is_some() && status == 0 {
+            let _ = std::fs::remove_dir_all(out.dir.join("checkpoint"));
+        }
     }
     // Every rank ends with the worst status of all.
-    let mut worst = 0i32;
-    world.all_reduce_into(&(status as i32), &mut worst, mpi::collective::SystemOperation::max());
-    if worst != 0 {
-        return ExitCode::from(worst as u8);
+    let status = worst(&world, status);
+    if status != 0 {
+        return ExitCode::from(status);
     }
     if root {
         if args.json {

@@ -270,6 +270,11 @@ impl SemiDiscrete {
         self.engine.set_skip_empty(on);
     }
 
+    /// See [`ConvolutionEngine::set_skip_scale`].
+    pub fn set_skip_scale(&mut self, scale: Option<f64>) {
+        self.engine.set_skip_scale(scale);
+    }
+
     /// Also compute \[ρ\] on every evaluation even if f does not read it (for error metrics).
     pub fn require_values(&mut self) {
         self.needs.values = true;

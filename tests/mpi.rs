@@ -47,7 +47,20 @@ const FIELDS: [&str; 7] = [
     "linf_error_t",
 ];
 
-fn compare(file: &str, extra: &[&str]) {
+/// Read a little-endian f64 file.
+fn read_f64(path: &std::path::Path) -> Vec<u8> {
+    std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The two ranks' final states, concatenated: with two ranks the grid is cut across its
+/// first axis, so this is the whole state in the grid's row-major order.
+fn joined_state(dir: &std::path::Path) -> Vec<u8> {
+    let mut all = read_f64(&dir.join("state_rank0000.bin"));
+    all.extend(read_f64(&dir.join("state_rank0001.bin")));
+    all
+}
+
+fn compare(file: &str, extra: &[&str], bitwise: bool) {
     let dir1 = tempfile::tempdir().unwrap();
     let dir2 = tempfile::tempdir().unwrap();
     let mut a = vec!["run", file, "--json", "--out"];
@@ -71,6 +84,12 @@ fn compare(file: &str, extra: &[&str]) {
         );
     }
     assert_eq!(one["linf_error_x"], two["linf_error_x"], "{file}");
+    if bitwise {
+        // The direct engine does the same operations at every owned point, and the skip's
+        // threshold is global: the final coefficients are bitwise those of one process.
+        let single = read_f64(&dir1.path().join("state.bin"));
+        assert!(single == joined_state(dir2.path()), "{file}: final states differ");
+    }
     // The pieces: one per rank, named in the master, extents tiling the grid along the split axis.
     let master = std::fs::read_to_string(dir2.path().join("final.pvti")).unwrap();
     for r in 0..2 {
@@ -99,12 +118,13 @@ fn two_ranks_give_the_single_process_errors_in_1_2_and_3_d() {
     // 3-D with the engine kpde picks (FFT here: transforms of different sizes, so the errors
     // agree to rounding, ~1e-15); 2-D and 1-D with the direct engine (the same operations
     // at every owned point: equal but for the order of the L2 sums).
-    compare("problems/transport_3d.kpde", &[]);
-    compare("problems/hamilton_jacobi_2d.kpde", &["--engine", "direct"]);
-    compare("problems/burgers_bump.kpde", &[]);
+    compare("problems/transport_3d.kpde", &[], false);
+    compare("problems/hamilton_jacobi_2d.kpde", &["--engine", "direct"], true);
+    compare("problems/burgers_bump.kpde", &[], true);
     compare(
         "problems/transport_rotation_2d.kpde",
         &["--t-end", "0.5", "--engine", "direct"],
+        true,
     );
 }
 
@@ -142,9 +162,119 @@ fn what_a_distributed_run_cannot_do_is_refused_with_exit_2() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("adaptive stepping is not available"), "{err}");
-    // Resume.
+    // Resume from nothing.
     let out = mpirun(2, &["run", "--resume", "out/nowhere"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("not available in distributed"), "{err}");
+    assert!(err.contains("no usable checkpoint"), "{err}");
+}
+
+#[test]
+fn sigusr1_checkpoints_every_rank_and_resume_with_the_same_ranks_ends_bitwise_like_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let args = |out: &str| -> Vec<String> {
+        [
+            "run",
+            "problems/transport_rotation_2d.kpde",
+            "--engine",
+            "direct",
+            "--t-end",
+            "3.2",
+            "--quiet",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([d.join(out).display().to_string()])
+        .collect()
+    };
+    let full_args = args("full");
+    let full = mpirun(2, &full_args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(full.status.success(), "{}", String::from_utf8_lossy(&full.stderr));
+    // The same run, stopped by SIGUSR1 to mpirun (which forwards it to every rank) once the
+    // quarter-turn snapshot exists.
+    let part_args = args("part");
+    let child = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", KPDE])
+        .args(&part_args)
+        .stderr(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !d.join("part/snapshot_0001.pvti").exists() && start.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: a signal to our own child process.
+    unsafe {
+        libc::kill(child.id() as libc::pid_t, libc::SIGUSR1);
+    }
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("checkpoint of 2 ranks") && stderr.contains("mpirun -np 2 kpde run --resume"),
+        "{stderr}"
+    );
+    let cp = d.join("part/checkpoint");
+    for f in ["state_rank0000.bin", "state_rank0001.bin", "checkpoint.json"] {
+        assert!(cp.join(f).is_file(), "{f} missing");
+    }
+    assert!(!d.join("part/summary.json").exists(), "no summary before the run ends");
+    let part = d.join("part").display().to_string();
+
+    // Another number of ranks, or no mpirun at all: refused, the checkpoint left as it was.
+    let out = mpirun(3, &["run", "--resume", &part]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("written by 2 ranks") && err.contains("this run has 3"),
+        "{err}"
+    );
+    let out = single(&["run", "--resume", &part]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("distributed run on 2 ranks"), "{err}");
+    // A checkpoint without the rank count (a single process's) is not resumed under mpirun.
+    let json = std::fs::read_to_string(cp.join("checkpoint.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    v.as_object_mut().unwrap().remove("ranks");
+    let other = d.join("other");
+    std::fs::create_dir_all(other.join("checkpoint")).unwrap();
+    std::fs::write(other.join("checkpoint/checkpoint.json"), v.to_string()).unwrap();
+    let out = mpirun(2, &["run", "--resume", other.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("single-process run"), "{err}");
+
+    // The same number: the result is the uninterrupted run's, bit for bit.
+    let out = mpirun(2, &["run", "--resume", &part, "--quiet"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        joined_state(&d.join("full")) == joined_state(&d.join("part")),
+        "the resumed final state differs from the uninterrupted one"
+    );
+    let read =
+        |p: &str| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(d.join(p)).unwrap()).unwrap() };
+    let (a, b) = (read("full/summary.json"), read("part/summary.json"));
+    for (k, v) in a.as_object().unwrap() {
+        if k == "wall_seconds" {
+            continue;
+        }
+        assert_eq!(Some(v), b.get(k), "summary field {k} differs");
+    }
+    assert_eq!(b["resumed"], true);
+    for f in [
+        "errors.csv",
+        "snapshots.pvd",
+        "snapshot_0002.pvti",
+        "snapshot_0002_rank0001.vti",
+    ] {
+        assert!(
+            std::fs::read(d.join("full").join(f)).unwrap() == std::fs::read(d.join("part").join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+    assert!(!cp.exists(), "the checkpoint is removed once used");
 }

@@ -26,6 +26,15 @@ pub struct SnapshotWriter {
     /// The first write error, if any (writing stops there; the solve goes on).
     pub error: Option<String>,
     title: String,
+    /// Distributed runs: this process's piece of the grid.
+    piece: Option<Piece>,
+}
+
+/// A process's share of the snapshots of a distributed run.
+struct Piece {
+    rank: usize,
+    /// (lo, shape) of every process's box, in rank order.
+    boxes: Vec<(Vec<usize>, Vec<usize>)>,
 }
 
 impl SnapshotWriter {
@@ -43,7 +52,31 @@ impl SnapshotWriter {
             error_history: Vec::new(),
             error: None,
             title: title.to_string(),
+            piece: None,
         }
+    }
+
+    /// A writer for process `rank` of a distributed run on `global`, whose processes own
+    /// the boxes `boxes` ((lo, shape) in rank order). Snapshots then receive this process's
+    /// owned values; each process writes `snapshot_KKKK_rankRRRR.vti` (in every dimension)
+    /// and rank 0 the `snapshot_KKKK.pvti` master, the `.pvd` series and the error history.
+    pub fn pieces(
+        dir: &Path,
+        global: Grid,
+        every: Option<f64>,
+        pictures: bool,
+        title: &str,
+        rank: usize,
+        boxes: Vec<(Vec<usize>, Vec<usize>)>,
+    ) -> Self {
+        let mut w = SnapshotWriter::new(dir, global, every, pictures, title);
+        w.piece = Some(Piece { rank, boxes });
+        w
+    }
+
+    /// Rank 0 of a distributed run, or a single-process writer.
+    fn root(&self) -> bool {
+        self.piece.as_ref().is_none_or(|p| p.rank == 0)
     }
 
     fn put(&mut self, name: &str, bytes: &[u8]) {
@@ -100,6 +133,9 @@ impl SnapshotWriter {
 
     /// Write the `.pvd` series and the error-against-time picture (after the run).
     pub fn finish(&mut self) {
+        if !self.root() {
+            return;
+        }
         if !self.vti.is_empty() {
             let mut pvd = String::from(
                 "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <Collection>\n",
@@ -266,6 +302,37 @@ pub fn pvti(global: &Grid, pieces: &[(Vec<usize>, Vec<usize>, String)], names: &
     out
 }
 
+impl SnapshotWriter {
+    /// Snapshot `k` of a distributed run: this process's piece, and on rank 0 the master.
+    fn write_piece(&mut self, k: usize, t: f64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
+        let piece = self.piece.as_ref().expect("piece mode");
+        let rank = piece.rank;
+        let boxes = piece.boxes.clone();
+        let (lo, shape) = boxes[rank].clone();
+        let err: Option<Vec<f64>> = exact.map(|e| recon.iter().zip(e).map(|(r, x)| r - x).collect());
+        let mut arrays: Vec<(&str, &[f64])> = vec![("rho_rec", recon), ("rho_i", state)];
+        if let (Some(e), Some(er)) = (exact, err.as_ref()) {
+            arrays.push(("exact", e));
+            arrays.push(("error", er));
+        }
+        let name = |r: usize| format!("snapshot_{k:04}_rank{r:04}.vti");
+        let text = piece_vti(&self.grid, &lo, &shape, &arrays);
+        self.put(&name(rank), text.as_bytes());
+        if rank == 0 {
+            let pieces: Vec<(Vec<usize>, Vec<usize>, String)> = boxes
+                .iter()
+                .enumerate()
+                .map(|(r, (l, s))| (l.clone(), s.clone(), name(r)))
+                .collect();
+            let names: Vec<&str> = arrays.iter().map(|a| a.0).collect();
+            let master = format!("snapshot_{k:04}.pvti");
+            let text = pvti(&self.grid, &pieces, &names);
+            self.put(&master, text.as_bytes());
+            self.vti.push((t, master));
+        }
+    }
+}
+
 impl Observer for SnapshotWriter {
     fn step(&mut self, t: f64, _step: u64, _dt: f64, linf_error: Option<f64>) {
         if let Some(e) = linf_error {
@@ -285,6 +352,10 @@ impl Observer for SnapshotWriter {
             Some(e) => (self.next + e).max(t + 0.5 * e),
             None => f64::INFINITY,
         };
+        if self.piece.is_some() {
+            self.write_piece(k, t, state, recon, exact);
+            return;
+        }
         let dim = self.grid.dim();
         if dim <= 2 {
             let csv = snapshot_csv(&self.grid, state, recon, exact);

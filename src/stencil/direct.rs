@@ -38,6 +38,8 @@ pub struct DirectEngine {
     fma: bool,
     /// Skip segments whose whole stencil window is zero (their outputs are zero).
     skip_empty: bool,
+    /// What the skip threshold is relative to (`None`: max|ρ_i| of the input).
+    skip_scale: Option<f64>,
     /// Per padded row (all axes but the last): the padded columns [first, end) that may hold
     /// non-zero values (first ≥ end: the row is zero).
     row_nonzero: Vec<(u32, u32)>,
@@ -103,6 +105,7 @@ impl DirectEngine {
             g,
             fma: fma_available(),
             skip_empty: true,
+            skip_scale: None,
             row_nonzero: vec![(0, 0); rows],
             row_strides,
             line_rows,
@@ -149,7 +152,9 @@ impl DirectEngine {
         // one stencil radius per stage, leaving values that fall off super-exponentially
         // (1e-40 and less a few radii out); a skipped output then differs from the computed
         // one by at most τ·max|ρ|·Σ|w|.
-        let max = rho.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let max = self
+            .skip_scale
+            .unwrap_or_else(|| rho.iter().fold(0.0f64, |m, v| m.max(v.abs())));
         let tiny = SKIP_THRESHOLD * max;
         for line in 0..lines {
             let base = self.line_base(line);
@@ -444,5 +449,9 @@ impl ConvolutionEngine for DirectEngine {
 
     fn set_skip_empty(&mut self, on: bool) {
         self.skip_empty = on;
+    }
+
+    fn set_skip_scale(&mut self, scale: Option<f64>) {
+        self.skip_scale = scale;
     }
 }

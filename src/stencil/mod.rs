@@ -186,6 +186,10 @@ pub trait ConvolutionEngine: Send {
     fn name(&self) -> &'static str;
     /// Skip work on inputs that are zero where the engine can (default: nothing to skip).
     fn set_skip_empty(&mut self, _on: bool) {}
+    /// The size the skip's "zero" is relative to (inputs below a tiny fraction of it count
+    /// as zero): `None` (default) means max|ρ_i| of the input. A process of a distributed
+    /// run sets the global maximum here, so that it skips exactly what one process would.
+    fn set_skip_scale(&mut self, _scale: Option<f64>) {}
 
     /// [`apply`](Self::apply), then `done(start, values, grad)` for consecutive pieces of
     /// the outputs covering the whole grid: `values` is \[ρ\] at the points
