@@ -9,9 +9,11 @@
 //! the engine run on the extended box gives every owned point exactly its single-process
 //! inputs.
 //!
-//! Halos are filled axis by axis: along axis d a process sends the m layers at each end of
-//! its box, spanning the extended range on the axes before d (already exchanged, which
-//! carries the corners) and the owned range on the axes after d.
+//! Halos are filled in one round: every process sends to each of its up to 3ⁿ − 1
+//! neighbours (diagonal ones included, for the corners) its owned points inside that
+//! neighbour's extended box. Blocks are at least m wide, so a halo never reaches past the
+//! nearest neighbour. While the messages travel, the owned points whose stencil window lies
+//! inside the owned box ([`Block::interior_and_shell`]) can already be computed.
 
 use crate::grid::MAX_DIM;
 
@@ -120,31 +122,140 @@ impl Block {
             self.coords[d] > 0
         }
     }
+}
 
-    /// The flat extended-box indices of the slab sent to (`send`) or received from the
-    /// neighbour on the `upper` or lower side of axis `d`, in the order both sides use.
-    pub fn slab(&self, d: usize, upper: bool, send: bool) -> Vec<usize> {
-        let off = self.owned_offset();
-        let m = self.halo;
-        let mut lo = vec![0; self.dim()];
-        let mut shape = vec![0; self.dim()];
-        for a in 0..self.dim() {
-            if a < d {
-                lo[a] = 0;
-                shape[a] = self.ext_shape[a];
-            } else if a > d {
-                lo[a] = off[a];
-                shape[a] = self.owned_shape[a];
+pub use crate::grid::GridBox;
+
+/// The intersection of two boxes, if not empty.
+fn intersect(a: &GridBox, b: &GridBox) -> Option<GridBox> {
+    let mut lo = Vec::with_capacity(a.0.len());
+    let mut shape = Vec::with_capacity(a.0.len());
+    for d in 0..a.0.len() {
+        let l = a.0[d].max(b.0[d]);
+        let h = (a.0[d] + a.1[d]).min(b.0[d] + b.1[d]);
+        if l >= h {
+            return None;
+        }
+        lo.push(l);
+        shape.push(h - l);
+    }
+    Some((lo, shape))
+}
+
+/// One neighbour's share of the halo exchange.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Transfer {
+    /// The neighbour's offset in the arrangement (each component −1, 0 or 1).
+    pub direction: Vec<i64>,
+    /// The neighbour's position in the arrangement.
+    pub coords: Vec<usize>,
+    /// Extended-box indices of what is sent: the owned points inside the neighbour's
+    /// extended box, in that box's row-major order (the order the neighbour receives in).
+    pub send: Vec<usize>,
+    /// Extended-box indices of what is received: the neighbour's owned points inside this
+    /// extended box.
+    pub recv: Vec<usize>,
+}
+
+/// A message tag naming a direction (base-3 digits of direction + 1).
+pub fn direction_tag(direction: &[i64]) -> i32 {
+    direction.iter().fold(0i32, |t, &c| 3 * t + (c + 1) as i32)
+}
+
+impl Block {
+    /// The owned box in global indices.
+    pub fn owned_box(&self) -> GridBox {
+        (self.owned_lo.clone(), self.owned_shape.clone())
+    }
+
+    /// The extended box in global indices.
+    pub fn ext_box(&self) -> GridBox {
+        (self.ext_lo.clone(), self.ext_shape.clone())
+    }
+
+    /// What this process exchanges with each neighbour (those whose boxes meet its extended
+    /// box), in a fixed order.
+    pub fn transfers(&self) -> Vec<Transfer> {
+        let dim = self.dim();
+        let mut out = Vec::new();
+        for code in 0..3usize.pow(dim as u32) {
+            let mut rem = code;
+            let mut direction = vec![0i64; dim];
+            for d in (0..dim).rev() {
+                direction[d] = (rem % 3) as i64 - 1;
+                rem /= 3;
+            }
+            if direction.iter().all(|&c| c == 0) {
+                continue;
+            }
+            let coords: Option<Vec<usize>> = (0..dim)
+                .map(|d| {
+                    let c = self.coords[d] as i64 + direction[d];
+                    (c >= 0 && c < self.dims[d] as i64).then_some(c as usize)
+                })
+                .collect();
+            let Some(coords) = coords else { continue };
+            let peer = Block::new(&self.global, &self.dims, &coords, self.halo).expect("the same arrangement");
+            let local = |b: GridBox| box_indices(&self.ext_shape, &self.local(&b.0), &b.1);
+            let send = intersect(&self.owned_box(), &peer.ext_box()).map(local);
+            let recv = intersect(&self.ext_box(), &peer.owned_box()).map(local);
+            if let (Some(send), Some(recv)) = (send, recv) {
+                out.push(Transfer {
+                    direction,
+                    coords,
+                    send,
+                    recv,
+                });
             }
         }
-        shape[d] = m;
-        lo[d] = match (upper, send) {
-            (false, true) => off[d],
-            (true, true) => off[d] + self.owned_shape[d] - m,
-            (false, false) => off[d] - m,
-            (true, false) => off[d] + self.owned_shape[d],
-        };
-        box_indices(&self.ext_shape, &lo, &shape)
+        out
+    }
+
+    /// A global multi-index relative to the extended box.
+    fn local(&self, global: &[usize]) -> Vec<usize> {
+        global.iter().zip(&self.ext_lo).map(|(g, e)| g - e).collect()
+    }
+
+    /// The owned points split into boxes (extended-box indices): the interior, whose
+    /// stencil windows hold only owned points (or points outside the grid), computable
+    /// before the halo arrives; and disjoint boxes covering the rest of the owned box.
+    pub fn interior_and_shell(&self) -> (Vec<GridBox>, Vec<GridBox>) {
+        let dim = self.dim();
+        let off = self.owned_offset();
+        let (mut olo, mut ohi, mut ilo, mut ihi) = (vec![0; dim], vec![0; dim], vec![0; dim], vec![0; dim]);
+        for d in 0..dim {
+            olo[d] = off[d];
+            ohi[d] = off[d] + self.owned_shape[d];
+            // Halo widths below and above (0 at the edge of the grid).
+            let (below, above) = (off[d], self.ext_shape[d] - ohi[d]);
+            ilo[d] = olo[d] + below;
+            ihi[d] = ohi[d].saturating_sub(above).max(ilo[d]);
+        }
+        if (0..dim).any(|d| ilo[d] >= ihi[d]) {
+            return (Vec::new(), vec![(olo, self.owned_shape.clone())]);
+        }
+        let interior = vec![(ilo.clone(), (0..dim).map(|d| ihi[d] - ilo[d]).collect())];
+        let mut shell = Vec::new();
+        for d in 0..dim {
+            for (a, b) in [(olo[d], ilo[d]), (ihi[d], ohi[d])] {
+                if a >= b {
+                    continue;
+                }
+                let mut lo = vec![0; dim];
+                let mut shape = vec![0; dim];
+                for e in 0..dim {
+                    let (l, h) = match e.cmp(&d) {
+                        std::cmp::Ordering::Less => (ilo[e], ihi[e]),
+                        std::cmp::Ordering::Equal => (a, b),
+                        std::cmp::Ordering::Greater => (olo[e], ohi[e]),
+                    };
+                    lo[e] = l;
+                    shape[e] = h - l;
+                }
+                shell.push((lo, shape));
+            }
+        }
+        (interior, shell)
     }
 }
 
@@ -173,35 +284,28 @@ pub fn box_indices(outer: &[usize], lo: &[usize], shape: &[usize]) -> Vec<usize>
 }
 
 /// Fill the halos of every block's extended array from the others' owned points, in
-/// process (not MPI) memory: the same slabs, in the same order, as the MPI exchange. For
-/// tests of the decomposition and for reading off what a distributed run computes.
+/// process (not MPI) memory: the same transfers as the MPI exchange. For tests of the
+/// decomposition and for reading off what a distributed run computes.
 pub fn exchange_in_memory(blocks: &[Block], arrays: &mut [Vec<f64>]) {
     let rank_of = |coords: &[usize], dims: &[usize]| coords.iter().zip(dims).fold(0, |r, (c, n)| r * n + c);
-    let dim = blocks[0].dim();
-    for d in 0..dim {
-        let mut moves = Vec::new();
-        for (r, b) in blocks.iter().enumerate() {
-            for upper in [false, true] {
-                if !b.has_neighbour(d, upper) {
-                    continue;
-                }
-                let mut nc = b.coords.clone();
-                if upper {
-                    nc[d] += 1;
-                } else {
-                    nc[d] -= 1;
-                }
-                let nr = rank_of(&nc, &b.dims);
-                let data: Vec<f64> = b.slab(d, upper, true).iter().map(|&i| arrays[r][i]).collect();
-                moves.push((nr, !upper, data));
-            }
+    let mut moves = Vec::new();
+    for (r, b) in blocks.iter().enumerate() {
+        for t in b.transfers() {
+            let data: Vec<f64> = t.send.iter().map(|&i| arrays[r][i]).collect();
+            let back: Vec<i64> = t.direction.iter().map(|c| -c).collect();
+            moves.push((rank_of(&t.coords, &b.dims), back, data));
         }
-        for (nr, from_upper, data) in moves {
-            let idx = blocks[nr].slab(d, from_upper, false);
-            assert_eq!(idx.len(), data.len(), "slab sizes of neighbours differ");
-            for (i, v) in idx.into_iter().zip(data) {
-                arrays[nr][i] = v;
-            }
+    }
+    // Every array is read before any is written, as with messages.
+    for (nr, from, data) in moves {
+        let t = blocks[nr]
+            .transfers()
+            .into_iter()
+            .find(|t| t.direction == from)
+            .expect("neighbourhood is symmetric");
+        assert_eq!(t.recv.len(), data.len(), "the two sides disagree on a transfer's size");
+        for (i, v) in t.recv.into_iter().zip(data) {
+            arrays[nr][i] = v;
         }
     }
 }
@@ -271,6 +375,86 @@ mod tests {
                 let all = box_indices(&b.global, &b.ext_lo, &b.ext_shape);
                 for (e, g) in all.into_iter().enumerate() {
                     assert_eq!(a[e], g as f64, "block {:?}, extended index {e}", b.coords);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn interior_and_shell_tile_the_owned_box_and_the_interior_needs_no_halo() {
+        for (global, dims, m) in [
+            (vec![17, 23], vec![2, 3], 3),
+            (vec![9, 10, 11], vec![2, 2, 2], 2),
+            (vec![40], vec![4], 5),
+            (vec![12, 12], vec![1, 1], 4),
+            (vec![8, 30], vec![2, 1], 4),
+        ] {
+            let dim = global.len();
+            let nproc: usize = dims.iter().product();
+            for r in 0..nproc {
+                let mut c = vec![0; dim];
+                let mut rem = r;
+                for d in (0..dim).rev() {
+                    c[d] = rem % dims[d];
+                    rem /= dims[d];
+                }
+                let b = Block::new(&global, &dims, &c, m).unwrap();
+                let (interior, shell) = b.interior_and_shell();
+                let mut count = vec![0; b.ext_len()];
+                for (lo, shape) in interior.iter().chain(&shell) {
+                    for i in box_indices(&b.ext_shape, lo, shape) {
+                        count[i] += 1;
+                    }
+                }
+                let mut owned = vec![false; b.ext_len()];
+                for (e, _) in b.owned_indices() {
+                    owned[e] = true;
+                }
+                for i in 0..b.ext_len() {
+                    assert_eq!(
+                        count[i], owned[i] as usize,
+                        "{global:?} {dims:?} block {c:?}: point {i}"
+                    );
+                }
+                // Every interior point's window (m on each axis) is owned or off the grid.
+                for (lo, shape) in &interior {
+                    for d in 0..dim {
+                        let g_lo = b.ext_lo[d] + lo[d];
+                        let g_hi = g_lo + shape[d];
+                        let o_lo = b.owned_lo[d];
+                        let o_hi = o_lo + b.owned_shape[d];
+                        assert!(g_lo >= o_lo + m || o_lo == 0, "{global:?} {dims:?} {c:?} axis {d}");
+                        assert!(
+                            g_hi + m <= o_hi || o_hi == global[d],
+                            "{global:?} {dims:?} {c:?} axis {d}"
+                        );
+                    }
+                }
+                // The interior is as large as that allows.
+                let want: usize = (0..dim)
+                    .map(|d| {
+                        let below = if b.owned_lo[d] == 0 { 0 } else { m };
+                        let above = if b.owned_lo[d] + b.owned_shape[d] == global[d] {
+                            0
+                        } else {
+                            m
+                        };
+                        b.owned_shape[d].saturating_sub(below + above)
+                    })
+                    .product();
+                let got: usize = interior.iter().map(|(_, s)| s.iter().product::<usize>()).sum();
+                assert_eq!(got, want, "{global:?} {dims:?} block {c:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn direction_tags_are_distinct() {
+        let mut seen = std::collections::HashSet::new();
+        for a in -1..=1 {
+            for b in -1..=1 {
+                for c in -1..=1 {
+                    assert!(seen.insert(direction_tag(&[a, b, c])));
                 }
             }
         }

@@ -2,12 +2,16 @@
 //!
 //! The grid is split into boxes over a Cartesian communicator (`MPI_Dims_create` chooses
 //! the arrangement, [`crate::decomposition::Block`] the boxes). Every process holds its box
-//! plus a halo of m = stencil half-width points on each side, integrates the whole extended
-//! array with the ordinary [`SemiDiscrete`] system and [`Integrator`], and before every
-//! right-hand-side evaluation overwrites the halo of the stage input with its neighbours'
-//! owned values (non-blocking sends, one axis after the other so corners travel too). The
-//! values at the owned points therefore see exactly the inputs of a single-process run; the
-//! halo's own updates are never used. Rayon threads work inside each process as usual.
+//! plus a halo of m = stencil half-width points on each side, and integrates the extended
+//! array with the ordinary [`SemiDiscrete`] system and [`Integrator`]. For every
+//! right-hand-side evaluation it posts non-blocking sends and receives to and from all its
+//! neighbours (diagonal ones too, for the corners) and, while they travel, computes the
+//! owned points whose stencil window needs no halo (on a worker thread; this thread keeps
+//! MPI progressing); once the halo is in, the rest of the owned points. The owned points
+//! therefore see exactly the inputs of a single-process run, and the halo is never computed
+//! (an engine that cannot restrict its outputs, the FFT one, computes the whole extended box
+//! after the exchange; so does `overlap_exchange: false`). Rayon threads work inside each
+//! process as usual.
 //!
 //! Global quantities are reductions over owned points only: the stable step (min), the
 //! blow-up check (max |ρ_i| with its place, any non-finite value), the error metrics (max
@@ -20,7 +24,7 @@
 //!
 //! Not supported here (refused with a message): adaptive stepping.
 
-use crate::decomposition::Block;
+use crate::decomposition::{direction_tag, Block, GridBox, Transfer};
 use crate::grid::{Grid, MAX_DIM};
 use crate::integrate::{Integrator, OdeSystem};
 use crate::metrics::{ErrorTracker, StepErrors};
@@ -42,15 +46,16 @@ pub struct Decomposed {
     comm: CartesianCommunicator,
     /// This process's box.
     pub block: Block,
-    /// (lower, upper) neighbour ranks per axis.
-    neighbours: Vec<(Option<i32>, Option<i32>)>,
-    /// Per axis: indices of the slabs sent to / received from (lower, upper).
-    send: Vec<[Vec<usize>; 2]>,
-    recv: Vec<[Vec<usize>; 2]>,
+    /// Each neighbour's rank and what goes to and comes from it.
+    transfers: Vec<(i32, Transfer)>,
     /// (extended index, global index) of every owned point.
     owned: Vec<(usize, usize)>,
     /// Extended index → owned?
     is_owned: Vec<bool>,
+    /// Owned points split for overlapping the exchange: the interior (no halo needed) and
+    /// the rest, as boxes of the extended box.
+    interior: Vec<GridBox>,
+    shell: Vec<GridBox>,
 }
 
 /// `MPI_Dims_create`: a balanced arrangement of `size` processes over `dim` axes.
@@ -79,26 +84,31 @@ impl Decomposed {
             .map(|c| c as usize)
             .collect();
         let block = Block::new(grid.shape(), &dims, &coords, halo)?;
-        let neighbours = (0..dim).map(|d| comm.shift(d as i32, 1)).collect();
-        let send = (0..dim)
-            .map(|d| [block.slab(d, false, true), block.slab(d, true, true)])
-            .collect();
-        let recv = (0..dim)
-            .map(|d| [block.slab(d, false, false), block.slab(d, true, false)])
+        let transfers = block
+            .transfers()
+            .into_iter()
+            .map(|t| {
+                let c: Vec<i32> = t.coords.iter().map(|&c| c as i32).collect();
+                // rsmpi 0.8's checked `coordinates_to_rank` rejects coordinate 0 on a
+                // non-periodic axis (it asserts > 0 where ≥ 0 is meant).
+                // SAFETY: `c` has one entry per axis, each within 0..dims (from `transfers`).
+                (unsafe { comm.coordinates_to_rank_unchecked(&c) }, t)
+            })
             .collect();
         let owned = block.owned_indices();
         let mut is_owned = vec![false; block.ext_len()];
         for &(e, _) in &owned {
             is_owned[e] = true;
         }
+        let (interior, shell) = block.interior_and_shell();
         Ok(Decomposed {
             comm,
             block,
-            neighbours,
-            send,
-            recv,
+            transfers,
             owned,
             is_owned,
+            interior,
+            shell,
         })
     }
 
@@ -121,48 +131,56 @@ impl Decomposed {
 
     /// Overwrite the halo of `y` (an extended-box array) with the neighbours' owned values.
     pub fn exchange(&self, y: &mut [f64]) {
-        for d in 0..self.block.dim() {
-            let (lower, upper) = self.neighbours[d];
-            let pack = |side: usize| -> Vec<f64> { self.send[d][side].iter().map(|&i| y[i]).collect() };
-            let out_lo = lower.map(|_| pack(0));
-            let out_hi = upper.map(|_| pack(1));
-            let mut in_lo = vec![0.0; if lower.is_some() { self.recv[d][0].len() } else { 0 }];
-            let mut in_hi = vec![0.0; if upper.is_some() { self.recv[d][1].len() } else { 0 }];
-            // Tag 2d: travelling down the axis, 2d + 1: travelling up.
-            let (down, up) = (2 * d as i32, 2 * d as i32 + 1);
-            mpi::request::scope(|scope| {
-                let s_lo = match (lower, &out_lo) {
-                    (Some(r), Some(b)) => Some(self.comm.process_at_rank(r).immediate_send_with_tag(
-                        scope,
-                        &b[..],
-                        down,
-                    )),
-                    _ => None,
-                };
-                let s_hi = match (upper, &out_hi) {
-                    (Some(r), Some(b)) => Some(self.comm.process_at_rank(r).immediate_send_with_tag(scope, &b[..], up)),
-                    _ => None,
-                };
-                if let Some(r) = lower {
-                    self.comm.process_at_rank(r).receive_into_with_tag(&mut in_lo[..], up);
-                }
-                if let Some(r) = upper {
-                    self.comm.process_at_rank(r).receive_into_with_tag(&mut in_hi[..], down);
-                }
-                if let Some(s) = s_lo {
-                    s.wait();
-                }
-                if let Some(s) = s_hi {
-                    s.wait();
-                }
-            });
-            for (&i, &v) in self.recv[d][0].iter().zip(&in_lo) {
-                y[i] = v;
-            }
-            for (&i, &v) in self.recv[d][1].iter().zip(&in_hi) {
+        let mut inbox = self.inbox();
+        self.exchange_while(y, &mut inbox, || ());
+        self.unpack(y, &inbox);
+    }
+
+    /// Receive buffers, one per neighbour.
+    fn inbox(&self) -> Vec<Vec<f64>> {
+        self.transfers.iter().map(|(_, t)| vec![0.0; t.recv.len()]).collect()
+    }
+
+    /// Write what [`exchange_while`](Self::exchange_while) received into the halo of `y`.
+    fn unpack(&self, y: &mut [f64], inbox: &[Vec<f64>]) {
+        for ((_, t), data) in self.transfers.iter().zip(inbox) {
+            for (&i, &v) in t.recv.iter().zip(data) {
                 y[i] = v;
             }
         }
+    }
+
+    /// Start every send (of `y`'s owned values) and receive (into `inbox`), run `work` on
+    /// another thread while the messages travel, and return its result once both are done.
+    /// This thread keeps testing the requests (MPI progresses them only inside MPI calls),
+    /// sleeping briefly between tests so as not to take a core from `work`.
+    fn exchange_while<R: Send>(&self, y: &[f64], inbox: &mut [Vec<f64>], work: impl FnOnce() -> R + Send) -> R {
+        let outbox: Vec<Vec<f64>> = self
+            .transfers
+            .iter()
+            .map(|(_, t)| t.send.iter().map(|&i| y[i]).collect())
+            .collect();
+        mpi::request::scope(|scope| {
+            let mut pending = Vec::with_capacity(2 * self.transfers.len());
+            for (((rank, t), out), inb) in self.transfers.iter().zip(&outbox).zip(inbox.iter_mut()) {
+                let p = self.comm.process_at_rank(*rank);
+                // A message is tagged with the direction it travels in; the one coming from
+                // the neighbour at `direction` travels in the opposite direction.
+                let back: Vec<i64> = t.direction.iter().map(|c| -c).collect();
+                pending.push(p.immediate_receive_into_with_tag(scope, &mut inb[..], direction_tag(&back)));
+                pending.push(p.immediate_send_with_tag(scope, &out[..], direction_tag(&t.direction)));
+            }
+            std::thread::scope(|threads| {
+                let worker = threads.spawn(work);
+                while !pending.is_empty() {
+                    pending = pending.into_iter().filter_map(|r| r.test().err()).collect();
+                    if !pending.is_empty() {
+                        std::thread::sleep(std::time::Duration::from_micros(20));
+                    }
+                }
+                worker.join().expect("the interior computation panicked")
+            })
+        })
     }
 
     /// Every process's `values`, concatenated in rank order.
@@ -194,13 +212,30 @@ impl Decomposed {
 }
 
 /// The semi-discrete system on the extended box with the halo exchange before each
-/// evaluation.
+/// evaluation. With an engine that can restrict its outputs (the direct one), only the owned
+/// points are computed, the interior ones while the halo is in flight; otherwise the whole
+/// extended box is computed after the exchange.
 struct HaloSystem<'a> {
     semi: SemiDiscrete,
     buf: Vec<f64>,
     dec: &'a Decomposed,
     /// The empty-window skip is on: its threshold is made global.
     skip: bool,
+    /// The engine computes the interior and the shell separately (output sets 0 and 1).
+    overlap: bool,
+}
+
+impl<'a> HaloSystem<'a> {
+    fn new(mut semi: SemiDiscrete, dec: &'a Decomposed, skip: bool, overlap: bool) -> Self {
+        let overlap = overlap && semi.set_output_sets(vec![dec.interior.clone(), dec.shell.clone()]);
+        HaloSystem {
+            buf: vec![0.0; semi.grid().len()],
+            semi,
+            dec,
+            skip,
+            overlap,
+        }
+    }
 }
 
 impl OdeSystem for HaloSystem<'_> {
@@ -209,7 +244,6 @@ impl OdeSystem for HaloSystem<'_> {
     }
     fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
         self.buf.copy_from_slice(y);
-        self.dec.exchange(&mut self.buf);
         if self.skip {
             // The skip counts inputs below a tiny fraction of max|ρ_i| as zero; with the
             // global maximum every process skips exactly what a single process would.
@@ -224,7 +258,28 @@ impl OdeSystem for HaloSystem<'_> {
                 .all_reduce_into(&local, &mut global, SystemOperation::max());
             self.semi.set_skip_scale(Some(global));
         }
-        self.semi.rhs_into(t, &self.buf, dydt);
+        if !self.overlap {
+            self.dec.exchange(&mut self.buf);
+            self.semi.rhs_into(t, &self.buf, dydt);
+            return;
+        }
+        // The halo's old values are never read by the interior; zeros keep them out of
+        // the skip's bookkeeping too.
+        for (_, tr) in &self.dec.transfers {
+            for &i in &tr.recv {
+                self.buf[i] = 0.0;
+            }
+        }
+        let mut inbox = self.dec.inbox();
+        let (semi, buf) = (&mut self.semi, &self.buf);
+        semi.select_output_set(Some(0));
+        self.dec
+            .exchange_while(buf, &mut inbox, || semi.rhs_part_into(t, buf, dydt));
+        self.dec.unpack(&mut self.buf, &inbox);
+        self.semi.select_output_set(Some(1));
+        self.semi.rhs_part_into(t, &self.buf, dydt);
+        self.semi.select_output_set(None);
+        self.semi.count_evaluation();
     }
 }
 
@@ -367,12 +422,7 @@ pub fn solve_observed(
         None => Integrator::new(options.tableau.clone(), 0.0, y0),
     };
     let start = Instant::now();
-    let mut sys = HaloSystem {
-        semi,
-        buf: vec![0.0; ne],
-        dec,
-        skip: options.skip_empty,
-    };
+    let mut sys = HaloSystem::new(semi, dec, options.skip_empty, options.overlap_exchange);
     integ.prime(&mut sys);
     let estimator = problem
         .derivatives

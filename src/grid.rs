@@ -56,6 +56,9 @@ pub enum GridError {
     },
 }
 
+/// A box of grid points: (first multi-index, points per axis).
+pub type GridBox = (Vec<usize>, Vec<usize>);
+
 /// A regular grid: the points i·h (i ∈ Zⁿ) inside `[lower, upper]`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Grid {

@@ -261,6 +261,11 @@ struct RunArgs {
     /// Continue an interrupted run from the checkpoint in its output directory (no FILE).
     #[arg(long, value_name = "OUT_DIR", conflicts_with = "file")]
     resume: Option<PathBuf>,
+    /// Under mpirun: compute every rank's whole extended box after the halo exchange,
+    /// instead of only its own points with the interior computed during the exchange (for
+    /// comparisons; results are the same).
+    #[arg(long)]
+    no_overlap: bool,
 }
 
 /// Set by SIGINT/SIGTERM/SIGUSR1; the run stops at the end of the current step.
@@ -451,6 +456,8 @@ struct ResumeInfo {
     ranks: Option<usize>,
     #[serde(default)]
     decomposition: Option<Vec<usize>>,
+    #[serde(default)]
+    no_overlap: bool,
 }
 
 impl ResumeInfo {
@@ -478,6 +485,7 @@ impl ResumeInfo {
             snapshots,
             ranks: None,
             decomposition: None,
+            no_overlap: args.no_overlap,
         }
     }
 }
@@ -536,6 +544,7 @@ fn apply_resume(args: &mut RunArgs, info: &ResumeInfo, dir: &std::path::Path) {
     args.common.engine = info.engine.clone();
     args.common.no_skip = info.no_skip;
     args.common.threads = info.threads;
+    args.no_overlap = info.no_overlap;
     args.out = Some(dir.to_path_buf());
 }
 

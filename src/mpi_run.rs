@@ -117,12 +117,14 @@ pub fn run(mut args: RunArgs) -> ExitCode {
         let read = read_resume_info(&dir).and_then(|mut info| {
             match info.ranks {
                 Some(n) if n == size => {}
-                Some(n) => return Err(format!(
+                Some(n) => {
+                    return Err(format!(
                     "--resume {}: the checkpoint was written by {n} ranks (decomposition {:?}), this run has {size}; \
                          each rank's state is its own box of the grid, so resume with mpirun -np {n}",
                     dir.display(),
                     info.decomposition.clone().unwrap_or_default()
-                )),
+                ))
+                }
                 None => {
                     return Err(format!(
                         "--resume {}: the checkpoint was written by a single-process run; resume it without mpirun",
@@ -205,6 +207,7 @@ pub fn run(mut args: RunArgs) -> ExitCode {
     };
     let mut options = options(&loaded, Some(threads), engine);
     options.skip_empty = !args.common.no_skip;
+    options.overlap_exchange = !args.no_overlap;
     if let Some(info) = &resume_info {
         options.resume = Some(std::sync::Arc::new(info.solver.clone()));
     }
@@ -294,6 +297,7 @@ pub fn run(mut args: RunArgs) -> ExitCode {
     summary["decomposition"] = serde_json::json!(dec.block.dims);
     summary["threads_per_rank"] = serde_json::json!(threads);
     summary["skip_empty"] = serde_json::json!(options.skip_empty);
+    summary["overlap_exchange"] = serde_json::json!(options.overlap_exchange);
     summary["problem_fnv1a64"] = serde_json::json!(format!("{:016x}", kpde::output::fnv1a64(loaded.text.as_bytes())));
     let mut status = 0u8;
     if let Some(out) = &loaded.output {

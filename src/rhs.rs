@@ -275,6 +275,23 @@ impl SemiDiscrete {
         self.engine.set_skip_scale(scale);
     }
 
+    /// See [`ConvolutionEngine::set_output_sets`]: false if the engine computes every output
+    /// whatever is selected.
+    pub fn set_output_sets(&mut self, sets: Vec<Vec<crate::grid::GridBox>>) -> bool {
+        self.engine.set_output_sets(sets)
+    }
+
+    /// See [`ConvolutionEngine::select_output_set`]: later evaluations write `out` (and
+    /// \[ρ\], ∇\[ρ\]) only at the points of set `k`.
+    pub fn select_output_set(&mut self, set: Option<usize>) {
+        self.engine.select_output_set(set);
+    }
+
+    /// Count one evaluation done in parts by [`rhs_part_into`](Self::rhs_part_into).
+    pub fn count_evaluation(&mut self) {
+        self.evaluations += 1;
+    }
+
     /// Also compute \[ρ\] on every evaluation even if f does not read it (for error metrics).
     pub fn require_values(&mut self) {
         self.needs.values = true;
@@ -326,8 +343,14 @@ impl SemiDiscrete {
     /// ([`ConvolutionEngine::apply_then`]): one parallel phase per evaluation, on outputs
     /// still in cache.
     pub fn rhs_into(&mut self, t: f64, rho: &[f64], out: &mut [f64]) {
-        assert_eq!(out.len(), self.grid.len());
         self.evaluations += 1;
+        self.rhs_part_into(t, rho, out);
+    }
+
+    /// [`rhs_into`](Self::rhs_into) at the points of the selected output set, without
+    /// counting an evaluation.
+    pub fn rhs_part_into(&mut self, t: f64, rho: &[f64], out: &mut [f64]) {
+        assert_eq!(out.len(), self.grid.len());
         let n = self.grid.len();
         let flux = &*self.flux;
         let coords = &self.coords;

@@ -70,6 +70,10 @@ pub struct SolveOptions {
     pub skip_empty: bool,
     /// Continue from a checkpoint instead of the initial data.
     pub resume: Option<std::sync::Arc<Checkpoint>>,
+    /// Distributed runs: compute only the owned points, the interior ones while the halo
+    /// is being exchanged (with an engine that can restrict its outputs); false: the whole
+    /// extended box after the exchange.
+    pub overlap_exchange: bool,
 }
 
 impl Default for SolveOptions {
@@ -85,6 +89,7 @@ impl Default for SolveOptions {
             engine: Engine::Direct,
             skip_empty: true,
             resume: None,
+            overlap_exchange: true,
         }
     }
 }

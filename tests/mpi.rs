@@ -52,15 +52,48 @@ fn read_f64(path: &std::path::Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-/// The two ranks' final states, concatenated: with two ranks the grid is cut across its
-/// first axis, so this is the whole state in the grid's row-major order.
-fn joined_state(dir: &std::path::Path) -> Vec<u8> {
-    let mut all = read_f64(&dir.join("state_rank0000.bin"));
-    all.extend(read_f64(&dir.join("state_rank0001.bin")));
-    all
+/// The final state of a distributed run put together from the ranks' `state_rankNNNN.bin`
+/// and the boxes their pieces cover in `final.pvti`, in the grid's row-major order.
+fn assembled_state(dir: &std::path::Path, shape: &[usize]) -> Vec<u8> {
+    let master = std::fs::read_to_string(dir.join("final.pvti")).unwrap();
+    let dim = shape.len();
+    let total: usize = shape.iter().product();
+    let mut out = vec![None; total];
+    for piece in master.split("<Piece Extent=\"").skip(1) {
+        let (extent, rest) = piece.split_once('"').unwrap();
+        let e: Vec<usize> = extent.split(' ').map(|v| v.parse().unwrap()).collect();
+        let rank: usize = rest.split("final_rank").nth(1).unwrap()[..4].parse().unwrap();
+        let data = read_f64(&dir.join(format!("state_rank{rank:04}.bin")));
+        let lo: Vec<usize> = (0..dim).map(|d| e[2 * d]).collect();
+        let len: Vec<usize> = (0..dim).map(|d| e[2 * d + 1] + 1 - e[2 * d]).collect();
+        assert_eq!(
+            data.len(),
+            8 * len.iter().product::<usize>(),
+            "rank {rank}'s state and box disagree"
+        );
+        for (k, v) in data.chunks_exact(8).enumerate() {
+            // k → multi-index in the box → global flat index.
+            let mut rem = k;
+            let mut g = 0;
+            let mut idx = vec![0; dim];
+            for d in (0..dim).rev() {
+                idx[d] = lo[d] + rem % len[d];
+                rem /= len[d];
+            }
+            for d in 0..dim {
+                g = g * shape[d] + idx[d];
+            }
+            assert!(out[g].is_none(), "point {g} in two pieces");
+            out[g] = Some(v.to_vec());
+        }
+    }
+    out.into_iter()
+        .enumerate()
+        .flat_map(|(g, v)| v.unwrap_or_else(|| panic!("point {g} in no piece")))
+        .collect()
 }
 
-fn compare(file: &str, extra: &[&str], bitwise: bool) {
+fn compare(file: &str, extra: &[&str], ranks: usize, bitwise: bool) {
     let dir1 = tempfile::tempdir().unwrap();
     let dir2 = tempfile::tempdir().unwrap();
     let mut a = vec!["run", file, "--json", "--out"];
@@ -70,8 +103,8 @@ fn compare(file: &str, extra: &[&str], bitwise: bool) {
     a.extend_from_slice(extra);
     b.extend_from_slice(extra);
     let one = json(&single(&a));
-    let two = json(&mpirun(2, &b));
-    assert_eq!(two["ranks"], 2, "{file}: not a distributed run: {two}");
+    let two = json(&mpirun(ranks, &b));
+    assert_eq!(two["ranks"], ranks, "{file}: not a distributed run: {two}");
     assert_eq!(one["steps"], two["steps"], "{file}");
     assert_eq!(one["dt"], two["dt"], "{file}");
     assert_eq!(one["engine"], two["engine"], "{file}");
@@ -80,37 +113,32 @@ fn compare(file: &str, extra: &[&str], bitwise: bool) {
         let rel = (x - y).abs() / x.abs().max(1e-300);
         assert!(
             rel <= 1e-12,
-            "{file} {extra:?}: {key} {x:e} (1 process) vs {y:e} (2 ranks): {rel:e}"
+            "{file} {extra:?}: {key} {x:e} (1 process) vs {y:e} ({ranks} ranks): {rel:e}"
         );
     }
     assert_eq!(one["linf_error_x"], two["linf_error_x"], "{file}");
-    if bitwise {
-        // The direct engine does the same operations at every owned point, and the skip's
-        // threshold is global: the final coefficients are bitwise those of one process.
-        let single = read_f64(&dir1.path().join("state.bin"));
-        assert!(single == joined_state(dir2.path()), "{file}: final states differ");
-    }
-    // The pieces: one per rank, named in the master, extents tiling the grid along the split axis.
+    let shape: Vec<usize> = one["shape"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    // Every rank's piece is named in the master and complete.
     let master = std::fs::read_to_string(dir2.path().join("final.pvti")).unwrap();
-    for r in 0..2 {
+    for r in 0..ranks {
         let piece = format!("final_rank{r:04}.vti");
         assert!(master.contains(&piece), "{master}");
         let text = std::fs::read_to_string(dir2.path().join(&piece)).unwrap();
         assert!(text.trim_end().ends_with("</VTKFile>"));
     }
-    let shape: Vec<u64> = one["shape"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_u64().unwrap())
-        .collect();
-    let n0 = shape[0];
-    let first = n0.div_ceil(2);
-    assert!(
-        master.contains(&format!("Piece Extent=\"0 {} ", first - 1))
-            && master.contains(&format!("Piece Extent=\"{first} {} ", n0 - 1)),
-        "{master}"
-    );
+    // The pieces tile the grid (checked while assembling), and with the direct engine the
+    // result is bitwise one process's: the same operations at every owned point, and the
+    // skip's threshold taken from the global maximum.
+    let joined = assembled_state(dir2.path(), &shape);
+    if bitwise {
+        let single = read_f64(&dir1.path().join("state.bin"));
+        assert!(single == joined, "{file} on {ranks} ranks: final states differ");
+    }
 }
 
 #[test]
@@ -118,14 +146,36 @@ fn two_ranks_give_the_single_process_errors_in_1_2_and_3_d() {
     // 3-D with the engine kpde picks (FFT here: transforms of different sizes, so the errors
     // agree to rounding, ~1e-15); 2-D and 1-D with the direct engine (the same operations
     // at every owned point: equal but for the order of the L2 sums).
-    compare("problems/transport_3d.kpde", &[], false);
-    compare("problems/hamilton_jacobi_2d.kpde", &["--engine", "direct"], true);
-    compare("problems/burgers_bump.kpde", &[], true);
+    compare("problems/transport_3d.kpde", &[], 2, false);
+    compare("problems/hamilton_jacobi_2d.kpde", &["--engine", "direct"], 2, true);
+    compare("problems/burgers_bump.kpde", &[], 2, true);
     compare(
         "problems/transport_rotation_2d.kpde",
         &["--t-end", "0.5", "--engine", "direct"],
+        2,
         true,
     );
+    // Without the overlap (whole extended boxes after the exchange): the same.
+    compare(
+        "problems/hamilton_jacobi_2d.kpde",
+        &["--engine", "direct", "--no-overlap"],
+        2,
+        true,
+    );
+}
+
+#[test]
+fn more_ranks_cut_more_axes_and_corners_travel_too() {
+    // 2 × 2 in 2-D and 2 × 2 × 1 in 3-D: halos include the diagonal neighbours' corners;
+    // 3 ranks in 1-D: a middle rank with two neighbours.
+    compare("problems/hamilton_jacobi_2d.kpde", &["--engine", "direct"], 4, true);
+    compare(
+        "problems/transport_3d.kpde",
+        &["--engine", "direct", "--h", "2^-4"],
+        4,
+        true,
+    );
+    compare("problems/burgers_bump.kpde", &[], 3, true);
 }
 
 #[test]
@@ -252,7 +302,7 @@ fn sigusr1_checkpoints_every_rank_and_resume_with_the_same_ranks_ends_bitwise_li
     let out = mpirun(2, &["run", "--resume", &part, "--quiet"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(
-        joined_state(&d.join("full")) == joined_state(&d.join("part")),
+        assembled_state(&d.join("full"), &[385, 385]) == assembled_state(&d.join("part"), &[385, 385]),
         "the resumed final state differs from the uninterrupted one"
     );
     let read =

@@ -232,3 +232,81 @@ fn semi_discrete_rhs_equals_naive_reference_in_1_2_3_d() {
         );
     }
 }
+
+#[test]
+fn output_sets_compute_exactly_their_boxes() {
+    // Two disjoint sets of boxes (one of them several boxes, one reaching the grid's edge);
+    // a selected set writes its points with the values of the full computation, bitwise, and
+    // leaves every other point alone; done() sees each of its points once.
+    for dim in 1..=3 {
+        let (grid, kernel, eps) = setup(dim);
+        let n = grid.len();
+        let shape = grid.shape().to_vec();
+        let rho = random_state(n, 41 + dim as u64);
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        let needs = Needs::all(dim);
+        let mut full = DirectEngine::new(&grid, &st);
+        let (mut fv, mut fg) = (vec![0.0; n], vec![0.0; dim * n]);
+        full.apply(&rho, &needs, &mut fv, &mut fg);
+
+        let mid: Vec<usize> = shape.iter().map(|s| s / 3).collect();
+        let rest: Vec<usize> = shape.iter().zip(&mid).map(|(s, m)| s - m).collect();
+        let first = vec![(vec![0; dim], mid.clone())];
+        let mut second = vec![(mid.clone(), rest.clone())];
+        if dim > 1 {
+            // A thin slab on the last axis as well.
+            let mut lo = vec![0; dim];
+            let mut sh = mid.clone();
+            lo[dim - 1] = mid[dim - 1];
+            sh[dim - 1] = 1;
+            second.push((lo, sh));
+        }
+        let mut eng = DirectEngine::new(&grid, &st);
+        assert!(eng.set_output_sets(vec![first.clone(), second.clone()]));
+        for (k, set) in [first, second].iter().enumerate() {
+            let mut inside = vec![false; n];
+            for (lo, sh) in set {
+                let mut idx = vec![0usize; dim];
+                'pts: loop {
+                    let flat = (0..dim).fold(0, |a, d| a * shape[d] + lo[d] + idx[d]);
+                    inside[flat] = true;
+                    for d in (0..dim).rev() {
+                        idx[d] += 1;
+                        if idx[d] < sh[d] {
+                            continue 'pts;
+                        }
+                        idx[d] = 0;
+                    }
+                    break;
+                }
+            }
+            eng.select_output_set(Some(k));
+            let (mut v, mut g) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
+            let seen: Vec<std::sync::atomic::AtomicUsize> = (0..n).map(|_| Default::default()).collect();
+            let done = |start: usize, vals: &[f64], _: &[&[f64]]| {
+                for c in &seen[start..start + vals.len()] {
+                    c.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            };
+            eng.apply_then(&rho, &needs, &mut v, &mut g, &done);
+            for i in 0..n {
+                let count = seen[i].load(std::sync::atomic::Ordering::Relaxed);
+                if inside[i] {
+                    assert_eq!(v[i].to_bits(), fv[i].to_bits(), "dim {dim} set {k} point {i}");
+                    for d in 0..dim {
+                        assert_eq!(g[d * n + i].to_bits(), fg[d * n + i].to_bits());
+                    }
+                    assert_eq!(count, 1, "dim {dim} set {k} point {i}");
+                } else {
+                    assert!(v[i].is_nan() && (0..dim).all(|d| g[d * n + i].is_nan()));
+                    assert_eq!(count, 0, "dim {dim} set {k} point {i}");
+                }
+            }
+        }
+        // Back to everything.
+        eng.select_output_set(None);
+        let (mut v, mut g) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
+        eng.apply(&rho, &needs, &mut v, &mut g);
+        assert!(v.iter().zip(&fv).all(|(a, b)| a.to_bits() == b.to_bits()));
+    }
+}

@@ -11,7 +11,7 @@
 //! thread decomposition, so results are bitwise reproducible across thread counts.
 
 use super::{ConvolutionEngine, Done, Needs, Stencil};
-use crate::grid::{Grid, MAX_DIM};
+use crate::grid::{Grid, GridBox, MAX_DIM};
 use rayon::prelude::*;
 
 /// Relative size below which inputs count as zero for the empty-window skip (2⁻⁶⁰ ≈ 8.7e-19).
@@ -47,6 +47,10 @@ pub struct DirectEngine {
     row_strides: Vec<usize>,
     /// Padded row index of each grid line.
     line_rows: Vec<usize>,
+    /// Output sets offered by `set_output_sets`: work items (line, first column, length).
+    output_sets: Vec<Vec<(usize, usize, usize)>>,
+    /// The selected set (`None`: every output).
+    active: Option<usize>,
 }
 
 #[derive(Clone, Copy)]
@@ -109,7 +113,43 @@ impl DirectEngine {
             row_nonzero: vec![(0, 0); rows],
             row_strides,
             line_rows,
+            output_sets: Vec::new(),
+            active: None,
         }
+    }
+
+    /// Work items (line, first column, length) covering the outputs of `boxes`.
+    fn items_of(&self, boxes: &[GridBox]) -> Vec<(usize, usize, usize)> {
+        let dim = self.dim;
+        let mut items = Vec::new();
+        for (lo, shape) in boxes {
+            assert!(
+                (0..dim).all(|d| lo[d] + shape[d] <= self.shape[d]),
+                "output box outside the grid"
+            );
+            if shape.contains(&0) {
+                continue;
+            }
+            let lines: usize = shape[..dim - 1].iter().product();
+            for l in 0..lines {
+                // Multi-index of the line inside the box, then its flat line number.
+                let mut rem = l;
+                let mut idx = [0usize; MAX_DIM];
+                for d in (0..dim - 1).rev() {
+                    idx[d] = lo[d] + rem % shape[d];
+                    rem /= shape[d];
+                }
+                let line = (0..dim - 1).fold(0, |acc, d| acc * self.shape[d] + idx[d]);
+                let (c0, c1) = (lo[dim - 1], lo[dim - 1] + shape[dim - 1]);
+                let mut j = c0;
+                while j < c1 {
+                    let len = SEGMENT.min(c1 - j);
+                    items.push((line, j, len));
+                    j += len;
+                }
+            }
+        }
+        items
     }
 
     /// The outputs `j0 .. j0 + len` of `line` that may be non-zero, as a sub-range
@@ -315,10 +355,7 @@ impl DirectEngine {
         let nseg = last.div_ceil(SEGMENT);
         let items = lines * nseg;
         let fma = self.fma;
-        let work = |s: usize| {
-            let line = s / nseg;
-            let j0 = (s % nseg) * SEGMENT;
-            let len = SEGMENT.min(last - j0);
+        let work = |line: usize, j0: usize, len: usize| {
             let out0 = line * last + j0;
             self.compute_segment::<D, B>(needs, vals, grads, line, j0, len, fma);
             if let Some(done) = done {
@@ -337,7 +374,16 @@ impl DirectEngine {
         };
         // Cost per item ≈ SEGMENT × pairs; keep at least ~2^16 operations per task.
         let min_len = (65536 / (SEGMENT * (self.offs.len() + 1))).max(1);
-        (0..items).into_par_iter().with_min_len(min_len).for_each(work);
+        match self.active {
+            None => (0..items).into_par_iter().with_min_len(min_len).for_each(|s| {
+                let j0 = (s % nseg) * SEGMENT;
+                work(s / nseg, j0, SEGMENT.min(last - j0))
+            }),
+            Some(k) => self.output_sets[k]
+                .par_iter()
+                .with_min_len(min_len)
+                .for_each(|&(line, j0, len)| work(line, j0, len)),
+        }
     }
 
     /// Compute (or, with the skip, zero where the window is empty) the outputs `j0 .. j0 +
@@ -453,5 +499,16 @@ impl ConvolutionEngine for DirectEngine {
 
     fn set_skip_scale(&mut self, scale: Option<f64>) {
         self.skip_scale = scale;
+    }
+
+    fn set_output_sets(&mut self, sets: Vec<Vec<GridBox>>) -> bool {
+        self.output_sets = sets.iter().map(|b| self.items_of(b)).collect();
+        self.active = None;
+        true
+    }
+
+    fn select_output_set(&mut self, set: Option<usize>) {
+        assert!(set.is_none_or(|k| k < self.output_sets.len()), "no such output set");
+        self.active = set;
     }
 }

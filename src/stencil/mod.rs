@@ -20,7 +20,7 @@ mod fft;
 pub use direct::{fma_available, DirectEngine};
 pub use fft::{fast_size, FftEngine};
 
-use crate::grid::{Grid, MAX_DIM};
+use crate::grid::{Grid, GridBox, MAX_DIM};
 use crate::kernel::Kernel;
 
 /// Which convolutions a right-hand side needs: the values \[ρ\] and which gradient components.
@@ -190,6 +190,17 @@ pub trait ConvolutionEngine: Send {
     /// as zero): `None` (default) means max|ρ_i| of the input. A process of a distributed
     /// run sets the global maximum here, so that it skips exactly what one process would.
     fn set_skip_scale(&mut self, _scale: Option<f64>) {}
+    /// Offer sets of boxes of outputs (grid multi-indices), of which
+    /// [`select_output_set`](Self::select_output_set) picks the one to compute. Returns
+    /// false if the engine cannot restrict its outputs (the default; it then computes
+    /// them all and `done` covers the whole grid).
+    fn set_output_sets(&mut self, _sets: Vec<Vec<GridBox>>) -> bool {
+        false
+    }
+    /// Compute only the outputs of set `k` (given by
+    /// [`set_output_sets`](Self::set_output_sets)) from now on; `None`: all. Outputs outside
+    /// the set are left as they are, and `done` is called on the set's pieces only.
+    fn select_output_set(&mut self, _set: Option<usize>) {}
 
     /// [`apply`](Self::apply), then `done(start, values, grad)` for consecutive pieces of
     /// the outputs covering the whole grid: `values` is \[ρ\] at the points
