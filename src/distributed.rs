@@ -58,6 +58,16 @@ pub struct Decomposed {
     shell: Vec<GridBox>,
 }
 
+/// Times of one halo exchange, seconds.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Exchanged {
+    /// From posting the messages until all had arrived.
+    pub in_flight: f64,
+    /// The part of that after the overlapped work had finished (waiting that the overlap
+    /// did not hide).
+    pub exposed: f64,
+}
+
 /// `MPI_Dims_create`: a balanced arrangement of `size` processes over `dim` axes.
 pub fn dims_create(size: usize, dim: usize) -> Vec<usize> {
     let mut dims = vec![0i32; dim];
@@ -130,10 +140,11 @@ impl Decomposed {
     }
 
     /// Overwrite the halo of `y` (an extended-box array) with the neighbours' owned values.
-    pub fn exchange(&self, y: &mut [f64]) {
+    pub fn exchange(&self, y: &mut [f64]) -> Exchanged {
         let mut inbox = self.inbox();
-        self.exchange_while(y, &mut inbox, || ());
+        let times = self.exchange_while(y, &mut inbox, None::<fn()>);
         self.unpack(y, &inbox);
+        times
     }
 
     /// Receive buffers, one per neighbour.
@@ -150,16 +161,20 @@ impl Decomposed {
         }
     }
 
-    /// Start every send (of `y`'s owned values) and receive (into `inbox`), run `work` on
-    /// another thread while the messages travel, and return its result once both are done.
-    /// This thread keeps testing the requests (MPI progresses them only inside MPI calls),
-    /// sleeping briefly between tests so as not to take a core from `work`.
-    fn exchange_while<R: Send>(&self, y: &[f64], inbox: &mut [Vec<f64>], work: impl FnOnce() -> R + Send) -> R {
+    /// Start every send (of `y`'s owned values) and receive (into `inbox`), have the
+    /// thread pool run `work` while the messages travel, and return once both are done.
+    /// This thread keeps testing the requests (MPI progresses them only inside MPI calls;
+    /// only this thread calls MPI), sleeping briefly between tests so as not to take a core
+    /// from `work`.
+    fn exchange_while<F: FnOnce() + Send>(&self, y: &[f64], inbox: &mut [Vec<f64>], work: Option<F>) -> Exchanged {
+        let start = Instant::now();
         let outbox: Vec<Vec<f64>> = self
             .transfers
             .iter()
             .map(|(_, t)| t.send.iter().map(|&i| y[i]).collect())
             .collect();
+        let mut worked: Option<Instant> = None;
+        let mut arrived = start;
         mpi::request::scope(|scope| {
             let mut pending = Vec::with_capacity(2 * self.transfers.len());
             for (((rank, t), out), inb) in self.transfers.iter().zip(&outbox).zip(inbox.iter_mut()) {
@@ -170,17 +185,32 @@ impl Decomposed {
                 pending.push(p.immediate_receive_into_with_tag(scope, &mut inb[..], direction_tag(&back)));
                 pending.push(p.immediate_send_with_tag(scope, &out[..], direction_tag(&t.direction)));
             }
-            std::thread::scope(|threads| {
-                let worker = threads.spawn(work);
+            // The scope returns once `work` is done (it runs on the pool's workers). With
+            // nothing to overlap this thread just keeps testing.
+            let nap = work.is_some();
+            rayon::in_place_scope(|s| {
+                if let Some(work) = work {
+                    let worked = &mut worked;
+                    s.spawn(move |_| {
+                        work();
+                        *worked = Some(Instant::now());
+                    });
+                }
                 while !pending.is_empty() {
                     pending = pending.into_iter().filter_map(|r| r.test().err()).collect();
-                    if !pending.is_empty() {
+                    if nap && !pending.is_empty() {
                         std::thread::sleep(std::time::Duration::from_micros(20));
                     }
                 }
-                worker.join().expect("the interior computation panicked")
-            })
-        })
+                arrived = Instant::now();
+            });
+        });
+        Exchanged {
+            in_flight: (arrived - start).as_secs_f64(),
+            exposed: worked
+                .map_or(arrived - start, |w| arrived.saturating_duration_since(w))
+                .as_secs_f64(),
+        }
     }
 
     /// Every process's `values`, concatenated in rank order.
@@ -223,6 +253,8 @@ struct HaloSystem<'a> {
     skip: bool,
     /// The engine computes the interior and the shell separately (output sets 0 and 1).
     overlap: bool,
+    /// Sums over all exchanges so far.
+    exchange: Exchanged,
 }
 
 impl<'a> HaloSystem<'a> {
@@ -234,7 +266,13 @@ impl<'a> HaloSystem<'a> {
             dec,
             skip,
             overlap,
+            exchange: Exchanged::default(),
         }
+    }
+
+    fn record(&mut self, e: Exchanged) {
+        self.exchange.in_flight += e.in_flight;
+        self.exchange.exposed += e.exposed;
     }
 }
 
@@ -259,7 +297,8 @@ impl OdeSystem for HaloSystem<'_> {
             self.semi.set_skip_scale(Some(global));
         }
         if !self.overlap {
-            self.dec.exchange(&mut self.buf);
+            let e = self.dec.exchange(&mut self.buf);
+            self.record(e);
             self.semi.rhs_into(t, &self.buf, dydt);
             return;
         }
@@ -273,8 +312,10 @@ impl OdeSystem for HaloSystem<'_> {
         let mut inbox = self.dec.inbox();
         let (semi, buf) = (&mut self.semi, &self.buf);
         semi.select_output_set(Some(0));
-        self.dec
-            .exchange_while(buf, &mut inbox, || semi.rhs_part_into(t, buf, dydt));
+        let e = self
+            .dec
+            .exchange_while(buf, &mut inbox, Some(|| semi.rhs_part_into(t, buf, dydt)));
+        self.record(e);
         self.dec.unpack(&mut self.buf, &inbox);
         self.semi.select_output_set(Some(1));
         self.semi.rhs_part_into(t, &self.buf, dydt);
@@ -293,6 +334,8 @@ pub struct DistributedSolution {
     pub reconstruction: Vec<f64>,
     /// The exact solution at the owned points at t_end, when known.
     pub exact: Option<Vec<f64>>,
+    /// This process's halo exchanges over the run (summed).
+    pub exchange: Exchanged,
 }
 
 /// The decomposition a distributed solve of `problem` with `scheme` uses: the grid split
@@ -695,6 +738,7 @@ pub fn solve_observed(
         solution,
         reconstruction,
         exact,
+        exchange: sys.exchange,
     })
 }
 

@@ -298,6 +298,15 @@ pub fn run(mut args: RunArgs) -> ExitCode {
     summary["threads_per_rank"] = serde_json::json!(threads);
     summary["skip_empty"] = serde_json::json!(options.skip_empty);
     summary["overlap_exchange"] = serde_json::json!(options.overlap_exchange);
+    // Halo exchange times, the largest over the ranks (a collective: every rank takes part).
+    let mut times = [0.0f64; 2];
+    world.all_reduce_into(
+        &[sol.exchange.in_flight, sol.exchange.exposed][..],
+        &mut times[..],
+        SystemOperation::max(),
+    );
+    summary["exchange_seconds"] = serde_json::json!(times[0]);
+    summary["exchange_exposed_seconds"] = serde_json::json!(times[1]);
     summary["problem_fnv1a64"] = serde_json::json!(format!("{:016x}", kpde::output::fnv1a64(loaded.text.as_bytes())));
     let mut status = 0u8;
     if let Some(out) = &loaded.output {

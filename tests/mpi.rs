@@ -309,7 +309,8 @@ fn sigusr1_checkpoints_every_rank_and_resume_with_the_same_ranks_ends_bitwise_li
         |p: &str| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(d.join(p)).unwrap()).unwrap() };
     let (a, b) = (read("full/summary.json"), read("part/summary.json"));
     for (k, v) in a.as_object().unwrap() {
-        if k == "wall_seconds" {
+        // Times differ from run to run.
+        if k.ends_with("_seconds") {
             continue;
         }
         assert_eq!(Some(v), b.get(k), "summary field {k} differs");
