@@ -423,6 +423,7 @@ pub fn solve_observed(
     let track = options.track_errors && problem.exact.is_some();
     let mut semi = SemiDiscrete::with_engine(local.clone(), &scheme.kernel, eps, problem.flux.clone(), engine);
     semi.set_skip_empty(options.skip_empty);
+    semi.set_hoist(options.hoist);
     if track || observer.needs_reconstruction() {
         semi.require_values();
     }

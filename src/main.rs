@@ -235,6 +235,10 @@ struct CommonArgs {
     /// Convolve also where the state is zero (turns off the empty-window skip).
     #[arg(long)]
     no_skip: bool,
+    /// Evaluate the parts of f that depend on the coordinates alone at every stage instead
+    /// of once per grid point at start-up (results are the same, bitwise).
+    #[arg(long)]
+    no_hoist: bool,
     /// Refuse runs estimated to need more memory than this (GiB; default 80 % of the
     /// machine's memory).
     #[arg(long, value_name = "GIB")]
@@ -447,6 +451,8 @@ struct ResumeInfo {
     set: Vec<String>,
     engine: String,
     no_skip: bool,
+    #[serde(default)]
+    no_hoist: bool,
     threads: Option<usize>,
     solver: kpde::solve::Checkpoint,
     snapshots: Option<serde_json::Value>,
@@ -480,6 +486,7 @@ impl ResumeInfo {
             set: args.common.set.clone(),
             engine: args.common.engine.clone(),
             no_skip: args.common.no_skip,
+            no_hoist: args.common.no_hoist,
             threads: args.common.threads,
             solver: checkpoint.clone(),
             snapshots,
@@ -543,6 +550,7 @@ fn apply_resume(args: &mut RunArgs, info: &ResumeInfo, dir: &std::path::Path) {
     args.common.set = info.set.clone();
     args.common.engine = info.engine.clone();
     args.common.no_skip = info.no_skip;
+    args.common.no_hoist = info.no_hoist;
     args.common.threads = info.threads;
     args.no_overlap = info.no_overlap;
     args.out = Some(dir.to_path_buf());
@@ -635,6 +643,7 @@ fn run(mut args: RunArgs) -> ExitCode {
     };
     let mut options = options(&loaded, args.common.threads, engine);
     options.skip_empty = !args.common.no_skip;
+    options.hoist = !args.common.no_hoist;
     if let Some(info) = &resume_info {
         options.resume = Some(std::sync::Arc::new(info.solver.clone()));
     }
@@ -724,6 +733,7 @@ fn run(mut args: RunArgs) -> ExitCode {
     }
     summary["problem_fnv1a64"] = serde_json::json!(format!("{:016x}", kpde::output::fnv1a64(loaded.text.as_bytes())));
     summary["skip_empty"] = serde_json::json!(options.skip_empty);
+    summary["hoist"] = serde_json::json!(options.hoist);
     if let Some(out) = &loaded.output {
         // The final coefficients, little-endian f64 (for exact comparisons and restarts).
         let state: Vec<u8> = sol.state.iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -860,6 +870,12 @@ fn check(args: CommonArgs) -> ExitCode {
         kpde::expr::CHUNK,
         l.flux.registers
     );
+    if let Some((fields, left)) = l.flux.hoisted {
+        println!(
+            "hoisted       {fields} sub-expression(s) of the coordinates alone, computed once per grid point \
+             ({left} instructions per block remain; --no-hoist: every stage)"
+        );
+    }
     let reads: Vec<String> = l.flux.slots.iter().map(|s| slot_name(*s, dim)).collect();
     println!(
         "f reads       {}",

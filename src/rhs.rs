@@ -93,6 +93,9 @@ pub struct FluxBlock<'a> {
     pub rho: &'a [f64],
     /// ∇\[ρ\] at the points (zeros in components the flux does not need).
     pub grad: Fields<'a>,
+    /// The flux's precomputed fields at the points ([`Flux::precompute`]), or none (the
+    /// flux then computes everything itself).
+    pub pre: Fields<'a>,
 }
 
 impl FluxBlock<'_> {
@@ -114,6 +117,14 @@ pub trait Flux: Send + Sync {
     fn needs(&self) -> Needs;
     /// `out[p] = f(t, x_p, ρ_p, ∇ρ_p)` for every point p of the block.
     fn eval_block(&self, block: &FluxBlock<'_>, out: &mut [f64]);
+    /// Number of per-point fields the flux can use precomputed (parts of f that depend on
+    /// the coordinates alone, evaluated once per grid point instead of once per stage).
+    fn precomputed_fields(&self) -> usize {
+        0
+    }
+    /// Fill those fields for the points `x`, axis-major: field k of point p at
+    /// `out[k·N + p]`, N = number of points.
+    fn precompute(&self, _x: Fields<'_>, _out: &mut [f64]) {}
 }
 
 /// A flux given point by point as a Rust closure `f(t, x, rho, grad)`.
@@ -233,6 +244,8 @@ pub struct SemiDiscrete {
     values: Vec<f64>,
     grad: Vec<f64>,
     evaluations: u64,
+    /// The flux's precomputed fields on the grid (axis-major), empty when not used.
+    pre: Vec<f64>,
 }
 
 impl SemiDiscrete {
@@ -252,8 +265,11 @@ impl SemiDiscrete {
         };
         let n = grid.len();
         let dim = grid.dim();
+        let coords = grid.coordinates_axis_major();
+        let pre = precompute(&*flux, &coords, n);
         SemiDiscrete {
-            coords: grid.coordinates_axis_major(),
+            pre,
+            coords,
             values: vec![0.0; n],
             grad: vec![0.0; dim * n],
             needs: flux.needs(),
@@ -268,6 +284,28 @@ impl SemiDiscrete {
     /// Skip (default) or compute the convolutions on windows where the state is zero.
     pub fn set_skip_empty(&mut self, on: bool) {
         self.engine.set_skip_empty(on);
+    }
+
+    /// Evaluate the parts of f that depend on the coordinates alone once per grid point at
+    /// start-up (default, when the flux offers any) or, with `false`, at every evaluation.
+    /// The results are bitwise the same.
+    pub fn set_hoist(&mut self, on: bool) {
+        if !on {
+            self.pre = Vec::new();
+        } else if self.pre.is_empty() {
+            self.pre = precompute(&*self.flux, &self.coords, self.grid.len());
+        }
+    }
+
+    /// Number of precomputed fields in use.
+    pub fn precomputed_fields(&self) -> usize {
+        self.pre.len() / self.grid.len().max(1)
+    }
+
+    /// The precomputed fields at points `start .. start + len` (for evaluating the flux
+    /// elsewhere, e.g. the stability estimate).
+    pub fn precomputed(&self, start: usize, len: usize) -> Fields<'_> {
+        Fields::new(&self.pre, self.grid.len(), start, len)
     }
 
     /// See [`ConvolutionEngine::set_skip_scale`].
@@ -354,6 +392,7 @@ impl SemiDiscrete {
         let n = self.grid.len();
         let flux = &*self.flux;
         let coords = &self.coords;
+        let pre = &self.pre;
         let out_ptr = OutPtr(out.as_mut_ptr());
         let done = move |start: usize, vals: &[f64], grads: &[&[f64]]| {
             let len = vals.len();
@@ -372,6 +411,7 @@ impl SemiDiscrete {
                     x: Fields::new(coords, n, start + b, bl),
                     rho: &vals[b..b + bl],
                     grad: Fields::from_axes(&gs[..grads.len()]),
+                    pre: Fields::new(pre, n, start + b, bl),
                 };
                 let o = &mut chunk[b..b + bl];
                 flux.eval_block(&block, o);
@@ -383,6 +423,34 @@ impl SemiDiscrete {
         self.engine
             .apply_then(rho, &self.needs, &mut self.values, &mut self.grad, &done);
     }
+}
+
+/// The flux's precomputed fields on `n` points with coordinates `coords` (axis-major).
+fn precompute(flux: &dyn Flux, coords: &[f64], n: usize) -> Vec<f64> {
+    use rayon::prelude::*;
+    let k = flux.precomputed_fields();
+    if k == 0 || n == 0 {
+        return Vec::new();
+    }
+    let mut out = vec![0.0; k * n];
+    // Per chunk of points, into a scratch laid out for the chunk, then scattered.
+    const CH: usize = 4096;
+    let parts: Vec<(usize, Vec<f64>)> = (0..n.div_ceil(CH))
+        .into_par_iter()
+        .map(|c| {
+            let (start, len) = (c * CH, CH.min(n - c * CH));
+            let mut buf = vec![0.0; k * len];
+            flux.precompute(Fields::new(coords, n, start, len), &mut buf);
+            (start, buf)
+        })
+        .collect();
+    for (start, buf) in parts {
+        let len = buf.len() / k;
+        for f in 0..k {
+            out[f * n + start..][..len].copy_from_slice(&buf[f * len..][..len]);
+        }
+    }
+    out
 }
 
 /// The output buffer shared by the pieces of [`SemiDiscrete::rhs_into`].

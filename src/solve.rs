@@ -68,6 +68,9 @@ pub struct SolveOptions {
     pub engine: Engine,
     /// Skip convolutions over windows where the state is zero (direct engine).
     pub skip_empty: bool,
+    /// Evaluate the sub-expressions of f that depend on the coordinates alone once per
+    /// grid point at start-up (bitwise the same results).
+    pub hoist: bool,
     /// Continue from a checkpoint instead of the initial data.
     pub resume: Option<std::sync::Arc<Checkpoint>>,
     /// Distributed runs: compute only the owned points, the interior ones while the halo
@@ -88,6 +91,7 @@ impl Default for SolveOptions {
             tolerance: Tolerance { rtol: 1e-6, atol: 1e-9 },
             engine: Engine::Direct,
             skip_empty: true,
+            hoist: true,
             resume: None,
             overlap_exchange: true,
         }
@@ -506,6 +510,7 @@ fn run(
     let track = options.track_errors && problem.exact.is_some();
     let mut semi = SemiDiscrete::with_engine(grid.clone(), &scheme.kernel, eps, problem.flux.clone(), options.engine);
     semi.set_skip_empty(options.skip_empty);
+    semi.set_hoist(options.hoist);
     if track || observer.needs_reconstruction() {
         semi.require_values();
     }

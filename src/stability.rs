@@ -317,6 +317,7 @@ impl StabilityEstimator {
                 x,
                 rho: r,
                 grad: Fields::new(gr, len, 0, len),
+                pre: Fields::empty(),
             };
             self.flux.eval_block(&block, out);
         };

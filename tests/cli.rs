@@ -760,3 +760,29 @@ fn an_unwritable_output_directory_is_refused_before_solving() {
     );
     let _ = PathBuf::new();
 }
+
+#[test]
+fn hoisting_sub_expressions_of_x_changes_no_bit() {
+    // The pendulum's f has sin(x) and other parts of the coordinates alone: `check` reports
+    // them hoisted, and the run with them precomputed ends bitwise like the run without.
+    let dir = tempfile::tempdir().unwrap();
+    let file = std::fs::canonicalize("problems/lyapunov_pendulum_2d.kpde").unwrap();
+    let file = file.to_str().unwrap();
+    let r = run_in(dir.path(), &["check", file]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(r.stdout.contains("hoisted       5 sub-expression(s)"), "{}", r.stdout);
+    let mut states = Vec::new();
+    for (out, extra) in [("on", None), ("off", Some("--no-hoist"))] {
+        let mut args = vec!["run", file, "--t-end", "1", "--quiet", "--json", "--out", out];
+        args.extend(extra);
+        let r = run_in(dir.path(), &args);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+        assert_eq!(v["hoist"], extra.is_none());
+        states.push(std::fs::read(dir.path().join(out).join("state.bin")).unwrap());
+    }
+    assert!(
+        !states[0].is_empty() && states[0] == states[1],
+        "hoisting changed the result"
+    );
+}

@@ -327,3 +327,93 @@ fn parser_semantics() {
         assert_eq!(p.eval_point(0.0, &[3.0], 0.0, &[0.0])[0], want, "{s}");
     }
 }
+
+#[test]
+fn hoisted_programs_equal_the_plain_program_bitwise() {
+    // Sub-expressions of x and y alone moved into a program evaluated once per point: the
+    // main program reading them must give the plain program's bits (NaN for NaN).
+    let defs = definitions();
+    let mut pts = points(300, 11);
+    let t = pts[0][0];
+    for p in pts.iter_mut() {
+        p[0] = t;
+    }
+    let n = pts.len();
+    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
+    let xs = [col(1), col(2)].concat();
+    let rho = col(3);
+    let grads = [col(4), col(5)].concat();
+    let hoisted_trees = std::cell::Cell::new(0);
+    runner(400)
+        .run(&any_expr(), |e| {
+            let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
+            let plain = compiled_values(&lowered, &pts);
+            let Some(h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() else {
+                return Ok(());
+            };
+            hoisted_trees.set(hoisted_trees.get() + 1);
+            let k = h.pre.outputs();
+            prop_assert_eq!(h.main.precomputed(), k);
+            let mut pre = vec![0.0; k * n];
+            {
+                let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
+                h.pre
+                    .eval(0.0, Fields::new(&xs, n, 0, n), &[], Fields::empty(), &mut outs);
+            }
+            let mut got = vec![0.0; n];
+            h.main.eval_pre(
+                t,
+                Fields::new(&xs, n, 0, n),
+                Fields::new(&pre, n, 0, n),
+                &rho,
+                Fields::new(&grads, n, 0, n),
+                &mut [&mut got],
+            );
+            for (i, (g, p)) in got.iter().zip(&plain).enumerate() {
+                prop_assert!(
+                    g.to_bits() == p.to_bits() || (g.is_nan() && p.is_nan()),
+                    "{lowered}\nat {:?}: hoisted {g}, plain {p}",
+                    pts[i]
+                );
+            }
+            Ok(())
+        })
+        .unwrap();
+    // Not vacuous: many random trees have sub-expressions of the coordinates to hoist.
+    let trees = hoisted_trees.get();
+    assert!(trees > 40, "only {trees} of 400 trees had something to hoist");
+}
+
+#[test]
+fn two_hoisted_fields_keep_their_places() {
+    // sin(x) and cos(y)/(1 + x^2) are separate precomputed fields; swapping them would
+    // change the result.
+    let e = parse("sin(x)*rho_x + cos(y)/(1 + x^2)*rho_y - rho").unwrap();
+    let h = Program::compile_hoisted(std::slice::from_ref(&e), 2).unwrap().unwrap();
+    assert_eq!(h.pre.outputs(), 2);
+    let pts = points(300, 5);
+    let n = pts.len();
+    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
+    let xs = [col(1), col(2)].concat();
+    let (rho, grads) = (col(3), [col(4), col(5)].concat());
+    let mut pre = vec![0.0; 2 * n];
+    {
+        let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
+        h.pre
+            .eval(0.0, Fields::new(&xs, n, 0, n), &[], Fields::empty(), &mut outs);
+    }
+    let mut got = vec![0.0; n];
+    h.main.eval_pre(
+        0.0,
+        Fields::new(&xs, n, 0, n),
+        Fields::new(&pre, n, 0, n),
+        &rho,
+        Fields::new(&grads, n, 0, n),
+        &mut [&mut got],
+    );
+    assert_eq!(got, compiled_values(&e, &pts));
+    for (i, p) in pts.iter().enumerate() {
+        let want = p[1].sin() * p[4] + p[2].cos() / (1.0 + p[1] * p[1]) * p[5] - p[3];
+        assert!((got[i] - want).abs() <= 1e-12 * (1.0 + want.abs()));
+    }
+}

@@ -154,6 +154,8 @@ enum Src {
     In(u32),
     /// A scalar (index into the per-call scalar table: t, constants, uniform values).
     Sc(u32),
+    /// A precomputed per-point field (a hoisted sub-expression of the coordinates).
+    Pre(u32),
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -184,7 +186,23 @@ pub struct Program {
     n_regs: usize,
     outputs: Vec<Src>,
     uses_t: bool,
+    /// Number of precomputed fields read ([`Src::Pre`]).
+    n_pre: usize,
 }
+
+/// A program split for hoisting: sub-expressions of the coordinates alone (and constants)
+/// computed once per grid point by `pre`, read by `main` as precomputed fields.
+#[derive(Clone, Debug)]
+pub struct Hoisted {
+    /// The program of the flux, reading `pre`'s outputs.
+    pub main: Program,
+    /// The program of the hoisted sub-expressions (one output per precomputed field).
+    pub pre: Program,
+}
+
+/// Work (in rough instruction costs) below which a sub-expression of x is not worth a
+/// precomputed field (reading the field costs about as much as one cheap instruction).
+const HOIST_MIN_COST: u32 = 3;
 
 struct Builder {
     dim: usize,
@@ -332,15 +350,17 @@ impl Program {
     /// Compile lowered expressions (only problem variables, numbers and built-ins) for a
     /// problem of dimension `dim`.
     pub fn compile(exprs: &[Expr], dim: usize) -> Result<Program, String> {
-        let mut b = Builder {
-            dim,
-            nodes: Vec::new(),
-            memo: HashMap::new(),
-        };
-        let roots = exprs.iter().map(|e| b.build(e)).collect::<Result<Vec<_>, _>>()?;
-        let nodes = b.nodes;
+        let (nodes, roots) = Self::nodes(exprs, dim)?;
+        Ok(Self::from_nodes(dim, &nodes, &roots, &[]))
+    }
 
-        // Reachability and classification: constant, uniform (t and constants), varying.
+    /// [`compile`](Self::compile), with the maximal sub-expressions that depend on the
+    /// coordinates alone (and cost at least a few instructions) moved into a second program
+    /// evaluated once per grid point. `None` if there is nothing worth hoisting. The main
+    /// program's results are bitwise those of the plain one: the hoisted values are computed
+    /// by the same operations, only earlier.
+    pub fn compile_hoisted(exprs: &[Expr], dim: usize) -> Result<Option<Hoisted>, String> {
+        let (nodes, roots) = Self::nodes(exprs, dim)?;
         let mut live = vec![false; nodes.len()];
         for &r in &roots {
             live[r as usize] = true;
@@ -352,10 +372,105 @@ impl Program {
                 }
             }
         }
+        // Spatial: computable from the coordinates and constants alone; cost: the
+        // instructions of the sub-expression (shared parts counted once per use).
+        let mut spatial = vec![false; nodes.len()];
+        let mut cost = vec![0u32; nodes.len()];
+        for (i, n) in nodes.iter().enumerate() {
+            spatial[i] = match n {
+                Node::Const(_) | Node::Input(Slot::X(_)) => true,
+                Node::Input(_) => false,
+                _ => children(n).iter().all(|&c| spatial[c as usize]),
+            };
+            let own: u32 = match n {
+                Node::Const(_) | Node::Input(_) => 0,
+                Node::Un(op, _) => match op {
+                    Un::Neg | Un::Not | Un::Abs | Un::Sign | Un::Floor | Un::Ceil | Un::PowI(_) => 1,
+                    _ => 10,
+                },
+                Node::Bin(op, ..) => match op {
+                    Bin::Pow | Bin::Atan2 => 10,
+                    Bin::Div => 4,
+                    _ => 1,
+                },
+                Node::Select(..) => 1,
+            };
+            cost[i] = children(n)
+                .iter()
+                .fold(own, |acc, &c| acc.saturating_add(cost[c as usize]));
+        }
+        let mut wanted_outside = vec![false; nodes.len()];
+        for &r in &roots {
+            wanted_outside[r as usize] = true;
+        }
+        for (i, n) in nodes.iter().enumerate() {
+            if live[i] && !spatial[i] {
+                for c in children(n) {
+                    wanted_outside[c as usize] = true;
+                }
+            }
+        }
+        let mut hoisted: Vec<u32> = (0..nodes.len())
+            .filter(|&i| {
+                live[i]
+                    && spatial[i]
+                    && wanted_outside[i]
+                    && cost[i] >= HOIST_MIN_COST
+                    && !matches!(nodes[i], Node::Const(_) | Node::Input(_))
+            })
+            .map(|i| i as u32)
+            .collect();
+        // Fields travel as `Fields` (at most MAX_DIM of them): keep the costliest.
+        if hoisted.len() > crate::grid::MAX_DIM {
+            hoisted.sort_by_key(|&i| std::cmp::Reverse(cost[i as usize]));
+            hoisted.truncate(crate::grid::MAX_DIM);
+            hoisted.sort_unstable();
+        }
+        if hoisted.is_empty() {
+            return Ok(None);
+        }
+        Ok(Some(Hoisted {
+            main: Self::from_nodes(dim, &nodes, &roots, &hoisted),
+            pre: Self::from_nodes(dim, &nodes, &hoisted, &[]),
+        }))
+    }
+
+    /// The expression DAG of `exprs` and its roots.
+    fn nodes(exprs: &[Expr], dim: usize) -> Result<(Vec<Node>, Vec<u32>), String> {
+        let mut b = Builder {
+            dim,
+            nodes: Vec::new(),
+            memo: HashMap::new(),
+        };
+        let roots = exprs.iter().map(|e| b.build(e)).collect::<Result<Vec<_>, _>>()?;
+        Ok((b.nodes, roots))
+    }
+
+    /// The program computing `roots` of `nodes`, reading the nodes `pre` as precomputed
+    /// fields (in that order) instead of computing them.
+    fn from_nodes(dim: usize, nodes: &[Node], roots: &[u32], pre: &[u32]) -> Program {
+        let mut src: Vec<Option<Src>> = vec![None; nodes.len()];
+        for (k, &i) in pre.iter().enumerate() {
+            src[i as usize] = Some(Src::Pre(k as u32));
+        }
+        // Reachability (not through precomputed nodes) and classification: constant,
+        // uniform (t and constants), varying.
+        let mut live = vec![false; nodes.len()];
+        for &r in roots {
+            live[r as usize] = true;
+        }
+        for i in (0..nodes.len()).rev() {
+            if live[i] && src[i].is_none() {
+                for c in children(&nodes[i]) {
+                    live[c as usize] = true;
+                }
+            }
+        }
         let mut varying = vec![false; nodes.len()];
         let mut uses_t = false;
         for (i, n) in nodes.iter().enumerate() {
             varying[i] = match n {
+                _ if src[i].is_some() => true,
                 Node::Const(_) => false,
                 Node::Input(Slot::T) => {
                     uses_t |= live[i];
@@ -368,11 +483,10 @@ impl Program {
 
         // Scalars: t, then constants, then uniform computations.
         let mut inputs: Vec<Slot> = Vec::new();
-        let mut src: Vec<Option<Src>> = vec![None; nodes.len()];
         let mut constants = Vec::new();
         let mut n_scalars = 1usize;
         for (i, n) in nodes.iter().enumerate() {
-            if !live[i] {
+            if !live[i] || src[i].is_some() {
                 continue;
             }
             match n {
@@ -414,7 +528,7 @@ impl Program {
                 last_use[c as usize] = pos;
             }
         }
-        for &r in &roots {
+        for &r in roots {
             last_use[r as usize] = usize::MAX;
         }
         let mut free: Vec<u32> = Vec::new();
@@ -443,7 +557,7 @@ impl Program {
             .iter()
             .map(|&r| src[r as usize].expect("every root is placed"))
             .collect();
-        Ok(Program {
+        Program {
             dim,
             inputs,
             constants,
@@ -453,7 +567,13 @@ impl Program {
             n_regs: n_regs as usize,
             outputs,
             uses_t,
-        })
+            n_pre: pre.len(),
+        }
+    }
+
+    /// Number of precomputed fields the program reads.
+    pub fn precomputed(&self) -> usize {
+        self.n_pre
     }
 
     /// Number of outputs.
@@ -485,6 +605,26 @@ impl Program {
     /// inputs are the coordinates `x`, the values `rho` and the gradient `grad` (each may
     /// be empty if the program does not read it).
     pub fn eval(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]) {
+        self.eval_pre(t, x, Fields::empty(), rho, grad, outs);
+    }
+
+    /// [`eval`](Self::eval) of a program that reads precomputed fields (the main program
+    /// of [`Hoisted`]): `pre.axis(k)` holds field k at the same points as `x`.
+    pub fn eval_pre(
+        &self,
+        t: f64,
+        x: Fields<'_>,
+        pre: Fields<'_>,
+        rho: &[f64],
+        grad: Fields<'_>,
+        outs: &mut [&mut [f64]],
+    ) {
+        assert!(
+            pre.dim() >= self.n_pre,
+            "the program reads {} precomputed fields, {} given",
+            self.n_pre,
+            pre.dim()
+        );
         assert_eq!(
             outs.len(),
             self.outputs.len(),
@@ -532,13 +672,15 @@ impl Program {
                         Slot::T => unreachable!("t is a scalar"),
                     }
                 };
-                self.run_chunk(regs, scalars, &input, n);
+                let field = |k: u32| -> &[f64] { &pre.axis(k as usize)[start..start + n] };
+                self.run_chunk(regs, scalars, &input, &field, n);
                 for (o, out) in self.outputs.iter().zip(outs.iter_mut()) {
                     let dst = &mut out[start..start + n];
                     match *o {
                         Src::Reg(r) => dst.copy_from_slice(&regs[r as usize * CHUNK..][..n]),
                         Src::In(k) => dst.copy_from_slice(input(k)),
                         Src::Sc(k) => dst.fill(scalars[k as usize]),
+                        Src::Pre(k) => dst.copy_from_slice(field(k)),
                     }
                 }
                 start += n;
@@ -565,7 +707,14 @@ impl Program {
         outs.into_iter().map(|v| v[0]).collect()
     }
 
-    fn run_chunk<'a>(&self, regs: &mut [f64], scalars: &[f64], input: &dyn Fn(u32) -> &'a [f64], n: usize) {
+    fn run_chunk<'a>(
+        &self,
+        regs: &mut [f64],
+        scalars: &[f64],
+        input: &dyn Fn(u32) -> &'a [f64],
+        field: &dyn Fn(u32) -> &'a [f64],
+        n: usize,
+    ) {
         let base = regs.as_mut_ptr();
         assert!(regs.len() >= self.n_regs * CHUNK);
         for ins in &self.code {
@@ -578,6 +727,7 @@ impl Program {
                     Src::Reg(r) => V::S(unsafe { std::slice::from_raw_parts(base.add(r as usize * CHUNK), n) }),
                     Src::In(k) => V::S(input(k)),
                     Src::Sc(k) => V::C(scalars[k as usize]),
+                    Src::Pre(k) => V::S(field(k)),
                 }
             };
             // SAFETY: see above; `dst` is distinct from every operand register.

@@ -6,7 +6,7 @@
 
 use super::spec::{self, NumberOrExpr, Spec};
 use super::{Field, Problem};
-use crate::expr::{self, names, slots_used, Allowed, Definitions, Expr, LangError, Program, Slot};
+use crate::expr::{self, names, slots_used, Allowed, Definitions, Expr, Hoisted, LangError, Program, Slot};
 use crate::grid::MAX_DIM;
 use crate::integrate::Tableau;
 use crate::kernel::Kernel;
@@ -135,6 +135,9 @@ pub struct FluxInfo {
     pub instructions: usize,
     /// Registers (of [`CHUNK`](crate::expr::CHUNK) values) of the compiled f.
     pub registers: usize,
+    /// With hoisting: (precomputed fields, vector instructions left per block), if f has
+    /// sub-expressions of the coordinates alone worth precomputing.
+    pub hoisted: Option<(usize, usize)>,
 }
 
 /// A problem file, loaded and checked.
@@ -201,12 +204,15 @@ pub struct CompiledFlux {
     dim: usize,
     needs: Needs,
     program: Program,
+    /// The same with the sub-expressions of x alone split off, if there are any.
+    hoisted: Option<Hoisted>,
 }
 
 impl CompiledFlux {
     /// Compile a lowered flux expression.
     pub fn new(expr: &Expr, dim: usize) -> Result<Self, String> {
         let program = Program::compile(std::slice::from_ref(expr), dim)?;
+        let hoisted = Program::compile_hoisted(std::slice::from_ref(expr), dim)?;
         let mut needs = Needs::none(dim);
         for s in slots_used(expr, dim) {
             match s {
@@ -215,7 +221,12 @@ impl CompiledFlux {
                 _ => {}
             }
         }
-        Ok(CompiledFlux { dim, needs, program })
+        Ok(CompiledFlux {
+            dim,
+            needs,
+            program,
+            hoisted,
+        })
     }
 }
 
@@ -223,6 +234,11 @@ impl CompiledFlux {
     /// The compiled program (for diagnostics).
     pub fn program(&self) -> &Program {
         &self.program
+    }
+
+    /// The program split for hoisting, if f has sub-expressions of x alone worth it.
+    pub fn hoisted(&self) -> Option<&Hoisted> {
+        self.hoisted.as_ref()
     }
 }
 
@@ -234,7 +250,21 @@ impl Flux for CompiledFlux {
         self.needs.clone()
     }
     fn eval_block(&self, b: &FluxBlock<'_>, out: &mut [f64]) {
-        self.program.eval(b.t, b.x, b.rho, b.grad, &mut [out]);
+        match &self.hoisted {
+            Some(h) if b.pre.dim() == h.main.precomputed() => {
+                h.main.eval_pre(b.t, b.x, b.pre, b.rho, b.grad, &mut [out])
+            }
+            _ => self.program.eval(b.t, b.x, b.rho, b.grad, &mut [out]),
+        }
+    }
+    fn precomputed_fields(&self) -> usize {
+        self.hoisted.as_ref().map_or(0, |h| h.pre.outputs())
+    }
+    fn precompute(&self, x: Fields<'_>, out: &mut [f64]) {
+        let Some(h) = &self.hoisted else { return };
+        let n = x.len();
+        let mut outs: Vec<&mut [f64]> = out.chunks_mut(n.max(1)).take(h.pre.outputs()).collect();
+        h.pre.eval(0.0, x, &[], Fields::empty(), &mut outs);
     }
 }
 
@@ -482,6 +512,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
     let compile_err = |key: &str, m: String| cx.err(key, format!("cannot compile: {m}"));
     let flux = CompiledFlux::new(&f_expr, dim).map_err(|m| compile_err("pde.f", m))?;
     let (instructions, registers) = (flux.program().instructions(), flux.program().registers());
+    let hoisted = flux.hoisted().map(|h| (h.pre.outputs(), h.main.instructions()));
     let initial = CompiledField::new(&initial_expr, dim).map_err(|m| compile_err("pde.initial", m))?;
     let exact = match &exact_expr {
         Some(e) => {
@@ -709,6 +740,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             d_rho,
             d_grad,
             instructions,
+            hoisted,
             registers,
         },
         initial_expr,
