@@ -310,3 +310,39 @@ fn output_sets_compute_exactly_their_boxes() {
         assert!(v.iter().zip(&fv).all(|(a, b)| a.to_bits() == b.to_bits()));
     }
 }
+
+#[test]
+fn long_lines_are_filled_in_parallel_pieces_without_changing_anything() {
+    // A 1-D line longer than the pieces the padded copy is split into (8192 values): the
+    // non-zero range found piece by piece must be the whole line's (support across piece
+    // boundaries, a spike far away), so the skip still only skips empty windows.
+    let grid = Grid::new(&[-1.0], &[1.0], 5e-5).unwrap();
+    let kernel = Kernel::wendland(1, 2, 4).unwrap();
+    let eps = 0.002;
+    let n = grid.len();
+    assert!(n > 4 * 8192);
+    let mut rho = random_state(n, 77);
+    let mut x = [0.0];
+    for (i, v) in rho.iter_mut().enumerate() {
+        grid.point(i, &mut x);
+        if !(-0.3..0.2).contains(&x[0]) && i != n - 3 {
+            *v = 0.0;
+        }
+    }
+    let st = Stencil::new(&kernel, grid.h(), eps);
+    let mut out = Vec::new();
+    for skip in [true, false] {
+        let mut eng = DirectEngine::new(&grid, &st);
+        eng.set_skip_empty(skip);
+        let (mut v, mut g) = (vec![1.0; n], vec![1.0; n]);
+        eng.apply(&rho, &Needs::all(1), &mut v, &mut g);
+        out.push((v, g));
+    }
+    assert!(out[0].0.iter().zip(&out[1].0).all(|(a, b)| a == b));
+    assert!(out[0].1.iter().zip(&out[1].1).all(|(a, b)| a == b));
+    let (nv, ng) = naive_convolution(&grid, &kernel, eps, &rho);
+    assert!(max_rel_diff(&out[0].0, &nv) < 1e-12);
+    assert!(max_rel_diff(&out[0].1, &ng) < 1e-12);
+    // The spike's neighbourhood is computed, the gap before it is not.
+    assert!(out[0].0[n - 3] != 0.0 && out[0].0[n - 200] == 0.0);
+}

@@ -20,6 +20,9 @@ pub const SKIP_THRESHOLD: f64 = 8.673617379884035e-19;
 /// Outputs per parallel work item along the last axis.
 const SEGMENT: usize = 512;
 
+/// Values per parallel piece when copying the input into the padded array.
+const FILL_CHUNK: usize = 8192;
+
 /// The direct convolution engine.
 #[derive(Debug)]
 pub struct DirectEngine {
@@ -58,6 +61,12 @@ struct OutPtr(*mut f64);
 // SAFETY: work items write disjoint index ranges of the output buffers (see `apply`).
 unsafe impl Send for OutPtr {}
 unsafe impl Sync for OutPtr {}
+impl OutPtr {
+    /// The pointer (a method, so closures capture the whole `Sync` wrapper).
+    fn get(self) -> *mut f64 {
+        self.0
+    }
+}
 
 impl DirectEngine {
     /// An engine for `stencil` on `grid`.
@@ -192,25 +201,61 @@ impl DirectEngine {
         // one stencil radius per stage, leaving values that fall off super-exponentially
         // (1e-40 and less a few radii out); a skipped output then differs from the computed
         // one by at most τ·max|ρ|·Σ|w|.
-        let max = self
-            .skip_scale
-            .unwrap_or_else(|| rho.iter().fold(0.0f64, |m, v| m.max(v.abs())));
+        let max = self.skip_scale.unwrap_or_else(|| {
+            rho.par_chunks(FILL_CHUNK)
+                .map(|c| c.iter().fold(0.0f64, |m, v| m.max(v.abs())))
+                .reduce(|| 0.0, f64::max)
+        });
         let tiny = SKIP_THRESHOLD * max;
-        for line in 0..lines {
-            let base = self.line_base(line);
-            let src = &rho[line * last..(line + 1) * last];
-            self.padded[base..base + last].copy_from_slice(src);
-            // Non-zero range of the row, in padded columns (the halo is always zero).
-            let first = src.iter().position(|&v| v.abs() > tiny);
-            let range = match first {
-                None => (0, 0),
-                Some(f) => {
-                    let l = src.iter().rposition(|&v| v.abs() > tiny).expect("a non-zero exists");
-                    ((f + self.m) as u32, (l + 1 + self.m) as u32)
-                }
+        let m = self.m;
+        // Copy one line and find its non-zero range, in padded columns (the halo is always
+        // zero); long lines in parallel pieces, so no thread waits on a serial copy.
+        let fill = |src: &[f64], dst: &mut [f64]| -> (u32, u32) {
+            let part = |(k, (s, d)): (usize, (&[f64], &mut [f64]))| {
+                d.copy_from_slice(s);
+                let first = s.iter().position(|&v| v.abs() > tiny);
+                let last = s.iter().rposition(|&v| v.abs() > tiny);
+                (first.map(|f| f + k * FILL_CHUNK), last.map(|l| l + k * FILL_CHUNK))
             };
-            let row = self.line_rows[line];
-            self.row_nonzero[row] = range;
+            let join =
+                |a: (Option<usize>, Option<usize>), b: (Option<usize>, Option<usize>)| (a.0.or(b.0), b.1.or(a.1));
+            let (first, last) = if src.len() > 2 * FILL_CHUNK {
+                src.par_chunks(FILL_CHUNK)
+                    .zip(dst.par_chunks_mut(FILL_CHUNK))
+                    .enumerate()
+                    .map(part)
+                    .reduce(|| (None, None), join)
+            } else {
+                part((0, (src, dst)))
+            };
+            match (first, last) {
+                (Some(f), Some(l)) => ((f + m) as u32, (l + 1 + m) as u32),
+                _ => (0, 0),
+            }
+        };
+        if lines == 1 {
+            let base = self.line_base(0);
+            let range = fill(rho, &mut self.padded[base..base + last]);
+            self.row_nonzero[self.line_rows[0]] = range;
+        } else {
+            let bases: Vec<usize> = (0..lines).map(|l| self.line_base(l)).collect();
+            let padded = OutPtr(self.padded.as_mut_ptr());
+            let plen = self.padded.len();
+            let ranges: Vec<(u32, u32)> = (0..lines)
+                .into_par_iter()
+                .with_min_len((FILL_CHUNK / last).max(1))
+                .map(|line| {
+                    let b = bases[line];
+                    assert!(b + last <= plen);
+                    // SAFETY: lines occupy disjoint ranges [b, b + last) of the padded
+                    // array (different rows), inside its length (asserted).
+                    let dst = unsafe { std::slice::from_raw_parts_mut(padded.get().add(b), last) };
+                    fill(&rho[line * last..(line + 1) * last], dst)
+                })
+                .collect();
+            for (line, r) in ranges.into_iter().enumerate() {
+                self.row_nonzero[self.line_rows[line]] = r;
+            }
         }
     }
 
