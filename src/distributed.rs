@@ -31,7 +31,7 @@ use crate::metrics::{ErrorTracker, StepErrors};
 use crate::problem::Problem;
 use crate::rhs::{Fields, SemiDiscrete};
 use crate::solve::{
-    decode_stable, encode_stable, positive, Checkpoint, NoObserver, Observer, Scheme, Solution, SolveError,
+    encode_stable, positive, stability_start, Checkpoint, NoObserver, Observer, Scheme, Solution, SolveError,
     SolveOptions, TimeStep,
 };
 use crate::stability::{StabilityEstimator, StableStep};
@@ -488,18 +488,7 @@ pub fn solve_observed(
         }
         Some(s)
     };
-    let first_estimate = match resume {
-        Some(c) => c.first_estimate.as_deref().and_then(decode_stable),
-        None => estimate(&sys, 0.0),
-    };
-    let mut stable_dt = match resume {
-        Some(c) => c.stable_dt.map(f64::from_bits),
-        None => first_estimate.as_ref().map(|e| e.dt),
-    };
-    let mut stable_dt_min = match resume {
-        Some(c) => c.stable_dt_min.map(f64::from_bits),
-        None => stable_dt,
-    };
+    let (first_estimate, mut stable_dt, mut stable_dt_min) = stability_start(resume, || estimate(&sys, 0.0));
     let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
         let (Some(c), Some(d)) = (cfl, sd) else {
             return Ok(f64::INFINITY);

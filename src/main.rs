@@ -497,6 +497,25 @@ impl ResumeInfo {
     }
 }
 
+/// The problem of a run: the checkpoint's copy of the file when resuming, else the file
+/// named on the command line, with the command line's overrides; load errors go to `report`.
+fn load_for_run(
+    args: &RunArgs,
+    resume: Option<&ResumeInfo>,
+    report: &dyn Fn(String) -> ExitCode,
+) -> Result<Loaded, ExitCode> {
+    let over = overrides(&args.common, args.out.clone());
+    let loaded = match resume {
+        Some(info) => kpde::problem::load::load_str(&info.text, &info.file, &over),
+        None => load_file(&file_arg(&args.common, "run")?, &over),
+    };
+    let mut loaded = loaded.map_err(|e| report(e.to_string()))?;
+    if let Some(info) = resume {
+        loaded.path = PathBuf::from(&info.file);
+    }
+    Ok(loaded)
+}
+
 /// Where an interrupted run leaves its checkpoint: its output directory, or `out/STEM`.
 fn checkpoint_dir(loaded: &Loaded) -> PathBuf {
     loaded.output.as_ref().map(|o| o.dir.clone()).unwrap_or_else(|| {
@@ -584,23 +603,10 @@ fn run(mut args: RunArgs) -> ExitCode {
         apply_resume(&mut args, &info, &dir);
         resume_info = Some(info);
     }
-    let loaded = match &resume_info {
-        Some(info) => kpde::problem::load::load_str(&info.text, &info.file, &overrides(&args.common, args.out.clone())),
-        None => {
-            let file = match file_arg(&args.common, "run") {
-                Ok(f) => f,
-                Err(c) => return c,
-            };
-            load_file(&file, &overrides(&args.common, args.out.clone()))
-        }
-    };
-    let mut loaded = match loaded {
+    let loaded = match load_for_run(&args, resume_info.as_ref(), &|e| bad_input(e)) {
         Ok(l) => l,
-        Err(e) => return bad_input(e),
+        Err(code) => return code,
     };
-    if let Some(info) = &resume_info {
-        loaded.path = PathBuf::from(&info.file);
-    }
     if let Err(code) = resource_guard(&loaded, args.common.max_memory) {
         return code;
     }

@@ -9,44 +9,15 @@
 //! of ranks and the decomposition. `--resume` needs the same number of ranks.
 
 use super::{
-    apply_resume, bad_input, checkpoint_dir, engine, file_arg, install_signal_handlers, options, overrides, print_run,
-    read_resume_info, read_state, threads_ok, ResumeInfo, RunArgs, STOP,
+    apply_resume, bad_input, checkpoint_dir, engine, install_signal_handlers, load_for_run, options, print_run,
+    read_resume_info, read_state, threads_ok, ResumeInfo, RunArgs, RunObserver,
 };
 use kpde::output::snapshots::SnapshotWriter;
-use kpde::problem::load::{load_file, StepChoice};
-use kpde::solve::Observer;
+use kpde::problem::load::StepChoice;
 use mpi::collective::SystemOperation;
 use mpi::topology::SimpleCommunicator;
 use mpi::traits::*;
-use std::path::PathBuf;
 use std::process::ExitCode;
-
-/// Snapshots (as pieces) and the stop flag of a distributed run.
-struct RankObserver {
-    writer: Option<SnapshotWriter>,
-}
-
-impl Observer for RankObserver {
-    fn step(&mut self, t: f64, step: u64, dt: f64, linf_error: Option<f64>) {
-        if let Some(w) = self.writer.as_mut() {
-            w.step(t, step, dt, linf_error);
-        }
-    }
-    fn wants_snapshot(&self, t: f64, last: bool) -> bool {
-        self.writer.as_ref().is_some_and(|w| w.wants_snapshot(t, last))
-    }
-    fn needs_reconstruction(&self) -> bool {
-        self.writer.is_some()
-    }
-    fn should_stop(&self) -> bool {
-        STOP.load(std::sync::atomic::Ordering::SeqCst)
-    }
-    fn snapshot(&mut self, t: f64, step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
-        if let Some(w) = self.writer.as_mut() {
-            w.snapshot(t, step, state, recon, exact);
-        }
-    }
-}
 
 /// The worst of every rank's status (0 = fine), on every rank.
 fn worst(world: &SimpleCommunicator, status: u8) -> u8 {
@@ -162,23 +133,10 @@ pub fn run(mut args: RunArgs) -> ExitCode {
     if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(threads).build_global() {
         return fail(3, format!("could not start {threads} worker threads: {e}"));
     }
-    let loaded = match &resume_info {
-        Some(info) => kpde::problem::load::load_str(&info.text, &info.file, &overrides(&args.common, args.out.clone())),
-        None => {
-            let file = match file_arg(&args.common, "run") {
-                Ok(f) => f,
-                Err(c) => return c,
-            };
-            load_file(&file, &overrides(&args.common, args.out.clone()))
-        }
-    };
-    let mut loaded = match loaded {
+    let loaded = match load_for_run(&args, resume_info.as_ref(), &|e| fail(2, e)) {
         Ok(l) => l,
-        Err(e) => return fail(2, e.to_string()),
+        Err(code) => return code,
     };
-    if let Some(info) = &resume_info {
-        loaded.path = PathBuf::from(&info.file);
-    }
     if let StepChoice::Adaptive { .. } = loaded.step {
         return fail(
             2,
@@ -228,7 +186,10 @@ pub fn run(mut args: RunArgs) -> ExitCode {
     }
     let grid = kpde::grid::Grid::new(&loaded.problem.lower, &loaded.problem.upper, loaded.h)
         .expect("checked by the decomposition");
-    let mut observer = RankObserver {
+    // The single-process observer (snapshots as pieces here; no progress bar).
+    let mut observer = RunObserver {
+        bar: None,
+        t_end: loaded.problem.t_end,
         writer: loaded.output.as_ref().map(|o| {
             SnapshotWriter::pieces(
                 &o.dir,

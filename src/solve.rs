@@ -409,6 +409,26 @@ pub trait Observer: Send {
     }
 }
 
+/// The first stable-step estimate, the current one and the smallest so far: from the
+/// checkpoint when resuming, else from `estimate` at t = 0.
+pub(crate) fn stability_start(
+    resume: Option<&Checkpoint>,
+    estimate: impl FnOnce() -> Option<crate::stability::StableStep>,
+) -> (Option<crate::stability::StableStep>, Option<f64>, Option<f64>) {
+    match resume {
+        Some(c) => (
+            c.first_estimate.as_deref().and_then(decode_stable),
+            c.stable_dt.map(f64::from_bits),
+            c.stable_dt_min.map(f64::from_bits),
+        ),
+        None => {
+            let first = estimate();
+            let dt = first.as_ref().map(|e| e.dt);
+            (first, dt, dt)
+        }
+    }
+}
+
 /// An observer that does nothing.
 pub struct NoObserver;
 impl Observer for NoObserver {}
@@ -538,18 +558,8 @@ fn run(
         .derivatives
         .as_ref()
         .map(|d| StabilityEstimator::new(&semi, &options.tableau, d.clone(), problem.flux.clone()));
-    let first_estimate = match resume {
-        Some(c) => c.first_estimate.as_deref().and_then(decode_stable),
-        None => estimator.as_ref().map(|e| e.estimate(&semi, 0.0)),
-    };
-    let mut stable_dt = match resume {
-        Some(c) => c.stable_dt.map(f64::from_bits),
-        None => first_estimate.as_ref().map(|e| e.dt),
-    };
-    let mut stable_dt_min = match resume {
-        Some(c) => c.stable_dt_min.map(f64::from_bits),
-        None => stable_dt,
-    };
+    let (first_estimate, mut stable_dt, mut stable_dt_min) =
+        stability_start(resume, || estimator.as_ref().map(|e| e.estimate(&semi, 0.0)));
     // The step the stability estimate allows (c·ε when f does not depend on ρ at all).
     let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
         let (Some(c), Some(d)) = (cfl, sd) else {
