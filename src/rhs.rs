@@ -125,6 +125,11 @@ pub trait Flux: Send + Sync {
     /// Fill those fields for the points `x`, axis-major: field k of point p at
     /// `out[k·N + p]`, N = number of points.
     fn precompute(&self, _x: Fields<'_>, _out: &mut [f64]) {}
+    /// True if f(t, x, 0, 0) = 0 for every t and x (symbolically): blocks whose \[ρ\] and
+    /// ∇\[ρ\] are all zero then need no evaluation. False (the default) if unknown.
+    fn vanishes_at_zero(&self) -> bool {
+        false
+    }
 }
 
 /// A flux given point by point as a Rust closure `f(t, x, rho, grad)`.
@@ -246,6 +251,11 @@ pub struct SemiDiscrete {
     evaluations: u64,
     /// The flux's precomputed fields on the grid (axis-major), empty when not used.
     pre: Vec<f64>,
+    /// f(t, x, 0, 0) = 0 (the flux says so and it holds at t = 0 on this grid).
+    vanishes: bool,
+    /// Skip work on zero inputs: the engine's empty windows, and f on blocks whose inputs
+    /// are all zero when `vanishes`.
+    skip_empty: bool,
 }
 
 impl SemiDiscrete {
@@ -267,8 +277,11 @@ impl SemiDiscrete {
         let dim = grid.dim();
         let coords = grid.coordinates_axis_major();
         let pre = precompute(&*flux, &coords, n);
+        let vanishes = flux.vanishes_at_zero() && vanishes_on_grid(&*flux, &coords, n);
         SemiDiscrete {
             pre,
+            vanishes,
+            skip_empty: true,
             coords,
             values: vec![0.0; n],
             grad: vec![0.0; dim * n],
@@ -284,6 +297,13 @@ impl SemiDiscrete {
     /// Skip (default) or compute the convolutions on windows where the state is zero.
     pub fn set_skip_empty(&mut self, on: bool) {
         self.engine.set_skip_empty(on);
+        self.skip_empty = on;
+    }
+
+    /// True if blocks whose convolutions are all zero skip the evaluation of f (f vanishes
+    /// there, and the skip is on).
+    pub fn skips_zero_blocks(&self) -> bool {
+        self.vanishes && self.skip_empty
     }
 
     /// Evaluate the parts of f that depend on the coordinates alone once per grid point at
@@ -393,6 +413,8 @@ impl SemiDiscrete {
         let flux = &*self.flux;
         let coords = &self.coords;
         let pre = &self.pre;
+        let skip_zero = self.skips_zero_blocks();
+        let needs = &self.needs;
         let out_ptr = OutPtr(out.as_mut_ptr());
         let done = move |start: usize, vals: &[f64], grads: &[&[f64]]| {
             let len = vals.len();
@@ -414,6 +436,14 @@ impl SemiDiscrete {
                     pre: Fields::new(pre, n, start + b, bl),
                 };
                 let o = &mut chunk[b..b + bl];
+                // f vanishes where all its inputs do: nothing to evaluate on such a block.
+                if skip_zero
+                    && (!needs.values || block.rho.iter().all(|&v| v == 0.0))
+                    && (0..grads.len()).all(|d| !needs.grad[d] || block.grad.axis(d).iter().all(|&v| v == 0.0))
+                {
+                    o.fill(0.0);
+                    continue;
+                }
                 flux.eval_block(&block, o);
                 for v in o.iter_mut() {
                     *v = -*v;
@@ -423,6 +453,28 @@ impl SemiDiscrete {
         self.engine
             .apply_then(rho, &self.needs, &mut self.values, &mut self.grad, &done);
     }
+}
+
+/// f(0, x_i, 0, 0) == 0 at every grid point (a check of the flux's symbolic claim, which
+/// also rejects fluxes like ln(ρ)·ρ whose simplified form is 0 but whose value is NaN).
+fn vanishes_on_grid(flux: &dyn Flux, coords: &[f64], n: usize) -> bool {
+    use rayon::prelude::*;
+    let dim = flux.dim();
+    let zeros = vec![0.0; BLOCK];
+    let zero_grad: Vec<f64> = vec![0.0; dim * BLOCK];
+    (0..n.div_ceil(BLOCK)).into_par_iter().all(|c| {
+        let (start, len) = (c * BLOCK, BLOCK.min(n - c * BLOCK));
+        let block = FluxBlock {
+            t: 0.0,
+            x: Fields::new(coords, n, start, len),
+            rho: &zeros[..len],
+            grad: Fields::new(&zero_grad[..dim * len], len, 0, len),
+            pre: Fields::empty(),
+        };
+        let mut out = vec![0.0; len];
+        flux.eval_block(&block, &mut out);
+        out.iter().all(|&v| v == 0.0)
+    })
 }
 
 /// The flux's precomputed fields on `n` points with coordinates `coords` (axis-major).

@@ -346,3 +346,53 @@ fn long_lines_are_filled_in_parallel_pieces_without_changing_anything() {
     // The spike's neighbourhood is computed, the gap before it is not.
     assert!(out[0].0[n - 3] != 0.0 && out[0].0[n - 200] == 0.0);
 }
+
+#[test]
+fn blocks_with_zero_inputs_skip_f_only_where_f_vanishes() {
+    use kpde::problem::load::{load_file, load_str, Overrides};
+    use kpde::rhs::Engine;
+    let semi_of = |l: &kpde::problem::load::Loaded| {
+        let grid = Grid::new(&l.problem.lower, &l.problem.upper, l.h).unwrap();
+        SemiDiscrete::with_engine(grid, &l.kernel, l.eps, l.problem.flux.clone(), Engine::Direct)
+    };
+    // P1: f = −y ρ_x + x ρ_y vanishes with its inputs; the initial bump covers 5 % of the box.
+    let p1 = load_file(
+        std::path::Path::new("problems/transport_rotation_2d.kpde"),
+        &Overrides::default(),
+    )
+    .unwrap();
+    let mut semi = semi_of(&p1);
+    assert!(semi.skips_zero_blocks());
+    let n = semi.grid().len();
+    let coords = semi.coordinates().to_vec();
+    let mut rho = vec![0.0; n];
+    p1.problem
+        .initial
+        .eval_block(0.0, kpde::rhs::Fields::new(&coords, n, 0, n), &mut rho);
+    let mut with = vec![f64::NAN; n];
+    semi.rhs_into(0.3, &rho, &mut with);
+    semi.set_skip_empty(false);
+    assert!(!semi.skips_zero_blocks());
+    let mut without = vec![f64::NAN; n];
+    semi.rhs_into(0.3, &rho, &mut without);
+    // Equal (== takes a skipped +0 and an evaluated −0 alike), and the test is not vacuous.
+    assert!(with.iter().zip(&without).all(|(a, b)| a == b));
+    assert!(with.iter().filter(|&&v| v == 0.0).count() > n / 2);
+    // f = 0.5|∇ρ|² − g(t, x, y) does not vanish; ln(ρ)·ρ simplifies to 0 with ρ = 0 but is
+    // NaN there, which the check on the grid catches.
+    let hj = load_file(
+        std::path::Path::new("problems/hamilton_jacobi_2d.kpde"),
+        &Overrides::default(),
+    )
+    .unwrap();
+    assert!(!semi_of(&hj).skips_zero_blocks());
+    let text = std::fs::read_to_string("problems/transport_rotation_2d.kpde")
+        .unwrap()
+        .replace(
+            "f       = \"-y*rho_x + x*rho_y\"",
+            "f       = \"-y*rho_x + x*rho_y + ln(rho)*rho\"",
+        );
+    assert!(text.contains("ln(rho)*rho"));
+    let lnp = load_str(&text, "ln.kpde", &Overrides::default()).unwrap();
+    assert!(!semi_of(&lnp).skips_zero_blocks());
+}

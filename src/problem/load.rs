@@ -206,6 +206,8 @@ pub struct CompiledFlux {
     program: Program,
     /// The same with the sub-expressions of x alone split off, if there are any.
     hoisted: Option<Hoisted>,
+    /// f(t, x, 0, 0) simplifies to 0.
+    vanishes_at_zero: bool,
 }
 
 impl CompiledFlux {
@@ -213,6 +215,15 @@ impl CompiledFlux {
     pub fn new(expr: &Expr, dim: usize) -> Result<Self, String> {
         let program = Program::compile(std::slice::from_ref(expr), dim)?;
         let hoisted = Program::compile_hoisted(std::slice::from_ref(expr), dim)?;
+        // f with [ρ] and ∇[ρ] set to zero, simplified: literally 0 means f vanishes wherever
+        // its inputs do (the solver still checks the values on its grid before relying on it).
+        let zero = Expr::Num(0.0);
+        let names: Vec<String> = std::iter::once(Slot::Rho)
+            .chain((0..dim).map(Slot::Grad))
+            .map(|s| names::slot_name(s, dim))
+            .collect();
+        let map: std::collections::HashMap<&str, &Expr> = names.iter().map(|n| (n.as_str(), &zero)).collect();
+        let vanishes_at_zero = expr::simplify(&expr::substitute(expr, &map)) == zero;
         let mut needs = Needs::none(dim);
         for s in slots_used(expr, dim) {
             match s {
@@ -226,6 +237,7 @@ impl CompiledFlux {
             needs,
             program,
             hoisted,
+            vanishes_at_zero,
         })
     }
 }
@@ -259,6 +271,9 @@ impl Flux for CompiledFlux {
     }
     fn precomputed_fields(&self) -> usize {
         self.hoisted.as_ref().map_or(0, |h| h.pre.outputs())
+    }
+    fn vanishes_at_zero(&self) -> bool {
+        self.vanishes_at_zero
     }
     fn precompute(&self, x: Fields<'_>, out: &mut [f64]) {
         let Some(h) = &self.hoisted else { return };
