@@ -13,7 +13,7 @@
 use crate::grid::{Grid, MAX_DIM};
 use crate::integrate::OdeSystem;
 use crate::kernel::Kernel;
-use crate::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
+use crate::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Stencil};
 use std::sync::Arc;
 
 /// Points per flux block.
@@ -503,18 +503,6 @@ fn precompute(flux: &dyn Flux, coords: &[f64], n: usize) -> Vec<f64> {
         }
     }
     out
-}
-
-/// The output buffer shared by the pieces of [`SemiDiscrete::rhs_into`].
-#[derive(Clone, Copy)]
-struct OutPtr(*mut f64);
-// SAFETY: pieces write disjoint index ranges (see `rhs_into`).
-unsafe impl Send for OutPtr {}
-unsafe impl Sync for OutPtr {}
-impl OutPtr {
-    fn get(self) -> *mut f64 {
-        self.0
-    }
 }
 
 impl OdeSystem for SemiDiscrete {

@@ -212,16 +212,7 @@ pub fn piece_vti(global: &Grid, lo: &[usize], shape: &[usize], arrays: &[(&str, 
     let dim = global.dim();
     let n3 = three(shape, 1);
     let whole = whole_extent(global);
-    let l3 = three(lo, 0);
-    let extent = format!(
-        "{} {} {} {} {} {}",
-        l3[0],
-        l3[0] + n3[0] - 1,
-        l3[1],
-        l3[1] + n3[1] - 1,
-        l3[2],
-        l3[2] + n3[2] - 1
-    );
+    let extent = extent(lo, shape);
     let (o, h) = (origin(global), global.h());
     let mut out = format!(
         "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <ImageData WholeExtent=\"{whole}\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{h:e} {h:e} {h:e}\">\n    <Piece Extent=\"{extent}\">\n      <PointData Scalars=\"{}\">\n",
@@ -253,9 +244,22 @@ pub fn piece_vti(global: &Grid, lo: &[usize], shape: &[usize], arrays: &[(&str, 
     out
 }
 
+/// A VTK extent "i0 i1 j0 j1 k0 k1" of the box `lo .. lo + shape` (inclusive ends).
+fn extent(lo: &[usize], shape: &[usize]) -> String {
+    let (l3, n3) = (three(lo, 0), three(shape, 1));
+    format!(
+        "{} {} {} {} {} {}",
+        l3[0],
+        l3[0] + n3[0] - 1,
+        l3[1],
+        l3[1] + n3[1] - 1,
+        l3[2],
+        l3[2] + n3[2] - 1
+    )
+}
+
 fn whole_extent(global: &Grid) -> String {
-    let s = three(global.shape(), 1);
-    format!("0 {} 0 {} 0 {}", s[0] - 1, s[1] - 1, s[2] - 1)
+    extent(&vec![0; global.dim()], global.shape())
 }
 
 fn origin(global: &Grid) -> [f64; 3] {
@@ -286,17 +290,7 @@ pub fn pvti(global: &Grid, pieces: &[(Vec<usize>, Vec<usize>, String)], names: &
     }
     out.push_str("    </PPointData>\n");
     for (lo, shape, file) in pieces {
-        let (l3, n3) = (three(lo, 0), three(shape, 1));
-        let _ = writeln!(
-            out,
-            "    <Piece Extent=\"{} {} {} {} {} {}\" Source=\"{file}\"/>",
-            l3[0],
-            l3[0] + n3[0] - 1,
-            l3[1],
-            l3[1] + n3[1] - 1,
-            l3[2],
-            l3[2] + n3[2] - 1
-        );
+        let _ = writeln!(out, "    <Piece Extent=\"{}\" Source=\"{file}\"/>", extent(lo, shape));
     }
     out.push_str("  </PImageData>\n</VTKFile>\n");
     out

@@ -10,7 +10,7 @@
 //! Every output is computed by the same sequence of operations whatever the block and
 //! thread decomposition, so results are bitwise reproducible across thread counts.
 
-use super::{ConvolutionEngine, Done, Needs, Stencil};
+use super::{ConvolutionEngine, Done, Needs, OutPtr, Stencil};
 use crate::grid::{Grid, GridBox, MAX_DIM};
 use rayon::prelude::*;
 
@@ -54,18 +54,6 @@ pub struct DirectEngine {
     output_sets: Vec<Vec<(usize, usize, usize)>>,
     /// The selected set (`None`: every output).
     active: Option<usize>,
-}
-
-#[derive(Clone, Copy)]
-struct OutPtr(*mut f64);
-// SAFETY: work items write disjoint index ranges of the output buffers (see `apply`).
-unsafe impl Send for OutPtr {}
-unsafe impl Sync for OutPtr {}
-impl OutPtr {
-    /// The pointer (a method, so closures capture the whole `Sync` wrapper).
-    fn get(self) -> *mut f64 {
-        self.0
-    }
 }
 
 impl DirectEngine {

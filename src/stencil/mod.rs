@@ -218,6 +218,20 @@ pub trait ConvolutionEngine: Send {
     }
 }
 
+/// A buffer written by parallel work items at disjoint indices (each user says why its
+/// items are disjoint where it writes through it).
+#[derive(Clone, Copy)]
+pub(crate) struct OutPtr(pub(crate) *mut f64);
+// SAFETY: only used for writes to disjoint index ranges, see each use.
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+impl OutPtr {
+    /// The pointer (a method, so closures capture the whole `Sync` wrapper).
+    pub(crate) fn get(self) -> *mut f64 {
+        self.0
+    }
+}
+
 /// The callback of [`ConvolutionEngine::apply_then`]: first output index, \[ρ\] and one
 /// slice per gradient component over the piece.
 pub type Done<'a> = dyn Fn(usize, &[f64], &[&[f64]]) + Sync + 'a;
