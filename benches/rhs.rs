@@ -128,5 +128,64 @@ fn rk4_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, peak, engines, rk4_step);
+/// Per-block folding of compiled programs, on and off: the series-A flux and exact solution
+/// on 2¹⁴ + 1 points at t = 0.1 (compact support: about half the blocks lie outside it),
+/// a smooth flux with nothing to fold (the analysis' overhead), and one RK4 step.
+fn fold(c: &mut Criterion) {
+    use kpde::expr::{parse, Program};
+    use kpde::rhs::Fields;
+    let mut g = c.benchmark_group("fold");
+    g.sample_size(30).measurement_time(Duration::from_secs(3));
+    let file = kpde::problem::load::load_file(
+        "problems/burgers.kpde".as_ref(),
+        &kpde::problem::load::Overrides::default(),
+    )
+    .unwrap();
+    let grid = Grid::new(&file.problem.lower, &file.problem.upper, 2f64.powi(-14)).unwrap();
+    let n = grid.len();
+    let xs: Vec<f64> = (0..n).map(|i| grid.coord(0, i)).collect();
+    let t = 0.1;
+    let exact = file.problem.exact.clone().unwrap();
+    let rho: Vec<f64> = xs.iter().map(|&x| exact.at(t, &[x])).collect();
+    let rho_x: Vec<f64> = xs
+        .windows(2)
+        .map(|w| (exact.at(t, &[w[1]]) - exact.at(t, &[w[0]])) / (w[1] - w[0]))
+        .chain([0.0])
+        .collect();
+    let f = Program::compile(std::slice::from_ref(&file.flux.expr), 1).unwrap();
+    let smooth = Program::compile(&[parse("sin(3*x)*rho_x + rho^2*cos(t*x) - exp(-x^2)*rho").unwrap()], 1).unwrap();
+    let mut out = vec![0.0; n];
+    let x = Fields::new(&xs, n, 0, n);
+    let gr = Fields::new(&rho_x, n, 0, n);
+    g.throughput(Throughput::Elements(n as u64));
+    for on in [true, false] {
+        let tag = if on { "on" } else { "off" };
+        g.bench_function(format!("burgers_f/{tag}"), |b| {
+            b.iter(|| f.eval_with(t, x, Fields::empty(), black_box(&rho), gr, &mut [&mut out], on))
+        });
+        g.bench_function(format!("burgers_exact/{tag}"), |b| {
+            b.iter(|| exact.eval_block_with(black_box(t), x, &mut out, on))
+        });
+        g.bench_function(format!("smooth_f/{tag}"), |b| {
+            b.iter(|| smooth.eval_with(t, x, Fields::empty(), black_box(&rho), gr, &mut [&mut out], on))
+        });
+    }
+    let (h, eps) = (2f64.powi(-14), 2f64.powi(-9));
+    let grid = Grid::new(&file.problem.lower, &file.problem.upper, h).unwrap();
+    let mut semi = SemiDiscrete::new(grid.clone(), &kernel(Series::A), eps, file.problem.flux.clone());
+    let y0: Vec<f64> = (0..grid.len())
+        .map(|i| file.problem.initial.at(0.0, &[grid.coord(0, i)]))
+        .collect();
+    let mut it = kpde::integrate::Integrator::new(kpde::integrate::Tableau::rk4(), 0.0, y0);
+    for on in [true, false] {
+        semi.set_fold(on);
+        it.step(&mut semi, 1e-5);
+        g.bench_function(format!("rk4_step_h2-14/{}", if on { "on" } else { "off" }), |b| {
+            b.iter(|| it.step(&mut semi, 1e-5))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, peak, engines, rk4_step, fold);
 criterion_main!(benches);

@@ -424,6 +424,7 @@ pub fn solve_observed(
     let mut semi = SemiDiscrete::with_engine(local.clone(), &scheme.kernel, eps, problem.flux.clone(), engine);
     semi.set_skip_empty(options.skip_empty);
     semi.set_hoist(options.hoist);
+    semi.set_fold(options.fold);
     if track || observer.needs_reconstruction() {
         semi.require_values();
     }
@@ -440,7 +441,7 @@ pub fn solve_observed(
     let mut y0 = vec![0.0; ne];
     problem
         .initial
-        .eval_block(0.0, Fields::new(&coords, ne, 0, ne), &mut y0);
+        .eval_block_with(0.0, Fields::new(&coords, ne, 0, ne), &mut y0, options.fold);
     // Non-finite initial data anywhere stops every process with the first bad point.
     let bad = dec
         .owned()
@@ -540,7 +541,7 @@ pub fn solve_observed(
     if resume.is_none() && observer.wants_snapshot(0.0, false) {
         let exact0 = problem.exact.as_ref().map(|exact| {
             let mut e = vec![0.0; ne];
-            exact.eval_block(0.0, Fields::new(&coords, ne, 0, ne), &mut e);
+            exact.eval_block_with(0.0, Fields::new(&coords, ne, 0, ne), &mut e, options.fold);
             dec.pick(&e)
         });
         let y = integ.state();
@@ -608,7 +609,7 @@ pub fn solve_observed(
         }
         if track {
             let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
-            exact.eval_block(t, Fields::new(&coords, ne, 0, ne), &mut exact_buf);
+            exact.eval_block_with(t, Fields::new(&coords, ne, 0, ne), &mut exact_buf, options.fold);
             let recon = sys.semi.reconstruction();
             let y = integ.state();
             let mut e = StepErrors::of(t, 0, &dec.pick(&exact_buf), &dec.pick(recon), &dec.pick(y));

@@ -239,6 +239,11 @@ struct CommonArgs {
     /// of once per grid point at start-up (results are the same, bitwise).
     #[arg(long)]
     no_hoist: bool,
+    /// Evaluate f and the exact solution in full on every block of points, instead of
+    /// first carrying each block's input ranges through them and skipping what is constant
+    /// there (results are the same, bitwise).
+    #[arg(long)]
+    no_fold: bool,
     /// Refuse runs estimated to need more memory than this (GiB; default 80 % of the
     /// machine's memory).
     #[arg(long, value_name = "GIB")]
@@ -453,6 +458,8 @@ struct ResumeInfo {
     no_skip: bool,
     #[serde(default)]
     no_hoist: bool,
+    #[serde(default)]
+    no_fold: bool,
     threads: Option<usize>,
     solver: kpde::solve::Checkpoint,
     snapshots: Option<serde_json::Value>,
@@ -487,6 +494,7 @@ impl ResumeInfo {
             engine: args.common.engine.clone(),
             no_skip: args.common.no_skip,
             no_hoist: args.common.no_hoist,
+            no_fold: args.common.no_fold,
             threads: args.common.threads,
             solver: checkpoint.clone(),
             snapshots,
@@ -570,6 +578,7 @@ fn apply_resume(args: &mut RunArgs, info: &ResumeInfo, dir: &std::path::Path) {
     args.common.engine = info.engine.clone();
     args.common.no_skip = info.no_skip;
     args.common.no_hoist = info.no_hoist;
+    args.common.no_fold = info.no_fold;
     args.common.threads = info.threads;
     args.no_overlap = info.no_overlap;
     args.out = Some(dir.to_path_buf());
@@ -650,6 +659,7 @@ fn run(mut args: RunArgs) -> ExitCode {
     let mut options = options(&loaded, args.common.threads, engine);
     options.skip_empty = !args.common.no_skip;
     options.hoist = !args.common.no_hoist;
+    options.fold = !args.common.no_fold;
     if let Some(info) = &resume_info {
         options.resume = Some(std::sync::Arc::new(info.solver.clone()));
     }
@@ -740,6 +750,10 @@ fn run(mut args: RunArgs) -> ExitCode {
     summary["problem_fnv1a64"] = serde_json::json!(format!("{:016x}", kpde::output::fnv1a64(loaded.text.as_bytes())));
     summary["skip_empty"] = serde_json::json!(options.skip_empty);
     summary["hoist"] = serde_json::json!(options.hoist);
+    summary["fold"] = serde_json::json!(options.fold);
+    if let Some(s) = fold_skipped(&loaded.problem) {
+        summary["fold_skipped"] = s;
+    }
     if let Some(out) = &loaded.output {
         // The final coefficients, little-endian f64 (for exact comparisons and restarts).
         let state: Vec<u8> = sol.state.iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -767,6 +781,20 @@ fn run(mut args: RunArgs) -> ExitCode {
         print_run(&loaded, &sol);
     }
     ExitCode::SUCCESS
+}
+
+/// The fractions of the compiled f's and exact solution's instructions that folding
+/// skipped over the run (`{"f": 0.48, "exact": 0.5}`), for those evaluated with it.
+fn fold_skipped(p: &kpde::problem::Problem) -> Option<serde_json::Value> {
+    let mut m = serde_json::Map::new();
+    let mut put = |name: &str, c: Option<(u64, u64)>| {
+        if let Some((ex, all)) = c.filter(|c| c.1 > 0) {
+            m.insert(name.into(), serde_json::json!(1.0 - ex as f64 / all as f64));
+        }
+    };
+    put("f", p.flux.fold_counts());
+    put("exact", p.exact.as_ref().and_then(|e| e.fold_counts()));
+    (!m.is_empty()).then_some(serde_json::Value::Object(m))
 }
 
 fn print_run(l: &Loaded, s: &kpde::solve::Solution) {
@@ -815,6 +843,20 @@ fn print_run(l: &Loaded, s: &kpde::solve::Solution) {
         "  cost     {:.3} s wall, {} right-hand sides, {} threads, engine {}",
         s.wall_seconds, s.rhs_evaluations, s.threads, s.engine
     );
+    if let Some(m) = fold_skipped(&l.problem) {
+        let parts: Vec<String> = ["f", "exact"]
+            .iter()
+            .filter_map(|k| {
+                m.get(k)
+                    .and_then(|v| v.as_f64())
+                    .map(|v| format!("{:.0} % of {k}'s", 100.0 * v))
+            })
+            .collect();
+        println!(
+            "  folding  skipped {} instructions (constant over their blocks; --no-fold: none)",
+            parts.join(", ")
+        );
+    }
 }
 
 fn check(args: CommonArgs) -> ExitCode {

@@ -166,6 +166,7 @@ pub fn run(mut args: RunArgs) -> ExitCode {
     let mut options = options(&loaded, Some(threads), engine);
     options.skip_empty = !args.common.no_skip;
     options.hoist = !args.common.no_hoist;
+    options.fold = !args.common.no_fold;
     options.overlap_exchange = !args.no_overlap;
     if let Some(info) = &resume_info {
         options.resume = Some(std::sync::Arc::new(info.solver.clone()));
@@ -260,6 +261,7 @@ pub fn run(mut args: RunArgs) -> ExitCode {
     summary["threads_per_rank"] = serde_json::json!(threads);
     summary["skip_empty"] = serde_json::json!(options.skip_empty);
     summary["hoist"] = serde_json::json!(options.hoist);
+    summary["fold"] = serde_json::json!(options.fold);
     summary["overlap_exchange"] = serde_json::json!(options.overlap_exchange);
     // Halo exchange times, the largest over the ranks (a collective: every rank takes part).
     let mut times = [0.0f64; 2];

@@ -96,6 +96,8 @@ pub struct FluxBlock<'a> {
     /// The flux's precomputed fields at the points ([`Flux::precompute`]), or none (the
     /// flux then computes everything itself).
     pub pre: Fields<'a>,
+    /// A compiled flux may fold the block (skip what is constant over it; same results).
+    pub fold: bool,
 }
 
 impl FluxBlock<'_> {
@@ -129,6 +131,12 @@ pub trait Flux: Send + Sync {
     /// ∇\[ρ\] are all zero then need no evaluation. False (the default) if unknown.
     fn vanishes_at_zero(&self) -> bool {
         false
+    }
+
+    /// For a compiled flux: (instructions executed, instructions of a plain evaluation)
+    /// summed over the blocks evaluated so far with folding on.
+    fn fold_counts(&self) -> Option<(u64, u64)> {
+        None
     }
 }
 
@@ -256,6 +264,8 @@ pub struct SemiDiscrete {
     /// Skip work on zero inputs: the engine's empty windows, and f on blocks whose inputs
     /// are all zero when `vanishes`.
     skip_empty: bool,
+    /// Let a compiled f fold blocks ([`FluxBlock::fold`]).
+    fold: bool,
 }
 
 impl SemiDiscrete {
@@ -282,6 +292,7 @@ impl SemiDiscrete {
             pre,
             vanishes,
             skip_empty: true,
+            fold: true,
             coords,
             values: vec![0.0; n],
             grad: vec![0.0; dim * n],
@@ -315,6 +326,12 @@ impl SemiDiscrete {
         } else if self.pre.is_empty() {
             self.pre = precompute(&*self.flux, &self.coords, self.grid.len());
         }
+    }
+
+    /// Let a compiled f skip, block by block, what is constant over the block (default);
+    /// `false` evaluates it in full everywhere. The results are bitwise the same.
+    pub fn set_fold(&mut self, on: bool) {
+        self.fold = on;
     }
 
     /// Number of precomputed fields in use.
@@ -414,6 +431,7 @@ impl SemiDiscrete {
         let coords = &self.coords;
         let pre = &self.pre;
         let skip_zero = self.skips_zero_blocks();
+        let fold = self.fold;
         let needs = &self.needs;
         let out_ptr = OutPtr(out.as_mut_ptr());
         let done = move |start: usize, vals: &[f64], grads: &[&[f64]]| {
@@ -434,6 +452,7 @@ impl SemiDiscrete {
                     rho: &vals[b..b + bl],
                     grad: Fields::from_axes(&gs[..grads.len()]),
                     pre: Fields::new(pre, n, start + b, bl),
+                    fold,
                 };
                 let o = &mut chunk[b..b + bl];
                 // f vanishes where all its inputs do: nothing to evaluate on such a block.
@@ -470,6 +489,7 @@ fn vanishes_on_grid(flux: &dyn Flux, coords: &[f64], n: usize) -> bool {
             rho: &zeros[..len],
             grad: Fields::new(&zero_grad[..dim * len], len, 0, len),
             pre: Fields::empty(),
+            fold: true,
         };
         let mut out = vec![0.0; len];
         flux.eval_block(&block, &mut out);

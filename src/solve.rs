@@ -71,6 +71,10 @@ pub struct SolveOptions {
     /// Evaluate the sub-expressions of f that depend on the coordinates alone once per
     /// grid point at start-up (bitwise the same results).
     pub hoist: bool,
+    /// Fold f and the exact solution per block of points: carry each block's input ranges
+    /// through the compiled program first and skip what is constant there (bitwise the
+    /// same results).
+    pub fold: bool,
     /// Continue from a checkpoint instead of the initial data.
     pub resume: Option<std::sync::Arc<Checkpoint>>,
     /// Distributed runs: compute only the owned points, the interior ones while the halo
@@ -92,6 +96,7 @@ impl Default for SolveOptions {
             engine: Engine::Direct,
             skip_empty: true,
             hoist: true,
+            fold: true,
             resume: None,
             overlap_exchange: true,
         }
@@ -518,7 +523,7 @@ fn run(
     let mut y0 = vec![0.0; n];
     y0.par_chunks_mut(CH).enumerate().for_each(|(c, chunk)| {
         let x = Fields::new(&coords, n, c * CH, chunk.len());
-        problem.initial.eval_block(0.0, x, chunk);
+        problem.initial.eval_block_with(0.0, x, chunk, options.fold);
     });
     if let Some(i) = y0.iter().position(|v| !v.is_finite()) {
         return Err(SolveError::NonFiniteInitial {
@@ -531,6 +536,7 @@ fn run(
     let mut semi = SemiDiscrete::with_engine(grid.clone(), &scheme.kernel, eps, problem.flux.clone(), options.engine);
     semi.set_skip_empty(options.skip_empty);
     semi.set_hoist(options.hoist);
+    semi.set_fold(options.fold);
     if track || observer.needs_reconstruction() {
         semi.require_values();
     }
@@ -592,7 +598,7 @@ fn run(
         let y = integ.state();
         let exact0 = problem.exact.as_ref().map(|exact| {
             let mut e = vec![0.0; n];
-            exact.eval_block(0.0, Fields::new(&coords, n, 0, n), &mut e);
+            exact.eval_block_with(0.0, Fields::new(&coords, n, 0, n), &mut e, options.fold);
             e
         });
         observer.snapshot(0.0, 0, y, semi.reconstruction(), exact0.as_deref());
@@ -706,7 +712,7 @@ fn run(
                 .enumerate()
                 .map(|(c, chunk)| {
                     let off = c * CH;
-                    exact.eval_block(t, Fields::new(&coords, n, off, chunk.len()), chunk);
+                    exact.eval_block_with(t, Fields::new(&coords, n, off, chunk.len()), chunk, options.fold);
                     StepErrors::of(
                         t,
                         off,

@@ -318,6 +318,7 @@ impl StabilityEstimator {
                 rho: r,
                 grad: Fields::new(gr, len, 0, len),
                 pre: Fields::empty(),
+                fold: true,
             };
             self.flux.eval_block(&block, out);
         };

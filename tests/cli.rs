@@ -711,7 +711,9 @@ fn sigint_stops_with_a_checkpoint_and_resume_ends_bitwise_like_an_uninterrupted_
     };
     let (a, b) = (read("full/summary.json"), read("part/summary.json"));
     for (k, v) in a.as_object().unwrap() {
-        if k == "wall_seconds" {
+        // Figures of the process rather than of the result: the time, and the share of
+        // instructions folding skipped (the resumed process counts only its own part).
+        if k == "wall_seconds" || k == "fold_skipped" {
             continue;
         }
         assert_eq!(Some(v), b.get(k), "summary field {k} differs");
@@ -785,4 +787,41 @@ fn hoisting_sub_expressions_of_x_changes_no_bit() {
         !states[0].is_empty() && states[0] == states[1],
         "hoisting changed the result"
     );
+}
+
+#[test]
+fn folding_skips_the_bump_outside_its_support_and_changes_no_bit() {
+    // Series A's source term and exact solution vanish where |x + t| ≥ 1/2, about half the
+    // box at every step: folding must skip a large share of their instructions, and the
+    // run must end bitwise like the run with --no-fold (state and every error figure).
+    let dir = tempfile::tempdir().unwrap();
+    let file = std::fs::canonicalize("problems/burgers.kpde").unwrap();
+    let file = file.to_str().unwrap();
+    let mut runs = Vec::new();
+    for (out, extra) in [("on", None), ("off", Some("--no-fold"))] {
+        let mut args = vec!["run", file, "--t-end", "0.25", "--quiet", "--json", "--out", out];
+        args.extend(extra);
+        let r = run_in(dir.path(), &args);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+        assert_eq!(v["fold"], extra.is_none());
+        let state = std::fs::read(dir.path().join(out).join("state.bin")).unwrap();
+        runs.push((v, state));
+    }
+    let (on, off) = (&runs[0], &runs[1]);
+    assert!(!on.1.is_empty() && on.1 == off.1, "folding changed the result");
+    for k in [
+        "linf_error",
+        "linf_coef_error",
+        "linf_error_final",
+        "l2_error_final",
+        "steps",
+    ] {
+        assert_eq!(on.0[k], off.0[k], "{k}");
+    }
+    let f = on.0["fold_skipped"]["f"].as_f64().unwrap();
+    let exact = on.0["fold_skipped"]["exact"].as_f64().unwrap();
+    // Measured 0.59 and 0.52 (8193 points, 32 blocks); the bump's support is half the box.
+    assert!(f > 0.4 && exact > 0.4, "skipped f {f}, exact {exact}");
+    assert!(off.0.get("fold_skipped").is_none(), "{}", off.0);
 }

@@ -417,3 +417,133 @@ fn two_hoisted_fields_keep_their_places() {
         assert!((got[i] - want).abs() <= 1e-12 * (1.0 + want.abs()));
     }
 }
+
+/// Points in blocks of 256 built so that the per-block folding has something to decide:
+/// random points, one repeated point, narrow ranges, zero values and gradients (with both
+/// signs of zero), and a short last block.
+fn foldable_points(seed: u64) -> Vec<[f64; 6]> {
+    let rnd = points(2000, seed);
+    let mut it = rnd.iter();
+    let mut next = || *it.next().unwrap();
+    let mut pts = Vec::new();
+    // Random points.
+    for _ in 0..256 {
+        pts.push(next());
+    }
+    // One point repeated.
+    let p = next();
+    pts.extend(std::iter::repeat_n(p, 256));
+    // Narrow ranges around a point.
+    let c = next();
+    for _ in 0..256 {
+        let j = next();
+        pts.push(std::array::from_fn(|k| c[k] + 1e-3 * j[k]));
+    }
+    // Zero values and gradients, narrow coordinates.
+    let c = next();
+    for _ in 0..256 {
+        let j = next();
+        pts.push([c[0], c[1] + 1e-2 * j[1], c[2] + 1e-2 * j[2], 0.0, 0.0, 0.0]);
+    }
+    // Both signs of zero, coordinates through zero.
+    for i in 0..256 {
+        let j = next();
+        let z = if i % 3 == 0 { -0.0 } else { 0.0 };
+        pts.push([c[0], 1e-3 * j[1], if i % 2 == 0 { 0.0 } else { -0.0 }, z, -0.0, -z]);
+    }
+    // A short block, narrow and negative.
+    for _ in 0..100 {
+        let j = next();
+        pts.push(std::array::from_fn(|k| -1.5 + 1e-4 * j[k]));
+    }
+    let t = pts[0][0];
+    for p in pts.iter_mut() {
+        p[0] = t;
+    }
+    pts
+}
+
+#[test]
+fn folded_blocks_equal_the_plain_evaluation_bitwise() {
+    // With folding, each block's input ranges go through the program first and what is
+    // constant over the block or not needed is not computed. The results must be the
+    // plain evaluation's bits (NaN for NaN), for plain and hoisted programs.
+    let defs = definitions();
+    let pts = foldable_points(23);
+    let n = pts.len();
+    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
+    let t = pts[0][0];
+    let xs = [col(1), col(2)].concat();
+    let rho = col(3);
+    let grads = [col(4), col(5)].concat();
+    let x = Fields::new(&xs, n, 0, n);
+    let g = Fields::new(&grads, n, 0, n);
+    let (saved, total) = (std::cell::Cell::new(0u64), std::cell::Cell::new(0u64));
+    let (folded_trees, hoisted_trees) = (std::cell::Cell::new(0), std::cell::Cell::new(0));
+    // Trees long enough to be folded at all (very short programs are evaluated plainly).
+    let eligible = std::cell::Cell::new(0);
+    let same = |a: &[f64], b: &[f64], what: &str, e: &Expr| -> Result<(), TestCaseError> {
+        for (i, (u, v)) in a.iter().zip(b).enumerate() {
+            prop_assert!(
+                u.to_bits() == v.to_bits() || (u.is_nan() && v.is_nan()),
+                "{e}\n{what} at point {i} {:?}: folded {u}, plain {v}",
+                pts[i]
+            );
+        }
+        Ok(())
+    };
+    runner(3000)
+        .run(&any_expr(), |e| {
+            let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
+            let prog = Program::compile(std::slice::from_ref(&lowered), 2).unwrap();
+            let mut plain = vec![0.0; n];
+            let mut folded = vec![0.0; n];
+            prog.eval_with(t, x, Fields::empty(), &rho, g, &mut [&mut plain], false);
+            prog.eval_with(t, x, Fields::empty(), &rho, g, &mut [&mut folded], true);
+            same(&folded, &plain, "plain program", &lowered)?;
+            let (ex, all) = prog.fold_counts();
+            if all > 0 {
+                eligible.set(eligible.get() + 1);
+            }
+            saved.set(saved.get() + (all - ex));
+            total.set(total.get() + all);
+            if ex < all {
+                folded_trees.set(folded_trees.get() + 1);
+            }
+            if let Some(h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() {
+                hoisted_trees.set(hoisted_trees.get() + 1);
+                let k = h.pre.outputs();
+                let mut pre = vec![0.0; k * n];
+                {
+                    let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
+                    h.pre
+                        .eval_with(0.0, x, Fields::empty(), &[], Fields::empty(), &mut outs, false);
+                }
+                let pre = Fields::new(&pre, n, 0, n);
+                let mut a = vec![0.0; n];
+                let mut b = vec![0.0; n];
+                h.main.eval_with(t, x, pre, &rho, g, &mut [&mut a], false);
+                h.main.eval_with(t, x, pre, &rho, g, &mut [&mut b], true);
+                same(&b, &a, "hoisted program", &lowered)?;
+                same(&a, &plain, "hoisted against plain", &lowered)?;
+            }
+            Ok(())
+        })
+        .unwrap();
+    // Not vacuous: folding must skip work on many trees, and a good share of the
+    // instructions over these blocks.
+    let (f, h, el) = (folded_trees.get(), hoisted_trees.get(), eligible.get());
+    let frac = saved.get() as f64 / total.get() as f64;
+    println!(
+        "{el} of 3000 trees long enough to fold, {f} folded something; {h} hoisted; {:.1} % of their instructions skipped",
+        100.0 * frac
+    );
+    assert!(el > 400, "only {el} of 3000 trees were long enough to fold");
+    assert!(f * 2 > el, "only {f} of {el} trees had anything folded");
+    assert!(h > 300, "only {h} of 3000 trees had something to hoist");
+    assert!(
+        frac > 0.2,
+        "only {:.1} % of the instructions were skipped",
+        100.0 * frac
+    );
+}

@@ -18,6 +18,10 @@ use super::{Cmp, Expr};
 use crate::rhs::Fields;
 use std::cell::RefCell;
 use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+mod fold;
 
 /// Points per chunk of a program's evaluation.
 pub const CHUNK: usize = 256;
@@ -188,6 +192,14 @@ pub struct Program {
     uses_t: bool,
     /// Number of precomputed fields read ([`Src::Pre`]).
     n_pre: usize,
+    /// For the per-block folding ([`fold`]): the producing instruction of each register
+    /// operand, and of each output.
+    producers: Vec<[u32; 3]>,
+    out_producers: Vec<u32>,
+    /// Over the blocks evaluated with folding on (shared by clones): instructions executed
+    /// and instructions in the code. (Its address also names the program in the per-thread
+    /// gate of [`fold::gate`].)
+    fold_counts: Arc<[AtomicU64; 2]>,
 }
 
 /// A program split for hoisting: sub-expressions of the coordinates alone (and constants)
@@ -553,10 +565,11 @@ impl Program {
                 }
             }
         }
-        let outputs = roots
+        let outputs: Vec<Src> = roots
             .iter()
             .map(|&r| src[r as usize].expect("every root is placed"))
             .collect();
+        let (producers, out_producers) = fold::producers(&code, &outputs, n_regs as usize);
         Program {
             dim,
             inputs,
@@ -568,7 +581,25 @@ impl Program {
             outputs,
             uses_t,
             n_pre: pre.len(),
+            producers,
+            out_producers,
+            fold_counts: Arc::new([AtomicU64::new(0), AtomicU64::new(0)]),
         }
+    }
+
+    /// Over the blocks evaluated so far with folding: (instructions executed, instructions
+    /// a plain evaluation executes).
+    pub fn fold_counts(&self) -> (u64, u64) {
+        // (Blocks the gate passed count as executed in full.)
+        (
+            self.fold_counts[0].load(Ordering::Relaxed),
+            self.fold_counts[1].load(Ordering::Relaxed),
+        )
+    }
+
+    /// The program's name in the per-thread folding gate.
+    fn fold_id(&self) -> usize {
+        Arc::as_ptr(&self.fold_counts) as *const u8 as usize
     }
 
     /// Number of precomputed fields the program reads.
@@ -619,6 +650,26 @@ impl Program {
         grad: Fields<'_>,
         outs: &mut [&mut [f64]],
     ) {
+        self.eval_with(t, x, pre, rho, grad, outs, true);
+    }
+
+    /// [`eval_pre`](Self::eval_pre), choosing whether blocks are folded: with `fold`, the
+    /// ranges of each block's inputs are carried through the program first and what is
+    /// constant over the block, or not needed, is not computed (see the `fold` module;
+    /// results are bitwise the same either way).
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_with(
+        &self,
+        t: f64,
+        x: Fields<'_>,
+        pre: Fields<'_>,
+        rho: &[f64],
+        grad: Fields<'_>,
+        outs: &mut [&mut [f64]],
+        fold: bool,
+    ) {
+        let fold = fold && self.code.len() >= fold::MIN_INSTRUCTIONS;
+        let (mut executed, mut blocks) = (0u64, 0u64);
         assert!(
             pre.dim() >= self.n_pre,
             "the program reads {} precomputed fields, {} given",
@@ -673,7 +724,18 @@ impl Program {
                     }
                 };
                 let field = |k: u32| -> &[f64] { &pre.axis(k as usize)[start..start + n] };
-                self.run_chunk(regs, scalars, &input, &field, n);
+                if fold && fold::gate(self.fold_id(), None) {
+                    let ran = self.run_chunk_folded(regs, scalars, &input, &field, n);
+                    fold::gate(self.fold_id(), Some(ran < self.code.len()));
+                    executed += ran as u64;
+                    blocks += 1;
+                } else {
+                    if fold {
+                        executed += self.code.len() as u64;
+                        blocks += 1;
+                    }
+                    self.run_chunk(regs, scalars, &input, &field, n);
+                }
                 for (o, out) in self.outputs.iter().zip(outs.iter_mut()) {
                     let dst = &mut out[start..start + n];
                     match *o {
@@ -686,6 +748,10 @@ impl Program {
                 start += n;
             }
         });
+        if blocks > 0 {
+            self.fold_counts[0].fetch_add(executed, Ordering::Relaxed);
+            self.fold_counts[1].fetch_add(blocks * self.code.len() as u64, Ordering::Relaxed);
+        }
     }
 
     /// Evaluate a single-output program at one point (slow path, for diagnostics).

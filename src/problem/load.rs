@@ -264,9 +264,11 @@ impl Flux for CompiledFlux {
     fn eval_block(&self, b: &FluxBlock<'_>, out: &mut [f64]) {
         match &self.hoisted {
             Some(h) if b.pre.dim() == h.main.precomputed() => {
-                h.main.eval_pre(b.t, b.x, b.pre, b.rho, b.grad, &mut [out])
+                h.main.eval_with(b.t, b.x, b.pre, b.rho, b.grad, &mut [out], b.fold)
             }
-            _ => self.program.eval(b.t, b.x, b.rho, b.grad, &mut [out]),
+            _ => self
+                .program
+                .eval_with(b.t, b.x, Fields::empty(), b.rho, b.grad, &mut [out], b.fold),
         }
     }
     fn precomputed_fields(&self) -> usize {
@@ -274,6 +276,14 @@ impl Flux for CompiledFlux {
     }
     fn vanishes_at_zero(&self) -> bool {
         self.vanishes_at_zero
+    }
+    fn fold_counts(&self) -> Option<(u64, u64)> {
+        let (mut ex, mut all) = self.program.fold_counts();
+        if let Some(h) = &self.hoisted {
+            let (e, a) = h.main.fold_counts();
+            (ex, all) = (ex + e, all + a);
+        }
+        Some((ex, all))
     }
     fn precompute(&self, x: Fields<'_>, out: &mut [f64]) {
         let Some(h) = &self.hoisted else { return };
@@ -300,6 +310,13 @@ impl CompiledField {
 impl Field for CompiledField {
     fn eval_block(&self, t: f64, x: Fields<'_>, out: &mut [f64]) {
         self.program.eval(t, x, &[], Fields::empty(), &mut [out]);
+    }
+    fn eval_block_with(&self, t: f64, x: Fields<'_>, out: &mut [f64], fold: bool) {
+        self.program
+            .eval_with(t, x, Fields::empty(), &[], Fields::empty(), &mut [out], fold);
+    }
+    fn fold_counts(&self) -> Option<(u64, u64)> {
+        Some(self.program.fold_counts())
     }
 }
 

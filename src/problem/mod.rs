@@ -17,6 +17,19 @@ pub trait Field: Send + Sync {
     /// `out[p] = g(t, x_p)` for every point p of the block.
     fn eval_block(&self, t: f64, x: Fields<'_>, out: &mut [f64]);
 
+    /// [`eval_block`](Self::eval_block), saying whether a compiled expression may fold the
+    /// block (skip what is constant over it; the values are the same).
+    fn eval_block_with(&self, t: f64, x: Fields<'_>, out: &mut [f64], fold: bool) {
+        let _ = fold;
+        self.eval_block(t, x, out);
+    }
+
+    /// For a compiled expression: (instructions executed, instructions of a plain
+    /// evaluation) summed over the blocks evaluated so far with folding on.
+    fn fold_counts(&self) -> Option<(u64, u64)> {
+        None
+    }
+
     /// The value at a single point (convenience; slow for compiled expressions).
     fn at(&self, t: f64, x: &[f64]) -> f64 {
         let mut out = [0.0];
