@@ -632,13 +632,10 @@ mod tests {
             let (ka, kb) = (key(a), key(b));
             let r = self.next();
             if r & 1 == 0 {
-                let span = (kb - ka) as u64;
-                let off = if span == u64::MAX {
-                    r >> 1
-                } else {
-                    (r >> 1) % (span + 1)
-                };
-                unkey(ka + off as i64)
+                // The keys span up to 2^64 values: count in i128.
+                let span = kb as i128 - ka as i128 + 1;
+                let off = (r as i128) % span;
+                unkey((ka as i128 + off) as i64)
             } else {
                 let s = (r >> 11) as f64 / (1u64 << 53) as f64;
                 let v = a + (b - a) * s;
