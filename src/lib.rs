@@ -44,6 +44,7 @@
 
 #![warn(missing_docs)]
 
+pub mod calibrate;
 pub mod decomposition;
 #[cfg(feature = "mpi")]
 pub mod distributed;

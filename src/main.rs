@@ -75,6 +75,54 @@ enum Command {
     /// Write a commented template problem file that runs as written.
     #[command(after_help = "Example:\n  kpde new my_problem --dim 2 && kpde run my_problem.kpde")]
     New(NewArgs),
+    /// Measure this machine's direct/FFT cost ratio for the automatic engine choice and
+    /// store it in kpde's cache directory ($KPDE_CACHE_DIR, else $XDG_CACHE_HOME/kpde, else
+    /// ~/.cache/kpde); later runs read it.
+    #[command(
+        after_help = "Example:\n  kpde calibrate            (about a second; `kpde check FILE` then shows the ratio in use)"
+    )]
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Args)]
+struct CalibrateArgs {
+    /// Measure and print, but do not write the file.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+fn calibrate(args: CalibrateArgs) -> ExitCode {
+    let before = kpde::calibrate::load();
+    let (ms, ratio) = kpde::calibrate::measure();
+    for m in &ms {
+        println!(
+            "m = {:<4} {} points: direct {:.3} ms, fft {:.3} ms per evaluation -> ratio {:.3}",
+            m.m,
+            m.points,
+            1e3 * m.direct_seconds,
+            1e3 * m.fft_seconds,
+            m.ratio
+        );
+    }
+    println!(
+        "direct/FFT cost ratio {ratio:.3} (in use before: {:.3}, built in: {:.3}; fastest of 9 calls each, \
+         so run it on an otherwise idle machine)",
+        before.direct_over_fft,
+        kpde::calibrate::BUILT_IN
+    );
+    if args.dry_run {
+        return ExitCode::SUCCESS;
+    }
+    match kpde::calibrate::save(ratio, &ms) {
+        Ok(p) => {
+            println!("wrote {}", p.display());
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
 }
 
 #[derive(Args)]
@@ -379,6 +427,7 @@ fn main() -> ExitCode {
         Command::Kernels(args) => kernels(args),
         Command::New(args) => new_problem(args),
         Command::Plot(args) => plot(args),
+        Command::Calibrate(args) => calibrate(args),
     }
 }
 
@@ -955,6 +1004,24 @@ fn check(args: CommonArgs) -> ExitCode {
         .filter(|s| matches!(s, Slot::Rho | Slot::Grad(_)))
         .count();
     println!("convolutions  {}  ({needed} of {} needed)", conv.join(", "), dim + 1);
+    let chosen = match engine(&args.engine) {
+        Ok(e) => e,
+        Err(code) => return code,
+    };
+    let cal = kpde::calibrate::current();
+    let needs = l.problem.flux.needs();
+    let picked = chosen.resolve_with(&grid, &stencil, &needs, cal.direct_over_fft);
+    let origin = match &cal.source {
+        kpde::calibrate::Source::BuiltIn => "built in; `kpde calibrate` measures this machine".to_string(),
+        kpde::calibrate::Source::File(p) => format!("calibrated, {}", p.display()),
+        kpde::calibrate::Source::Ignored(p, why) => format!("built in: {} ignored ({why})", p.display()),
+    };
+    println!(
+        "engine        {} → {} (direct/FFT cost ratio {:.3}, {origin})",
+        args.engine,
+        if picked == Engine::Fft { "fft" } else { "direct" },
+        cal.direct_over_fft
+    );
     println!("df/drho       {}", l.flux.d_rho);
     for d in 0..dim {
         println!("df/d{:<9} {}", kpde::expr::names::grad_name(d, dim), l.flux.d_grad[d]);

@@ -215,26 +215,29 @@ impl Engine {
         }
     }
 
-    /// Direct or FFT for this grid and stencil. The cost model counts multiply-adds: the
-    /// direct engine does (n + 1) per (k, −k) pair and point (it computes every output of a
-    /// block together); the FFT does one forward and one inverse transform per needed output,
-    /// about 2.5·L·log₂L each for L padded points, plus the products. The constants were
-    /// measured on the development machine (`kpde bench`-style runs, BENCHMARKS.md): a direct
-    /// multiply-add costs about a third of an FFT butterfly operation, being vectorised and
-    /// cache-resident.
+    /// Direct or FFT for this grid and stencil, with this machine's calibration
+    /// ([`crate::calibrate::current`]). See [`resolve_with`](Self::resolve_with).
     pub fn resolve(self, grid: &Grid, stencil: &Stencil, needs: &Needs) -> Engine {
+        self.resolve_with(grid, stencil, needs, crate::calibrate::current().direct_over_fft)
+    }
+
+    /// Direct or FFT, by the cost model: the direct engine does (n + 1) multiply-adds per
+    /// (k, −k) pair and point (it computes every output of a block together); the FFT does
+    /// one forward and one inverse transform per needed output, about 2.5·L·log₂L operations
+    /// each for L padded points, plus the products. `direct_over_fft` is the cost of a direct
+    /// multiply-add relative to an FFT operation: [`crate::calibrate::BUILT_IN`] (a third,
+    /// measured on the development machine: vectorised and cache-resident) unless `kpde
+    /// calibrate` measured this machine.
+    pub fn resolve_with(self, grid: &Grid, stencil: &Stencil, needs: &Needs, direct_over_fft: f64) -> Engine {
         match self {
             Engine::Auto => {
-                let n = grid.len() as f64;
-                let dim = grid.dim();
-                let direct = n * stencil.pairs() as f64 * (dim + 1) as f64 / 3.0;
+                let direct = crate::calibrate::direct_units(grid.len(), stencil.pairs(), grid.dim()) * direct_over_fft;
                 let l: f64 = grid
                     .shape()
                     .iter()
                     .map(|&s| crate::stencil::fast_size(s + 2 * stencil.half_width()) as f64)
                     .product();
-                let outputs = needs.count().max(1) as f64;
-                let fft = (1.0 + outputs) * 2.5 * l * l.log2() + outputs * l;
+                let fft = crate::calibrate::fft_units(l, needs.count());
                 if fft < direct {
                     Engine::Fft
                 } else {

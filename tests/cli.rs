@@ -825,3 +825,86 @@ fn folding_skips_the_bump_outside_its_support_and_changes_no_bit() {
     assert!(f > 0.4 && exact > 0.4, "skipped f {f}, exact {exact}");
     assert!(off.0.get("fold_skipped").is_none(), "{}", off.0);
 }
+
+#[test]
+fn calibrate_writes_the_ratio_that_check_and_the_automatic_choice_then_use() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let file = std::fs::canonicalize("problems/burgers.kpde").unwrap();
+    let file = file.to_str().unwrap();
+    let kpde = |args: &[&str]| -> Run {
+        let Output { status, stdout, stderr } = Command::new(KPDE)
+            .args(args)
+            .env("KPDE_CACHE_DIR", &cache)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        Run {
+            code: status.code().unwrap(),
+            stdout: String::from_utf8_lossy(&stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&stderr).into_owned(),
+        }
+    };
+    let engine_of_run = |extra: &[&str]| -> String {
+        let mut args = vec!["run", file, "--t-end", "0.002", "--json", "--quiet"];
+        args.extend_from_slice(extra);
+        let r = kpde(&args);
+        assert_eq!(r.code, 0, "{}", r.stderr);
+        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+        v["engine"].as_str().unwrap().to_string()
+    };
+    let path = cache.join("calibration.json");
+
+    // No file: the built-in ratio; series A (m = 31) uses the direct engine.
+    let r = kpde(&["check", file]);
+    assert!(
+        r.stdout.contains("engine        auto → direct") && r.stdout.contains("built in;"),
+        "{}",
+        r.stdout
+    );
+
+    // --dry-run measures without writing; calibrate writes a plausible ratio.
+    let r = kpde(&["calibrate", "--dry-run"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(
+        r.stdout.contains("direct/FFT cost ratio") && !path.exists(),
+        "{}",
+        r.stdout
+    );
+    let r = kpde(&["calibrate"]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let ratio = v["direct_over_fft"].as_f64().unwrap();
+    assert!(ratio.is_finite() && ratio > 1e-3 && ratio < 1e3, "{ratio}");
+    assert_eq!(v["measurements"].as_array().unwrap().len(), 2);
+    let r = kpde(&["check", file]);
+    assert!(
+        r.stdout.contains(&format!("calibrated, {}", path.display())),
+        "{}",
+        r.stdout
+    );
+
+    // A machine whose direct multiply-adds cost 100 FFT operations: the automatic choice
+    // moves to the FFT, in check and in the run; an explicit engine is kept.
+    std::fs::write(&path, r#"{"direct_over_fft": 100}"#).unwrap();
+    let r = kpde(&["check", file]);
+    assert!(
+        r.stdout
+            .contains("engine        auto → fft (direct/FFT cost ratio 100.000"),
+        "{}",
+        r.stdout
+    );
+    assert_eq!(engine_of_run(&[]), "fft");
+    assert_eq!(engine_of_run(&["--engine", "direct"]), "direct");
+
+    // A broken file is named, ignored, and the built-in ratio used.
+    std::fs::write(&path, "{ not json").unwrap();
+    let r = kpde(&["check", file]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    assert!(
+        r.stdout.contains("auto → direct") && r.stdout.contains("ignored (expected a JSON object"),
+        "{}",
+        r.stdout
+    );
+    assert_eq!(engine_of_run(&[]), "direct");
+}

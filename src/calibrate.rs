@@ -1,0 +1,251 @@
+//! Per-machine calibration of the engine cost model ([`Engine::resolve`](crate::rhs::Engine::resolve)).
+//!
+//! The automatic engine choice compares multiply-add counts: the direct sum's (n + 1) per
+//! (k, −k) pair and point against the FFT's ~2.5·L·log₂L per transform. One number turns
+//! the two counts into comparable costs: the cost of a direct multiply-add relative to an
+//! FFT operation. It depends on the machine (vector width, caches), so `kpde calibrate`
+//! measures it — both engines on one 1-D grid at two stencil widths — and stores it in
+//! `calibration.json` in kpde's cache directory (`$KPDE_CACHE_DIR`, else
+//! `$XDG_CACHE_HOME/kpde`, else `~/.cache/kpde`). Every later run on the machine reads it
+//! once; without the file the built-in [`BUILT_IN`] (measured on the development machine)
+//! is used, so runs stay reproducible until somebody calibrates.
+
+use crate::grid::Grid;
+use crate::kernel::Kernel;
+use crate::stencil::{fast_size, ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
+use std::path::PathBuf;
+use std::sync::OnceLock;
+use std::time::Instant;
+
+/// Cost of a direct multiply-add relative to one FFT operation on the development machine.
+pub const BUILT_IN: f64 = 1.0 / 3.0;
+
+/// Ratios outside this range are refused as implausible (a broken or hand-edited file).
+const PLAUSIBLE: (f64, f64) = (1e-3, 1e3);
+
+/// Where the ratio in use comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Source {
+    /// [`BUILT_IN`]: no calibration file.
+    BuiltIn,
+    /// Read from this file.
+    File(PathBuf),
+    /// A file exists but was not usable (path, reason); [`BUILT_IN`] is used.
+    Ignored(PathBuf, String),
+}
+
+/// The cost ratio in use and where it comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Calibration {
+    /// Cost of a direct multiply-add over the cost of an FFT operation.
+    pub direct_over_fft: f64,
+    /// Its origin.
+    pub source: Source,
+}
+
+/// The calibration file's path, if a cache directory can be named.
+pub fn cache_file() -> Option<PathBuf> {
+    let dir = match std::env::var_os("KPDE_CACHE_DIR") {
+        Some(d) if !d.is_empty() => PathBuf::from(d),
+        _ => match std::env::var_os("XDG_CACHE_HOME") {
+            Some(d) if !d.is_empty() => PathBuf::from(d).join("kpde"),
+            _ => PathBuf::from(std::env::var_os("HOME")?).join(".cache").join("kpde"),
+        },
+    };
+    Some(dir.join("calibration.json"))
+}
+
+/// Read the calibration file (no caching): the built-in ratio if there is none.
+pub fn load() -> Calibration {
+    load_from(cache_file())
+}
+
+/// [`load`] from a given file.
+pub fn load_from(path: Option<PathBuf>) -> Calibration {
+    let built_in = |source| Calibration {
+        direct_over_fft: BUILT_IN,
+        source,
+    };
+    let Some(path) = path else {
+        return built_in(Source::BuiltIn);
+    };
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return built_in(Source::BuiltIn),
+        Err(e) => return built_in(Source::Ignored(path, e.to_string())),
+    };
+    let ratio = serde_json::from_str::<serde_json::Value>(&text)
+        .ok()
+        .and_then(|v| v.get("direct_over_fft").and_then(|r| r.as_f64()));
+    match ratio {
+        Some(r) if r.is_finite() && r >= PLAUSIBLE.0 && r <= PLAUSIBLE.1 => Calibration {
+            direct_over_fft: r,
+            source: Source::File(path),
+        },
+        Some(r) => built_in(Source::Ignored(
+            path,
+            format!("direct_over_fft = {r} is outside [{}, {}]", PLAUSIBLE.0, PLAUSIBLE.1),
+        )),
+        None => built_in(Source::Ignored(
+            path,
+            "expected a JSON object with a number direct_over_fft".into(),
+        )),
+    }
+}
+
+/// The calibration in use by this process (read once).
+pub fn current() -> &'static Calibration {
+    static CURRENT: OnceLock<Calibration> = OnceLock::new();
+    CURRENT.get_or_init(load)
+}
+
+/// Model units of the direct engine: (n + 1) multiply-adds per pair and point.
+pub fn direct_units(points: usize, pairs: usize, dim: usize) -> f64 {
+    points as f64 * pairs as f64 * (dim + 1) as f64
+}
+
+/// Model units of the FFT engine for padded length `l` (points) and `outputs` convolutions:
+/// one forward and one inverse transform per output, plus the pointwise products.
+pub fn fft_units(l: f64, outputs: usize) -> f64 {
+    let outputs = outputs.max(1) as f64;
+    (1.0 + outputs) * 2.5 * l * l.log2() + outputs * l
+}
+
+/// One measurement: the times of both engines and the ratio they imply.
+#[derive(Clone, Debug)]
+pub struct Measurement {
+    /// Stencil half-width.
+    pub m: usize,
+    /// Grid points.
+    pub points: usize,
+    /// Seconds per evaluation (fastest of 9), direct engine.
+    pub direct_seconds: f64,
+    /// Seconds per evaluation (fastest of 9), FFT engine.
+    pub fft_seconds: f64,
+    /// (direct seconds per unit) / (FFT seconds per unit).
+    pub ratio: f64,
+}
+
+/// The fastest of `reps` timed calls, after one warm-up call: on a shared machine a parallel
+/// phase waits for its slowest thread, and a thread descheduled for a time slice makes a
+/// call many times slower, so the minimum is the machine's figure, the median is not.
+fn min_seconds(reps: usize, mut f: impl FnMut()) -> f64 {
+    f(); // warm-up (plans, caches)
+    (0..reps)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Time both engines on a 1-D grid of 2¹⁵ + 1 points (the series-A kernel, values and
+/// gradient) at stencil half-widths 32 and 256, and return the measurements and their
+/// geometric-mean ratio. Well under a second; best run on an otherwise idle machine.
+pub fn measure() -> (Vec<Measurement>, f64) {
+    let h = 2f64.powi(-15);
+    let grid = Grid::new(&[-0.5], &[0.5], h).expect("a valid grid");
+    let n = grid.len();
+    let kernel = Kernel::wendland(1, 2, 4).expect("a valid kernel");
+    let rho: Vec<f64> = (0..n)
+        .map(|i| {
+            let x = grid.coord(0, i);
+            (1.0 - 4.0 * x * x).max(0.0).powi(3) + 0.1 * (7.0 * x).sin()
+        })
+        .collect();
+    let needs = Needs::all(1);
+    let (mut v, mut g) = (vec![0.0; n], vec![0.0; n]);
+    let mut out = Vec::new();
+    for m in [32usize, 256] {
+        let st = Stencil::new(&kernel, h, (m as f64 + 0.5) * h);
+        let mut d = DirectEngine::new(&grid, &st);
+        let mut f = FftEngine::new(&grid, &st);
+        let td = min_seconds(9, || d.apply(&rho, &needs, &mut v, &mut g));
+        let tf = min_seconds(9, || f.apply(&rho, &needs, &mut v, &mut g));
+        let l = fast_size(n + 2 * st.half_width()) as f64;
+        let ratio = (td / direct_units(n, st.pairs(), 1)) / (tf / fft_units(l, needs.count()));
+        out.push(Measurement {
+            m,
+            points: n,
+            direct_seconds: td,
+            fft_seconds: tf,
+            ratio,
+        });
+    }
+    let mean = (out.iter().map(|m| m.ratio.ln()).sum::<f64>() / out.len() as f64).exp();
+    (out, mean)
+}
+
+/// Write the ratio to the calibration file (atomically), returning its path.
+pub fn save(ratio: f64, measurements: &[Measurement]) -> Result<PathBuf, String> {
+    let path = cache_file().ok_or("no cache directory: set KPDE_CACHE_DIR or HOME")?;
+    let dir = path.parent().expect("the file has a directory");
+    std::fs::create_dir_all(dir).map_err(|e| format!("could not create {}: {e}", dir.display()))?;
+    let body = serde_json::json!({
+        "direct_over_fft": ratio,
+        "kpde_version": env!("CARGO_PKG_VERSION"),
+        "threads": rayon::current_num_threads(),
+        "measurements": measurements.iter().map(|m| serde_json::json!({
+            "m": m.m, "points": m.points, "direct_seconds": m.direct_seconds,
+            "fft_seconds": m.fft_seconds, "ratio": m.ratio,
+        })).collect::<Vec<_>>(),
+    });
+    let text = serde_json::to_string_pretty(&body).expect("JSON serialises") + "\n";
+    crate::output::write_atomic(&path, text.as_bytes())
+        .map_err(|e| format!("could not write {}: {e}", path.display()))?;
+    Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn files_are_read_checked_and_refused_with_a_reason() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("calibration.json");
+        assert_eq!(load_from(Some(p.clone())).source, Source::BuiltIn, "no file");
+        std::fs::write(&p, r#"{"direct_over_fft": 0.125, "kpde_version": "x"}"#).unwrap();
+        let c = load_from(Some(p.clone()));
+        assert_eq!((c.direct_over_fft, c.source), (0.125, Source::File(p.clone())));
+        for (text, why) in [
+            (r#"{"direct_over_fft": 1e9}"#, "outside"),
+            (r#"{"direct_over_fft": -1}"#, "outside"),
+            (r#"{"ratio": 0.5}"#, "expected a JSON object"),
+            ("not json", "expected a JSON object"),
+        ] {
+            std::fs::write(&p, text).unwrap();
+            let c = load_from(Some(p.clone()));
+            assert_eq!(c.direct_over_fft, BUILT_IN, "{text}");
+            match c.source {
+                Source::Ignored(q, reason) => assert!(q == p && reason.contains(why), "{text}: {reason}"),
+                s => panic!("{text}: {s:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn the_ratio_moves_the_choice_between_the_engines() {
+        // 1-D, 32769 points, m = 64: direct with the built-in ratio (the measured faster
+        // engine there, BENCHMARKS.md); a machine whose multiply-adds cost 100 FFT operations
+        // would use the FFT, one where they cost 1/1000 the direct sum even at m = 1024.
+        use crate::rhs::Engine;
+        let grid = Grid::new(&[-1.0], &[1.0], 2f64.powi(-14)).unwrap();
+        let kernel = Kernel::wendland(1, 2, 4).unwrap();
+        let needs = Needs::all(1);
+        let h = grid.h();
+        let at = |m: f64, ratio: f64| {
+            Engine::Auto.resolve_with(&grid, &Stencil::new(&kernel, h, (m + 0.5) * h), &needs, ratio)
+        };
+        assert_eq!(at(64.0, BUILT_IN), Engine::Direct);
+        assert_eq!(at(1024.0, BUILT_IN), Engine::Fft);
+        assert_eq!(at(64.0, 100.0), Engine::Fft);
+        assert_eq!(at(1024.0, 1e-3), Engine::Direct);
+        // Explicit choices are never changed.
+        assert_eq!(
+            Engine::Direct.resolve_with(&grid, &Stencil::new(&kernel, h, 1024.5 * h), &needs, 100.0),
+            Engine::Direct
+        );
+    }
+}
