@@ -1010,7 +1010,7 @@ fn check(args: CommonArgs) -> ExitCode {
     };
     let cal = kpde::calibrate::current();
     let needs = l.problem.flux.needs();
-    let picked = chosen.resolve_with(&grid, &stencil, &needs, cal.direct_over_fft);
+    let picked = chosen.resolve(&grid, &stencil, &needs);
     let origin = match &cal.source {
         kpde::calibrate::Source::BuiltIn => "built in; `kpde calibrate` measures this machine".to_string(),
         kpde::calibrate::Source::File(p) => format!("calibrated, {}", p.display()),

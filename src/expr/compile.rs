@@ -798,15 +798,21 @@ impl Program {
             };
             // SAFETY: see above; `dst` is distinct from every operand register.
             let out = unsafe { std::slice::from_raw_parts_mut(base.add(ins.dst as usize * CHUNK), n) };
-            match ins.op {
-                Op::Un(op, a) => run_un(op, get(a), out),
-                Op::Bin(op, a, b) => run_bin(op, get(a), get(b), out),
-                Op::Select(c, a, b) => {
-                    let (c, a, b) = (get(c), get(a), get(b));
-                    for (p, o) in out.iter_mut().enumerate() {
-                        *o = if truth(c.at(p)) { a.at(p) } else { b.at(p) };
-                    }
-                }
+            exec(ins.op, get, out);
+        }
+    }
+}
+
+/// Compute one instruction's operation into `out`, reading its operands through `get`.
+#[inline(always)]
+fn exec<'v>(op: Op, get: impl Fn(Src) -> V<'v>, out: &mut [f64]) {
+    match op {
+        Op::Un(op, a) => run_un(op, get(a), out),
+        Op::Bin(op, a, b) => run_bin(op, get(a), get(b), out),
+        Op::Select(c, a, b) => {
+            let (c, a, b) = (get(c), get(a), get(b));
+            for (p, o) in out.iter_mut().enumerate() {
+                *o = if truth(c.at(p)) { a.at(p) } else { b.at(p) };
             }
         }
     }

@@ -23,7 +23,7 @@
 //! the block (−0 and +0 included), and the folded evaluation is bitwise equal to the plain
 //! one — tested against it on random programs and data, and with the switch off.
 
-use super::{run_bin, run_un, sign, truth, Bin, Op, Program, Src, Un, CHUNK, V};
+use super::{exec, run_bin, run_un, sign, Bin, Op, Program, Src, Un, CHUNK, V};
 use crate::expr::Cmp;
 use std::cell::RefCell;
 
@@ -520,14 +520,7 @@ impl Program {
                             V::S(v) => out.copy_from_slice(v),
                             V::C(c) => out.fill(c),
                         },
-                        Op::Un(op, a) => run_un(op, get(a), out),
-                        Op::Bin(op, a, b) => run_bin(op, get(a), get(b), out),
-                        Op::Select(c, a, b) => {
-                            let (c, a, b) = (get(c), get(a), get(b));
-                            for (p, o) in out.iter_mut().enumerate() {
-                                *o = if truth(c.at(p)) { a.at(p) } else { b.at(p) };
-                            }
-                        }
+                        op => exec(op, get, out),
                     }
                 }
                 s.reg_const[ins.dst as usize] = None;
