@@ -45,7 +45,17 @@ struct Run {
 }
 
 fn run_in(dir: &Path, args: &[&str]) -> Run {
-    let Output { status, stdout, stderr } = Command::new(KPDE).args(args).current_dir(dir).output().unwrap();
+    run_env(dir, args, &[])
+}
+
+/// [`run_in`] with extra environment variables.
+fn run_env(dir: &Path, args: &[&str], env: &[(&str, &Path)]) -> Run {
+    let Output { status, stdout, stderr } = Command::new(KPDE)
+        .args(args)
+        .envs(env.iter().copied())
+        .current_dir(dir)
+        .output()
+        .unwrap();
     Run {
         code: status.code().expect("kpde exited normally, not by a signal"),
         stdout: String::from_utf8_lossy(&stdout).into_owned(),
@@ -763,6 +773,24 @@ fn an_unwritable_output_directory_is_refused_before_solving() {
     let _ = PathBuf::new();
 }
 
+/// `kpde run FILE ARGS --quiet --json --out on` and the same with `flag` and `--out off`
+/// (in `dir`): the printed summaries and the final states (state.bin), in that order.
+fn on_and_off(dir: &Path, file: &str, args: &[&str], flag: &str) -> Vec<(serde_json::Value, Vec<u8>)> {
+    [("on", None), ("off", Some(flag))]
+        .into_iter()
+        .map(|(out, extra)| {
+            let mut all = vec!["run", file];
+            all.extend_from_slice(args);
+            all.extend(["--quiet", "--json", "--out", out]);
+            all.extend(extra);
+            let r = run_in(dir, &all);
+            assert_eq!(r.code, 0, "{}", r.stderr);
+            let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
+            (v, std::fs::read(dir.join(out).join("state.bin")).unwrap())
+        })
+        .collect()
+}
+
 #[test]
 fn hoisting_sub_expressions_of_x_changes_no_bit() {
     // The pendulum's f has sin(x) and other parts of the coordinates alone: `check` reports
@@ -773,18 +801,13 @@ fn hoisting_sub_expressions_of_x_changes_no_bit() {
     let r = run_in(dir.path(), &["check", file]);
     assert_eq!(r.code, 0, "{}", r.stderr);
     assert!(r.stdout.contains("hoisted       5 sub-expression(s)"), "{}", r.stdout);
-    let mut states = Vec::new();
-    for (out, extra) in [("on", None), ("off", Some("--no-hoist"))] {
-        let mut args = vec!["run", file, "--t-end", "1", "--quiet", "--json", "--out", out];
-        args.extend(extra);
-        let r = run_in(dir.path(), &args);
-        assert_eq!(r.code, 0, "{}", r.stderr);
-        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
-        assert_eq!(v["hoist"], extra.is_none());
-        states.push(std::fs::read(dir.path().join(out).join("state.bin")).unwrap());
-    }
+    let runs = on_and_off(dir.path(), file, &["--t-end", "1"], "--no-hoist");
+    assert_eq!(
+        (&runs[0].0["hoist"], &runs[1].0["hoist"]),
+        (&true.into(), &false.into())
+    );
     assert!(
-        !states[0].is_empty() && states[0] == states[1],
+        !runs[0].1.is_empty() && runs[0].1 == runs[1].1,
         "hoisting changed the result"
     );
 }
@@ -797,18 +820,9 @@ fn folding_skips_the_bump_outside_its_support_and_changes_no_bit() {
     let dir = tempfile::tempdir().unwrap();
     let file = std::fs::canonicalize("problems/burgers.kpde").unwrap();
     let file = file.to_str().unwrap();
-    let mut runs = Vec::new();
-    for (out, extra) in [("on", None), ("off", Some("--no-fold"))] {
-        let mut args = vec!["run", file, "--t-end", "0.25", "--quiet", "--json", "--out", out];
-        args.extend(extra);
-        let r = run_in(dir.path(), &args);
-        assert_eq!(r.code, 0, "{}", r.stderr);
-        let v: serde_json::Value = serde_json::from_str(r.stdout.trim()).unwrap();
-        assert_eq!(v["fold"], extra.is_none());
-        let state = std::fs::read(dir.path().join(out).join("state.bin")).unwrap();
-        runs.push((v, state));
-    }
+    let runs = on_and_off(dir.path(), file, &["--t-end", "0.25"], "--no-fold");
     let (on, off) = (&runs[0], &runs[1]);
+    assert_eq!((&on.0["fold"], &off.0["fold"]), (&true.into(), &false.into()));
     assert!(!on.1.is_empty() && on.1 == off.1, "folding changed the result");
     for k in [
         "linf_error",
@@ -832,19 +846,7 @@ fn calibrate_writes_the_ratio_that_check_and_the_automatic_choice_then_use() {
     let cache = dir.path().join("cache");
     let file = std::fs::canonicalize("problems/burgers.kpde").unwrap();
     let file = file.to_str().unwrap();
-    let kpde = |args: &[&str]| -> Run {
-        let Output { status, stdout, stderr } = Command::new(KPDE)
-            .args(args)
-            .env("KPDE_CACHE_DIR", &cache)
-            .current_dir(dir.path())
-            .output()
-            .unwrap();
-        Run {
-            code: status.code().unwrap(),
-            stdout: String::from_utf8_lossy(&stdout).into_owned(),
-            stderr: String::from_utf8_lossy(&stderr).into_owned(),
-        }
-    };
+    let kpde = |args: &[&str]| run_env(dir.path(), args, &[("KPDE_CACHE_DIR", &cache)]);
     let engine_of_run = |extra: &[&str]| -> String {
         let mut args = vec!["run", file, "--t-end", "0.002", "--json", "--quiet"];
         args.extend_from_slice(extra);

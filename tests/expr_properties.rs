@@ -198,14 +198,22 @@ fn runner(cases: u32) -> TestRunner {
     )
 }
 
+/// The points' columns as a program reads them: x and y axis-major, ρ, and the gradient
+/// axis-major (t is the first point's, one value per call).
+fn columns(pts: &[[f64; 6]]) -> (usize, f64, Vec<f64>, Vec<f64>, Vec<f64>) {
+    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
+    (
+        pts.len(),
+        pts[0][0],
+        [col(1), col(2)].concat(),
+        col(3),
+        [col(4), col(5)].concat(),
+    )
+}
+
 fn compiled_values(e: &Expr, pts: &[[f64; 6]]) -> Vec<f64> {
     let prog = Program::compile(std::slice::from_ref(e), 2).unwrap();
-    let n = pts.len();
-    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
-    let t = pts[0][0];
-    let xs = [col(1), col(2)].concat();
-    let rho = col(3);
-    let grads = [col(4), col(5)].concat();
+    let (n, t, xs, rho, grads) = columns(pts);
     let mut out = vec![0.0; n];
     prog.eval(
         t,
@@ -338,11 +346,7 @@ fn hoisted_programs_equal_the_plain_program_bitwise() {
     for p in pts.iter_mut() {
         p[0] = t;
     }
-    let n = pts.len();
-    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
-    let xs = [col(1), col(2)].concat();
-    let rho = col(3);
-    let grads = [col(4), col(5)].concat();
+    let (n, _, xs, rho, grads) = columns(&pts);
     let hoisted_trees = std::cell::Cell::new(0);
     runner(400)
         .run(&any_expr(), |e| {
@@ -392,10 +396,7 @@ fn two_hoisted_fields_keep_their_places() {
     let h = Program::compile_hoisted(std::slice::from_ref(&e), 2).unwrap().unwrap();
     assert_eq!(h.pre.outputs(), 2);
     let pts = points(300, 5);
-    let n = pts.len();
-    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
-    let xs = [col(1), col(2)].concat();
-    let (rho, grads) = (col(3), [col(4), col(5)].concat());
+    let (n, _, xs, rho, grads) = columns(&pts);
     let mut pre = vec![0.0; 2 * n];
     {
         let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
@@ -470,12 +471,7 @@ fn folded_blocks_equal_the_plain_evaluation_bitwise() {
     // plain evaluation's bits (NaN for NaN), for plain and hoisted programs.
     let defs = definitions();
     let pts = foldable_points(23);
-    let n = pts.len();
-    let col = |k: usize| pts.iter().map(|p| p[k]).collect::<Vec<_>>();
-    let t = pts[0][0];
-    let xs = [col(1), col(2)].concat();
-    let rho = col(3);
-    let grads = [col(4), col(5)].concat();
+    let (n, t, xs, rho, grads) = columns(&pts);
     let x = Fields::new(&xs, n, 0, n);
     let g = Fields::new(&grads, n, 0, n);
     let (saved, total) = (std::cell::Cell::new(0u64), std::cell::Cell::new(0u64));
