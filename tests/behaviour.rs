@@ -1,0 +1,63 @@
+//! Behaviour is pinned: every problem file, at its defaults with `--threads 2` and each
+//! engine, must give the figures and the final coefficients recorded in
+//! `tests/data/behaviour.json` by `tests/data/record_behaviour.py` with the release binary of
+//! 387b780 (before the library core was restructured).
+//!
+//! Compared exactly: every key of the recorded `--json` summary (a run may add keys), except
+//! `wall_seconds` (a timing, not recorded) and the values of `fold_skipped` (the share of
+//! instructions folding skipped depends on how rayon split the blocks between the threads:
+//! two runs of the same binary differ in its third digit; its presence is checked), and the
+//! FNV-1a 64 hash of `state.bin`. A change meant to alter the summation order regenerates
+//! the file and says in its commit by how much the figures moved.
+//!
+//! About a minute in all (18 runs).
+
+use std::path::Path;
+use std::process::Command;
+
+fn fnv1a64(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
+#[test]
+fn every_problem_file_computes_what_it_computed_before_the_restructuring() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let recorded: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("tests/data/behaviour.json")).unwrap()).unwrap();
+    let recorded = recorded.as_object().unwrap();
+    assert_eq!(recorded.len(), 18, "nine problem files, two engines");
+    let mut failures = Vec::new();
+    for (name, want) in recorded {
+        let (file, engine) = name.split_once(' ').unwrap();
+        let out = tempfile::tempdir().unwrap();
+        let o = Command::new(env!("CARGO_BIN_EXE_kpde"))
+            .current_dir(root)
+            .args(["run", file, "--threads", "2", "--engine", engine, "--json", "--quiet", "--out"])
+            .arg(out.path())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
+        let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        for (key, value) in want["summary"].as_object().unwrap() {
+            match got.get(key) {
+                None => failures.push(format!("{name}: summary lacks {key}")),
+                Some(_) if key == "fold_skipped" => {}
+                Some(v) if v != value => failures.push(format!("{name}: {key} = {v}, recorded {value}")),
+                Some(_) => {}
+            }
+        }
+        let state = fnv1a64(&std::fs::read(out.path().join("state.bin")).unwrap());
+        if state != want["state_fnv1a64"].as_str().unwrap() {
+            failures.push(format!(
+                "{name}: state.bin hash {state}, recorded {}",
+                want["state_fnv1a64"]
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
