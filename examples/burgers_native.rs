@@ -7,7 +7,7 @@
 
 use clap::Parser;
 use kpde::problem::benchmarks::{burgers, kernel, Series};
-use kpde::solve::{solve, Scheme, SolveOptions, TimeStep};
+use kpde::solve::{solve, Discretisation, SolveOptions, TimeStep};
 
 /// Run series A or B of the method paper's Burgers benchmark.
 #[derive(Parser, Debug)]
@@ -50,7 +50,7 @@ fn parse_number(s: &str) -> Result<f64, String> {
 fn main() {
     let args = Args::parse();
     let problem = burgers(args.series);
-    let scheme = Scheme {
+    let scheme = Discretisation {
         kernel: kernel(args.series),
         h: args.h,
         eps: args.eps,

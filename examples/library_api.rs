@@ -8,7 +8,7 @@
 use kpde::kernel::Kernel;
 use kpde::problem::{field, Problem};
 use kpde::rhs::{Engine, PointFlux};
-use kpde::solve::{solve, Scheme, SolveOptions, TimeStep};
+use kpde::solve::{solve, Discretisation, SolveOptions, TimeStep};
 use kpde::stencil::Needs;
 use std::sync::Arc;
 
@@ -40,7 +40,7 @@ fn main() {
     );
     for k in 0..4 {
         let eps = 0.25 / 2f64.powi(k);
-        let scheme = Scheme {
+        let scheme = Discretisation {
             kernel: Kernel::wendland(1, 2, 4).expect("order 4 has default scales"),
             h: eps / 16.0,
             eps,

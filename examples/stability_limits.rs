@@ -41,7 +41,7 @@ struct Args {
 type Case = (String, String, String, Vec<String>);
 
 fn stable(l: &Loaded, c: f64) -> bool {
-    let scheme = l.scheme();
+    let scheme = l.discretisation();
     let options = SolveOptions {
         tableau: l.tableau.clone(),
         time_step: TimeStep::Fixed(c * l.eps),
@@ -109,7 +109,7 @@ fn main() {
             ..Default::default()
         };
         let l = load_file(file.as_ref(), &ov).unwrap_or_else(|e| panic!("{e}"));
-        let scheme = l.scheme();
+        let scheme = l.discretisation();
         let at_start = initial_stable_step(&l.problem, &scheme, &l.tableau).unwrap().dt / l.eps;
         // What the solver uses: the estimate is repeated every 10 steps; take its minimum
         // over a run with the default cfl (0.8).

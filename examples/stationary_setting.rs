@@ -8,12 +8,12 @@
 //! 2.47e-2); with h = ε²·2 (h refined like ε², as Theorem 2.2 asks for h ≤ ε^{1+…}) it falls.
 
 use kpde::problem::benchmarks::{burgers, kernel, Series};
-use kpde::solve::{solve, Scheme, SolveOptions};
+use kpde::solve::{solve, Discretisation, SolveOptions};
 
 fn main() {
     let problem = burgers(Series::A);
     let run = |h: f64, eps: f64| {
-        let scheme = Scheme {
+        let scheme = Discretisation {
             kernel: kernel(Series::A),
             h,
             eps,

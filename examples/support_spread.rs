@@ -76,7 +76,7 @@ fn main() {
         every: args.every,
         step: 0,
     };
-    solve_observed(&l.problem, &l.scheme(), &options, &mut obs).unwrap_or_else(|e| {
+    solve_observed(&l.problem, &l.discretisation(), &options, &mut obs).unwrap_or_else(|e| {
         eprintln!("{e}");
         std::process::exit(3)
     });

@@ -1,4 +1,5 @@
-//! Per-machine calibration of the engine cost model ([`Engine::resolve`](crate::rhs::Engine::resolve)).
+//! Per-machine calibration of the engine cost model ([`Engine::resolve`](crate::rhs::Engine::resolve),
+//! [`crate::stencil::cost`]).
 //!
 //! The automatic engine choice compares multiply-add counts: the direct sum's (n + 1) per
 //! (k, −k) pair and point against the FFT's ~2.5·L·log₂L per transform. One number turns
@@ -6,19 +7,37 @@
 //! FFT operation. It depends on the machine (vector width, caches), so `kpde calibrate`
 //! measures it — both engines on one 1-D grid at two stencil widths — and stores it in
 //! `calibration.json` in kpde's cache directory (`$KPDE_CACHE_DIR`, else
-//! `$XDG_CACHE_HOME/kpde`, else `~/.cache/kpde`). Every later run on the machine reads it
-//! once; without the file the built-in [`BUILT_IN`] (measured on the development machine)
-//! is used, so runs stay reproducible until somebody calibrates.
+//! `$XDG_CACHE_HOME/kpde`, else `~/.cache/kpde`). The front ends read it ([`load_from`]
+//! with [`cache_file`]) and hand the ratio to the library as a value
+//! ([`SolveOptions::direct_over_fft`](crate::solve::SolveOptions::direct_over_fft)); the
+//! summary records it and where it came from. Without the file the built-in [`BUILT_IN`]
+//! (measured on the development machine) is used, so runs stay reproducible until somebody
+//! calibrates. Nothing here is read behind a caller's back.
 
 use crate::grid::Grid;
 use crate::kernel::Kernel;
+use crate::stencil::cost::{direct_units, fft_units};
 use crate::stencil::{fast_size, ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
-use std::path::PathBuf;
-use std::sync::OnceLock;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Cost of a direct multiply-add relative to one FFT operation on the development machine.
-pub const BUILT_IN: f64 = 1.0 / 3.0;
+pub use crate::stencil::cost::BUILT_IN;
+
+/// The calibration file could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    /// Neither KPDE_CACHE_DIR, XDG_CACHE_HOME nor HOME names a directory.
+    #[error("no cache directory: set KPDE_CACHE_DIR or HOME")]
+    NoCacheDirectory,
+    /// Creating the directory or writing the file failed.
+    #[error("could not write {path}: {source}")]
+    Write {
+        /// The file or directory.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
 
 /// Ratios outside this range are refused as implausible (a broken or hand-edited file).
 const PLAUSIBLE: (f64, f64) = (1e-3, 1e3);
@@ -32,6 +51,8 @@ pub enum Source {
     File(PathBuf),
     /// A file exists but was not usable (path, reason); [`BUILT_IN`] is used.
     Ignored(PathBuf, String),
+    /// The ratio recorded in the checkpoint of the run being continued.
+    Checkpoint,
 }
 
 /// The cost ratio in use and where it comes from.
@@ -55,12 +76,27 @@ pub fn cache_file() -> Option<PathBuf> {
     Some(dir.join("calibration.json"))
 }
 
-/// Read the calibration file (no caching): the built-in ratio if there is none.
-pub fn load() -> Calibration {
-    load_from(cache_file())
+impl Calibration {
+    /// The built-in ratio, no file.
+    pub fn built_in() -> Calibration {
+        Calibration {
+            direct_over_fft: BUILT_IN,
+            source: Source::BuiltIn,
+        }
+    }
+
+    /// Where the ratio comes from, for the summary: "built-in" or the file's path.
+    pub fn source_label(&self) -> String {
+        match &self.source {
+            Source::File(p) => p.display().to_string(),
+            Source::Checkpoint => "checkpoint".into(),
+            _ => "built-in".into(),
+        }
+    }
 }
 
-/// [`load`] from a given file.
+/// Read the calibration file (the front ends call this with [`cache_file`]): the built-in
+/// ratio if there is none, or if it is unusable (then [`Source::Ignored`] says why).
 pub fn load_from(path: Option<PathBuf>) -> Calibration {
     let built_in = |source| Calibration {
         direct_over_fft: BUILT_IN,
@@ -91,24 +127,6 @@ pub fn load_from(path: Option<PathBuf>) -> Calibration {
             "expected a JSON object with a number direct_over_fft".into(),
         )),
     }
-}
-
-/// The calibration in use by this process (read once).
-pub fn current() -> &'static Calibration {
-    static CURRENT: OnceLock<Calibration> = OnceLock::new();
-    CURRENT.get_or_init(load)
-}
-
-/// Model units of the direct engine: (n + 1) multiply-adds per pair and point.
-pub fn direct_units(points: usize, pairs: usize, dim: usize) -> f64 {
-    points as f64 * pairs as f64 * (dim + 1) as f64
-}
-
-/// Model units of the FFT engine for padded length `l` (points) and `outputs` convolutions:
-/// one forward and one inverse transform per output, plus the pointwise products.
-pub fn fft_units(l: f64, outputs: usize) -> f64 {
-    let outputs = outputs.max(1) as f64;
-    (1.0 + outputs) * 2.5 * l * l.log2() + outputs * l
 }
 
 /// One measurement: the times of both engines and the ratio they imply.
@@ -177,11 +195,13 @@ pub fn measure() -> (Vec<Measurement>, f64) {
     (out, mean)
 }
 
-/// Write the ratio to the calibration file (atomically), returning its path.
-pub fn save(ratio: f64, measurements: &[Measurement]) -> Result<PathBuf, String> {
-    let path = cache_file().ok_or("no cache directory: set KPDE_CACHE_DIR or HOME")?;
-    let dir = path.parent().expect("the file has a directory");
-    std::fs::create_dir_all(dir).map_err(|e| format!("could not create {}: {e}", dir.display()))?;
+/// Write the ratio to the calibration file `path` (atomically).
+pub fn save(path: &Path, ratio: f64, measurements: &[Measurement]) -> Result<(), CalibrationError> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|source| CalibrationError::Write {
+        path: dir.to_path_buf(),
+        source,
+    })?;
     let body = serde_json::json!({
         "direct_over_fft": ratio,
         "kpde_version": env!("CARGO_PKG_VERSION"),
@@ -192,9 +212,10 @@ pub fn save(ratio: f64, measurements: &[Measurement]) -> Result<PathBuf, String>
         })).collect::<Vec<_>>(),
     });
     let text = serde_json::to_string_pretty(&body).expect("JSON serialises") + "\n";
-    crate::output::write_atomic(&path, text.as_bytes())
-        .map_err(|e| format!("could not write {}: {e}", path.display()))?;
-    Ok(path)
+    crate::files::write_atomic(path, text.as_bytes()).map_err(|source| CalibrationError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 #[cfg(test)]
@@ -235,16 +256,15 @@ mod tests {
         let kernel = Kernel::wendland(1, 2, 4).unwrap();
         let needs = Needs::all(1);
         let h = grid.h();
-        let at = |m: f64, ratio: f64| {
-            Engine::Auto.resolve_with(&grid, &Stencil::new(&kernel, h, (m + 0.5) * h), &needs, ratio)
-        };
+        let at =
+            |m: f64, ratio: f64| Engine::Auto.resolve(&grid, &Stencil::new(&kernel, h, (m + 0.5) * h), &needs, ratio);
         assert_eq!(at(64.0, BUILT_IN), Engine::Direct);
         assert_eq!(at(1024.0, BUILT_IN), Engine::Fft);
         assert_eq!(at(64.0, 100.0), Engine::Fft);
         assert_eq!(at(1024.0, 1e-3), Engine::Direct);
         // Explicit choices are never changed.
         assert_eq!(
-            Engine::Direct.resolve_with(&grid, &Stencil::new(&kernel, h, 1024.5 * h), &needs, 100.0),
+            Engine::Direct.resolve(&grid, &Stencil::new(&kernel, h, 1024.5 * h), &needs, 100.0),
             Engine::Direct
         );
     }

@@ -47,23 +47,50 @@ pub struct Block {
     pub halo: usize,
 }
 
+/// A grid that cannot be split as asked.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum DecompositionError {
+    /// A split axis leaves a process fewer points than the halo is wide.
+    #[error(
+        "axis {axis} has {points} points for {processes} processes: a block of {smallest} points is narrower than \
+         the halo of m = {halo} points; use fewer processes or a finer grid"
+    )]
+    TooNarrow {
+        /// The axis.
+        axis: usize,
+        /// Its points.
+        points: usize,
+        /// Processes along it.
+        processes: usize,
+        /// The smallest block's points.
+        smallest: usize,
+        /// The halo width m.
+        halo: usize,
+    },
+    /// MPI gave no Cartesian communicator.
+    #[error("MPI_Cart_create returned no communicator")]
+    NoCommunicator,
+}
+
 impl Block {
     /// The box of the process at `coords` in an arrangement of `dims` processes over a grid
     /// of `global` points per axis, with halos of width `halo`. Refused when a split axis
     /// gives a process fewer than `halo` points (its neighbours' halos would reach past it)
     /// or none at all.
-    pub fn new(global: &[usize], dims: &[usize], coords: &[usize], halo: usize) -> Result<Block, String> {
+    pub fn new(global: &[usize], dims: &[usize], coords: &[usize], halo: usize) -> Result<Block, DecompositionError> {
         let dim = global.len();
         assert!(dim <= MAX_DIM && dims.len() == dim && coords.len() == dim);
         let (mut owned_lo, mut owned_shape, mut ext_lo, mut ext_shape) = (vec![], vec![], vec![], vec![]);
         for d in 0..dim {
             let smallest = global[d] / dims[d];
             if dims[d] > 1 && smallest < halo.max(1) {
-                return Err(format!(
-                    "axis {d} has {} points for {} processes: a block of {smallest} points is narrower than \
-                     the halo of m = {halo} points; use fewer processes or a finer grid",
-                    global[d], dims[d]
-                ));
+                return Err(DecompositionError::TooNarrow {
+                    axis: d,
+                    points: global[d],
+                    processes: dims[d],
+                    smallest,
+                    halo,
+                });
             }
             let (lo, len) = split(global[d], dims[d], coords[d]);
             let elo = lo.saturating_sub(halo);
@@ -463,6 +490,6 @@ mod tests {
     #[test]
     fn too_many_processes_for_the_halo_are_refused() {
         let e = Block::new(&[10], &[4], &[0], 3).unwrap_err();
-        assert!(e.contains("narrower than the halo"), "{e}");
+        assert!(e.to_string().contains("narrower than the halo"), "{e}");
     }
 }

@@ -24,21 +24,22 @@
 //!
 //! Not supported here (refused with a message): adaptive stepping.
 
-use crate::decomposition::{direction_tag, Block, GridBox, Transfer};
-use crate::grid::{Grid, MAX_DIM};
-use crate::integrate::{Integrator, OdeSystem};
-use crate::metrics::{ErrorTracker, StepErrors};
+use crate::decomposition::{direction_tag, Block, DecompositionError, GridBox, Transfer};
+use crate::grid::Grid;
+use crate::integrate::OdeSystem;
+use crate::metrics::StepErrors;
 use crate::problem::Problem;
-use crate::rhs::{Fields, SemiDiscrete};
+use crate::rhs::SemiDiscrete;
 use crate::solve::{
-    encode_stable, positive, stability_start, Checkpoint, NoObserver, Observer, Scheme, Solution, SolveError,
-    SolveOptions, TimeStep,
+    positive, solve_on, Comm, Discretisation, LocalSystem, NoObserver, Observer, Solution, SolveError, SolveOptions,
+    TimeStep,
 };
 use crate::stability::{StabilityEstimator, StableStep};
 use crate::stencil::Stencil;
 use mpi::collective::SystemOperation;
 use mpi::topology::{CartesianCommunicator, Communicator, SimpleCommunicator};
 use mpi::traits::*;
+use std::borrow::Cow;
 use std::time::Instant;
 
 /// The processes' arrangement and this process's box.
@@ -81,13 +82,13 @@ pub fn dims_create(size: usize, dim: usize) -> Vec<usize> {
 
 impl Decomposed {
     /// Split `grid` over the processes of `world` with halos of width `halo`.
-    pub fn new(world: &SimpleCommunicator, grid: &Grid, halo: usize) -> Result<Decomposed, String> {
+    pub fn new(world: &SimpleCommunicator, grid: &Grid, halo: usize) -> Result<Decomposed, DecompositionError> {
         let dim = grid.dim();
         let dims = dims_create(world.size() as usize, dim);
         let idims: Vec<i32> = dims.iter().map(|&d| d as i32).collect();
         let comm = world
             .create_cartesian_communicator(&idims, &vec![false; dim], false)
-            .ok_or("MPI_Cart_create returned no communicator")?;
+            .ok_or(DecompositionError::NoCommunicator)?;
         let coords: Vec<usize> = comm
             .rank_to_coordinates(comm.rank())
             .into_iter()
@@ -245,7 +246,7 @@ impl Decomposed {
 /// evaluation. With an engine that can restrict its outputs (the direct one), only the owned
 /// points are computed, the interior ones while the halo is in flight; otherwise the whole
 /// extended box is computed after the exchange.
-struct HaloSystem<'a> {
+pub struct HaloSystem<'a> {
     semi: SemiDiscrete,
     buf: Vec<f64>,
     dec: &'a Decomposed,
@@ -338,183 +339,119 @@ pub struct DistributedSolution {
     pub exchange: Exchanged,
 }
 
-/// The decomposition a distributed solve of `problem` with `scheme` uses: the grid split
+/// The decomposition a distributed solve of `problem` with `disc` uses: the grid split
 /// over the processes of `world`, halos as wide as the stencil.
-pub fn decompose(problem: &Problem, scheme: &Scheme, world: &SimpleCommunicator) -> Result<Decomposed, SolveError> {
-    let h = positive("h", scheme.h)?;
-    let eps = positive("eps", scheme.eps)?;
+pub fn decompose(
+    problem: &Problem,
+    disc: &Discretisation,
+    world: &SimpleCommunicator,
+) -> Result<Decomposed, SolveError> {
+    let h = positive("h", disc.h)?;
+    let eps = positive("eps", disc.eps)?;
     let grid = Grid::new(&problem.lower, &problem.upper, h)?;
-    let stencil = Stencil::new(&scheme.kernel, h, eps);
-    Decomposed::new(world, &grid, stencil.half_width()).map_err(|what| SolveError::Unsupported { what })
+    let half_width = Stencil::half_width_for(disc.kernel.support() * eps, h);
+    Decomposed::new(world, &grid, half_width).map_err(|e| SolveError::Unsupported { what: e.to_string() })
 }
 
-/// Solve over the processes of `dec` (from [`decompose`]). Every process must call this
-/// with the same problem and options. The time step, errors and the blow-up decision are
-/// global.
+/// Solve over the processes of `dec` (from [`decompose`]) with the one time loop
+/// ([`solve_on`]). Every process must call this with the same problem and options. The time
+/// step, errors and the blow-up decision are global. Its observer's snapshots receive this
+/// process's owned points (row-major order of its box); `step` receives the global error;
+/// `should_stop` is asked on every process after every step and the run stops everywhere if
+/// any process says yes, with [`SolveError::Interrupted`] carrying this process's owned
+/// state. `options.resume` takes such a checkpoint (of this process, from a run with the
+/// same decomposition).
 ///
 /// MPI is called from the calling thread only; rayon's workers only compute, and they come
 /// from the global pool (`options.threads` is not used: size the global pool before the
 /// first parallel call, as `kpde run` under mpirun does).
-pub fn solve(
-    problem: &Problem,
-    scheme: &Scheme,
-    options: &SolveOptions,
-    dec: &Decomposed,
-) -> Result<DistributedSolution, SolveError> {
-    solve_observed(problem, scheme, options, dec, &mut NoObserver)
-}
-
-/// [`solve`] with an observer. Its snapshots receive this process's owned points (row-major
-/// order of its box); `step` receives the global error; `should_stop` is asked on every
-/// process after every step and the run stops everywhere if any process says yes, with
-/// [`SolveError::Interrupted`] carrying this process's owned state. `options.resume` takes
-/// such a checkpoint (of this process, from a run with the same decomposition).
 pub fn solve_observed(
     problem: &Problem,
-    scheme: &Scheme,
+    disc: &Discretisation,
     options: &SolveOptions,
     dec: &Decomposed,
     observer: &mut dyn Observer,
 ) -> Result<DistributedSolution, SolveError> {
-    let unsupported = |what: &str| SolveError::Unsupported { what: what.to_string() };
-    if matches!(options.time_step, TimeStep::Adaptive { .. }) {
-        return Err(unsupported(
-            "adaptive stepping is not available in distributed (MPI) runs; use cfl or dt",
-        ));
+    let (solution, end) = solve_on(dec, problem, disc, options, observer)?;
+    let (in_flight, exposed) = end.exchange_seconds.unwrap_or_default();
+    Ok(DistributedSolution {
+        solution,
+        reconstruction: end.reconstruction,
+        exact: end.exact,
+        exchange: Exchanged { in_flight, exposed },
+    })
+}
+
+/// [`solve_observed`] without an observer.
+pub fn solve(
+    problem: &Problem,
+    disc: &Discretisation,
+    options: &SolveOptions,
+    dec: &Decomposed,
+) -> Result<DistributedSolution, SolveError> {
+    solve_observed(problem, disc, options, dec, &mut NoObserver)
+}
+
+impl LocalSystem for HaloSystem<'_> {
+    fn semi(&self) -> &SemiDiscrete {
+        &self.semi
     }
-    if problem.dim != scheme.kernel.dim() {
-        return Err(SolveError::Dimension {
-            problem: problem.dim,
-            kernel: scheme.kernel.dim(),
-        });
+    fn exchange_seconds(&self) -> Option<(f64, f64)> {
+        Some((self.exchange.in_flight, self.exchange.exposed))
     }
-    let h = positive("h", scheme.h)?;
-    let eps = positive("eps", scheme.eps)?;
-    let t_end = positive("t_end", problem.t_end)?;
-    let cfl = match options.time_step {
-        TimeStep::Cfl(c) => Some(positive("cfl", c)?),
-        _ => None,
-    };
-    if cfl.is_some() && problem.derivatives.is_none() {
-        return Err(SolveError::NoDerivatives);
-    }
-    positive("max_growth", options.max_growth)?;
-    let grid = Grid::new(&problem.lower, &problem.upper, h)?;
-    let dim = grid.dim();
-    let n = grid.len();
-    let point = |i: usize| {
-        let mut x = [0.0; MAX_DIM];
-        grid.point(i, &mut x);
-        x[..dim].to_vec()
-    };
-    let stencil = Stencil::new(&scheme.kernel, h, eps);
-    assert_eq!(dec.block.global, grid.shape(), "the decomposition is of another grid");
-    assert_eq!(
-        dec.block.halo,
-        stencil.half_width(),
-        "the decomposition has another halo width"
-    );
-    let block = &dec.block;
-    let local = grid.block(&block.ext_lo, &block.ext_shape);
-    let ne = local.len();
-    // The engine is chosen for the global grid, so every process uses the same one as a
-    // single-process run would.
-    let engine = options.engine.resolve(&grid, &stencil, &problem.flux.needs());
-    let track = options.track_errors && problem.exact.is_some();
-    let mut semi = SemiDiscrete::with_engine(local.clone(), &scheme.kernel, eps, problem.flux.clone(), engine);
-    semi.set_skip_empty(options.skip_empty);
-    semi.set_hoist(options.hoist);
-    semi.set_fold(options.fold);
-    if track || observer.needs_reconstruction() {
-        semi.require_values();
-    }
-    let coords = local.coordinates_axis_major();
-    let resume = options.resume.as_deref();
-    if let Some(c) = resume {
-        if c.state.len() != dec.owned().len() {
-            return Err(SolveError::Parameter {
-                what: "checkpoint state length (points owned by this process)",
-                value: c.state.len() as f64,
+}
+
+impl Comm for Decomposed {
+    type System<'c> = HaloSystem<'c>;
+
+    fn local_grid(&self, global: &Grid, half_width: usize) -> Result<Grid, SolveError> {
+        if self.block.global != global.shape() || self.block.halo != half_width {
+            return Err(SolveError::Unsupported {
+                what: "the decomposition was made for another grid or stencil".into(),
             });
         }
+        Ok(global.block(&self.block.ext_lo, &self.block.ext_shape))
     }
-    let mut y0 = vec![0.0; ne];
-    problem
-        .initial
-        .eval_block_with(0.0, Fields::new(&coords, ne, 0, ne), &mut y0, options.fold);
-    // Non-finite initial data anywhere stops every process with the first bad point.
-    let bad = dec
-        .owned()
-        .iter()
-        .find(|&&(e, _)| !y0[e].is_finite())
-        .map_or(-1.0, |&(_, g)| g as f64);
-    if let Some(g) = dec.gather(&[bad]).iter().map(|v| v[0]).find(|&g| g >= 0.0) {
-        let g = g as usize;
-        let mut x = vec![0.0; dim];
-        grid.point(g, &mut x);
-        return Err(SolveError::NonFiniteInitial { x, value: f64::NAN });
+    fn system<'c>(&'c self, semi: SemiDiscrete, options: &SolveOptions) -> HaloSystem<'c> {
+        HaloSystem::new(semi, self, options.skip_empty, options.overlap_exchange)
     }
-    let mut integ = match resume {
-        Some(c) => {
-            // The halo is overwritten by the exchange before every evaluation, so only the
-            // owned values matter.
-            let mut y = vec![0.0; ne];
-            for (&(e, _), &v) in dec.owned().iter().zip(&c.state) {
-                y[e] = v;
-            }
-            Integrator::new(options.tableau.clone(), f64::from_bits(c.t), y)
+    fn check(&self, options: &SolveOptions) -> Result<(), SolveError> {
+        if matches!(options.time_step, TimeStep::Adaptive { .. }) {
+            return Err(SolveError::Unsupported {
+                what: "adaptive stepping is not available in distributed (MPI) runs; use cfl or dt".into(),
+            });
         }
-        None => Integrator::new(options.tableau.clone(), 0.0, y0),
-    };
-    let start = Instant::now();
-    let mut sys = HaloSystem::new(semi, dec, options.skip_empty, options.overlap_exchange);
-    integ.prime(&mut sys);
-    let estimator = problem
-        .derivatives
-        .as_ref()
-        .map(|d| StabilityEstimator::new(&sys.semi, &options.tableau, d.clone(), problem.flux.clone()));
-    let estimate = |sys: &HaloSystem<'_>, t: f64| -> Option<StableStep> {
-        let e = estimator.as_ref()?;
-        let owned = dec.is_owned.as_slice();
-        let mut s = e.estimate_where(&sys.semi, t, &|i| owned[i]);
-        // Global: the smallest step, the largest derivatives.
-        let mut local: Vec<f64> = vec![s.max_d_rho, s.non_finite as f64];
-        local.extend_from_slice(&s.max_d_grad);
-        let all = dec.gather(&local);
-        s.dt = dec.min(s.dt);
-        s.max_d_rho = all.iter().map(|v| v[0]).fold(0.0, f64::max);
-        s.non_finite = all.iter().map(|v| v[1] as usize).sum();
-        for d in 0..dim {
-            s.max_d_grad[d] = all.iter().map(|v| v[2 + d]).fold(0.0, f64::max);
+        Ok(())
+    }
+    fn owned_len(&self, _local: &Grid) -> usize {
+        self.owned.len()
+    }
+    fn owned<'a>(&self, local: &'a [f64]) -> Cow<'a, [f64]> {
+        Cow::Owned(self.pick(local))
+    }
+    fn scatter(&self, owned: &[f64], local_len: usize) -> Vec<f64> {
+        let mut y = vec![0.0; local_len];
+        for (&(e, _), &v) in self.owned.iter().zip(owned) {
+            y[e] = v;
         }
-        Some(s)
-    };
-    let (first_estimate, mut stable_dt, mut stable_dt_min) = stability_start(resume, || estimate(&sys, 0.0));
-    let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
-        let (Some(c), Some(d)) = (cfl, sd) else {
-            return Ok(f64::INFINITY);
-        };
-        let dt = if d.is_infinite() { c * eps } else { c * d };
-        if dt > 0.0 && dt.is_finite() {
-            Ok(dt)
-        } else {
-            Err(SolveError::NoStableStep {
-                scheme: options.tableau.name,
-                reason: "its stability region contains no part of the imaginary axis and f transports; \
-                         use rk4, ssprk3 or bs32, or give a fixed dt"
-                    .into(),
-            })
-        }
-    };
-    let fixed = match options.time_step {
-        TimeStep::Fixed(dt) => Some(positive("dt", dt)?),
-        TimeStep::EpsFraction(c) => Some(positive("dt/eps", c)? * eps),
-        _ => None,
-    };
-    let mut cap = stable_cap(stable_dt)?;
-    let global_max = |y: &[f64]| -> (f64, usize, Option<usize>) {
+        y
+    }
+    fn first_non_finite(&self, y: &[f64]) -> Option<(usize, f64)> {
+        // Non-finite initial data anywhere stops every process with the first bad point.
+        let bad = self
+            .owned
+            .iter()
+            .find(|&&(e, _)| !y[e].is_finite())
+            .map_or(-1.0, |&(_, g)| g as f64);
+        self.gather(&[bad])
+            .iter()
+            .map(|v| v[0])
+            .find(|&g| g >= 0.0)
+            .map(|g| (g as usize, f64::NAN))
+    }
+    fn max_abs(&self, y: &[f64]) -> (f64, usize, Option<(usize, f64)>) {
         let mut best = (0.0f64, 0usize, None);
-        for &(e, g) in dec.owned() {
+        for &(e, g) in &self.owned {
             let v = y[e];
             if !v.is_finite() {
                 if best.2.is_none() {
@@ -525,10 +462,10 @@ pub fn solve_observed(
             }
         }
         let local = [best.0, best.1 as f64, best.2.map_or(-1.0, |g| g as f64)];
-        let mut out = (0.0f64, 0usize, None::<usize>);
-        for v in dec.gather(&local) {
+        let mut out = (0.0f64, 0usize, None);
+        for v in self.gather(&local) {
             if v[2] >= 0.0 && out.2.is_none() {
-                out.2 = Some(v[2] as usize);
+                out.2 = Some((v[2] as usize, f64::NAN));
             }
             if v[0] > out.0 {
                 out.0 = v[0];
@@ -536,205 +473,66 @@ pub fn solve_observed(
             }
         }
         out
-    };
-    let mut exact_buf = vec![0.0; if track { ne } else { 0 }];
-    if resume.is_none() && observer.wants_snapshot(0.0, false) {
-        let exact0 = problem.exact.as_ref().map(|exact| {
-            let mut e = vec![0.0; ne];
-            exact.eval_block_with(0.0, Fields::new(&coords, ne, 0, ne), &mut e, options.fold);
-            dec.pick(&e)
-        });
-        let y = integ.state();
-        observer.snapshot(
-            0.0,
-            0,
-            &dec.pick(y),
-            &dec.pick(sys.semi.reconstruction()),
-            exact0.as_deref(),
-        );
     }
-    let mut reference = global_max(integ.state()).0;
-    let mut tracker = resume.map_or_else(ErrorTracker::new, |c| c.tracker.clone());
-    let (mut steps, mut t) = (0u64, 0.0f64);
-    let (mut dt_max, mut dt_min) = (0.0f64, f64::INFINITY);
-    let (mut wall_before, mut evaluations_before) = (0.0, 0);
-    if let Some(c) = resume {
-        // The resumed run evaluates the right-hand side at the checkpoint's state again
-        // (the first stage of its next step), which the interrupted run had counted.
-        evaluations_before = c.rhs_evaluations.saturating_sub(1);
-        reference = f64::from_bits(c.reference);
-        steps = c.steps;
-        dt_max = f64::from_bits(c.dt_max);
-        dt_min = f64::from_bits(c.dt_min);
-        t = f64::from_bits(c.t);
-        wall_before = c.wall_seconds;
-    }
-    while t < t_end {
-        let left = t_end - t;
-        let target = fixed.unwrap_or(cap);
-        let n_left = ((left / target) - 1e-9).ceil().max(1.0);
-        let dt = left / n_left;
-        integ.step(&mut sys, dt);
-        steps += 1;
-        let last_step = dt >= left * (1.0 - 1e-12);
-        t = if last_step { t_end } else { integ.t() };
-        dt_max = dt_max.max(dt);
-        dt_min = dt_min.min(dt);
-        let (norm, worst, non_finite) = global_max(integ.state());
-        if let Some(g) = non_finite {
-            return Err(SolveError::NonFinite {
+    fn step_errors(
+        &self,
+        t: f64,
+        exact: &(dyn Fn(usize, &mut [f64]) + Sync),
+        exact_buf: &mut [f64],
+        recon: &[f64],
+        y: &[f64],
+    ) -> StepErrors {
+        exact(0, exact_buf);
+        let mut e = StepErrors::of(t, 0, &self.pick(exact_buf), &self.pick(recon), &self.pick(y));
+        // Owned-order index → global index.
+        e.linf_recon_index = self.owned[e.linf_recon_index].1;
+        let local = [
+            e.linf_recon,
+            e.linf_recon_index as f64,
+            e.linf_coef,
+            e.sum_sq_recon,
+            e.sum_sq_coef,
+        ];
+        let mut global = StepErrors {
+            t,
+            ..Default::default()
+        };
+        // Merged in rank order, so every process gets the same numbers.
+        for (r, v) in self.gather(&local).into_iter().enumerate() {
+            let part = StepErrors {
                 t,
-                x: point(g),
-                value: f64::NAN,
-                step: steps,
-                dt,
-                stable_dt,
-                last: no_last_state(t - dt),
-            });
-        }
-        if reference == 0.0 {
-            reference = norm;
-        } else if norm > options.max_growth * reference {
-            return Err(SolveError::BlowUp {
-                t,
-                x: point(worst),
-                value: norm,
-                reference,
-                factor: options.max_growth,
-                step: steps,
-                dt,
-                stable_dt,
-                last: no_last_state(t - dt),
-            });
-        }
-        if track {
-            let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
-            exact.eval_block_with(t, Fields::new(&coords, ne, 0, ne), &mut exact_buf, options.fold);
-            let recon = sys.semi.reconstruction();
-            let y = integ.state();
-            let mut e = StepErrors::of(t, 0, &dec.pick(&exact_buf), &dec.pick(recon), &dec.pick(y));
-            // Owned-order index → global index.
-            e.linf_recon_index = dec.owned()[e.linf_recon_index].1;
-            let local = [
-                e.linf_recon,
-                e.linf_recon_index as f64,
-                e.linf_coef,
-                e.sum_sq_recon,
-                e.sum_sq_coef,
-            ];
-            let mut global = StepErrors {
-                t,
-                ..Default::default()
+                linf_recon: v[0],
+                linf_recon_index: v[1] as usize,
+                linf_coef: v[2],
+                sum_sq_recon: v[3],
+                sum_sq_coef: v[4],
             };
-            for (r, v) in dec.gather(&local).into_iter().enumerate() {
-                let part = StepErrors {
-                    t,
-                    linf_recon: v[0],
-                    linf_recon_index: v[1] as usize,
-                    linf_coef: v[2],
-                    sum_sq_recon: v[3],
-                    sum_sq_coef: v[4],
-                };
-                global = if r == 0 { part } else { global.merge(part) };
-            }
-            if !global.linf_recon.is_finite() {
-                return Err(SolveError::NonFiniteExact {
-                    t,
-                    x: point(global.linf_recon_index),
-                    value: global.linf_recon,
-                });
-            }
-            observer.step(t, steps, dt, Some(global.linf_recon));
-            tracker.record(global);
-        } else {
-            observer.step(t, steps, dt, None);
+            global = if r == 0 { part } else { global.merge(part) };
         }
-        if observer.wants_snapshot(t, last_step) {
-            let y = integ.state();
-            let exact_now = track.then(|| dec.pick(&exact_buf));
-            observer.snapshot(
-                t,
-                steps,
-                &dec.pick(y),
-                &dec.pick(sys.semi.reconstruction()),
-                exact_now.as_deref(),
-            );
-        }
-        if let (Some(_), Some(_)) = (&estimator, cfl) {
-            if steps % options.reestimate_every.max(1) == 0 && !last_step {
-                let d = estimate(&sys, t).map(|s| s.dt);
-                stable_dt = d;
-                stable_dt_min = match (stable_dt_min, d) {
-                    (Some(m), Some(d)) => Some(m.min(d)),
-                    (m, d) => m.or(d),
-                };
-                cap = stable_cap(stable_dt)?;
-            }
-        }
-        // Every process takes part in the decision, so all stop after the same step.
-        if !last_step && dec.any(observer.should_stop()) {
-            let checkpoint = Checkpoint {
-                t: t.to_bits(),
-                steps,
-                rejected: 0,
-                dt_max: dt_max.to_bits(),
-                dt_min: dt_min.to_bits(),
-                stable_dt: stable_dt.map(f64::to_bits),
-                stable_dt_min: stable_dt_min.map(f64::to_bits),
-                first_estimate: first_estimate.as_ref().map(encode_stable),
-                reference: reference.to_bits(),
-                dt_try: 0,
-                controller_prev: 0,
-                tracker: tracker.clone(),
-                wall_seconds: wall_before + start.elapsed().as_secs_f64(),
-                rhs_evaluations: evaluations_before + sys.semi.evaluations(),
-                state: dec.pick(integ.state()),
-            };
-            return Err(SolveError::Interrupted {
-                t,
-                step: steps,
-                checkpoint: Box::new(checkpoint),
-            });
-        }
+        global
     }
-    let wall_seconds = wall_before + start.elapsed().as_secs_f64();
-    let errors = if track {
-        tracker.report(h.powi(dim as i32), point)
-    } else {
-        None
-    };
-    let state = dec.pick(integ.state());
-    let reconstruction = dec.pick(sys.semi.reconstruction());
-    let exact = track.then(|| dec.pick(&exact_buf));
-    let solution = Solution {
-        points: n,
-        shape: grid.shape().to_vec(),
-        half_width: stencil.half_width(),
-        taps: stencil.taps(),
-        steps,
-        rejected_steps: 0,
-        dt: dt_max,
-        dt_min,
-        rhs_evaluations: evaluations_before + sys.semi.evaluations(),
-        t_end,
-        wall_seconds,
-        state,
-        errors,
-        stable: first_estimate,
-        stable_dt_min,
-        engine: sys.semi.engine_name(),
-        threads: rayon::current_num_threads(),
-    };
-    Ok(DistributedSolution {
-        solution,
-        reconstruction,
-        exact,
-        exchange: sys.exchange,
-    })
-}
-
-/// A distributed run keeps no copy of the step before a failure (each rank holds only its
-/// box), so the failure carries the time and an empty state.
-fn no_last_state(t: f64) -> Box<crate::solve::LastState> {
-    Box::new(crate::solve::LastState { t, state: Vec::new() })
+    fn non_finite_exact(&self, errors: &StepErrors, _exact_buf: &[f64]) -> Option<f64> {
+        Some(errors.linf_recon)
+    }
+    fn estimate(&self, e: &StabilityEstimator, semi: &SemiDiscrete, t: f64) -> StableStep {
+        let owned = self.is_owned.as_slice();
+        let mut s = e.estimate_where(semi, t, &|i| owned[i]);
+        // Global: the smallest step, the largest derivatives.
+        let mut local: Vec<f64> = vec![s.max_d_rho, s.non_finite as f64];
+        local.extend_from_slice(&s.max_d_grad);
+        let all = self.gather(&local);
+        s.dt = self.min(s.dt);
+        s.max_d_rho = all.iter().map(|v| v[0]).fold(0.0, f64::max);
+        s.non_finite = all.iter().map(|v| v[1] as usize).sum();
+        for d in 0..s.max_d_grad.len() {
+            s.max_d_grad[d] = all.iter().map(|v| v[2 + d]).fold(0.0, f64::max);
+        }
+        s
+    }
+    fn any(&self, flag: bool) -> bool {
+        Decomposed::any(self, flag)
+    }
+    fn last_state(&self, _previous: &[f64]) -> Vec<f64> {
+        Vec::new()
+    }
 }

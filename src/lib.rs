@@ -20,9 +20,9 @@
 //! // Series B of the paper at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
 //! let overrides = Overrides { h: Some("2^-9".into()), eps: Some("2^-6".into()), ..Default::default() };
 //! let loaded = load_file("problems/burgers_b.kpde".as_ref(), &overrides).unwrap();
-//! let scheme = loaded.scheme();
+//! let scheme = loaded.discretisation();
 //! // The file's cfl = 0.5 of the stable step computed from the stencil and ∂f/∂(∇ρ).
-//! let options = SolveOptions { time_step: loaded.step.time_step(), ..SolveOptions::default() };
+//! let options = SolveOptions { time_step: loaded.step, ..SolveOptions::default() };
 //! let sol = solve(&loaded.problem, &scheme, &options).unwrap();
 //! let err = sol.errors.unwrap().linf_error;
 //! assert!((err / 3.12e-2 - 1.0).abs() < 0.05, "{err}");
@@ -32,11 +32,11 @@
 //!
 //! ```
 //! use kpde::problem::benchmarks::{burgers, kernel, Series};
-//! use kpde::solve::{solve, Scheme, SolveOptions};
+//! use kpde::solve::{solve, Discretisation, SolveOptions};
 //!
 //! // The paper's series B at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
 //! let problem = burgers(Series::B);
-//! let scheme = Scheme { kernel: kernel(Series::B), h: 2f64.powi(-9), eps: 2f64.powi(-6) };
+//! let scheme = Discretisation { kernel: kernel(Series::B), h: 2f64.powi(-9), eps: 2f64.powi(-6) };
 //! let sol = solve(&problem, &scheme, &SolveOptions::default()).unwrap();
 //! let err = sol.errors.unwrap().linf_error;
 //! assert!((err / 3.12e-2 - 1.0).abs() < 0.05);
@@ -45,10 +45,12 @@
 #![warn(missing_docs)]
 
 pub mod calibrate;
+pub mod check;
 pub mod decomposition;
 #[cfg(feature = "mpi")]
 pub mod distributed;
 pub mod expr;
+pub mod files;
 pub mod grid;
 pub mod integrate;
 pub mod kernel;
@@ -56,6 +58,7 @@ pub mod metrics;
 pub mod output;
 pub mod problem;
 pub mod rhs;
+pub mod run;
 pub mod solve;
 pub mod stability;
 pub mod stencil;

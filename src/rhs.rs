@@ -13,7 +13,7 @@
 use crate::grid::{Grid, MAX_DIM};
 use crate::integrate::OdeSystem;
 use crate::kernel::Kernel;
-use crate::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Stencil};
+use crate::stencil::{cost, ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Stencil};
 use std::sync::Arc;
 
 /// Points per flux block.
@@ -215,29 +215,19 @@ impl Engine {
         }
     }
 
-    /// Direct or FFT for this grid and stencil, with this machine's calibration
-    /// ([`crate::calibrate::current`]). See [`resolve_with`](Self::resolve_with).
-    pub fn resolve(self, grid: &Grid, stencil: &Stencil, needs: &Needs) -> Engine {
-        self.resolve_with(grid, stencil, needs, crate::calibrate::current().direct_over_fft)
-    }
-
-    /// Direct or FFT, by the cost model: the direct engine does (n + 1) multiply-adds per
-    /// (k, −k) pair and point (it computes every output of a block together); the FFT does
-    /// one forward and one inverse transform per needed output, about 2.5·L·log₂L operations
-    /// each for L padded points, plus the products. `direct_over_fft` is the cost of a direct
-    /// multiply-add relative to an FFT operation: [`crate::calibrate::BUILT_IN`] (a third,
-    /// measured on the development machine: vectorised and cache-resident) unless `kpde
-    /// calibrate` measured this machine.
-    pub fn resolve_with(self, grid: &Grid, stencil: &Stencil, needs: &Needs, direct_over_fft: f64) -> Engine {
+    /// Direct or FFT for this grid and stencil, by the cost model of [`crate::stencil::cost`]:
+    /// `direct_over_fft` is the cost of a direct multiply-add relative to an FFT operation
+    /// ([`cost::BUILT_IN`] unless the front end hands in this machine's calibration).
+    pub fn resolve(self, grid: &Grid, stencil: &Stencil, needs: &Needs, direct_over_fft: f64) -> Engine {
         match self {
             Engine::Auto => {
-                let direct = crate::calibrate::direct_units(grid.len(), stencil.pairs(), grid.dim()) * direct_over_fft;
+                let direct = cost::direct_units(grid.len(), stencil.pairs(), grid.dim()) * direct_over_fft;
                 let l: f64 = grid
                     .shape()
                     .iter()
                     .map(|&s| crate::stencil::fast_size(s + 2 * stencil.half_width()) as f64)
                     .product();
-                let fft = crate::calibrate::fft_units(l, needs.count());
+                let fft = cost::fft_units(l, needs.count());
                 if fft < direct {
                     Engine::Fft
                 } else {
@@ -247,6 +237,17 @@ impl Engine {
             e => e,
         }
     }
+}
+
+/// The spatial discretisation: the kernel, the grid spacing h and the kernel scale ε.
+#[derive(Clone, Debug)]
+pub struct Discretisation {
+    /// The kernel ζ (unscaled).
+    pub kernel: Kernel,
+    /// Grid spacing h.
+    pub h: f64,
+    /// Kernel scale ε.
+    pub eps: f64,
 }
 
 /// The semi-discrete right-hand side on a grid.
@@ -277,12 +278,13 @@ impl SemiDiscrete {
         Self::with_engine(grid, kernel, eps, flux, Engine::Direct)
     }
 
-    /// The same with a choice of convolution engine.
+    /// The same with a choice of convolution engine ([`Engine::Auto`] is resolved with the
+    /// built-in cost ratio [`cost::BUILT_IN`]; resolve it first to use a calibration).
     pub fn with_engine(grid: Grid, kernel: &Kernel, eps: f64, flux: Arc<dyn Flux>, engine: Engine) -> Self {
         assert_eq!(grid.dim(), kernel.dim(), "kernel and grid dimensions differ");
         assert_eq!(grid.dim(), flux.dim(), "flux and grid dimensions differ");
         let stencil = Stencil::new(kernel, grid.h(), eps);
-        let engine: Box<dyn ConvolutionEngine> = match engine.resolve(&grid, &stencil, &flux.needs()) {
+        let engine: Box<dyn ConvolutionEngine> = match engine.resolve(&grid, &stencil, &flux.needs(), cost::BUILT_IN) {
             Engine::Fft => Box::new(FftEngine::new(&grid, &stencil)),
             _ => Box::new(DirectEngine::new(&grid, &stencil)),
         };

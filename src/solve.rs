@@ -1,51 +1,25 @@
-//! `solve(&problem, &scheme, &options)`: grid, stencil, semi-discrete system, time stepping
+//! `solve(&problem, &discretisation, &options)`: grid, stencil, semi-discrete system, time stepping
 //! and error metrics in one call.
 // `!(a <= b)` is deliberate: it is true for NaN, so a NaN is never taken for a small value.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use crate::grid::{Grid, GridError, MAX_DIM};
-use crate::integrate::{Integrator, PiController, Tableau, Tolerance};
-use crate::kernel::Kernel;
+use crate::integrate::{Integrator, OdeSystem, PiController, Tableau, Tolerance};
 use crate::metrics::{ErrorReport, ErrorTracker, StepErrors};
 use crate::problem::Problem;
 use crate::rhs::{Engine, Fields, SemiDiscrete};
-use crate::stability::StabilityEstimator;
+use crate::stability::{StabilityEstimator, StableStep};
+use crate::stencil::Stencil;
 use rayon::prelude::*;
+use std::borrow::Cow;
 use std::time::Instant;
 
-/// How the spatial discretisation is chosen: the kernel, the grid spacing h and ε.
-#[derive(Clone, Debug)]
-pub struct Scheme {
-    /// The kernel ζ (unscaled).
-    pub kernel: Kernel,
-    /// Grid spacing h.
-    pub h: f64,
-    /// Kernel scale ε.
-    pub eps: f64,
-}
-
-/// How the time step is chosen.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum TimeStep {
-    /// At most this dt; the step is shortened so that an integer number of steps ends at T.
-    Fixed(f64),
-    /// dt = c·ε (then shortened to land on T).
-    EpsFraction(f64),
-    /// dt = c × the stable step ([`crate::stability`]), estimated at the start and again
-    /// every [`SolveOptions::reestimate_every`] steps; needs [`Problem::derivatives`]. If f
-    /// does not depend on ρ at all the estimate is infinite and dt = c·ε is used instead.
-    Cfl(f64),
-    /// Adaptive steps of an embedded pair (the tableau must have `b_hat`) with the
-    /// tolerances of [`SolveOptions::tolerance`], each step capped by c × the stable step.
-    Adaptive {
-        /// Fraction of the stable step that caps every step.
-        cfl: f64,
-    },
-}
+pub use crate::integrate::TimeStep;
+pub use crate::rhs::Discretisation;
 
 /// Default blow-up threshold: max|ρ_i| beyond 100 × its initial value (or, for zero
 /// initial data, its value after the first step).
-pub const DEFAULT_MAX_GROWTH: f64 = 100.0;
+pub const DEFAULT_MAX_GROWTH: f64 = crate::integrate::DEFAULT_MAX_GROWTH;
 
 /// Options of a solve.
 #[derive(Clone, Debug)]
@@ -62,10 +36,12 @@ pub struct SolveOptions {
     pub max_growth: f64,
     /// Re-estimate the stable step every this many steps (CFL and adaptive modes).
     pub reestimate_every: u64,
-    /// Tolerances of adaptive stepping.
-    pub tolerance: Tolerance,
-    /// Convolution engine.
+    /// Convolution engine ([`Engine::Auto`]: the cost model's choice with
+    /// [`direct_over_fft`](Self::direct_over_fft)).
     pub engine: Engine,
+    /// The engine cost model's ratio: a direct multiply-add's cost over an FFT operation's
+    /// ([`crate::stencil::cost::BUILT_IN`] unless the front end hands in a calibration).
+    pub direct_over_fft: f64,
     /// Skip convolutions over windows where the state is zero (direct engine).
     pub skip_empty: bool,
     /// Evaluate the sub-expressions of f that depend on the coordinates alone once per
@@ -92,8 +68,8 @@ impl Default for SolveOptions {
             track_errors: true,
             max_growth: DEFAULT_MAX_GROWTH,
             reestimate_every: 10,
-            tolerance: Tolerance { rtol: 1e-6, atol: 1e-9 },
             engine: Engine::Direct,
+            direct_over_fft: crate::stencil::cost::BUILT_IN,
             skip_empty: true,
             hoist: true,
             fold: true,
@@ -416,7 +392,7 @@ pub trait Observer: Send {
 
 /// The first stable-step estimate, the current one and the smallest so far: from the
 /// checkpoint when resuming, else from `estimate` at t = 0.
-pub(crate) fn stability_start(
+fn stability_start(
     resume: Option<&Checkpoint>,
     estimate: impl FnOnce() -> Option<crate::stability::StableStep>,
 ) -> (Option<crate::stability::StableStep>, Option<f64>, Option<f64>) {
@@ -438,20 +414,179 @@ pub(crate) fn stability_start(
 pub struct NoObserver;
 impl Observer for NoObserver {}
 
-/// Solve `problem` with `scheme` and `options`.
-pub fn solve(problem: &Problem, scheme: &Scheme, options: &SolveOptions) -> Result<Solution, SolveError> {
-    solve_observed(problem, scheme, options, &mut NoObserver)
+/// The semi-discrete system a process integrates: [`SemiDiscrete`] itself, or (MPI) the
+/// same on an extended box with a halo exchange before each evaluation.
+pub trait LocalSystem: OdeSystem {
+    /// The semi-discrete system inside (for the reconstruction, the stencil, the counts).
+    fn semi(&self) -> &SemiDiscrete;
+    /// Seconds spent in halo exchanges so far: (in flight, not hidden by overlapped work).
+    fn exchange_seconds(&self) -> Option<(f64, f64)> {
+        None
+    }
+}
+
+impl LocalSystem for SemiDiscrete {
+    fn semi(&self) -> &SemiDiscrete {
+        self
+    }
+}
+
+/// How the processes of a solve cooperate: which of its local points a process owns, how
+/// it builds the system it integrates, and the reductions over the owned points of every
+/// process. The one time loop ([`solve_on`]) is written against this trait; [`Single`] is
+/// one process owning the whole grid, and the MPI implementation is
+/// `distributed::Decomposed`.
+///
+/// Indices handed out by the reductions are global flat indices of the whole grid.
+pub trait Comm {
+    /// The system this process integrates.
+    type System<'c>: LocalSystem
+    where
+        Self: 'c;
+    /// The grid this process holds (the whole grid, or its box with halos) inside `global`.
+    fn local_grid(&self, global: &Grid, half_width: usize) -> Result<Grid, SolveError>;
+    /// Wrap the semi-discrete system on the local grid.
+    fn system<'c>(&'c self, semi: SemiDiscrete, options: &SolveOptions) -> Self::System<'c>;
+    /// Refuse what this way of running cannot do (e.g. adaptive stepping under MPI).
+    fn check(&self, options: &SolveOptions) -> Result<(), SolveError>;
+    /// Points this process owns.
+    fn owned_len(&self, local: &Grid) -> usize;
+    /// The owned values of a local array (in the owned points' order).
+    fn owned<'a>(&self, local: &'a [f64]) -> Cow<'a, [f64]>;
+    /// A local array holding `owned` at the owned points (zeros elsewhere).
+    fn scatter(&self, owned: &[f64], local_len: usize) -> Vec<f64>;
+    /// The first owned non-finite value over all processes: (global index, value).
+    fn first_non_finite(&self, y: &[f64]) -> Option<(usize, f64)>;
+    /// max |y_i| over all owned points with its global index, and the first non-finite
+    /// owned value (global index, value).
+    fn max_abs(&self, y: &[f64]) -> (f64, usize, Option<(usize, f64)>);
+    /// Errors at time `t` over all owned points; `exact_buf` (local) receives the exact
+    /// solution. The index in the result is global.
+    fn step_errors(
+        &self,
+        t: f64,
+        exact: &(dyn Fn(usize, &mut [f64]) + Sync),
+        exact_buf: &mut [f64],
+        recon: &[f64],
+        y: &[f64],
+    ) -> StepErrors;
+    /// The value to report when [`step_errors`](Self::step_errors) is not finite because the
+    /// exact solution is not (None: it is finite, so the state is at fault).
+    fn non_finite_exact(&self, errors: &StepErrors, exact_buf: &[f64]) -> Option<f64>;
+    /// The stable step over all owned points.
+    fn estimate(&self, e: &StabilityEstimator, semi: &SemiDiscrete, t: f64) -> StableStep;
+    /// True on every process if `flag` is on any.
+    fn any(&self, flag: bool) -> bool;
+    /// The copy of the state before a failed step kept for the failure report (a
+    /// distributed run keeps none: each rank holds only its box).
+    fn last_state(&self, previous: &[f64]) -> Vec<f64>;
+}
+
+/// One process owning the whole grid.
+pub struct Single;
+
+impl Comm for Single {
+    type System<'c> = SemiDiscrete;
+    fn local_grid(&self, global: &Grid, _half_width: usize) -> Result<Grid, SolveError> {
+        Ok(global.clone())
+    }
+    fn system<'c>(&'c self, semi: SemiDiscrete, _options: &SolveOptions) -> SemiDiscrete {
+        semi
+    }
+    fn check(&self, _options: &SolveOptions) -> Result<(), SolveError> {
+        Ok(())
+    }
+    fn owned_len(&self, local: &Grid) -> usize {
+        local.len()
+    }
+    fn owned<'a>(&self, local: &'a [f64]) -> Cow<'a, [f64]> {
+        Cow::Borrowed(local)
+    }
+    fn scatter(&self, owned: &[f64], _local_len: usize) -> Vec<f64> {
+        owned.to_vec()
+    }
+    fn first_non_finite(&self, y: &[f64]) -> Option<(usize, f64)> {
+        y.iter().position(|v| !v.is_finite()).map(|i| (i, y[i]))
+    }
+    fn max_abs(&self, y: &[f64]) -> (f64, usize, Option<(usize, f64)>) {
+        let (norm, worst, bad) = max_abs(y);
+        (norm, worst, bad.map(|i| (i, y[i])))
+    }
+    fn step_errors(
+        &self,
+        t: f64,
+        exact: &(dyn Fn(usize, &mut [f64]) + Sync),
+        exact_buf: &mut [f64],
+        recon: &[f64],
+        y: &[f64],
+    ) -> StepErrors {
+        exact_buf
+            .par_chunks_mut(POINTS_PER_TASK)
+            .enumerate()
+            .map(|(c, chunk)| {
+                let off = c * POINTS_PER_TASK;
+                exact(off, chunk);
+                StepErrors::of(
+                    t,
+                    off,
+                    chunk,
+                    &recon[off..off + chunk.len()],
+                    &y[off..off + chunk.len()],
+                )
+            })
+            .reduce(
+                || StepErrors {
+                    t,
+                    ..Default::default()
+                },
+                StepErrors::merge,
+            )
+    }
+    fn non_finite_exact(&self, errors: &StepErrors, exact_buf: &[f64]) -> Option<f64> {
+        // A NaN error wins every comparison, so its index points at the culprit.
+        let v = exact_buf[errors.linf_recon_index];
+        (!v.is_finite()).then_some(v)
+    }
+    fn estimate(&self, e: &StabilityEstimator, semi: &SemiDiscrete, t: f64) -> StableStep {
+        e.estimate(semi, t)
+    }
+    fn any(&self, flag: bool) -> bool {
+        flag
+    }
+    fn last_state(&self, previous: &[f64]) -> Vec<f64> {
+        previous.to_vec()
+    }
+}
+
+/// Points per parallel task when the initial data and the exact solution are evaluated
+/// (a multiple of the flux block, so blocks are the same whichever way the work is split).
+const POINTS_PER_TASK: usize = 2048;
+
+/// Solve `problem` with `disc` and `options`.
+pub fn solve(problem: &Problem, disc: &Discretisation, options: &SolveOptions) -> Result<Solution, SolveError> {
+    solve_observed(problem, disc, options, &mut NoObserver)
 }
 
 /// [`solve`] with an [`Observer`] for progress and snapshots.
 pub fn solve_observed(
     problem: &Problem,
-    scheme: &Scheme,
+    disc: &Discretisation,
     options: &SolveOptions,
     observer: &mut dyn Observer,
 ) -> Result<Solution, SolveError> {
-    match options.threads {
-        None => run(problem, scheme, options, observer),
+    with_threads(options.threads, || solve_on(&Single, problem, disc, options, observer)).map(|(s, _)| s)
+}
+
+/// Run `f` on a pool of `threads` workers (None: rayon's global pool).
+pub fn with_threads<T>(
+    threads: Option<usize>,
+    f: impl FnOnce() -> Result<T, SolveError> + Send,
+) -> Result<T, SolveError>
+where
+    T: Send,
+{
+    match threads {
+        None => f(),
         Some(threads) => {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
@@ -460,7 +595,7 @@ pub fn solve_observed(
                     threads,
                     message: e.to_string(),
                 })?;
-            pool.install(|| run(problem, scheme, options, observer))
+            pool.install(f)
         }
     }
 }
@@ -474,38 +609,60 @@ pub(crate) fn positive(what: &'static str, value: f64) -> Result<f64, SolveError
     }
 }
 
-fn run(
+/// What a process holds at the end of [`solve_on`] besides the [`Solution`].
+pub struct LocalEnd {
+    /// \[ρ\] at the owned points at t_end.
+    pub reconstruction: Vec<f64>,
+    /// The exact solution at the owned points at t_end (when errors were tracked).
+    pub exact: Option<Vec<f64>>,
+    /// This process's halo exchange times (in flight, exposed), seconds, if it had any.
+    pub exchange_seconds: Option<(f64, f64)>,
+}
+
+/// The one time loop, for any [`Comm`]: set-up, steps (fixed, CFL or adaptive), the
+/// blow-up and non-finite guards, errors, snapshots, stable-step re-estimates, stopping with
+/// a checkpoint. Every process of a distributed run calls it with the same arguments; the
+/// figures of the [`Solution`] are global, its `state` is this process's owned part.
+///
+/// MPI is called from the calling thread only (inside the [`Comm`]); rayon's workers only
+/// compute.
+pub fn solve_on<C: Comm>(
+    comm: &C,
     problem: &Problem,
-    scheme: &Scheme,
+    disc: &Discretisation,
     options: &SolveOptions,
     observer: &mut dyn Observer,
-) -> Result<Solution, SolveError> {
-    if problem.dim != scheme.kernel.dim() {
+) -> Result<(Solution, LocalEnd), SolveError> {
+    comm.check(options)?;
+    if problem.dim != disc.kernel.dim() {
         return Err(SolveError::Dimension {
             problem: problem.dim,
-            kernel: scheme.kernel.dim(),
+            kernel: disc.kernel.dim(),
         });
     }
-    let h = positive("h", scheme.h)?;
-    let eps = positive("eps", scheme.eps)?;
+    let h = positive("h", disc.h)?;
+    let eps = positive("eps", disc.eps)?;
     let t_end = positive("t_end", problem.t_end)?;
     let cfl = match options.time_step {
-        TimeStep::Cfl(c) | TimeStep::Adaptive { cfl: c } => Some(positive("cfl", c)?),
+        TimeStep::Cfl(c) | TimeStep::Adaptive { cfl: c, .. } => Some(positive("cfl", c)?),
         _ => None,
     };
     if cfl.is_some() && problem.derivatives.is_none() {
         return Err(SolveError::NoDerivatives);
     }
-    let adaptive = matches!(options.time_step, TimeStep::Adaptive { .. });
-    if adaptive {
+    let tolerance = match options.time_step {
+        TimeStep::Adaptive { rtol, atol, .. } => Some(Tolerance { rtol, atol }),
+        _ => None,
+    };
+    if let Some(tol) = tolerance {
         if options.tableau.b_hat.is_none() {
             return Err(SolveError::NoStableStep {
                 scheme: options.tableau.name,
                 reason: "adaptive stepping needs an embedded pair such as bs32".into(),
             });
         }
-        positive("rtol", options.tolerance.rtol)?;
-        positive("atol", options.tolerance.atol)?;
+        positive("rtol", tol.rtol)?;
+        positive("atol", tol.atol)?;
     }
     positive("max_growth", options.max_growth)?;
     let grid = Grid::new(&problem.lower, &problem.upper, h)?;
@@ -516,56 +673,63 @@ fn run(
         grid.point(i, &mut x);
         x[..dim].to_vec()
     };
+    let stencil = Stencil::new(&disc.kernel, h, eps);
+    let local = comm.local_grid(&grid, stencil.half_width())?;
+    let ne = local.len();
 
     // Initial coefficients ρ_i(0) = ρ₀(x_i), evaluated over blocks of points.
-    let coords = grid.coordinates_axis_major();
-    const CH: usize = 2048;
-    let mut y0 = vec![0.0; n];
-    y0.par_chunks_mut(CH).enumerate().for_each(|(c, chunk)| {
-        let x = Fields::new(&coords, n, c * CH, chunk.len());
+    let coords = local.coordinates_axis_major();
+    let mut y0 = vec![0.0; ne];
+    y0.par_chunks_mut(POINTS_PER_TASK).enumerate().for_each(|(c, chunk)| {
+        let x = Fields::new(&coords, ne, c * POINTS_PER_TASK, chunk.len());
         problem.initial.eval_block_with(0.0, x, chunk, options.fold);
     });
-    if let Some(i) = y0.iter().position(|v| !v.is_finite()) {
-        return Err(SolveError::NonFiniteInitial {
-            x: point(i),
-            value: y0[i],
-        });
+    if let Some((i, value)) = comm.first_non_finite(&y0) {
+        return Err(SolveError::NonFiniteInitial { x: point(i), value });
     }
 
     let track = options.track_errors && problem.exact.is_some();
-    let mut semi = SemiDiscrete::with_engine(grid.clone(), &scheme.kernel, eps, problem.flux.clone(), options.engine);
+    // The engine is chosen for the global grid, so every process of a distributed run uses
+    // the one a single process would.
+    let engine = options
+        .engine
+        .resolve(&grid, &stencil, &problem.flux.needs(), options.direct_over_fft);
+    let mut semi = SemiDiscrete::with_engine(local.clone(), &disc.kernel, eps, problem.flux.clone(), engine);
     semi.set_skip_empty(options.skip_empty);
     semi.set_hoist(options.hoist);
     semi.set_fold(options.fold);
     if track || observer.needs_reconstruction() {
         semi.require_values();
     }
-    let mut exact_buf = vec![0.0; if track { n } else { 0 }];
+    let mut exact_buf = vec![0.0; if track { ne } else { 0 }];
     let resume = options.resume.as_deref();
     if let Some(c) = resume {
-        if c.state.len() != n {
+        if c.state.len() != comm.owned_len(&local) {
             return Err(SolveError::Parameter {
-                what: "checkpoint state length",
+                what: "checkpoint state length (points owned by this process)",
                 value: c.state.len() as f64,
             });
         }
     }
     let mut tracker = resume.map_or_else(ErrorTracker::new, |c| c.tracker.clone());
     let mut integ = match resume {
-        Some(c) => Integrator::new(options.tableau.clone(), f64::from_bits(c.t), c.state.clone()),
+        // A halo is overwritten by the exchange before every evaluation, so only the owned
+        // values matter.
+        Some(c) => Integrator::new(options.tableau.clone(), f64::from_bits(c.t), comm.scatter(&c.state, ne)),
         None => Integrator::new(options.tableau.clone(), 0.0, y0),
     };
 
     let start = Instant::now();
-    integ.prime(&mut semi);
+    let mut sys = comm.system(semi, options);
+    integ.prime(&mut sys);
     // The estimate is made whenever f's derivatives are known: it sets the step in the CFL
     // and adaptive modes and is reported (and quoted in a blow-up message) for a fixed dt.
     let estimator = problem
         .derivatives
         .as_ref()
-        .map(|d| StabilityEstimator::new(&semi, &options.tableau, d.clone(), problem.flux.clone()));
+        .map(|d| StabilityEstimator::new(sys.semi(), &options.tableau, d.clone(), problem.flux.clone()));
     let (first_estimate, mut stable_dt, mut stable_dt_min) =
-        stability_start(resume, || estimator.as_ref().map(|e| e.estimate(&semi, 0.0)));
+        stability_start(resume, || estimator.as_ref().map(|e| comm.estimate(e, sys.semi(), 0.0)));
     // The step the stability estimate allows (c·ε when f does not depend on ρ at all).
     let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
         let (Some(c), Some(d)) = (cfl, sd) else {
@@ -594,18 +758,28 @@ fn run(
         _ => None,
     };
     let mut cap = stable_cap(stable_dt)?;
+    let exact_at = |t: f64, off: usize, out: &mut [f64]| {
+        let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
+        exact.eval_block_with(t, Fields::new(&coords, ne, off, out.len()), out, options.fold);
+    };
     if resume.is_none() && observer.wants_snapshot(0.0, false) {
-        let y = integ.state();
-        let exact0 = problem.exact.as_ref().map(|exact| {
-            let mut e = vec![0.0; n];
-            exact.eval_block_with(0.0, Fields::new(&coords, n, 0, n), &mut e, options.fold);
-            e
+        let exact0 = problem.exact.as_ref().map(|_| {
+            let mut e = vec![0.0; ne];
+            exact_at(0.0, 0, &mut e);
+            comm.owned(&e).into_owned()
         });
-        observer.snapshot(0.0, 0, y, semi.reconstruction(), exact0.as_deref());
+        let y = integ.state();
+        observer.snapshot(
+            0.0,
+            0,
+            &comm.owned(y),
+            &comm.owned(sys.semi().reconstruction()),
+            exact0.as_deref(),
+        );
     }
 
     // Blow-up reference: max|ρ_i(0)|, or after the first step for zero initial data.
-    let mut reference = max_abs(integ.state()).0;
+    let mut reference = comm.max_abs(integ.state()).0;
     let mut controller = PiController::new(options.tableau.order_embedded);
     let mut dt_try = cap.min(t_end);
     let (mut steps, mut rejected, mut in_a_row) = (0u64, 0u64, 0u64);
@@ -629,7 +803,7 @@ fn run(
     }
     while t < t_end {
         let left = t_end - t;
-        let dt = if adaptive {
+        let dt = if tolerance.is_some() {
             let dt = dt_try.min(cap);
             if dt >= left * (1.0 - 1e-9) {
                 left
@@ -642,8 +816,8 @@ fn run(
             let n_left = ((left / target) - 1e-9).ceil().max(1.0);
             left / n_left
         };
-        if adaptive {
-            let err = integ.try_step(&mut semi, dt, options.tolerance);
+        if let Some(tol) = tolerance {
+            let err = integ.try_step(&mut sys, dt, tol);
             if !(err <= 1.0) {
                 rejected += 1;
                 in_a_row += 1;
@@ -658,10 +832,10 @@ fn run(
                 continue;
             }
             in_a_row = 0;
-            integ.accept(&mut semi, dt);
+            integ.accept(&mut sys, dt);
             dt_try = controller.accepted(dt, err);
         } else {
-            integ.step(&mut semi, dt);
+            integ.step(&mut sys, dt);
         }
         steps += 1;
         let last_step = dt >= left * (1.0 - 1e-12);
@@ -671,18 +845,18 @@ fn run(
 
         // Stop before a NaN can be written: non-finite values, or growth beyond the threshold.
         let y = integ.state();
-        let (norm, worst, non_finite) = max_abs(y);
+        let (norm, worst, non_finite) = comm.max_abs(y);
         let last = || {
             Box::new(LastState {
                 t: t - dt,
-                state: integ.previous_state().to_vec(),
+                state: comm.last_state(integ.previous_state()),
             })
         };
-        if let Some(i) = non_finite {
+        if let Some((i, value)) = non_finite {
             return Err(SolveError::NonFinite {
                 t,
                 x: point(i),
-                value: y[i],
+                value,
                 step: steps,
                 dt,
                 stable_dt,
@@ -705,38 +879,20 @@ fn run(
             });
         }
         if track {
-            let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
-            let recon = semi.reconstruction();
-            let errs = exact_buf
-                .par_chunks_mut(CH)
-                .enumerate()
-                .map(|(c, chunk)| {
-                    let off = c * CH;
-                    exact.eval_block_with(t, Fields::new(&coords, n, off, chunk.len()), chunk, options.fold);
-                    StepErrors::of(
-                        t,
-                        off,
-                        chunk,
-                        &recon[off..off + chunk.len()],
-                        &y[off..off + chunk.len()],
-                    )
-                })
-                .reduce(
-                    || StepErrors {
-                        t,
-                        ..Default::default()
-                    },
-                    StepErrors::merge,
-                );
+            let errs = comm.step_errors(
+                t,
+                &|off, out| exact_at(t, off, out),
+                &mut exact_buf,
+                sys.semi().reconstruction(),
+                y,
+            );
             if !errs.linf_recon.is_finite() {
-                // The state is finite (checked above), so the exact solution is not: a NaN
-                // error wins every comparison, so its index points at the culprit.
-                let i = errs.linf_recon_index;
-                if !exact_buf[i].is_finite() {
+                // The state is finite (checked above), so the exact solution is not.
+                if let Some(value) = comm.non_finite_exact(&errs, &exact_buf) {
                     return Err(SolveError::NonFiniteExact {
                         t,
-                        x: point(i),
-                        value: exact_buf[i],
+                        x: point(errs.linf_recon_index),
+                        value,
                     });
                 }
             }
@@ -746,18 +902,25 @@ fn run(
             observer.step(t, steps, dt, None);
         }
         if observer.wants_snapshot(t, last_step) {
-            let exact_now = if track { Some(exact_buf.as_slice()) } else { None };
-            observer.snapshot(t, steps, y, semi.reconstruction(), exact_now);
+            let exact_now = track.then(|| comm.owned(&exact_buf));
+            observer.snapshot(
+                t,
+                steps,
+                &comm.owned(y),
+                &comm.owned(sys.semi().reconstruction()),
+                exact_now.as_deref(),
+            );
         }
         if let (Some(e), Some(_)) = (&estimator, cfl) {
             if steps % options.reestimate_every.max(1) == 0 && !last_step {
-                let d = e.estimate(&semi, t).dt;
+                let d = comm.estimate(e, sys.semi(), t).dt;
                 stable_dt = Some(d);
                 stable_dt_min = stable_dt_min.map(|m| m.min(d));
                 cap = stable_cap(stable_dt)?;
             }
         }
-        if !last_step && observer.should_stop() {
+        // Every process takes part in the decision, so all stop after the same step.
+        if !last_step && comm.any(observer.should_stop()) {
             let checkpoint = Checkpoint {
                 t: t.to_bits(),
                 steps,
@@ -772,8 +935,8 @@ fn run(
                 controller_prev: controller.memory().to_bits(),
                 tracker: tracker.clone(),
                 wall_seconds: wall_before + start.elapsed().as_secs_f64(),
-                rhs_evaluations: evaluations_before + semi.evaluations(),
-                state: integ.state().to_vec(),
+                rhs_evaluations: evaluations_before + sys.semi().evaluations(),
+                state: comm.owned(integ.state()).into_owned(),
             };
             return Err(SolveError::Interrupted {
                 t,
@@ -788,7 +951,8 @@ fn run(
     } else {
         None
     };
-    Ok(Solution {
+    let semi = sys.semi();
+    let solution = Solution {
         points: n,
         shape: grid.shape().to_vec(),
         half_width: semi.stencil().half_width(),
@@ -801,13 +965,19 @@ fn run(
         // The last step is shortened to land on t_end; report that, not the rounded sum of steps.
         t_end,
         wall_seconds,
-        state: integ.state().to_vec(),
+        state: comm.owned(integ.state()).into_owned(),
         errors,
         stable: first_estimate,
         stable_dt_min,
         engine: semi.engine_name(),
         threads: rayon::current_num_threads(),
-    })
+    };
+    let end = LocalEnd {
+        reconstruction: comm.owned(semi.reconstruction()).into_owned(),
+        exact: track.then(|| comm.owned(&exact_buf).into_owned()),
+        exchange_seconds: sys.exchange_seconds(),
+    };
+    Ok((solution, end))
 }
 
 /// (max_i |y_i|, its index, the first non-finite index).
@@ -849,7 +1019,7 @@ fn max_abs(y: &[f64]) -> (f64, usize, Option<usize>) {
 /// coefficients, evaluates the right-hand side once and applies [`crate::stability`].
 pub fn initial_stable_step(
     problem: &Problem,
-    scheme: &Scheme,
+    scheme: &Discretisation,
     tableau: &Tableau,
 ) -> Result<crate::stability::StableStep, SolveError> {
     let derivatives = problem.derivatives.as_ref().ok_or(SolveError::NoDerivatives)?;

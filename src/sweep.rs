@@ -189,7 +189,40 @@ pub struct EntryResult {
     /// ε.
     pub eps: f64,
     /// The paper's error (max over steps of |ρ − \[ρ\]|), or the failure.
-    pub outcome: Result<EntryValues, String>,
+    pub outcome: Result<EntryValues, EntryError>,
+}
+
+/// Why an entry has no figures.
+#[derive(Clone, Debug, thiserror::Error)]
+pub enum EntryError {
+    /// The file with this entry's h and ε did not load.
+    #[error(transparent)]
+    Load(#[from] crate::problem::load::LoadError),
+    /// The solve failed.
+    #[error(transparent)]
+    Solve(#[from] crate::solve::SolveError),
+    /// The file gives no exact solution.
+    #[error("the problem file gives no exact solution")]
+    NoExact,
+    /// The paper printed no value for this entry.
+    #[error("not in the paper's table")]
+    NotInPaper,
+}
+
+/// A list of values that cannot be parsed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum RangeError {
+    /// A value is not a constant expression.
+    #[error("{0}")]
+    Value(String),
+    /// An end of a range A:B is not a power of two.
+    #[error("'{text}' = {value} is not a power of two; a range A:B runs over the powers of two from A to B")]
+    NotPowerOfTwo {
+        /// The end as written.
+        text: String,
+        /// Its value.
+        value: f64,
+    },
 }
 
 /// Figures of a successful entry.
@@ -222,6 +255,7 @@ pub fn run_entries(
     pairs: &[(f64, f64)],
     dt_over_eps: Option<f64>,
     jobs: usize,
+    direct_over_fft: f64,
     done: &(dyn Fn(&EntryResult) + Sync),
 ) -> Vec<EntryResult> {
     let one = |&(h, eps): &(f64, f64), threads: Option<usize>| -> EntryResult {
@@ -231,21 +265,22 @@ pub fn run_entries(
             ..base.clone()
         };
         let outcome = (|| {
-            let l = load_str(text, file, &ov).map_err(|e| e.to_string())?;
-            let scheme = l.scheme();
+            let l = load_str(text, file, &ov)?;
+            let scheme = l.discretisation();
             let options = SolveOptions {
                 tableau: l.tableau.clone(),
                 time_step: match dt_over_eps {
                     Some(c) => TimeStep::EpsFraction(c),
-                    None => l.step.time_step(),
+                    None => l.step,
                 },
                 threads,
                 max_growth: l.max_growth,
                 engine: crate::rhs::Engine::Auto,
+                direct_over_fft,
                 ..SolveOptions::default()
             };
-            let sol = solve(&l.problem, &scheme, &options).map_err(|e| e.to_string())?;
-            let e = sol.errors.ok_or("the problem file gives no exact solution")?;
+            let sol = solve(&l.problem, &scheme, &options)?;
+            let e = sol.errors.ok_or(EntryError::NoExact)?;
             Ok(EntryValues {
                 linf_error: e.linf_error,
                 linf_coef_error: e.linf_coef_error,
@@ -376,7 +411,7 @@ pub fn csv_table(results: &[EntryResult], paper: Option<char>) -> String {
                 fmt_i(nh),
                 fmt_i(ne),
                 p.map(|x| format!("{x:e}")).unwrap_or_default(),
-                e.replace('"', "'")
+                e.to_string().replace('"', "'")
             )),
         }
     }
@@ -385,17 +420,22 @@ pub fn csv_table(results: &[EntryResult], paper: Option<char>) -> String {
 
 /// Parse a list of values: `2^-9:2^-14` (every power of two between the two, inclusive),
 /// or a comma-separated list of constant expressions evaluated by `constant`.
-pub fn parse_range(text: &str, constant: &dyn Fn(&str) -> Result<f64, String>) -> Result<Vec<f64>, String> {
+pub fn parse_range(
+    text: &str,
+    constant: &dyn Fn(&str) -> Result<f64, crate::expr::LangError>,
+) -> Result<Vec<f64>, RangeError> {
+    let constant = |s: &str| constant(s).map_err(|e| RangeError::Value(e.kind.to_string()));
     if let Some((a, b)) = text.split_once(':') {
         let (x, y) = (constant(a.trim())?, constant(b.trim())?);
-        let exponent = |v: f64, s: &str| -> Result<i32, String> {
+        let exponent = |v: f64, s: &str| -> Result<i32, RangeError> {
             let k = v.log2().round();
             if v > 0.0 && (2f64.powi(k as i32) - v).abs() <= 1e-12 * v {
                 Ok(k as i32)
             } else {
-                Err(format!(
-                    "'{s}' = {v} is not a power of two; a range A:B runs over the powers of two from A to B"
-                ))
+                Err(RangeError::NotPowerOfTwo {
+                    text: s.to_string(),
+                    value: v,
+                })
             }
         };
         let (ka, kb) = (exponent(x, a)?, exponent(y, b)?);
@@ -410,11 +450,7 @@ pub fn parse_range(text: &str, constant: &dyn Fn(&str) -> Result<f64, String>) -
     }
 }
 
-/// The exponent ν with v = 2^ν, if v is a power of two.
-pub fn power_of_two(v: f64) -> Option<i32> {
-    let k = v.log2().round();
-    ((2f64.powi(k as i32) - v).abs() <= 1e-12 * v).then_some(k as i32)
-}
+pub use crate::metrics::power_of_two;
 
 #[cfg(test)]
 mod tests {
@@ -447,9 +483,7 @@ mod tests {
 
     #[test]
     fn ranges_and_the_paper_table() {
-        let c = |s: &str| -> Result<f64, String> {
-            crate::expr::Definitions::new(1).constant(s).map_err(|e| e.to_string())
-        };
+        let c = |s: &str| crate::expr::Definitions::new(1).constant(s);
         assert_eq!(
             parse_range("2^-9:2^-11", &c).unwrap(),
             [2f64.powi(-9), 2f64.powi(-10), 2f64.powi(-11)]
@@ -518,4 +552,428 @@ mod paper_fit {
             f.rms_log_residual
         );
     }
+}
+
+/// What `kpde sweep` is asked to do.
+#[derive(Clone, Debug, Default)]
+pub struct SweepRequest {
+    /// The problem file.
+    pub file: std::path::PathBuf,
+    /// Values of h (None: not given).
+    pub h: Option<Vec<f64>>,
+    /// Values of ε.
+    pub eps: Option<Vec<f64>>,
+    /// Refine along h = ε/R (one entry per ε) instead of a table.
+    pub ratio: Option<f64>,
+    /// Run the entries of the paper's table for the file's series.
+    pub paper_table: bool,
+    /// Solve nothing: fit the paper's printed values.
+    pub fit_paper_values: bool,
+    /// Put the paper's value beside each entry.
+    pub compare_paper: bool,
+    /// Fixed dt = C·ε (default: the paper's 0.05 with the paper's table).
+    pub dt_over_eps: Option<f64>,
+    /// Entries run side by side when small.
+    pub jobs: usize,
+    /// `--set` values.
+    pub set: Vec<String>,
+    /// The engine cost ratio for the automatic engine choice.
+    pub direct_over_fft: f64,
+}
+
+/// Why a sweep cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    /// The file did not load.
+    #[error(transparent)]
+    Load(#[from] crate::problem::load::LoadError),
+    /// The request does not fit the file or itself.
+    #[error("{0}")]
+    Request(String),
+}
+
+/// Where a sweep's values come from: computed, or the paper's printed table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Source {
+    /// Solved by kpde.
+    Computed,
+    /// The paper's printed values (`--fit-paper-values`); nothing was solved.
+    Paper,
+}
+
+/// A sweep's outcome: the entries, the tables and the fit.
+#[derive(Clone, Debug)]
+pub struct SweepReport {
+    /// The problem's title.
+    pub title: String,
+    /// Where the values come from.
+    pub source: Source,
+    /// One result per (h, ε).
+    pub results: Vec<EntryResult>,
+    /// Pairs with ε ≤ h left out.
+    pub skipped: Vec<(f64, f64)>,
+    /// The paper's series when the entries are compared with it.
+    pub paper: Option<char>,
+    /// The table (or, along a ratio, the convergence table) in Markdown.
+    pub markdown: String,
+    /// The fit of the error model, with its text and the residual table.
+    pub fit: Option<ErrorFit>,
+    /// The fit as text (empty without a fit).
+    pub fit_text: String,
+    /// (h, ε, error) of the successful entries.
+    pub data: Vec<(f64, f64, f64)>,
+    /// Seconds in all.
+    pub wall_seconds: f64,
+}
+
+/// The series (A, B) whose kernel the file uses, if any.
+fn series_of(l: &crate::problem::load::Loaded) -> Option<char> {
+    let ks = &l.kernel_settings;
+    match (ks.k, ks.order, l.problem.dim) {
+        (2, 4, 1) => Some('A'),
+        (1, 2, 1) => Some('B'),
+        _ => None,
+    }
+}
+
+/// The (h, ε) pairs of a request, and the ones skipped for ε ≤ h.
+fn pairs_of(req: &SweepRequest, series: Option<char>) -> Result<(Vec<(f64, f64)>, Vec<(f64, f64)>), SweepError> {
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
+    let (mut pairs, mut skipped) = (Vec::new(), Vec::new());
+    if req.paper_table {
+        let s = series.expect("checked by the caller");
+        for e in paper_entries().into_iter().filter(|e| e.series == s) {
+            let (h, eps) = (2f64.powi(e.nu_h), 2f64.powi(e.nu_eps));
+            let keep_h = req.h.as_ref().is_none_or(|v| v.iter().any(|x| close(*x, h)));
+            let keep_e = req.eps.as_ref().is_none_or(|v| v.iter().any(|x| close(*x, eps)));
+            if keep_h && keep_e {
+                pairs.push((h, eps));
+            }
+        }
+    } else if let Some(ratio) = req.ratio {
+        let Some(es) = &req.eps else {
+            return Err(SweepError::Request(
+                "sweep --ratio: give the levels of eps with --eps (e.g. --eps 2^-2:2^-4)".into(),
+            ));
+        };
+        if ratio.is_nan() || ratio <= 1.0 {
+            return Err(SweepError::Request(format!("--ratio {ratio}: expected eps/h above 1")));
+        }
+        pairs.extend(es.iter().map(|&eps| (eps / ratio, eps)));
+    } else {
+        let (Some(hs), Some(es)) = (&req.h, &req.eps) else {
+            return Err(SweepError::Request(
+                "sweep: give --h and --eps ranges (e.g. --h 2^-9:2^-12 --eps 2^-6:2^-9), or --paper-table".into(),
+            ));
+        };
+        for &h in hs {
+            for &eps in es {
+                if eps > h {
+                    pairs.push((h, eps));
+                } else {
+                    skipped.push((h, eps));
+                }
+            }
+        }
+    }
+    if pairs.is_empty() {
+        return Err(SweepError::Request(
+            "sweep: no (h, eps) pair with eps > h to run".into(),
+        ));
+    }
+    Ok((pairs, skipped))
+}
+
+/// Levels h = ε/R: error and observed order in ε between successive levels
+/// ([`crate::metrics::observed_orders`]).
+pub fn convergence_table(results: &[EntryResult]) -> String {
+    let mut out = String::from(
+        "| ε | h | points | steps | linf_error | observed order | linf_error_final | order (final) |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut prev: Option<(f64, f64, f64)> = None;
+    for r in results {
+        match &r.outcome {
+            Ok(v) => {
+                let order = |now: f64, before: f64, eps_before: f64| {
+                    format!(
+                        "{:.2}",
+                        crate::metrics::observed_orders(&[eps_before, r.eps], &[before, now])[0]
+                    )
+                };
+                let (o1, o2) = match prev {
+                    Some((pe, pl, pf)) => (order(v.linf_error, pl, pe), order(v.linf_error_final, pf, pe)),
+                    None => (String::new(), String::new()),
+                };
+                out.push_str(&format!(
+                    "| {:e} | {:e} | {} | {} | {:.4e} | {o1} | {:.4e} | {o2} |\n",
+                    r.eps, r.h, v.points, v.steps, v.linf_error, v.linf_error_final
+                ));
+                prev = Some((r.eps, v.linf_error, v.linf_error_final));
+            }
+            Err(e) => {
+                out.push_str(&format!("| {:e} | {:e} | | | failed: {e} | | | |\n", r.eps, r.h));
+                prev = None;
+            }
+        }
+    }
+    out
+}
+
+/// ln(error/fit) as a table, a row per h and a column per ε.
+fn residual_table(data: &[(f64, f64, f64)], fit: &ErrorFit) -> String {
+    let label = |v: f64| power_of_two(v).map(|k| format!("2^{k}")).unwrap_or(format!("{v}"));
+    let sorted = |k: usize| {
+        let mut v: Vec<f64> = data.iter().map(|d| if k == 0 { d.0 } else { d.1 }).collect();
+        v.sort_by(|a, b| b.partial_cmp(a).expect("finite"));
+        v.dedup();
+        v
+    };
+    let (hs, es) = (sorted(0), sorted(1));
+    let mut res = String::from("\nresiduals ln(error/fit):\n| h \\ ε |");
+    for e in &es {
+        res.push_str(&format!(" {} |", label(*e)));
+    }
+    res.push_str(&format!("\n{}|\n", "|---".repeat(es.len() + 1)));
+    for h in &hs {
+        res.push_str(&format!("| {} |", label(*h)));
+        for e in &es {
+            match data.iter().position(|d| d.0 == *h && d.1 == *e) {
+                Some(i) => res.push_str(&format!(" {:+.2} |", fit.residuals[i])),
+                None => res.push_str(" |"),
+            }
+        }
+        res.push('\n');
+    }
+    res
+}
+
+/// Run (or, with `fit_paper_values`, look up) every entry of `req`, fit the error model and
+/// lay out the tables. `done` is called as each entry finishes.
+pub fn sweep(req: &SweepRequest, done: &(dyn Fn(&EntryResult) + Sync)) -> Result<SweepReport, SweepError> {
+    let base = Overrides {
+        set: req.set.clone(),
+        ..Default::default()
+    };
+    let file = req.file.display().to_string();
+    let loaded = crate::problem::load::load_file(&req.file, &base)?;
+    if loaded.problem.exact.is_none() {
+        return Err(SweepError::Request(format!(
+            "{file}: pde.exact: a sweep measures errors; the file gives no exact solution"
+        )));
+    }
+    let series = series_of(&loaded);
+    let compare = req.compare_paper || req.paper_table;
+    if compare && series.is_none() {
+        return Err(SweepError::Request(format!(
+            "{file}: --compare/--paper-table: the kernel is neither series A's (k = 2, order 4) nor B's (k = 1, order 2) in 1-D"
+        )));
+    }
+    let (pairs, skipped) = pairs_of(req, series)?;
+    let dt_over_eps = req.dt_over_eps.or(if req.paper_table { Some(0.05) } else { None });
+    let start = std::time::Instant::now();
+    let (source, results) = if req.fit_paper_values {
+        let s = series.expect("checked above");
+        let results = pairs
+            .iter()
+            .map(|&(h, eps)| {
+                let value = power_of_two(h)
+                    .zip(power_of_two(eps))
+                    .and_then(|(nh, ne)| paper_value(s, nh, ne));
+                EntryResult {
+                    h,
+                    eps,
+                    outcome: value
+                        .map(|e| EntryValues {
+                            linf_error: e,
+                            linf_coef_error: f64::NAN,
+                            linf_error_final: f64::NAN,
+                            points: 0,
+                            steps: 0,
+                            dt: 0.0,
+                            wall_seconds: 0.0,
+                        })
+                        .ok_or(EntryError::NotInPaper),
+                }
+            })
+            .collect();
+        (Source::Paper, results)
+    } else {
+        let jobs = req.jobs.max(1);
+        let results = run_entries(
+            &loaded.text,
+            &file,
+            &base,
+            &pairs,
+            dt_over_eps,
+            jobs,
+            req.direct_over_fft,
+            done,
+        );
+        (Source::Computed, results)
+    };
+    let paper = if compare { series } else { None };
+    let markdown = if req.ratio.is_some() {
+        convergence_table(&results)
+    } else {
+        markdown_table(&results, paper)
+    };
+    let data: Vec<(f64, f64, f64)> = results
+        .iter()
+        .filter_map(|r| r.outcome.as_ref().ok().map(|v| (r.h, r.eps, v.linf_error)))
+        .collect();
+    let fit = fit_error_model(&data);
+    let fit_text = match &fit {
+        Some(f) => {
+            let mut t = format!(
+                "fit (least squares of ln error, unweighted, {} entries{}): error ≈ {:.3}·eps^{:.3} + {:.3}·h^{:.3}/eps^{:.3}; \
+                 rms of ln(error/fit) = {:.3}",
+                data.len(),
+                if source == Source::Paper { ", of the paper's values" } else { "" },
+                f.c1,
+                f.a,
+                f.c2,
+                f.b,
+                f.c,
+                f.rms_log_residual
+            );
+            if series == Some('A') && compare {
+                t.push_str("\npaper (series A):  error ≈ 68.7·eps^3.2 + 1.8·h^3.8/eps^4.4");
+            }
+            t.push_str(&residual_table(&data, f));
+            t
+        }
+        None => String::new(),
+    };
+    Ok(SweepReport {
+        title: loaded.problem.title.clone(),
+        source,
+        results,
+        skipped,
+        paper,
+        markdown,
+        fit,
+        fit_text,
+        data,
+        wall_seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+impl SweepReport {
+    /// `fit.json`: the fit, its residuals and where the values come from.
+    pub fn fit_json(&self, file: &str) -> serde_json::Value {
+        serde_json::json!({
+            "file": file,
+            "source": self.source,
+            "entries": self.data.len(),
+            "wall_seconds": self.wall_seconds,
+            "method": "Levenberg-Marquardt on ln(error) - ln(C1 eps^a + C2 h^b / eps^c), unweighted",
+            "fit": self.fit.as_ref().map(|f| serde_json::json!({
+                "c1": f.c1, "a": f.a, "c2": f.c2, "b": f.b, "c": f.c,
+                "rms_log_residual": f.rms_log_residual,
+                "residuals": self.data.iter().zip(&f.residuals).map(|(d, r)| serde_json::json!({"h": d.0, "eps": d.1, "error": d.2, "ln_ratio": r})).collect::<Vec<_>>(),
+            })),
+        })
+    }
+
+    /// Write table.csv, table.md, fit.json and heatmap.png into `dir`; returns the files
+    /// written and the heat map's failure, if it could not be drawn.
+    pub fn write(&self, dir: &std::path::Path, file: &str) -> std::io::Result<Option<String>> {
+        let paper_note = if self.source == Source::Paper {
+            "The paper's values (Tables 3/4 as printed), not computed by kpde.\n\n"
+        } else {
+            ""
+        };
+        let fit_json = serde_json::to_string_pretty(&self.fit_json(file)).expect("serialises") + "\n";
+        let mut csv = csv_table(&self.results, self.paper);
+        if self.source == Source::Paper {
+            csv = csv.replacen("linf_error", "paper_linf_error", 1);
+        }
+        for (name, bytes) in [
+            ("table.csv", csv.into_bytes()),
+            (
+                "table.md",
+                format!("{paper_note}{}\n{}\n", self.markdown, self.fit_text).into_bytes(),
+            ),
+            ("fit.json", fit_json.into_bytes()),
+        ] {
+            crate::files::write_atomic(&dir.join(name), &bytes)?;
+        }
+        let cells: Vec<(f64, f64, Option<f64>)> = self
+            .results
+            .iter()
+            .map(|r| (r.h, r.eps, r.outcome.as_ref().ok().map(|v| v.linf_error)))
+            .collect();
+        let title = match self.source {
+            Source::Paper => format!("{} (paper's values)", self.title),
+            Source::Computed => self.title.clone(),
+        };
+        Ok(crate::output::heatmap_png(&dir.join("heatmap.png"), &cells, &title)
+            .err()
+            .map(|e| e.to_string()))
+    }
+}
+
+/// One run of a work-precision study (`kpde bench`).
+#[derive(Clone, Debug)]
+pub struct BenchRow {
+    /// h.
+    pub h: f64,
+    /// ε.
+    pub eps: f64,
+    /// The run's summary figures.
+    pub solution: crate::solve::Solution,
+    /// The paper's error of the run (NaN without an exact solution).
+    pub linf_error: f64,
+    /// Multiply-adds of the direct sum: (n + 1) per (k, −k) pair, point and evaluation
+    /// ([`crate::stencil::cost::direct_units`]; for the FFT engine the direct-equivalent).
+    pub multiply_adds: f64,
+}
+
+impl BenchRow {
+    /// Multiply-adds per second of the time loop.
+    pub fn rate(&self) -> f64 {
+        self.multiply_adds / self.solution.wall_seconds
+    }
+}
+
+/// Solve `file` at each (h, ε) of `pairs` with `options` (the file's method and step);
+/// `done` is called as each run finishes.
+pub fn work_precision(
+    file: &std::path::Path,
+    pairs: &[(f64, f64)],
+    options: &SolveOptions,
+    done: &mut dyn FnMut(&BenchRow),
+) -> Result<Vec<BenchRow>, EntryError> {
+    let mut rows = Vec::new();
+    for &(h, eps) in pairs {
+        let ov = Overrides {
+            h: Some(format!("{h:e}")),
+            eps: Some(format!("{eps:e}")),
+            ..Default::default()
+        };
+        let l = crate::problem::load::load_file(file, &ov)?;
+        let o = SolveOptions {
+            tableau: l.tableau.clone(),
+            time_step: l.step,
+            max_growth: l.max_growth,
+            track_errors: true,
+            ..options.clone()
+        };
+        let sol = solve(&l.problem, &l.discretisation(), &o)?;
+        let linf_error = sol.errors.as_ref().map_or(f64::NAN, |e| e.linf_error);
+        let pairs_n = (sol.taps - 1) / 2;
+        let multiply_adds =
+            sol.rhs_evaluations as f64 * crate::stencil::cost::direct_units(sol.points, pairs_n, l.problem.dim);
+        let row = BenchRow {
+            h,
+            eps,
+            solution: sol,
+            linf_error,
+            multiply_adds,
+        };
+        done(&row);
+        rows.push(row);
+    }
+    Ok(rows)
 }

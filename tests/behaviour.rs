@@ -37,7 +37,17 @@ fn every_problem_file_computes_what_it_computed_before_the_restructuring() {
         let out = tempfile::tempdir().unwrap();
         let o = Command::new(env!("CARGO_BIN_EXE_kpde"))
             .current_dir(root)
-            .args(["run", file, "--threads", "2", "--engine", engine, "--json", "--quiet", "--out"])
+            .args([
+                "run",
+                file,
+                "--threads",
+                "2",
+                "--engine",
+                engine,
+                "--json",
+                "--quiet",
+                "--out",
+            ])
             .arg(out.path())
             .output()
             .unwrap();

@@ -23,9 +23,9 @@ fn errors(text: &str, levels: &[f64], ratio: f64) -> Vec<f64> {
                 ..Default::default()
             };
             let l = load_str(text, "convergence", &ov).unwrap();
-            let scheme = l.scheme();
+            let scheme = l.discretisation();
             let options = SolveOptions {
-                time_step: l.step.time_step(),
+                time_step: l.step,
                 engine: kpde::rhs::Engine::Auto,
                 ..SolveOptions::default()
             };

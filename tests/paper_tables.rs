@@ -10,7 +10,7 @@
 //! Run with `cargo test --release --test paper_tables -- --nocapture` to see every entry.
 
 use kpde::problem::benchmarks::{burgers, kernel, Series};
-use kpde::solve::{solve, Scheme, SolveOptions, TimeStep};
+use kpde::solve::{solve, Discretisation, SolveOptions, TimeStep};
 
 struct Entry {
     nu_h: i32,
@@ -41,7 +41,7 @@ fn check_series(series: Series, name: &str, per_entry: f64, median_tol: f64, kee
     let mut devs = Vec::new();
     let mut failures = Vec::new();
     for e in &chosen {
-        let scheme = Scheme {
+        let scheme = Discretisation {
             kernel: kernel(series),
             h: 2f64.powi(e.nu_h),
             eps: 2f64.powi(e.nu_eps),

@@ -4,7 +4,7 @@
 
 use kpde::metrics::l2h;
 use kpde::problem::load::{load_str, Loaded, Overrides};
-use kpde::solve::{initial_stable_step, solve, Scheme, SolveError, SolveOptions, TimeStep};
+use kpde::solve::{initial_stable_step, solve, Discretisation, SolveError, SolveOptions, TimeStep};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -12,8 +12,8 @@ fn load(text: &str) -> Loaded {
     load_str(text, "generated.kpde", &Overrides::default()).unwrap_or_else(|e| panic!("{e}\n{text}"))
 }
 
-fn scheme(l: &Loaded) -> Scheme {
-    l.scheme()
+fn scheme(l: &Loaded) -> Discretisation {
+    l.discretisation()
 }
 
 fn run(l: &Loaded, time_step: TimeStep) -> Result<kpde::solve::Solution, SolveError> {
@@ -69,7 +69,7 @@ fn random_transport_problems_stay_stable_with_the_default_cfl() {
         let dim = 1 + case % 3;
         let (text, amplitude) = transport_problem(&mut rng, dim);
         let l = load(&text);
-        let sol = run(&l, l.step.time_step()).unwrap_or_else(|e| panic!("case {case}: {e}\n{text}"));
+        let sol = run(&l, l.step).unwrap_or_else(|e| panic!("case {case}: {e}\n{text}"));
         let max = sol.state.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         // Transport does not amplify: a blow-up would be a factor 100 and growing.
         assert!(
@@ -92,7 +92,7 @@ fn burgers_amplitudes_up_to_the_edge_of_the_estimate() {
              [discretisation]\nh = \"2^-9\"\neps = \"2^-5\"\n[time]\ncfl = 0.95\n"
         );
         let l = load(&text);
-        let sol = run(&l, l.step.time_step()).unwrap_or_else(|e| panic!("A = {amplitude}: {e}"));
+        let sol = run(&l, l.step).unwrap_or_else(|e| panic!("A = {amplitude}: {e}"));
         let e = sol.errors.unwrap();
         // Stable and accurate: at this resolution the error is a small fraction of A.
         assert!(
@@ -141,7 +141,7 @@ fn long_transport_runs_do_not_gain_l2_norm() {
                 .collect()
         };
         let before = l2h(&n0, l.h, dim);
-        let sol = run(&l, l.step.time_step()).unwrap();
+        let sol = run(&l, l.step).unwrap();
         let after = l2h(&sol.state, l.h, dim);
         assert!(after <= 1.01 * before, "{dim}-D: L2 norm {before} → {after}");
         // The scheme is dissipative but not absurdly so.

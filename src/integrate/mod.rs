@@ -10,6 +10,44 @@ mod tableau;
 
 pub use tableau::Tableau;
 
+/// Default blow-up threshold: max|ρ_i| beyond 100 × its initial value (or, for zero
+/// initial data, its value after the first step).
+pub const DEFAULT_MAX_GROWTH: f64 = 100.0;
+
+/// How the time step is chosen: one type for the problem file's `[time]` table, the
+/// command line and the solver.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum TimeStep {
+    /// At most this dt; the step is shortened so that an integer number of steps ends at T.
+    Fixed(f64),
+    /// dt = c·ε (then shortened to land on T).
+    EpsFraction(f64),
+    /// dt = c × the stable step (`stability`), estimated at the start and again every few
+    /// steps; needs ∂f/∂ρ and ∂f/∂∇ρ. If f does not depend on ρ at all the estimate is
+    /// infinite and dt = c·ε is used instead.
+    Cfl(f64),
+    /// Adaptive steps of an embedded pair (the tableau must have `b_hat`) with these
+    /// tolerances ([`Tolerance`]), each step capped by `cfl` × the stable step.
+    Adaptive {
+        /// Fraction of the stable step that caps every step.
+        cfl: f64,
+        /// Relative tolerance.
+        rtol: f64,
+        /// Absolute tolerance.
+        atol: f64,
+    },
+}
+
+impl TimeStep {
+    /// The fixed step, if the step is fixed.
+    pub fn fixed(&self) -> Option<f64> {
+        match *self {
+            TimeStep::Fixed(dt) => Some(dt),
+            _ => None,
+        }
+    }
+}
+
 /// Proportional-integral step-size control (Gustafsson's PI controller as in Hairer &
 /// Wanner, *Solving ODEs II*, IV.2): dt_new = dt · safety · err^(−α) · err_prev^(β) with
 /// α = 0.7/k, β = 0.4/k, k = (embedded order) + 1, the factor clamped to [0.2, 5].

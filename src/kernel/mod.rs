@@ -34,6 +34,38 @@ pub trait RadialFunction: Send + Sync + fmt::Debug {
     fn describe(&self) -> String;
 }
 
+impl Kernel {
+    /// The kernel's moments by composite Simpson on the radius (η is a piecewise
+    /// polynomial; 40 000 intervals put the quadrature error far below printed digits):
+    /// in 1-D ∫ x^j ζ(x) dx for j = 0 … order (odd ones vanish by symmetry), in n-D the
+    /// radial moments ∫ |x|^(2j) ζ(x) dx for j = 0 … order/2, with the sphere's area from
+    /// [`sphere_area_exact`].
+    pub fn moments(&self) -> Vec<f64> {
+        use num_traits::ToPrimitive;
+        let n = self.dim();
+        let r_max = self.support();
+        let m = 40_000;
+        let hq = r_max / m as f64;
+        let radial = |power: i32| -> f64 {
+            let f = |r: f64| r.powi(power + n as i32 - 1) * self.eta(r);
+            let mut s = f(0.0) + f(r_max);
+            for i in 1..m {
+                s += if i % 2 == 1 { 4.0 } else { 2.0 } * f(i as f64 * hq);
+            }
+            s * hq / 3.0
+        };
+        if n == 1 {
+            (0..=self.order())
+                .map(|j| if j % 2 == 1 { 0.0 } else { 2.0 * radial(j as i32) })
+                .collect()
+        } else {
+            let (q, k) = sphere_area_exact(n);
+            let sphere = q.to_f64().expect("a finite rational") * std::f64::consts::PI.powi(k as i32);
+            (0..=self.order() / 2).map(|j| sphere * radial(2 * j as i32)).collect()
+        }
+    }
+}
+
 /// Default scales a_j of Proposition 5.1 for orders 2, 4, …, 10 (the paper's Table 2
 /// extended with the same step): 1, 4/5, 3/5, 2/5, 1/5.
 pub const DEFAULT_SCALES: [f64; 5] = [1.0, 0.8, 0.6, 0.4, 0.2];

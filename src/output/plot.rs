@@ -4,7 +4,7 @@
 //! fontconfig), so a TrueType font is looked up in the usual places (DejaVu Sans, Liberation
 //! Sans, or the file named by `KPDE_FONT`). Without one, the pictures are drawn without text.
 
-use crate::sweep::{power_of_two, EntryResult};
+use crate::metrics::power_of_two;
 use plotters::prelude::*;
 use plotters::style::colors::colormaps::ViridisRGB;
 use std::path::Path;
@@ -53,19 +53,28 @@ pub fn font_available() -> bool {
     })
 }
 
-fn err(e: impl std::fmt::Display) -> String {
-    e.to_string()
+/// A picture could not be drawn or written (plotters' or the file system's message).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct PlotError(pub String);
+
+impl From<&str> for PlotError {
+    fn from(s: &str) -> Self {
+        PlotError(s.to_string())
+    }
+}
+
+fn err(e: impl std::fmt::Display) -> PlotError {
+    PlotError(e.to_string())
 }
 
 /// A heat map of log10(linf_error) over (ν_ε, ν_h), laid out like the paper's tables (rows
 /// h from coarse to fine downwards, columns ε from large to small to the right).
-pub fn heatmap_png(path: &Path, results: &[EntryResult], title: &str) -> Result<(), String> {
+/// `results` are (h, ε, error) with None for a failed entry.
+pub fn heatmap_png(path: &Path, results: &[(f64, f64, Option<f64>)], title: &str) -> Result<(), PlotError> {
     let cells: Vec<(i32, i32, f64)> = results
         .iter()
-        .filter_map(|r| {
-            let v = r.outcome.as_ref().ok()?;
-            Some((power_of_two(r.h)?, power_of_two(r.eps)?, v.linf_error.log10()))
-        })
+        .filter_map(|&(h, eps, e)| Some((power_of_two(h)?, power_of_two(eps)?, e?.log10())))
         .filter(|c| c.2.is_finite())
         .collect();
     if cells.is_empty() {
@@ -172,7 +181,7 @@ pub fn heatmap_png(path: &Path, results: &[EntryResult], title: &str) -> Result<
 
 /// A work-precision diagram: error against wall time, both on log scales, one point per
 /// run, labelled with its (h, ε).
-pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &str) -> Result<(), String> {
+pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &str) -> Result<(), PlotError> {
     let pts: Vec<&(f64, f64, String)> = points.iter().filter(|p| p.0 > 0.0 && p.1 > 0.0).collect();
     if pts.is_empty() {
         return Err("no run with a positive time and error".into());
@@ -232,7 +241,7 @@ pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &st
 }
 
 /// Write through a temporary file and rename (pictures are written atomically too).
-fn atomic_png(path: &Path, draw: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), String> {
+fn atomic_png(path: &Path, draw: impl FnOnce(&Path) -> Result<(), PlotError>) -> Result<(), PlotError> {
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().into_owned())
@@ -241,7 +250,7 @@ fn atomic_png(path: &Path, draw: impl FnOnce(&Path) -> Result<(), String>) -> Re
     draw(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        e.to_string()
+        err(e)
     })
 }
 
@@ -253,7 +262,7 @@ pub fn curve_png(
     recon: &[f64],
     exact: Option<&[f64]>,
     title: &str,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     atomic_png(path, |p| {
         let xs: Vec<f64> = (0..grid.len()).map(|i| grid.coord(0, i)).collect();
         let (lo, hi) = recon
@@ -300,7 +309,7 @@ pub fn curve_png(
 }
 
 /// A 2-D snapshot: \[ρ\] as a heat map over the box (x to the right, y up).
-pub fn field_png(path: &Path, grid: &crate::grid::Grid, values: &[f64], title: &str) -> Result<(), String> {
+pub fn field_png(path: &Path, grid: &crate::grid::Grid, values: &[f64], title: &str) -> Result<(), PlotError> {
     atomic_png(path, |p| {
         let (w, h) = field_size();
         let root = BitMapBackend::new(p, (w, h)).into_drawing_area();
@@ -321,7 +330,7 @@ fn draw_field(
     values: &[f64],
     range: Option<(f64, f64)>,
     title: &str,
-) -> Result<(), String> {
+) -> Result<(), PlotError> {
     let shape = grid.shape();
     let (nx, ny) = (shape[0], shape[1]);
     let (lo, hi) = range.unwrap_or_else(|| {
@@ -374,7 +383,12 @@ fn draw_field(
 }
 
 /// An animated GIF of 2-D fields (one frame per snapshot, one colour scale for all).
-pub fn field_gif(path: &Path, grid: &crate::grid::Grid, frames: &[(f64, Vec<f64>)], title: &str) -> Result<(), String> {
+pub fn field_gif(
+    path: &Path,
+    grid: &crate::grid::Grid,
+    frames: &[(f64, Vec<f64>)],
+    title: &str,
+) -> Result<(), PlotError> {
     let tmp = path.with_extension(format!("tmp-{}.gif", std::process::id()));
     let (lo, hi) = frames
         .iter()
@@ -390,12 +404,12 @@ pub fn field_gif(path: &Path, grid: &crate::grid::Grid, frames: &[(f64, Vec<f64>
     }
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        e.to_string()
+        err(e)
     })
 }
 
 /// The error max_i |ρ − \[ρ\]| after each step, against t (log scale).
-pub fn error_history_png(path: &Path, history: &[(f64, f64)], title: &str) -> Result<(), String> {
+pub fn error_history_png(path: &Path, history: &[(f64, f64)], title: &str) -> Result<(), PlotError> {
     atomic_png(path, |p| {
         let pts: Vec<(f64, f64)> = history
             .iter()
@@ -440,7 +454,7 @@ pub fn error_history_png(path: &Path, history: &[(f64, f64)], title: &str) -> Re
 }
 
 /// η and η' of a kernel against r ∈ [0, support] (like the method paper's Figure 1).
-pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), String> {
+pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), PlotError> {
     atomic_png(path, |p| {
         let r1 = kernel.support();
         let rs: Vec<f64> = (0..=400).map(|i| r1 * i as f64 / 400.0).collect();

@@ -9,6 +9,11 @@ use crate::solve::Observer;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+/// The snapshot schedule saved in a checkpoint is malformed.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+#[error("the checkpoint's snapshot state is malformed")]
+pub struct MalformedState;
+
 /// Writes snapshots every `every` in t (and at t = 0 and t_end) into `dir`.
 pub struct SnapshotWriter {
     dir: PathBuf,
@@ -102,11 +107,11 @@ impl SnapshotWriter {
     }
 
     /// Continue the schedule saved by [`export_state`](Self::export_state).
-    pub fn restore_state(&mut self, v: &serde_json::Value) -> Result<(), String> {
-        let bad = || "the checkpoint's snapshot state is malformed".to_string();
+    pub fn restore_state(&mut self, v: &serde_json::Value) -> Result<(), MalformedState> {
+        let bad = || MalformedState;
         self.next = f64::from_bits(v["next"].as_u64().ok_or_else(bad)?);
         self.index = v["index"].as_u64().ok_or_else(bad)? as usize;
-        let pairs = |key: &str| -> Result<Vec<(u64, serde_json::Value)>, String> {
+        let pairs = |key: &str| -> Result<Vec<(u64, serde_json::Value)>, MalformedState> {
             v[key]
                 .as_array()
                 .ok_or_else(bad)?
@@ -117,11 +122,11 @@ impl SnapshotWriter {
         self.vti = pairs("vti")?
             .into_iter()
             .map(|(t, f)| Ok((f64::from_bits(t), f.as_str().ok_or_else(bad)?.to_string())))
-            .collect::<Result<_, String>>()?;
+            .collect::<Result<_, MalformedState>>()?;
         self.error_history = pairs("error_history")?
             .into_iter()
             .map(|(t, e)| Ok((f64::from_bits(t), f64::from_bits(e.as_u64().ok_or_else(bad)?))))
-            .collect::<Result<_, String>>()?;
+            .collect::<Result<_, MalformedState>>()?;
         self.files = v["files"]
             .as_array()
             .ok_or_else(bad)?
@@ -158,7 +163,7 @@ impl SnapshotWriter {
                 let path = self.dir.join(name);
                 match super::plot::error_history_png(&path, &self.error_history, &self.title) {
                     Ok(()) => self.files.push(path),
-                    Err(e) => self.error = Some(e),
+                    Err(e) => self.error = Some(e.to_string()),
                 }
             }
         }
@@ -378,7 +383,7 @@ impl Observer for SnapshotWriter {
             match r {
                 Ok(()) if dim <= 2 => self.files.push(path),
                 Ok(()) => {}
-                Err(e) => self.error = Some(e),
+                Err(e) => self.error = Some(e.to_string()),
             }
         }
     }

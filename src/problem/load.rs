@@ -8,7 +8,7 @@ use super::spec::{self, NumberOrExpr, Spec};
 use super::{Field, Problem};
 use crate::expr::{self, names, slots_used, Allowed, Definitions, Expr, Hoisted, LangError, Program, Slot};
 use crate::grid::MAX_DIM;
-use crate::integrate::Tableau;
+use crate::integrate::{Tableau, TimeStep};
 use crate::kernel::Kernel;
 use crate::rhs::{Fields, Flux, FluxBlock};
 use crate::stencil::Needs;
@@ -59,36 +59,6 @@ pub struct Overrides {
     /// `--set KEY=VALUE`: any key of the file (dotted path, e.g. `kernel.order=6`,
     /// `params.delta=0.25`, `functions."psi(s)"="…"`), applied in order after the file.
     pub set: Vec<String>,
-}
-
-/// How the time step is chosen.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum StepChoice {
-    /// A fixed step (shortened to land on t_end).
-    Dt(f64),
-    /// A fraction of the computed stable step.
-    Cfl(f64),
-    /// Adaptive steps of an embedded pair, capped by a fraction of the stable step.
-    Adaptive {
-        /// The cap's fraction of the stable step.
-        cfl: f64,
-        /// Relative tolerance.
-        rtol: f64,
-        /// Absolute tolerance.
-        atol: f64,
-    },
-}
-
-impl StepChoice {
-    /// The solver's form.
-    pub fn time_step(&self) -> crate::solve::TimeStep {
-        use crate::solve::TimeStep;
-        match *self {
-            StepChoice::Dt(dt) => TimeStep::Fixed(dt),
-            StepChoice::Cfl(c) => TimeStep::Cfl(c),
-            StepChoice::Adaptive { cfl, .. } => TimeStep::Adaptive { cfl },
-        }
-    }
 }
 
 /// Default tolerances of adaptive stepping.
@@ -161,7 +131,7 @@ pub struct Loaded {
     /// Its name.
     pub scheme_name: String,
     /// Time step choice.
-    pub step: StepChoice,
+    pub step: TimeStep,
     /// Blow-up threshold factor.
     pub max_growth: f64,
     /// Output, if any.
@@ -178,8 +148,8 @@ pub struct Loaded {
 
 impl Loaded {
     /// The discretisation the file asks for: its kernel, h and ε.
-    pub fn scheme(&self) -> crate::solve::Scheme {
-        crate::solve::Scheme {
+    pub fn discretisation(&self) -> crate::rhs::Discretisation {
+        crate::rhs::Discretisation {
             kernel: self.kernel.clone(),
             h: self.h,
             eps: self.eps,
@@ -680,9 +650,9 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         return Err(cx.err("--dt/--cfl", "give either --dt or --cfl, not both"));
     }
     let step = if let Some(s) = &ov.dt {
-        StepChoice::Dt(positive("--dt", option("--dt", s)?, format!("--dt {s}"))?)
+        TimeStep::Fixed(positive("--dt", option("--dt", s)?, format!("--dt {s}"))?)
     } else if let Some(s) = &ov.cfl {
-        StepChoice::Cfl(positive("--cfl", option("--cfl", s)?, format!("--cfl {s}"))?)
+        TimeStep::Cfl(positive("--cfl", option("--cfl", s)?, format!("--cfl {s}"))?)
     } else {
         match (&spec.time.dt, spec.time.cfl) {
             (Some(_), Some(_)) => {
@@ -691,9 +661,9 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
                     "both dt and cfl are given; give one (a fixed step, or a fraction of the stable step)",
                 ))
             }
-            (Some(dt), None) => StepChoice::Dt(positive("time.dt", constant("time.dt", dt)?, format!("dt = {dt}"))?),
-            (None, Some(c)) => StepChoice::Cfl(positive("time.cfl", c, format!("cfl = {c}"))?),
-            (None, None) => StepChoice::Cfl(DEFAULT_CFL),
+            (Some(dt), None) => TimeStep::Fixed(positive("time.dt", constant("time.dt", dt)?, format!("dt = {dt}"))?),
+            (None, Some(c)) => TimeStep::Cfl(positive("time.cfl", c, format!("cfl = {c}"))?),
+            (None, None) => TimeStep::Cfl(DEFAULT_CFL),
         }
     };
 
@@ -701,7 +671,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
     let rtol = positive("time.rtol", spec.time.rtol.unwrap_or(DEFAULT_RTOL), "rtol".into())?;
     let atol = positive("time.atol", spec.time.atol.unwrap_or(DEFAULT_ATOL), "atol".into())?;
     let step = match step {
-        StepChoice::Cfl(cfl) if tableau.b_hat.is_some() => StepChoice::Adaptive { cfl, rtol, atol },
+        TimeStep::Cfl(cfl) if tableau.b_hat.is_some() => TimeStep::Adaptive { cfl, rtol, atol },
         other => {
             if spec.time.rtol.is_some() || spec.time.atol.is_some() {
                 return Err(cx.err(
@@ -715,7 +685,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             other
         }
     };
-    let max_growth = spec.time.max_growth.unwrap_or(crate::solve::DEFAULT_MAX_GROWTH);
+    let max_growth = spec.time.max_growth.unwrap_or(crate::integrate::DEFAULT_MAX_GROWTH);
     if max_growth.is_nan() || max_growth <= 1.0 {
         return Err(cx.err(
             "time.max_growth",

@@ -14,6 +14,7 @@
 //!
 //! The stencil knows nothing of the flux f: it is told which outputs ([`Needs`]) to compute.
 
+pub mod cost;
 mod direct;
 mod fft;
 
@@ -83,11 +84,7 @@ impl Stencil {
         let dim = kernel.dim();
         assert!(dim <= MAX_DIM);
         let radius = kernel.support() * eps;
-        // Largest m with m·h < radius.
-        let mut m = (radius / h).floor() as usize;
-        if m as f64 * h >= radius && m > 0 {
-            m -= 1;
-        }
+        let m = Self::half_width_for(radius, h);
         let hn = h.powi(dim as i32);
         let center = hn * kernel.zeta_eps(&vec![0.0; dim], eps);
         let mut offsets = Vec::new();
@@ -145,7 +142,17 @@ impl Stencil {
     pub fn eps(&self) -> f64 {
         self.eps
     }
-    /// m: offsets satisfy |k_d| ≤ m on every axis.
+    /// The half-width m a stencil of support radius `radius` has on spacing `h`: the
+    /// largest m with m·h < radius (without building the stencil).
+    pub fn half_width_for(radius: f64, h: f64) -> usize {
+        let mut m = (radius / h).floor() as usize;
+        if m as f64 * h >= radius && m > 0 {
+            m -= 1;
+        }
+        m
+    }
+
+    /// Half-width m: offsets run over −m … m on every axis.
     pub fn half_width(&self) -> usize {
         self.half_width
     }

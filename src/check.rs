@@ -1,0 +1,279 @@
+//! `kpde check`: what the solver will do with a problem file, without solving — as a typed
+//! [`CheckReport`] whose `Display` is the command's text.
+
+use crate::calibrate::{Calibration, Source};
+use crate::expr::names::{coord_name, grad_name, slot_name};
+use crate::expr::Slot;
+use crate::integrate::TimeStep;
+use crate::rhs::Engine;
+use crate::run::{format_bytes, resource_guard, RunError};
+use crate::solve::initial_stable_step;
+use crate::stability::StableStep;
+use crate::stencil::Stencil;
+use std::fmt;
+
+/// What `kpde check` reports.
+#[derive(Clone, Debug)]
+pub struct CheckReport {
+    /// The report's lines as `kpde check` prints them (label, text).
+    pub lines: Vec<(String, String)>,
+    /// Grid points per axis.
+    pub shape: Vec<usize>,
+    /// Stencil half-width m and taps.
+    pub half_width: usize,
+    /// Taps with non-zero weight.
+    pub taps: usize,
+    /// The engine the automatic choice (or the setting) gives.
+    pub engine: &'static str,
+    /// The stable step at t = 0, when it can be estimated.
+    pub stable_dt: Option<f64>,
+    /// The step the run starts with, and the number of steps (at least, when adaptive).
+    pub dt: Option<f64>,
+    /// Steps to t_end.
+    pub steps: Option<u64>,
+    /// The memory estimate per process (the figure the run's guard compares), bytes.
+    pub memory_bytes: f64,
+    /// Regime warnings.
+    pub warnings: Vec<String>,
+}
+
+impl fmt::Display for CheckReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for (label, text) in &self.lines {
+            writeln!(f, "{label:<13} {text}")?;
+        }
+        for w in &self.warnings {
+            writeln!(f, "{:<13} {w}", "warning")?;
+        }
+        Ok(())
+    }
+}
+
+/// Check `run`'s problem with `engine` chosen under `calibration` (named as the user gave it
+/// in `engine_name`), without solving.
+pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, RunError> {
+    let l = &run.loaded;
+    let p = &l.problem;
+    let dim = p.dim;
+    let file = l.path.display().to_string();
+    let memory = resource_guard(l, run.settings.max_memory, 1)?;
+    let mut lines: Vec<(String, String)> = Vec::new();
+    let mut put = |label: &str, text: String| lines.push((label.to_string(), text));
+    put("problem", format!("{} ({file})", p.title));
+    put("dimension", format!("{dim}"));
+    put(
+        "domain",
+        format!("lower {:?}, upper {:?}, t_end = {}", p.lower, p.upper, p.t_end),
+    );
+    let grid = crate::grid::Grid::new(&p.lower, &p.upper, l.h).map_err(|e| RunError::Refused {
+        file: file.clone(),
+        what: format!("discretisation.h: {e}"),
+    })?;
+    let shape = grid.shape().to_vec();
+    let per_axis: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
+    put(
+        "grid",
+        format!("{} points ({} per axis), h = {}", grid.len(), per_axis.join(" × "), l.h),
+    );
+    let ks = &l.kernel_settings;
+    put(
+        "kernel",
+        format!(
+            "{} φ_{{{dim},{}}}, order {}, scales {:?}, support radius = eps = {}",
+            ks.base, ks.k, ks.order, ks.scales, l.eps
+        ),
+    );
+    let stencil = Stencil::new(&l.kernel, l.h, l.eps);
+    put(
+        "stencil",
+        format!(
+            "m = {} (eps/h = {:.3}), {} taps with non-zero weight",
+            stencil.half_width(),
+            l.eps / l.h,
+            stencil.taps()
+        ),
+    );
+    put("f", format!("{}", l.flux.expr));
+    put(
+        "compiled f",
+        format!(
+            "{} vector instructions per block of {} points, {} registers",
+            l.flux.instructions,
+            crate::expr::CHUNK,
+            l.flux.registers
+        ),
+    );
+    if let Some((fields, left)) = l.flux.hoisted {
+        put(
+            "hoisted",
+            format!(
+                "{fields} sub-expression(s) of the coordinates alone, computed once per grid point \
+                 ({left} instructions per block remain; --no-hoist: every stage)"
+            ),
+        );
+    }
+    let reads: Vec<String> = l.flux.slots.iter().map(|s| slot_name(*s, dim)).collect();
+    put(
+        "f reads",
+        if reads.is_empty() {
+            "nothing (a constant)".into()
+        } else {
+            reads.join(", ")
+        },
+    );
+    let yes = |b: bool| if b { "yes" } else { "no" };
+    let mut conv = vec![format!("[rho] {}", yes(l.flux.slots.contains(&Slot::Rho)))];
+    for d in 0..dim {
+        conv.push(format!(
+            "d{}[rho] {}",
+            coord_name(d, dim),
+            yes(l.flux.slots.contains(&Slot::Grad(d)))
+        ));
+    }
+    let needed = l
+        .flux
+        .slots
+        .iter()
+        .filter(|s| matches!(s, Slot::Rho | Slot::Grad(_)))
+        .count();
+    put(
+        "convolutions",
+        format!(" {}  ({needed} of {} needed)", conv.join(", "), dim + 1)
+            .trim_start()
+            .to_string(),
+    );
+    let cal: &Calibration = &run.settings.calibration;
+    let picked = run
+        .settings
+        .engine
+        .resolve(&grid, &stencil, &p.flux.needs(), cal.direct_over_fft);
+    let origin = match &cal.source {
+        Source::BuiltIn => "built in; `kpde calibrate` measures this machine".to_string(),
+        Source::File(p) => format!("calibrated, {}", p.display()),
+        Source::Ignored(p, why) => format!("built in: {} ignored ({why})", p.display()),
+        Source::Checkpoint => "from the checkpoint".to_string(),
+    };
+    let engine = if picked == Engine::Fft { "fft" } else { "direct" };
+    put(
+        "engine",
+        format!(
+            "{engine_name} → {engine} (direct/FFT cost ratio {:.3}, {origin})",
+            cal.direct_over_fft
+        ),
+    );
+    put("df/drho", format!("{}", l.flux.d_rho));
+    for d in 0..dim {
+        put(&format!("df/d{}", grad_name(d, dim)), format!("{}", l.flux.d_grad[d]));
+    }
+    put("initial", format!("{}", l.initial_expr));
+    put(
+        "exact",
+        match &l.exact_expr {
+            Some(e) => format!("{e}"),
+            None => "(not given: no error report)".into(),
+        },
+    );
+    let estimate = initial_stable_step(p, &l.discretisation(), &l.tableau);
+    let (mut dt_out, mut steps_out) = (None, None);
+    match &estimate {
+        Ok(st) => {
+            put("stable step", stable_text(st, l.eps, &l.scheme_name));
+            if st.non_finite > 0 {
+                put(
+                    "",
+                    format!(
+                        "({} grid points where a derivative of f is not finite: bounded by difference quotients of f)",
+                        st.non_finite
+                    ),
+                );
+            }
+            let base = |c: f64| if st.dt.is_infinite() { c * l.eps } else { c * st.dt };
+            let (dt, text) = match l.step {
+                TimeStep::Fixed(dt) => (
+                    dt,
+                    format!("dt = {dt:.6e} (fixed; {:.2} × the stable step)", dt / st.dt),
+                ),
+                TimeStep::EpsFraction(c) => (c * l.eps, format!("dt = {:.6e} ({c} × eps)", c * l.eps)),
+                TimeStep::Cfl(c) => (
+                    base(c),
+                    format!(
+                        "dt = {:.6e} (cfl {c} × stable step; re-estimated every 10 steps)",
+                        base(c)
+                    ),
+                ),
+                TimeStep::Adaptive { cfl, rtol, atol } => (
+                    base(cfl),
+                    format!(
+                        "adaptive, rtol {rtol:e}, atol {atol:e}; each step at most {:.6e} (cfl {cfl} × stable step)",
+                        base(cfl)
+                    ),
+                ),
+            };
+            put("time step", text);
+            let steps = ((p.t_end / dt) - 1e-9).ceil().max(1.0) as u64;
+            put(
+                "",
+                format!(
+                    "{}{steps} steps of {} ({} right-hand sides)",
+                    if matches!(l.step, TimeStep::Adaptive { .. }) {
+                        "at least "
+                    } else {
+                        ""
+                    },
+                    l.scheme_name,
+                    steps * l.tableau.stages() as u64
+                ),
+            );
+            (dt_out, steps_out) = (Some(dt), Some(steps));
+        }
+        Err(e) if e.is_input_error() => {
+            return Err(RunError::Input {
+                file,
+                source: e.clone(),
+            })
+        }
+        Err(e) => put("stable step", format!("not available: {e}")),
+    }
+    put(
+        "memory",
+        format!(
+            "≈ {} (the run's guard compares this with the limit{})",
+            format_bytes(memory.bytes),
+            run.settings
+                .max_memory
+                .map(|m| format!(" of {}", format_bytes(m)))
+                .unwrap_or_default()
+        ),
+    );
+    let stable_dt = estimate.as_ref().ok().map(|s| s.dt);
+    let warnings = crate::stability::regime_warnings(l.h, l.eps, stable_dt, l.step.fixed());
+    Ok(CheckReport {
+        lines,
+        shape,
+        half_width: stencil.half_width(),
+        taps: stencil.taps(),
+        engine,
+        stable_dt,
+        dt: dt_out,
+        steps: steps_out,
+        memory_bytes: memory.bytes,
+        warnings,
+    })
+}
+
+fn stable_text(st: &StableStep, eps: f64, scheme: &str) -> String {
+    let sig: Vec<String> = st.sigma_grad.iter().map(|s| format!("{:.4}/eps", s * eps)).collect();
+    let dg: Vec<String> = st.max_d_grad.iter().map(|v| format!("{v:.4e}")).collect();
+    format!(
+        "{:.6e} = {:.4}·eps at t = 0 ({scheme}: R_im = {:.4}, R_re = {:.4}; \
+         max|df/d(grad rho)| = [{}], gradient symbol max = [{}]; max|df/drho| = {:.4e}, value symbol max = {:.4})",
+        st.dt,
+        st.dt / eps,
+        st.r_imag,
+        st.r_real,
+        dg.join(", "),
+        sig.join(", "),
+        st.max_d_rho,
+        st.sigma_values
+    )
+}
