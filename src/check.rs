@@ -229,7 +229,7 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         Err(e) if e.is_input_error() => {
             return Err(RunError::Input {
                 file,
-                source: e.clone(),
+                source: Box::new(e.clone()),
             })
         }
         Err(e) => put("stable step", format!("not available: {e}")),

@@ -3,9 +3,7 @@
 //! Points are stored row-major: the last axis varies fastest. The grid evaluates nothing;
 //! it only maps between flat indices, multi-indices and coordinates.
 
-/// Largest supported grid dimension (the kernels exist for any n; a grid beyond this many
-/// axes cannot be stored on one machine anyway).
-pub const MAX_DIM: usize = 8;
+pub use crate::fields::MAX_DIM;
 
 /// Errors in building a grid.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

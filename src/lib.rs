@@ -50,6 +50,7 @@ pub mod decomposition;
 #[cfg(feature = "mpi")]
 pub mod distributed;
 pub mod expr;
+pub mod fields;
 pub mod files;
 pub mod grid;
 pub mod integrate;

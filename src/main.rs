@@ -8,7 +8,6 @@ mod cli;
 use clap::Parser;
 use cli::args::{CalibrateArgs, Cli, Command, CommonArgs, NewArgs, RunArgs};
 use kpde::calibrate::Calibration;
-use kpde::integrate::TimeStep;
 use kpde::problem::load::Overrides;
 use kpde::rhs::Engine;
 use kpde::run::{Cancel, Progress, Run, RunError, Settings, Summary};
@@ -170,29 +169,37 @@ impl Drop for Bar {
 }
 
 /// The run to do: continued from a checkpoint, or the file with the command line's values.
-pub fn prepare(args: &RunArgs, ranks: usize, rank: Option<usize>) -> Result<Run, ExitCode> {
-    let s = settings(&args.common, ranks, !args.no_overlap)?;
+/// Failures are printed when `talk` (not by MPI ranks other than 0); the exit code is returned.
+pub fn prepare(args: &RunArgs, ranks: usize, rank: Option<usize>, talk: bool) -> Result<Run, u8> {
+    let s = settings(&args.common, ranks, !args.no_overlap).map_err(|_| 2u8)?;
     let run = match &args.resume {
         Some(dir) => Run::resume(dir, s, ranks, rank),
         None => {
-            let file = args
-                .common
-                .file
-                .clone()
-                .ok_or_else(|| bad_input("kpde run: give a problem file (see 'kpde run --help')"))?;
+            let Some(file) = args.common.file.clone() else {
+                if talk {
+                    bad_input("kpde run: give a problem file (see 'kpde run --help')");
+                }
+                return Err(2);
+            };
             kpde::problem::load::load_file(&file, &overrides(&args.common, args.out.clone()))
                 .map_err(RunError::from)
                 .and_then(|l| Run::new(l, overrides(&args.common, args.out.clone()), s, None, ranks))
         }
     };
-    run.map_err(|e| failed(e, false))
+    run.map_err(|e| {
+        let code = e.exit_code();
+        if talk {
+            failed(e, false);
+        }
+        code
+    })
 }
 
 fn run(args: RunArgs) -> ExitCode {
     let cancel = cancel_on_signals();
-    let run = match prepare(&args, 1, None) {
+    let run = match prepare(&args, 1, None, true) {
         Ok(r) => r,
-        Err(code) => return code,
+        Err(code) => return ExitCode::from(code),
     };
     let talk = !args.quiet && !args.json;
     if !args.quiet {
@@ -215,7 +222,7 @@ fn run(args: RunArgs) -> ExitCode {
                     eprintln!("kpde: wrote {}", dir.join("summary.json").display());
                 }
             }
-            print_summary(&run, &summary, args.json);
+            print_summary(&summary, args.json);
             ExitCode::SUCCESS
         }
         Err(e) => failed(e, talk),
@@ -223,66 +230,11 @@ fn run(args: RunArgs) -> ExitCode {
 }
 
 /// The summary as one JSON object, or as text.
-pub fn print_summary(run: &Run, s: &Summary, json: bool) {
+pub fn print_summary(s: &Summary, json: bool) {
     if json {
         println!("{}", s.to_json());
-        return;
-    }
-    let sol = &s.solution;
-    println!("{}", s.title);
-    println!(
-        "  grid     {} points {:?}, h = {}, eps = {}, stencil m = {} ({} taps)",
-        s.points, s.shape, s.h, s.eps, s.half_width, s.taps
-    );
-    let dt_text = if sol.dt_min < sol.dt * (1.0 - 1e-9) {
-        format!("dt from {:.6e} to {:.6e}", sol.dt_min, sol.dt)
     } else {
-        format!("dt = {:.6e}", sol.dt)
-    };
-    let (name, steps, t_end) = (&s.scheme, s.steps, s.t_end);
-    match (&sol.stable, run.loaded.step) {
-        (Some(st), TimeStep::Adaptive { cfl, rtol, atol }) => println!(
-            "  time     {name} adaptive (rtol {rtol:e}, atol {atol:e}, capped by cfl {cfl} × stable step {:.6e}): \
-             {steps} steps, {} rejected, {dt_text}, to t = {t_end}",
-            st.dt, s.rejected_steps
-        ),
-        (Some(st), TimeStep::Cfl(c)) => println!(
-            "  time     {name}: {steps} steps, {dt_text}, to t = {t_end} (cfl {c} × stable step, {:.6e} at t = 0, \
-             smallest {:.6e})",
-            st.dt,
-            sol.stable_dt_min.unwrap_or(st.dt)
-        ),
-        _ => println!("  time     {name}: {steps} steps, {dt_text}, to t = {t_end}"),
-    }
-    match &sol.errors {
-        Some(e) => {
-            println!(
-                "  error    linf_error {:.6e} (max over steps of |ρ − [ρ]|, worst at t = {:.4}, x = {:?})",
-                e.linf_error, e.linf_error_t, e.linf_error_x
-            );
-            println!(
-                "           linf_coef_error {:.6e}, at t_end: linf {:.6e}, l2 {:.6e}",
-                e.linf_coef_error, e.linf_error_final, e.l2_error_final
-            );
-        }
-        None => println!("  error    (no exact solution given)"),
-    }
-    println!(
-        "  cost     {:.3} s wall, {} right-hand sides, {} threads, engine {} (cost ratio {:.3}, {})",
-        s.wall_seconds, s.rhs_evaluations, s.threads, s.engine, s.engine_calibration.ratio, s.engine_calibration.source
-    );
-    if let Some(fs) = &s.fold_skipped {
-        let parts: Vec<String> = [("f", fs.f), ("exact", fs.exact)]
-            .iter()
-            .filter_map(|(k, v)| v.map(|v| format!("{:.0} % of {k}'s", 100.0 * v)))
-            .collect();
-        println!(
-            "  folding  skipped {} instructions (constant over their blocks; --no-fold: none)",
-            parts.join(", ")
-        );
-    }
-    if let Some(d) = &s.distribution {
-        println!("  ranks    {} ({:?} blocks)", d.ranks, d.decomposition);
+        print!("{s}");
     }
 }
 

@@ -168,6 +168,12 @@ impl ErrorTracker {
     }
 }
 
+/// The exponent ν with v = 2^ν, if v is a power of two.
+pub fn power_of_two(v: f64) -> Option<i32> {
+    let k = v.log2().round();
+    ((2f64.powi(k as i32) - v).abs() <= 1e-12 * v).then_some(k as i32)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -197,10 +203,4 @@ mod tests {
         t.record(e);
         assert!(t.report(1.0, |_| vec![]).unwrap().linf_error.is_nan());
     }
-}
-
-/// The exponent ν with v = 2^ν, if v is a power of two.
-pub fn power_of_two(v: f64) -> Option<i32> {
-    let k = v.log2().round();
-    ((2f64.powi(k as i32) - v).abs() <= 1e-12 * v).then_some(k as i32)
 }

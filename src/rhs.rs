@@ -10,7 +10,8 @@
 //! evaluated over blocks of points (structure of arrays), so a compiled expression can walk
 //! its code once per block.
 
-use crate::grid::{Grid, MAX_DIM};
+use crate::fields::MAX_DIM;
+use crate::grid::Grid;
 use crate::integrate::OdeSystem;
 use crate::kernel::Kernel;
 use crate::stencil::{cost, ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Stencil};
@@ -19,68 +20,7 @@ use std::sync::Arc;
 /// Points per flux block.
 pub const BLOCK: usize = 256;
 
-/// A view of `dim` fields (one slice per axis) restricted to a block of points.
-#[derive(Clone, Copy, Debug)]
-pub struct Fields<'a> {
-    axes: [&'a [f64]; MAX_DIM],
-    dim: usize,
-    len: usize,
-}
-
-impl<'a> Fields<'a> {
-    /// Fields stored axis-major with `stride` values per axis, restricted to
-    /// points `start .. start + len`.
-    pub fn new(data: &'a [f64], stride: usize, start: usize, len: usize) -> Self {
-        let dim = data.len().checked_div(stride).unwrap_or(0);
-        assert!(dim <= MAX_DIM);
-        let mut axes: [&'a [f64]; MAX_DIM] = [&[]; MAX_DIM];
-        for (d, a) in axes.iter_mut().enumerate().take(dim) {
-            *a = &data[d * stride + start..][..len];
-        }
-        Fields { axes, dim, len }
-    }
-    /// Fields given as one slice per axis, all of the same length.
-    pub fn from_axes(slices: &[&'a [f64]]) -> Self {
-        assert!(slices.len() <= MAX_DIM);
-        let len = slices.first().map_or(0, |s| s.len());
-        let mut axes: [&'a [f64]; MAX_DIM] = [&[]; MAX_DIM];
-        for (a, s) in axes.iter_mut().zip(slices) {
-            assert_eq!(s.len(), len, "fields of different lengths");
-            *a = s;
-        }
-        Fields {
-            axes,
-            dim: slices.len(),
-            len,
-        }
-    }
-    /// No fields at all (for inputs a computation does not read).
-    pub fn empty() -> Fields<'static> {
-        Fields {
-            axes: [&[]; MAX_DIM],
-            dim: 0,
-            len: 0,
-        }
-    }
-    /// Number of components (axes) stored.
-    pub fn dim(&self) -> usize {
-        self.dim
-    }
-    /// Component `d` over the block.
-    #[inline]
-    pub fn axis(&self, d: usize) -> &'a [f64] {
-        assert!(d < self.dim, "axis {d} of {} fields", self.dim);
-        self.axes[d]
-    }
-    /// Number of points.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-    /// True for an empty block.
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-}
+pub use crate::fields::Fields;
 
 /// The inputs of f on a block of grid points.
 #[derive(Clone, Copy, Debug)]

@@ -490,7 +490,7 @@ impl Comm for Single {
     fn local_grid(&self, global: &Grid, _half_width: usize) -> Result<Grid, SolveError> {
         Ok(global.clone())
     }
-    fn system<'c>(&'c self, semi: SemiDiscrete, _options: &SolveOptions) -> SemiDiscrete {
+    fn system(&self, semi: SemiDiscrete, _options: &SolveOptions) -> SemiDiscrete {
         semi
     }
     fn check(&self, _options: &SolveOptions) -> Result<(), SolveError> {

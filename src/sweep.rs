@@ -248,6 +248,7 @@ pub struct EntryValues {
 /// small run side by side, one thread each, on `jobs` workers; large ones one after the
 /// other with every thread. `dt_over_eps` fixes dt = c·ε (the paper's 0.05); otherwise the
 /// file's time step applies. `done` is called as each entry finishes.
+#[allow(clippy::too_many_arguments)]
 pub fn run_entries(
     text: &str,
     file: &str,
@@ -638,7 +639,10 @@ fn series_of(l: &crate::problem::load::Loaded) -> Option<char> {
 }
 
 /// The (h, ε) pairs of a request, and the ones skipped for ε ≤ h.
-fn pairs_of(req: &SweepRequest, series: Option<char>) -> Result<(Vec<(f64, f64)>, Vec<(f64, f64)>), SweepError> {
+/// (h, ε) pairs.
+type Pairs = Vec<(f64, f64)>;
+
+fn pairs_of(req: &SweepRequest, series: Option<char>) -> Result<(Pairs, Pairs), SweepError> {
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
     let (mut pairs, mut skipped) = (Vec::new(), Vec::new());
     if req.paper_table {
@@ -931,6 +935,14 @@ pub struct BenchRow {
 }
 
 impl BenchRow {
+    /// `h=2^-12, eps=2^-7` (or the numbers, if not powers of two).
+    pub fn label(&self) -> String {
+        match (power_of_two(self.h), power_of_two(self.eps)) {
+            (Some(a), Some(b)) => format!("h=2^{a}, eps=2^{b}"),
+            _ => format!("h={:.3e}, eps={:.3e}", self.h, self.eps),
+        }
+    }
+
     /// Multiply-adds per second of the time loop.
     pub fn rate(&self) -> f64 {
         self.multiply_adds / self.solution.wall_seconds
@@ -976,4 +988,33 @@ pub fn work_precision(
         rows.push(row);
     }
     Ok(rows)
+}
+
+/// `bench.csv`: a row per run of a work-precision study.
+pub fn bench_csv(rows: &[BenchRow]) -> Vec<u8> {
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    let header = "h,eps,points,taps,steps,rhs_evaluations,engine,threads,wall_seconds,linf_error,multiply_adds,\
+                  multiply_adds_per_second";
+    let write = |csv: &mut csv::Writer<Vec<u8>>, r: &BenchRow| {
+        let s = &r.solution;
+        csv.serialize((
+            format!("{:e}", r.h),
+            format!("{:e}", r.eps),
+            s.points,
+            s.taps,
+            s.steps,
+            s.rhs_evaluations,
+            s.engine,
+            s.threads,
+            format!("{:.4}", s.wall_seconds),
+            format!("{:e}", r.linf_error),
+            format!("{:e}", r.multiply_adds),
+            format!("{:e}", r.rate()),
+        ))
+    };
+    csv.write_record(header.split(',')).expect("writing to memory");
+    for r in rows {
+        write(&mut csv, r).expect("writing to memory");
+    }
+    csv.into_inner().expect("writing to memory")
 }

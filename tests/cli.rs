@@ -1,5 +1,7 @@
 //! The real `kpde` binary, run in temporary directories: exit codes, messages and JSON.
 
+use approx::assert_abs_diff_eq;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -96,7 +98,7 @@ fn the_good_problem_runs_and_prints_one_json_object() {
         assert!(v.get(key).is_some_and(|x| !x.is_null()), "missing {key} in {v}");
     }
     assert_eq!(v["points"], 257);
-    assert!((v["t_end"].as_f64().unwrap() - 0.25).abs() < 1e-12);
+    assert_abs_diff_eq!(v["t_end"].as_f64().unwrap(), 0.25, epsilon = 1e-12);
     // A smooth bump transported by a 4th-order kernel at ε = 2⁻⁴: small but not zero.
     let e = v["linf_error"].as_f64().unwrap();
     assert!(e > 0.0 && e < 2e-2, "linf_error = {e}");

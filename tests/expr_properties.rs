@@ -7,6 +7,8 @@
 //!   simplification preserve values wherever the original is finite);
 //! - symbolic derivatives against Richardson-extrapolated central differences.
 
+use approx::assert_abs_diff_eq;
+
 use kpde::expr::{diff, eval, parse, Allowed, Cmp, Definitions, Expr, Program};
 use kpde::rhs::Fields;
 use proptest::prelude::*;
@@ -415,7 +417,7 @@ fn two_hoisted_fields_keep_their_places() {
     assert_eq!(got, compiled_values(&e, &pts));
     for (i, p) in pts.iter().enumerate() {
         let want = p[1].sin() * p[4] + p[2].cos() / (1.0 + p[1] * p[1]) * p[5] - p[3];
-        assert!((got[i] - want).abs() <= 1e-12 * (1.0 + want.abs()));
+        assert_abs_diff_eq!(got[i], want, epsilon = 1e-12 * (1.0 + want.abs()));
     }
 }
 

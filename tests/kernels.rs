@@ -1,6 +1,8 @@
 //! Kernels against independent truth: the paper's Table 1, moments by numerical
 //! quadrature, derivatives by finite differences.
 
+use approx::assert_abs_diff_eq;
+
 mod common;
 
 use common::composite_rule;
@@ -62,9 +64,9 @@ fn table_1_reproduced() {
 fn the_paper_data_profiles_have_their_line_normalisation() {
     // errata §3: (9/16)(1−r)⁶(35r²+18r+3) and (3/2)(1−r)⁴(4r+1) have unit integral on R.
     let a = Wendland::with_normalisation(2, 2, 1);
-    assert!((a.constant() - 9.0 / 16.0).abs() < 1e-15);
+    assert_abs_diff_eq!(a.constant(), 9.0 / 16.0, epsilon = 1e-15);
     let b = Wendland::with_normalisation(2, 1, 1);
-    assert!((b.constant() - 1.5).abs() < 1e-15);
+    assert_abs_diff_eq!(b.constant(), 1.5, epsilon = 1e-15);
 }
 
 /// ∫_{Rⁿ} x^α ζ(x) dx for every α with |α| ≤ max_deg, by quadrature in polar/spherical
@@ -169,8 +171,8 @@ fn derivatives_match_finite_differences() {
                 );
                 // The fused form factors (1 − r)^e differently: equal up to rounding.
                 let (v, dv) = w.value_and_derivative(r);
-                assert!((v - w.value(r)).abs() <= 1e-14 * w.constant());
-                assert!((dv - w.derivative(r)).abs() <= 1e-14 * w.constant());
+                assert_abs_diff_eq!(v, w.value(r), epsilon = 1e-14 * w.constant());
+                assert_abs_diff_eq!(dv, w.derivative(r), epsilon = 1e-14 * w.constant());
             }
         }
     }

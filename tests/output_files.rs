@@ -1,6 +1,8 @@
 //! What a run writes, read back: CSV, VTK image data, the .pvd series, PNG pictures and
 //! summary.json, checked by their values; and files are never half-written.
 
+use approx::assert_abs_diff_eq;
+
 use std::path::Path;
 use std::process::Command;
 
@@ -95,7 +97,7 @@ fn a_2d_run_writes_csv_vti_pvd_png_and_summary_with_consistent_values() {
     for r in &rows {
         let rho0 = (1.0 - (r[0] * r[0] + r[1] * r[1]) / 0.36).max(0.0).powi(5);
         assert!((r[2] - rho0).abs() < 1e-14 && (r[4] - rho0).abs() < 1e-14, "{r:?}");
-        assert!((r[5] - (r[3] - r[4])).abs() < 1e-15, "error column = rho_rec − exact");
+        assert_abs_diff_eq!(r[5], r[3] - r[4], epsilon = 1e-15);
     }
 
     // The last snapshot is at t_end: its largest |error| is the summary's linf_error_final.

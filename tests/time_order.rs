@@ -1,6 +1,8 @@
 //! Observed orders of the Runge–Kutta methods on an ODE with a known solution, and the
 //! promise that a step allocates nothing after the first.
 
+use approx::assert_abs_diff_eq;
+
 use kpde::integrate::{Integrator, OdeSystem, Tableau};
 use kpde::metrics::observed_orders;
 
@@ -38,20 +40,20 @@ fn orders(tableau: &Tableau) -> Vec<f64> {
 #[test]
 fn rk4_is_fourth_order() {
     for o in orders(&Tableau::rk4()) {
-        assert!((o - 4.0).abs() < 0.2, "RK4 observed order {o}");
+        assert_abs_diff_eq!(o, 4.0, epsilon = 0.2);
     }
 }
 
 #[test]
 fn ssprk3_is_third_order() {
     for o in orders(&Tableau::ssprk3()) {
-        assert!((o - 3.0).abs() < 0.2, "SSP-RK3 observed order {o}");
+        assert_abs_diff_eq!(o, 3.0, epsilon = 0.2);
     }
 }
 
 #[test]
 fn euler_is_first_order() {
     for o in orders(&Tableau::euler()) {
-        assert!((o - 1.0).abs() < 0.15, "Euler observed order {o}");
+        assert_abs_diff_eq!(o, 1.0, epsilon = 0.15);
     }
 }

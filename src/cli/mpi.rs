@@ -54,7 +54,7 @@ pub fn run(args: RunArgs) -> ExitCode {
     if args.common.threads.is_none() {
         args.common.threads = Some(threads);
     }
-    let prepared = prepare_quiet(&args, size, world.rank() as usize, root);
+    let prepared = prepare(&args, size, Some(world.rank() as usize), root);
     let status = kpde::run::distributed::worst(&world, prepared.as_ref().err().map_or(0, |c| *c));
     let run = match (prepared, status) {
         (Ok(r), 0) => r,
@@ -76,34 +76,10 @@ pub fn run(args: RunArgs) -> ExitCode {
     match run.execute_distributed(&world, &mut kpde::run::Quiet, &cancel) {
         Ok(summary) => {
             if root {
-                print_summary(&run, &summary, args.json);
+                print_summary(&summary, args.json);
             }
             ExitCode::SUCCESS
         }
         Err(e) => quiet_fail(e),
     }
-}
-
-/// [`prepare`] with only rank 0 printing; the exit code of a refusal.
-fn prepare_quiet(args: &RunArgs, size: usize, rank: usize, root: bool) -> Result<kpde::run::Run, u8> {
-    if root {
-        prepare(args, size, Some(rank)).map_err(|_| 2)
-    } else {
-        prepare_silent(args, size, rank)
-    }
-}
-
-fn prepare_silent(args: &RunArgs, size: usize, rank: usize) -> Result<kpde::run::Run, u8> {
-    let s = crate::settings(&args.common, size, !args.no_overlap).map_err(|_| 2u8)?;
-    match &args.resume {
-        Some(dir) => kpde::run::Run::resume(dir, s, size, Some(rank)),
-        None => {
-            let file = args.common.file.clone().ok_or(2u8)?;
-            let ov = crate::overrides(&args.common, args.out.clone());
-            kpde::problem::load::load_file(&file, &ov)
-                .map_err(RunError::from)
-                .and_then(|l| kpde::run::Run::new(l, ov, s, None, size))
-        }
-    }
-    .map_err(|e| e.exit_code())
 }

@@ -3,7 +3,7 @@
 
 use super::args::{BenchArgs, KernelArgs, PlotArgs, SweepArgs};
 use crate::{bad_input, calibration, engine};
-use kpde::sweep::{parse_range, power_of_two, Source, SweepRequest};
+use kpde::sweep::{parse_range, Source, SweepRequest};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -178,33 +178,11 @@ pub fn bench(args: BenchArgs) -> ExitCode {
             return ExitCode::from(3);
         }
     };
-    let mut csv = csv::Writer::from_writer(Vec::new());
-    let header = "h,eps,points,taps,steps,rhs_evaluations,engine,threads,wall_seconds,linf_error,multiply_adds,multiply_adds_per_second";
-    let _ = csv.write_record(header.split(','));
-    let mut plot = Vec::new();
-    for r in &rows {
-        let s = &r.solution;
-        let _ = csv.serialize((
-            format!("{:e}", r.h),
-            format!("{:e}", r.eps),
-            s.points,
-            s.taps,
-            s.steps,
-            s.rhs_evaluations,
-            s.engine,
-            s.threads,
-            format!("{:.4}", s.wall_seconds),
-            format!("{:e}", r.linf_error),
-            format!("{:e}", r.multiply_adds),
-            format!("{:e}", r.rate()),
-        ));
-        let label = match (power_of_two(r.h), power_of_two(r.eps)) {
-            (Some(a), Some(b)) => format!("h=2^{a}, eps=2^{b}"),
-            _ => format!("h={:.3e}, eps={:.3e}", r.h, r.eps),
-        };
-        plot.push((s.wall_seconds, r.linf_error, label));
-    }
-    let bytes = csv.into_inner().unwrap_or_default();
+    let bytes = kpde::sweep::bench_csv(&rows);
+    let plot: Vec<(f64, f64, String)> = rows
+        .iter()
+        .map(|r| (r.solution.wall_seconds, r.linf_error, r.label()))
+        .collect();
     if let Err(e) = kpde::files::write_atomic(&out_dir.join("bench.csv"), &bytes) {
         eprintln!("error: could not write bench.csv: {e}");
         return ExitCode::from(3);
@@ -219,74 +197,34 @@ pub fn bench(args: BenchArgs) -> ExitCode {
 }
 
 pub fn kernels(args: KernelArgs) -> ExitCode {
-    use kpde::kernel::Kernel;
     if !(1..=kpde::grid::MAX_DIM).contains(&args.dim) {
         return bad_input(format!("--dim {}: expected 1 to {}", args.dim, kpde::grid::MAX_DIM));
     }
-    let kernel = match &args.scales {
-        Some(s) => match s
-            .split(',')
-            .map(|v| v.trim().parse::<f64>())
-            .collect::<Result<Vec<f64>, _>>()
-        {
-            Ok(v) => Kernel::wendland_with_scales(args.dim, args.k, args.order, &v),
-            Err(e) => return bad_input(format!("--scales {s}: {e}; expected numbers separated by commas")),
-        },
-        None => Kernel::wendland(args.dim, args.k, args.order),
+    let scales = match args
+        .scales
+        .as_deref()
+        .map(|s| s.split(',').map(|v| v.trim().parse::<f64>()).collect())
+    {
+        None => None,
+        Some(Ok(v)) => Some(v),
+        Some(Err::<Vec<f64>, _>(e)) => {
+            return bad_input(format!(
+                "--scales {}: {e}; expected numbers separated by commas",
+                args.scales.unwrap_or_default()
+            ))
+        }
     };
-    let kernel = match kernel {
-        Ok(k) => k,
+    let report = match kpde::kernel::KernelReport::new(args.dim, args.k, args.order, scales.as_deref()) {
+        Ok(r) => r,
         Err(e) => return bad_input(format!("kpde kernels: {e}")),
     };
-    let w = kpde::kernel::Wendland::new(args.dim, args.k);
-    let n = args.dim;
-    println!(
-        "base          φ_{{{n},{}}}(r) = c·(1 − r)₊^{}·p(r), c = {:.12}",
-        args.k,
-        w.exponent(),
-        w.constant()
-    );
-    let coeffs: Vec<String> = w
-        .polynomial()
-        .iter()
-        .enumerate()
-        .map(|(i, c)| format!("{c}·r^{i}"))
-        .collect();
-    println!("p(r)          {}", coeffs.join(" + "));
-    println!("kernel        {}", kernel.describe());
-    println!(
-        "order         {} (scales {:?}, weights {:?})",
-        kernel.order(),
-        kernel.scales(),
-        kernel.weights()
-    );
-    println!("support       |x| < {}", kernel.support());
-    match kernel.smoothness() {
-        Some(s) => println!("smoothness    C^{s}"),
-        None => println!("smoothness    (unknown)"),
-    }
-    let moments: Vec<String> = kernel.moments().iter().map(|v| format!("{v:.3e}")).collect();
-    if n == 1 {
-        println!(
-            "moments       ∫ x^j ζ(x) dx, j = 0 … {}: {}   (odd ones vanish by symmetry)",
-            kernel.order(),
-            moments.join(", ")
-        );
-    } else {
-        println!(
-            "moments       ∫ |x|^(2j) ζ(x) dx, j = 0 … {}: {}   (monomials of odd degree vanish by symmetry)",
-            kernel.order() / 2,
-            moments.join(", ")
-        );
-    }
+    print!("{report}");
     if let Some(p) = &args.plot {
-        match kpde::output::kernel_png(p, &kernel) {
-            Ok(()) => eprintln!("kpde kernels: wrote {}", p.display()),
-            Err(e) => {
-                eprintln!("error: could not write {}: {e}", p.display());
-                return ExitCode::from(3);
-            }
+        if let Err(e) = kpde::output::kernel_png(p, &report.kernel) {
+            eprintln!("error: could not write {}: {e}", p.display());
+            return ExitCode::from(3);
         }
+        eprintln!("kpde kernels: wrote {}", p.display());
     }
     ExitCode::SUCCESS
 }

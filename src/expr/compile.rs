@@ -15,7 +15,7 @@
 use super::eval::sign;
 use super::names::{slot_of, Slot};
 use super::{Cmp, Expr};
-use crate::rhs::Fields;
+use crate::fields::Fields;
 use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -433,9 +433,9 @@ impl Program {
             .map(|i| i as u32)
             .collect();
         // Fields travel as `Fields` (at most MAX_DIM of them): keep the costliest.
-        if hoisted.len() > crate::grid::MAX_DIM {
+        if hoisted.len() > crate::fields::MAX_DIM {
             hoisted.sort_by_key(|&i| std::cmp::Reverse(cost[i as usize]));
-            hoisted.truncate(crate::grid::MAX_DIM);
+            hoisted.truncate(crate::fields::MAX_DIM);
             hoisted.sort_unstable();
         }
         if hoisted.is_empty() {

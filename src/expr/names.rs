@@ -5,7 +5,7 @@
 //! the only names above three dimensions). Expressions are stored with the canonical name of
 //! each variable (the first form that applies), so `x1` and `x` are the same variable.
 
-use crate::grid::MAX_DIM;
+use crate::fields::MAX_DIM;
 
 /// What a variable stands for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

@@ -66,6 +66,82 @@ impl Kernel {
     }
 }
 
+/// What `kpde kernels` shows of a Wendland-based kernel: the base function, the combination,
+/// order, support, smoothness and moments ([`Kernel::moments`]).
+pub struct KernelReport {
+    /// The kernel.
+    pub kernel: Kernel,
+    /// Its base function φ_{n,k}.
+    pub base: Wendland,
+    /// Its moments.
+    pub moments: Vec<f64>,
+}
+
+impl KernelReport {
+    /// The report of the order-`order` kernel from φ_{dim,k} with `scales` (None: the defaults).
+    pub fn new(dim: usize, k: usize, order: usize, scales: Option<&[f64]>) -> Result<KernelReport, KernelError> {
+        let kernel = match scales {
+            Some(s) => Kernel::wendland_with_scales(dim, k, order, s)?,
+            None => Kernel::wendland(dim, k, order)?,
+        };
+        Ok(KernelReport {
+            moments: kernel.moments(),
+            base: Wendland::new(dim, k),
+            kernel,
+        })
+    }
+}
+
+impl fmt::Display for KernelReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (w, kernel) = (&self.base, &self.kernel);
+        let n = kernel.dim();
+        writeln!(
+            f,
+            "base          φ_{{{n},{}}}(r) = c·(1 − r)₊^{}·p(r), c = {:.12}",
+            w.k(),
+            w.exponent(),
+            w.constant()
+        )?;
+        let coeffs: Vec<String> = w
+            .polynomial()
+            .iter()
+            .enumerate()
+            .map(|(i, c)| format!("{c}·r^{i}"))
+            .collect();
+        writeln!(f, "p(r)          {}", coeffs.join(" + "))?;
+        writeln!(f, "kernel        {}", kernel.describe())?;
+        writeln!(
+            f,
+            "order         {} (scales {:?}, weights {:?})",
+            kernel.order(),
+            kernel.scales(),
+            kernel.weights()
+        )?;
+        writeln!(f, "support       |x| < {}", kernel.support())?;
+        match kernel.smoothness() {
+            Some(s) => writeln!(f, "smoothness    C^{s}")?,
+            None => writeln!(f, "smoothness    (unknown)")?,
+        }
+        let moments: Vec<String> = self.moments.iter().map(|v| format!("{v:.3e}")).collect();
+        if n == 1 {
+            writeln!(
+                f,
+                "moments       ∫ x^j ζ(x) dx, j = 0 … {}: {}   (odd ones vanish by symmetry)",
+                kernel.order(),
+                moments.join(", ")
+            )
+        } else {
+            writeln!(
+                f,
+                "moments       ∫ |x|^(2j) ζ(x) dx, j = 0 … {}: {}   (monomials of odd degree vanish by symmetry)",
+                kernel.order() / 2,
+                moments.join(", ")
+            )
+        }
+    }
+}
+
 /// Default scales a_j of Proposition 5.1 for orders 2, 4, …, 10 (the paper's Table 2
 /// extended with the same step): 1, 4/5, 3/5, 2/5, 1/5.
 pub const DEFAULT_SCALES: [f64; 5] = [1.0, 0.8, 0.6, 0.4, 0.2];

@@ -123,7 +123,7 @@ pub enum RunError {
         /// The problem file.
         file: String,
         /// The solver's reason.
-        source: SolveError,
+        source: Box<SolveError>,
     },
     /// The solve failed (blow-up, non-finite values, no stable step).
     #[error("{file}: the solve failed: {source}")]
@@ -131,7 +131,7 @@ pub enum RunError {
         /// The problem file.
         file: String,
         /// The solver's reason.
-        source: SolveError,
+        source: Box<SolveError>,
         /// The failure report written (summary.json, last_finite.csv), or why it was not.
         report: Result<Vec<PathBuf>, String>,
     },
@@ -437,7 +437,10 @@ impl Run {
     pub(crate) fn failure(&self, e: SolveError) -> RunError {
         let file = self.loaded.path.display().to_string();
         if e.is_input_error() {
-            return RunError::Input { file, source: e };
+            return RunError::Input {
+                file,
+                source: Box::new(e),
+            };
         }
         let report = match self.output_dir() {
             Some(dir) => {
@@ -450,7 +453,7 @@ impl Run {
         };
         RunError::Failed {
             file,
-            source: e,
+            source: Box::new(e),
             report,
         }
     }

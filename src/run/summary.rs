@@ -289,3 +289,78 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
         (h ^ b as u64).wrapping_mul(0x100000001b3)
     })
 }
+
+impl std::fmt::Display for Summary {
+    /// The text `kpde run` prints.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let sol = &self.solution;
+        writeln!(f, "{}", self.title)?;
+        writeln!(
+            f,
+            "  grid     {} points {:?}, h = {}, eps = {}, stencil m = {} ({} taps)",
+            self.points, self.shape, self.h, self.eps, self.half_width, self.taps
+        )?;
+        let dt_text = if sol.dt_min < sol.dt * (1.0 - 1e-9) {
+            format!("dt from {:.6e} to {:.6e}", sol.dt_min, sol.dt)
+        } else {
+            format!("dt = {:.6e}", sol.dt)
+        };
+        let (name, steps, t_end) = (&self.scheme, self.steps, self.t_end);
+        match (&sol.stable, self.cfl, self.rtol.zip(self.atol)) {
+            (Some(st), Some(cfl), Some((rtol, atol))) => writeln!(
+                f,
+                "  time     {name} adaptive (rtol {rtol:e}, atol {atol:e}, capped by cfl {cfl} × stable step {:.6e}): \
+                 {steps} steps, {} rejected, {dt_text}, to t = {t_end}",
+                st.dt, self.rejected_steps
+            )?,
+            (Some(st), Some(c), None) => writeln!(
+                f,
+                "  time     {name}: {steps} steps, {dt_text}, to t = {t_end} (cfl {c} × stable step, {:.6e} at t = 0, \
+                 smallest {:.6e})",
+                st.dt,
+                sol.stable_dt_min.unwrap_or(st.dt)
+            )?,
+            _ => writeln!(f, "  time     {name}: {steps} steps, {dt_text}, to t = {t_end}")?,
+        }
+        match &sol.errors {
+            Some(e) => {
+                writeln!(
+                    f,
+                    "  error    linf_error {:.6e} (max over steps of |ρ − [ρ]|, worst at t = {:.4}, x = {:?})",
+                    e.linf_error, e.linf_error_t, e.linf_error_x
+                )?;
+                writeln!(
+                    f,
+                    "           linf_coef_error {:.6e}, at t_end: linf {:.6e}, l2 {:.6e}",
+                    e.linf_coef_error, e.linf_error_final, e.l2_error_final
+                )?;
+            }
+            None => writeln!(f, "  error    (no exact solution given)")?,
+        }
+        writeln!(
+            f,
+            "  cost     {:.3} s wall, {} right-hand sides, {} threads, engine {} (cost ratio {:.3}, {})",
+            self.wall_seconds,
+            self.rhs_evaluations,
+            self.threads,
+            self.engine,
+            self.engine_calibration.ratio,
+            self.engine_calibration.source
+        )?;
+        if let Some(fs) = &self.fold_skipped {
+            let parts: Vec<String> = [("f", fs.f), ("exact", fs.exact)]
+                .iter()
+                .filter_map(|(k, v)| v.map(|v| format!("{:.0} % of {k}'s", 100.0 * v)))
+                .collect();
+            writeln!(
+                f,
+                "  folding  skipped {} instructions (constant over their blocks; --no-fold: none)",
+                parts.join(", ")
+            )?;
+        }
+        if let Some(d) = &self.distribution {
+            writeln!(f, "  ranks    {} ({:?} blocks)", d.ranks, d.decomposition)?;
+        }
+        Ok(())
+    }
+}

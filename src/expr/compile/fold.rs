@@ -579,13 +579,13 @@ mod tests {
         let eval = |lo: f64, fold: bool| {
             let xs: Vec<f64> = (0..CHUNK).map(|i| lo + i as f64 * 1e-4).collect();
             let mut out = vec![0.0; CHUNK];
-            let x = crate::rhs::Fields::new(&xs, CHUNK, 0, CHUNK);
+            let x = crate::fields::Fields::new(&xs, CHUNK, 0, CHUNK);
             p.eval_with(
                 0.0,
                 x,
-                crate::rhs::Fields::empty(),
+                crate::fields::Fields::empty(),
                 &[],
-                crate::rhs::Fields::empty(),
+                crate::fields::Fields::empty(),
                 &mut [&mut out],
                 fold,
             );
@@ -772,15 +772,15 @@ mod tests {
         let p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
         for (lo, expect_folded) in [(0.6, true), (0.4, false), (-1.2, true)] {
             let xs: Vec<f64> = (0..CHUNK).map(|i| lo + i as f64 * 1e-4).collect();
-            let x = crate::rhs::Fields::new(&xs, xs.len(), 0, xs.len());
+            let x = crate::fields::Fields::new(&xs, xs.len(), 0, xs.len());
             let (mut a, mut b) = (vec![1.0; CHUNK], vec![1.0; CHUNK]);
             let before = p.fold_counts();
             p.eval_with(
                 0.05,
                 x,
-                crate::rhs::Fields::empty(),
+                crate::fields::Fields::empty(),
                 &[],
-                crate::rhs::Fields::empty(),
+                crate::fields::Fields::empty(),
                 &mut [&mut a],
                 true,
             );
@@ -788,9 +788,9 @@ mod tests {
             p.eval_with(
                 0.05,
                 x,
-                crate::rhs::Fields::empty(),
+                crate::fields::Fields::empty(),
                 &[],
-                crate::rhs::Fields::empty(),
+                crate::fields::Fields::empty(),
                 &mut [&mut b],
                 false,
             );
