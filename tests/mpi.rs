@@ -309,8 +309,9 @@ fn sigusr1_checkpoints_every_rank_and_resume_with_the_same_ranks_ends_bitwise_li
         |p: &str| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(d.join(p)).unwrap()).unwrap() };
     let (a, b) = (read("full/summary.json"), read("part/summary.json"));
     for (k, v) in a.as_object().unwrap() {
-        // Times differ from run to run.
-        if k.ends_with("_seconds") {
+        // Times differ from run to run; the share folding skipped counts the resumed
+        // process's own evaluations (as in the single-process resume test of tests/cli.rs).
+        if k.ends_with("_seconds") || k == "fold_skipped" {
             continue;
         }
         assert_eq!(Some(v), b.get(k), "summary field {k} differs");

@@ -94,6 +94,7 @@ impl Run {
                     step,
                     checkpoint: written.map(|()| dir.clone()),
                     resume: format!("mpirun -np {size} kpde run --resume {}", dir.display()),
+                    ranks: Some(size),
                 });
             }
             Err(e) => return Err(self.failure(e)),

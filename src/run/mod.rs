@@ -137,7 +137,11 @@ pub enum RunError {
     },
     /// Stopped by the [`Cancel`] token, with a checkpoint (or the reason there is none).
     #[error("interrupted at t = {t} after step {step}; {}", match checkpoint {
-        Ok(dir) => format!("checkpoint in {}/checkpoint; continue with: {resume}", dir.display()),
+        Ok(dir) => format!(
+            "checkpoint{} in {}/checkpoint; continue with: {resume}",
+            ranks.map(|n| format!(" of {n} ranks")).unwrap_or_default(),
+            dir.display()
+        ),
         Err(e) => format!("the checkpoint could not be written: {e}"),
     })]
     Interrupted {
@@ -149,6 +153,8 @@ pub enum RunError {
         checkpoint: Result<PathBuf, String>,
         /// The command that continues the run.
         resume: String,
+        /// The processes of a distributed run.
+        ranks: Option<usize>,
     },
     /// Writing the results failed.
     #[error("could not write {path}: {source}")]
@@ -485,6 +491,7 @@ impl Run {
                     step,
                     checkpoint: written,
                     resume: format!("kpde run --resume {}", dir.display()),
+                    ranks: None,
                 });
             }
             Err(e) => return Err(self.failure(e)),
