@@ -372,13 +372,20 @@ pub fn solve_observed(
     dec: &Decomposed,
     observer: &mut dyn Observer,
 ) -> Result<DistributedSolution, SolveError> {
-    let (solution, end) = solve_on(dec, problem, disc, options, observer)?;
-    let (in_flight, exposed) = end.exchange_seconds.unwrap_or_default();
+    let track = options.track_errors && problem.exact.is_some();
+    let (solution, (reconstruction, exact, exchange)) =
+        solve_on(dec, problem, disc, options, observer, |sys: &HaloSystem<'_>, exact| {
+            (
+                dec.pick(sys.semi.reconstruction()),
+                track.then(|| dec.pick(exact)),
+                sys.exchange,
+            )
+        })?;
     Ok(DistributedSolution {
         solution,
-        reconstruction: end.reconstruction,
-        exact: end.exact,
-        exchange: Exchanged { in_flight, exposed },
+        reconstruction,
+        exact,
+        exchange,
     })
 }
 
@@ -395,9 +402,6 @@ pub fn solve(
 impl LocalSystem for HaloSystem<'_> {
     fn semi(&self) -> &SemiDiscrete {
         &self.semi
-    }
-    fn exchange_seconds(&self) -> Option<(f64, f64)> {
-        Some((self.exchange.in_flight, self.exchange.exposed))
     }
 }
 

@@ -222,8 +222,15 @@ impl SemiDiscrete {
     /// built-in cost ratio [`cost::BUILT_IN`]; resolve it first to use a calibration).
     pub fn with_engine(grid: Grid, kernel: &Kernel, eps: f64, flux: Arc<dyn Flux>, engine: Engine) -> Self {
         assert_eq!(grid.dim(), kernel.dim(), "kernel and grid dimensions differ");
-        assert_eq!(grid.dim(), flux.dim(), "flux and grid dimensions differ");
         let stencil = Stencil::new(kernel, grid.h(), eps);
+        Self::with_stencil(grid, stencil, flux, engine)
+    }
+
+    /// The same with a stencil already built (on `grid`'s spacing), so that a caller that
+    /// needed it first, for the engine choice, does not build it twice.
+    pub fn with_stencil(grid: Grid, stencil: Stencil, flux: Arc<dyn Flux>, engine: Engine) -> Self {
+        assert_eq!(grid.dim(), flux.dim(), "flux and grid dimensions differ");
+        assert_eq!(grid.h(), stencil.h(), "stencil and grid spacings differ");
         let engine: Box<dyn ConvolutionEngine> = match engine.resolve(&grid, &stencil, &flux.needs(), cost::BUILT_IN) {
             Engine::Fft => Box::new(FftEngine::new(&grid, &stencil)),
             _ => Box::new(DirectEngine::new(&grid, &stencil)),

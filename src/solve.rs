@@ -17,9 +17,7 @@ use std::time::Instant;
 pub use crate::integrate::TimeStep;
 pub use crate::rhs::Discretisation;
 
-/// Default blow-up threshold: max|ρ_i| beyond 100 × its initial value (or, for zero
-/// initial data, its value after the first step).
-pub const DEFAULT_MAX_GROWTH: f64 = crate::integrate::DEFAULT_MAX_GROWTH;
+pub use crate::integrate::DEFAULT_MAX_GROWTH;
 
 /// Options of a solve.
 #[derive(Clone, Debug)]
@@ -419,10 +417,6 @@ impl Observer for NoObserver {}
 pub trait LocalSystem: OdeSystem {
     /// The semi-discrete system inside (for the reconstruction, the stencil, the counts).
     fn semi(&self) -> &SemiDiscrete;
-    /// Seconds spent in halo exchanges so far: (in flight, not hidden by overlapped work).
-    fn exchange_seconds(&self) -> Option<(f64, f64)> {
-        None
-    }
 }
 
 impl LocalSystem for SemiDiscrete {
@@ -574,14 +568,14 @@ pub fn solve_observed(
     options: &SolveOptions,
     observer: &mut dyn Observer,
 ) -> Result<Solution, SolveError> {
-    with_threads(options.threads, || solve_on(&Single, problem, disc, options, observer)).map(|(s, _)| s)
+    with_threads(options.threads, || {
+        solve_on(&Single, problem, disc, options, observer, |_, _| ())
+    })
+    .map(|(s, ())| s)
 }
 
 /// Run `f` on a pool of `threads` workers (None: rayon's global pool).
-pub fn with_threads<T>(
-    threads: Option<usize>,
-    f: impl FnOnce() -> Result<T, SolveError> + Send,
-) -> Result<T, SolveError>
+fn with_threads<T>(threads: Option<usize>, f: impl FnOnce() -> Result<T, SolveError> + Send) -> Result<T, SolveError>
 where
     T: Send,
 {
@@ -609,30 +603,23 @@ pub(crate) fn positive(what: &'static str, value: f64) -> Result<f64, SolveError
     }
 }
 
-/// What a process holds at the end of [`solve_on`] besides the [`Solution`].
-pub struct LocalEnd {
-    /// \[ρ\] at the owned points at t_end.
-    pub reconstruction: Vec<f64>,
-    /// The exact solution at the owned points at t_end (when errors were tracked).
-    pub exact: Option<Vec<f64>>,
-    /// This process's halo exchange times (in flight, exposed), seconds, if it had any.
-    pub exchange_seconds: Option<(f64, f64)>,
-}
-
 /// The one time loop, for any [`Comm`]: set-up, steps (fixed, CFL or adaptive), the
 /// blow-up and non-finite guards, errors, snapshots, stable-step re-estimates, stopping with
 /// a checkpoint. Every process of a distributed run calls it with the same arguments; the
 /// figures of the [`Solution`] are global, its `state` is this process's owned part.
+/// `finish` is handed the system and the exact solution (local, empty unless errors were
+/// tracked) at t_end, for what a front end wants of them beyond the solution.
 ///
 /// MPI is called from the calling thread only (inside the [`Comm`]); rayon's workers only
 /// compute.
-pub fn solve_on<C: Comm>(
+pub fn solve_on<C: Comm, R>(
     comm: &C,
     problem: &Problem,
     disc: &Discretisation,
     options: &SolveOptions,
     observer: &mut dyn Observer,
-) -> Result<(Solution, LocalEnd), SolveError> {
+    finish: impl FnOnce(&C::System<'_>, &[f64]) -> R,
+) -> Result<(Solution, R), SolveError> {
     comm.check(options)?;
     if problem.dim != disc.kernel.dim() {
         return Err(SolveError::Dimension {
@@ -694,7 +681,7 @@ pub fn solve_on<C: Comm>(
     let engine = options
         .engine
         .resolve(&grid, &stencil, &problem.flux.needs(), options.direct_over_fft);
-    let mut semi = SemiDiscrete::with_engine(local.clone(), &disc.kernel, eps, problem.flux.clone(), engine);
+    let mut semi = SemiDiscrete::with_stencil(local.clone(), stencil, problem.flux.clone(), engine);
     semi.set_skip_empty(options.skip_empty);
     semi.set_hoist(options.hoist);
     semi.set_fold(options.fold);
@@ -972,12 +959,7 @@ pub fn solve_on<C: Comm>(
         engine: semi.engine_name(),
         threads: rayon::current_num_threads(),
     };
-    let end = LocalEnd {
-        reconstruction: comm.owned(semi.reconstruction()).into_owned(),
-        exact: track.then(|| comm.owned(&exact_buf).into_owned()),
-        exchange_seconds: sys.exchange_seconds(),
-    };
-    Ok((solution, end))
+    Ok((solution, finish(&sys, &exact_buf)))
 }
 
 /// (max_i |y_i|, its index, the first non-finite index).
