@@ -6,7 +6,7 @@ use crate::expr::names::{coord_name, grad_name, slot_name};
 use crate::expr::Slot;
 use crate::integrate::TimeStep;
 use crate::rhs::Engine;
-use crate::run::{format_bytes, resource_guard, RunError};
+use crate::run::{format_bytes, RunError};
 use crate::solve::initial_stable_step;
 use crate::stability::StableStep;
 use crate::stencil::Stencil;
@@ -49,14 +49,15 @@ impl fmt::Display for CheckReport {
     }
 }
 
-/// Check `run`'s problem with `engine` chosen under `calibration` (named as the user gave it
-/// in `engine_name`), without solving.
+/// Check `run`'s problem without solving: its engine setting (named as the user gave it in
+/// `engine_name`) resolved with its calibration, the stable step, the memory estimate.
 pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, RunError> {
     let l = &run.loaded;
     let p = &l.problem;
     let dim = p.dim;
     let file = l.path.display().to_string();
-    let memory = resource_guard(l, run.settings.max_memory, 1)?;
+    // The estimate the run's guard accepted (Run::new), the figure a run compares.
+    let memory = &run.memory;
     let mut lines: Vec<(String, String)> = Vec::new();
     let mut put = |label: &str, text: String| lines.push((label.to_string(), text));
     put("problem", format!("{} ({file})", p.title));
@@ -138,9 +139,7 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         .count();
     put(
         "convolutions",
-        format!(" {}  ({needed} of {} needed)", conv.join(", "), dim + 1)
-            .trim_start()
-            .to_string(),
+        format!("{}  ({needed} of {} needed)", conv.join(", "), dim + 1),
     );
     let cal: &Calibration = &run.settings.calibration;
     let picked = run

@@ -181,9 +181,10 @@ pub fn prepare(args: &RunArgs, ranks: usize, rank: Option<usize>, talk: bool) ->
                 }
                 return Err(2);
             };
-            kpde::problem::load::load_file(&file, &overrides(&args.common, args.out.clone()))
+            let over = overrides(&args.common, args.out.clone());
+            kpde::problem::load::load_file(&file, &over)
                 .map_err(RunError::from)
-                .and_then(|l| Run::new(l, overrides(&args.common, args.out.clone()), s, None, ranks))
+                .and_then(|l| Run::new(l, over, s, None, ranks))
         }
     };
     run.map_err(|e| {

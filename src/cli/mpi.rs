@@ -50,10 +50,6 @@ pub fn run(args: RunArgs) -> ExitCode {
             ExitCode::from(e.exit_code())
         }
     };
-    let mut args = args;
-    if args.common.threads.is_none() {
-        args.common.threads = Some(threads);
-    }
     let prepared = prepare(&args, size, Some(world.rank() as usize), root);
     let status = kpde::run::distributed::worst(&world, prepared.as_ref().err().map_or(0, |c| *c));
     let run = match (prepared, status) {

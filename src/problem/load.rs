@@ -39,8 +39,9 @@ impl fmt::Display for LoadError {
 
 impl std::error::Error for LoadError {}
 
-/// Values given on the command line; each replaces the file's.
-#[derive(Clone, Debug, Default)]
+/// Values given on the command line; each replaces the file's. A checkpoint records them
+/// (all but `out`, which a resumed run takes from its directory).
+#[derive(Clone, Debug, Default, serde::Serialize, serde::Deserialize)]
 pub struct Overrides {
     /// `--h`.
     pub h: Option<String>,
@@ -55,9 +56,11 @@ pub struct Overrides {
     /// `--scheme`.
     pub scheme: Option<String>,
     /// `--out`.
+    #[serde(skip)]
     pub out: Option<PathBuf>,
     /// `--set KEY=VALUE`: any key of the file (dotted path, e.g. `kernel.order=6`,
     /// `params.delta=0.25`, `functions."psi(s)"="…"`), applied in order after the file.
+    #[serde(default)]
     pub set: Vec<String>,
 }
 

@@ -53,20 +53,10 @@ pub struct ResumeInfo {
     pub file: String,
     /// Its text.
     pub text: String,
-    /// `--h`.
-    pub h: Option<String>,
-    /// `--eps`.
-    pub eps: Option<String>,
-    /// `--t-end`.
-    pub t_end: Option<String>,
-    /// `--dt`.
-    pub dt: Option<String>,
-    /// `--cfl`.
-    pub cfl: Option<String>,
-    /// `--scheme`.
-    pub scheme: Option<String>,
-    /// `--set`.
-    pub set: Vec<String>,
+    /// The command line's replacements of the file's values (`--h`, `--eps`, `--t-end`,
+    /// `--dt`, `--cfl`, `--scheme`, `--set`), as top-level keys.
+    #[serde(flatten)]
+    pub overrides: Overrides,
     /// The engine asked for.
     pub engine: String,
     /// `--no-skip`.
@@ -109,18 +99,14 @@ fn engine_name(e: Engine) -> &'static str {
 impl ResumeInfo {
     /// What a resumed run needs to repeat `run` from `checkpoint`.
     pub fn of(run: &Run, checkpoint: &Checkpoint, snapshots: Option<serde_json::Value>) -> ResumeInfo {
-        let o = &run.overrides;
         let s = &run.settings;
         ResumeInfo {
             file: run.loaded.path.display().to_string(),
             text: run.loaded.text.clone(),
-            h: o.h.clone(),
-            eps: o.eps.clone(),
-            t_end: o.t_end.clone(),
-            dt: o.dt.clone(),
-            cfl: o.cfl.clone(),
-            scheme: o.scheme.clone(),
-            set: o.set.clone(),
+            overrides: Overrides {
+                out: None,
+                ..run.overrides.clone()
+            },
             engine: engine_name(s.engine).into(),
             no_skip: !s.skip_empty,
             no_hoist: !s.hoist,
@@ -132,20 +118,6 @@ impl ResumeInfo {
             ranks: None,
             decomposition: None,
             no_overlap: !s.overlap_exchange,
-        }
-    }
-
-    /// The overrides of the interrupted run.
-    pub fn overrides(&self) -> Overrides {
-        Overrides {
-            h: self.h.clone(),
-            eps: self.eps.clone(),
-            t_end: self.t_end.clone(),
-            dt: self.dt.clone(),
-            cfl: self.cfl.clone(),
-            scheme: self.scheme.clone(),
-            out: None,
-            set: self.set.clone(),
         }
     }
 

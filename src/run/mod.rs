@@ -323,8 +323,10 @@ impl Run {
     /// `rank` names the state file of a distributed run's process.
     pub fn resume(dir: &Path, settings: Settings, ranks: usize, rank: Option<usize>) -> Result<Run, RunError> {
         let info = ResumeInfo::read(dir, ranks, rank)?;
-        let mut overrides = info.overrides();
-        overrides.out = Some(dir.to_path_buf());
+        let overrides = Overrides {
+            out: Some(dir.to_path_buf()),
+            ..info.overrides.clone()
+        };
         let mut loaded = load_str(&info.text, &info.file, &overrides)?;
         loaded.path = PathBuf::from(&info.file);
         let settings = info.settings(settings)?;
