@@ -244,21 +244,33 @@ pub struct EntryValues {
     pub wall_seconds: f64,
 }
 
+/// How the entries of a sweep are solved.
+#[derive(Clone, Copy, Debug)]
+pub struct EntrySettings {
+    /// Fixed dt = c·ε (the paper's 0.05); None: the file's time step.
+    pub dt_over_eps: Option<f64>,
+    /// Workers for entries run side by side.
+    pub jobs: usize,
+    /// The engine cost ratio for the automatic engine choice.
+    pub direct_over_fft: f64,
+}
+
 /// Run every (h, ε) of `pairs` for the problem file `text`. Entries whose estimated work is
-/// small run side by side, one thread each, on `jobs` workers; large ones one after the
-/// other with every thread. `dt_over_eps` fixes dt = c·ε (the paper's 0.05); otherwise the
-/// file's time step applies. `done` is called as each entry finishes.
-#[allow(clippy::too_many_arguments)]
+/// small run side by side, one thread each, on `settings.jobs` workers; large ones one after
+/// the other with every thread. `done` is called as each entry finishes.
 pub fn run_entries(
     text: &str,
     file: &str,
     base: &Overrides,
     pairs: &[(f64, f64)],
-    dt_over_eps: Option<f64>,
-    jobs: usize,
-    direct_over_fft: f64,
+    settings: EntrySettings,
     done: &(dyn Fn(&EntryResult) + Sync),
 ) -> Vec<EntryResult> {
+    let EntrySettings {
+        dt_over_eps,
+        jobs,
+        direct_over_fft,
+    } = settings;
     let one = |&(h, eps): &(f64, f64), threads: Option<usize>| -> EntryResult {
         let ov = Overrides {
             h: Some(format!("{h:e}")),
@@ -804,16 +816,12 @@ pub fn sweep(req: &SweepRequest, done: &(dyn Fn(&EntryResult) + Sync)) -> Result
         (Source::Paper, results)
     } else {
         let jobs = req.jobs.max(1);
-        let results = run_entries(
-            &loaded.text,
-            &file,
-            &base,
-            &pairs,
+        let settings = EntrySettings {
             dt_over_eps,
             jobs,
-            req.direct_over_fft,
-            done,
-        );
+            direct_over_fft: req.direct_over_fft,
+        };
+        let results = run_entries(&loaded.text, &file, &base, &pairs, settings, done);
         (Source::Computed, results)
     };
     let paper = if compare { series } else { None };
