@@ -143,9 +143,10 @@ impl Run {
             if let Some(w) = observer.writer.as_mut() {
                 w.finish();
                 if let Some(e) = &w.error {
-                    failure = Some(RunError::Distributed(format!(
-                        "rank {rank}: writing snapshots failed: {e}"
-                    )));
+                    failure = Some(RunError::Snapshots {
+                        rank: Some(rank as usize),
+                        message: e.clone(),
+                    });
                 }
             }
             let names: Vec<&str> = arrays.iter().map(|a| a.0).collect();
@@ -184,7 +185,7 @@ impl Run {
         let status = worst(world, failure.as_ref().map_or(0, RunError::exit_code));
         match failure {
             Some(e) => Err(e),
-            None if status != 0 => Err(RunError::Distributed("another rank could not write its results".into())),
+            None if status != 0 => Err(RunError::OtherRank),
             None => Ok(summary),
         }
     }

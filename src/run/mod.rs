@@ -164,9 +164,18 @@ pub enum RunError {
         /// The cause.
         source: std::io::Error,
     },
-    /// MPI-specific failures (initialisation, another rank's failure).
-    #[error("{0}")]
-    Distributed(String),
+    /// The snapshot writer failed (the solve went on; its first error), on this process or,
+    /// in a distributed run, on rank `rank`.
+    #[error("{}writing snapshots failed: {message}", rank.map(|r| format!("rank {r}: ")).unwrap_or_default())]
+    Snapshots {
+        /// The rank of a distributed run.
+        rank: Option<usize>,
+        /// The writer's first error.
+        message: String,
+    },
+    /// Another rank of a distributed run failed to write its results.
+    #[error("another rank could not write its results")]
+    OtherRank,
 }
 
 impl RunError {
@@ -175,7 +184,7 @@ impl RunError {
         match self {
             RunError::Load(_) | RunError::Refused { .. } | RunError::Checkpoint(_) | RunError::Input { .. } => 2,
             RunError::Interrupted { .. } => 130,
-            RunError::Failed { .. } | RunError::Write { .. } | RunError::Distributed(_) => 3,
+            RunError::Failed { .. } | RunError::Write { .. } | RunError::Snapshots { .. } | RunError::OtherRank => 3,
         }
     }
 }
@@ -502,9 +511,9 @@ impl Run {
         if let Some(w) = observer.writer.as_mut() {
             w.finish();
             if let Some(e) = &w.error {
-                return Err(RunError::Write {
-                    path: self.output_dir().unwrap_or(Path::new(".")).to_path_buf(),
-                    source: std::io::Error::other(format!("writing snapshots failed: {e}")),
+                return Err(RunError::Snapshots {
+                    rank: None,
+                    message: e.clone(),
                 });
             }
             summary.files = Some(
