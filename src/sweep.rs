@@ -890,7 +890,7 @@ impl SweepReport {
 
     /// Write table.csv, table.md, fit.json and heatmap.png into `dir`; returns the files
     /// written and the heat map's failure, if it could not be drawn.
-    pub fn write(&self, dir: &std::path::Path, file: &str) -> std::io::Result<Option<String>> {
+    pub fn write(&self, dir: &std::path::Path, file: &str) -> std::io::Result<Option<crate::output::PlotError>> {
         let paper_note = if self.source == Source::Paper {
             "The paper's values (Tables 3/4 as printed), not computed by kpde.\n\n"
         } else {
@@ -920,9 +920,7 @@ impl SweepReport {
             Source::Paper => format!("{} (paper's values)", self.title),
             Source::Computed => self.title.clone(),
         };
-        Ok(crate::output::heatmap_png(&dir.join("heatmap.png"), &cells, &title)
-            .err()
-            .map(|e| e.to_string()))
+        Ok(crate::output::heatmap_png(&dir.join("heatmap.png"), &cells, &title).err())
     }
 }
 

@@ -21,6 +21,26 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
+/// An expression the block compiler cannot take (the loader has already refused most such
+/// expressions with a better message; these are what is left).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CompileError {
+    /// A name that is not t, a coordinate, rho or a gradient component.
+    #[error("'{0}' is not a problem variable")]
+    NotAVariable(String),
+    /// A one-argument built-in called with another number of arguments.
+    #[error("{0} takes one argument")]
+    OneArgument(String),
+    /// A call of an unknown function or with the wrong number of arguments.
+    #[error("cannot compile a call of '{name}' with {arguments} argument(s)")]
+    Call {
+        /// The function.
+        name: String,
+        /// The arguments given.
+        arguments: usize,
+    },
+}
+
 mod fold;
 
 /// Points per chunk of a program's evaluation.
@@ -247,11 +267,11 @@ impl Builder {
         self.intern(Node::Bin(op, a, b))
     }
 
-    fn build(&mut self, e: &Expr) -> Result<u32, String> {
+    fn build(&mut self, e: &Expr) -> Result<u32, CompileError> {
         Ok(match e {
             Expr::Num(v) => self.constant(*v),
             Expr::Var(name) => {
-                let slot = slot_of(name, self.dim).ok_or_else(|| format!("'{name}' is not a problem variable"))?;
+                let slot = slot_of(name, self.dim).ok_or_else(|| CompileError::NotAVariable(name.clone()))?;
                 self.intern(Node::Input(slot))
             }
             Expr::Neg(a) => {
@@ -301,10 +321,10 @@ impl Builder {
             }
             Expr::Call(f, args) => {
                 let ids = args.iter().map(|a| self.build(a)).collect::<Result<Vec<_>, _>>()?;
-                let one = |op: Un, s: &mut Self| -> Result<u32, String> {
+                let one = |op: Un, s: &mut Self| -> Result<u32, CompileError> {
                     match ids.as_slice() {
                         [a] => Ok(s.un(op, *a)),
-                        _ => Err(format!("{f} takes one argument")),
+                        _ => Err(CompileError::OneArgument(f.clone())),
                     }
                 };
                 match f.as_str() {
@@ -347,10 +367,10 @@ impl Builder {
                     }
                     "if" if ids.len() == 3 => self.intern(Node::Select(ids[0], ids[1], ids[2])),
                     other => {
-                        return Err(format!(
-                            "cannot compile a call of '{other}' with {} argument(s)",
-                            ids.len()
-                        ))
+                        return Err(CompileError::Call {
+                            name: other.to_string(),
+                            arguments: ids.len(),
+                        })
                     }
                 }
             }
@@ -361,7 +381,7 @@ impl Builder {
 impl Program {
     /// Compile lowered expressions (only problem variables, numbers and built-ins) for a
     /// problem of dimension `dim`.
-    pub fn compile(exprs: &[Expr], dim: usize) -> Result<Program, String> {
+    pub fn compile(exprs: &[Expr], dim: usize) -> Result<Program, CompileError> {
         let (nodes, roots) = Self::nodes(exprs, dim)?;
         Ok(Self::from_nodes(dim, &nodes, &roots, &[]))
     }
@@ -371,7 +391,7 @@ impl Program {
     /// evaluated once per grid point. `None` if there is nothing worth hoisting. The main
     /// program's results are bitwise those of the plain one: the hoisted values are computed
     /// by the same operations, only earlier.
-    pub fn compile_hoisted(exprs: &[Expr], dim: usize) -> Result<Option<Hoisted>, String> {
+    pub fn compile_hoisted(exprs: &[Expr], dim: usize) -> Result<Option<Hoisted>, CompileError> {
         let (nodes, roots) = Self::nodes(exprs, dim)?;
         let mut live = vec![false; nodes.len()];
         for &r in &roots {
@@ -448,7 +468,7 @@ impl Program {
     }
 
     /// The expression DAG of `exprs` and its roots.
-    fn nodes(exprs: &[Expr], dim: usize) -> Result<(Vec<Node>, Vec<u32>), String> {
+    fn nodes(exprs: &[Expr], dim: usize) -> Result<(Vec<Node>, Vec<u32>), CompileError> {
         let mut b = Builder {
             dim,
             nodes: Vec::new(),

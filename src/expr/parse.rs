@@ -15,6 +15,35 @@ pub struct ParseError {
 
 type N = Node<DefaultNumericTypes>;
 
+/// What is wrong with the operator tree evalexpr built (the `message` of a [`ParseError`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum Syntax {
+    #[error("operator {operator} needs {needs}")]
+    Operands { operator: String, needs: &'static str },
+    #[error("empty parentheses")]
+    EmptyParentheses,
+    #[error("unexpected juxtaposition; an operator is missing")]
+    Juxtaposition,
+    #[error("{0} is not a number")]
+    NotANumber(String),
+    #[error("malformed arguments of {0}")]
+    MalformedArguments(String),
+    #[error(
+        "'{0}' is followed by an operand without an operator; write a function call as {0}(...) and a product with *"
+    )]
+    MissingOperator(String),
+    #[error("malformed call of {0}")]
+    MalformedCall(String),
+    #[error("a comma-separated list is only allowed as the arguments of a function")]
+    Tuple,
+    #[error("the remainder operator % is not supported")]
+    Remainder,
+    #[error("';' is not allowed: an expression is a single formula")]
+    Chain,
+    #[error("assignment is not allowed in an expression (use [params] or [functions])")]
+    Assignment,
+}
+
 /// Longest expression text accepted (characters).
 pub const MAX_TEXT: usize = 100_000;
 /// Deepest nesting accepted, of parentheses in the text and of operations in the tree.
@@ -77,7 +106,7 @@ pub fn parse(text: &str) -> Result<Expr, ParseError> {
         )));
     }
     let tree = build_operator_tree::<DefaultNumericTypes>(text).map_err(|e| err(e.to_string()))?;
-    let e = convert(&tree).map_err(err)?;
+    let e = convert(&tree).map_err(|s| err(s.to_string()))?;
     let d = depth(&e);
     if d > MAX_DEPTH {
         return Err(err(format!(
@@ -92,27 +121,33 @@ fn b(e: Expr) -> Box<Expr> {
     Box::new(e)
 }
 
-fn two(node: &N) -> Result<(Expr, Expr), String> {
+fn two(node: &N) -> Result<(Expr, Expr), Syntax> {
     match node.children() {
         [l, r] => Ok((convert(l)?, convert(r)?)),
-        _ => Err(format!("operator {} needs two operands", node.operator())),
+        _ => Err(Syntax::Operands {
+            operator: node.operator().to_string(),
+            needs: "two operands",
+        }),
     }
 }
 
-fn one(node: &N) -> Result<Expr, String> {
+fn one(node: &N) -> Result<Expr, Syntax> {
     match node.children() {
         [a] => convert(a),
-        _ => Err(format!("operator {} needs one operand", node.operator())),
+        _ => Err(Syntax::Operands {
+            operator: node.operator().to_string(),
+            needs: "one operand",
+        }),
     }
 }
 
-fn convert(node: &N) -> Result<Expr, String> {
+fn convert(node: &N) -> Result<Expr, Syntax> {
     use Operator as O;
     Ok(match node.operator() {
         O::RootNode => match node.children() {
             [child] => convert(child)?,
-            [] => return Err("empty parentheses".into()),
-            _ => return Err("unexpected juxtaposition; an operator is missing".into()),
+            [] => return Err(Syntax::EmptyParentheses),
+            _ => return Err(Syntax::Juxtaposition),
         },
         O::Add => {
             let (l, r) = two(node)?;
@@ -157,7 +192,7 @@ fn convert(node: &N) -> Result<Expr, String> {
             Value::Int(i) => Expr::Num(*i as f64),
             Value::Float(f) => Expr::Num(*f),
             Value::Boolean(t) => Expr::Num(if *t { 1.0 } else { 0.0 }),
-            other => return Err(format!("{other} is not a number")),
+            other => return Err(Syntax::NotANumber(other.to_string())),
         },
         O::VariableIdentifierRead { identifier } => Expr::Var(identifier.clone()),
         O::FunctionIdentifier { identifier } => {
@@ -169,22 +204,17 @@ fn convert(node: &N) -> Result<Expr, String> {
                             inner.children().iter().map(convert).collect::<Result<_, _>>()?
                         }
                         [inner] => vec![convert(inner)?],
-                        _ => return Err(format!("malformed arguments of {identifier}")),
+                        _ => return Err(Syntax::MalformedArguments(identifier.clone())),
                     },
-                    _ => {
-                        return Err(format!(
-                            "'{identifier}' is followed by an operand without an operator; \
-                             write a function call as {identifier}(...) and a product with *"
-                        ))
-                    }
+                    _ => return Err(Syntax::MissingOperator(identifier.clone())),
                 },
-                _ => return Err(format!("malformed call of {identifier}")),
+                _ => return Err(Syntax::MalformedCall(identifier.clone())),
             };
             Expr::Call(identifier.clone(), args)
         }
-        O::Tuple => return Err("a comma-separated list is only allowed as the arguments of a function".into()),
-        O::Mod => return Err("the remainder operator % is not supported".into()),
-        O::Chain => return Err("';' is not allowed: an expression is a single formula".into()),
+        O::Tuple => return Err(Syntax::Tuple),
+        O::Mod => return Err(Syntax::Remainder),
+        O::Chain => return Err(Syntax::Chain),
         O::Assign
         | O::AddAssign
         | O::SubAssign
@@ -194,9 +224,7 @@ fn convert(node: &N) -> Result<Expr, String> {
         | O::ExpAssign
         | O::AndAssign
         | O::OrAssign
-        | O::VariableIdentifierWrite { .. } => {
-            return Err("assignment is not allowed in an expression (use [params] or [functions])".into())
-        }
+        | O::VariableIdentifierWrite { .. } => return Err(Syntax::Assignment),
     })
 }
 
@@ -204,7 +232,7 @@ fn convert(node: &N) -> Result<Expr, String> {
 /// group is its own root node. Collect an unparenthesised chain a ^ e1 ^ … ^ ek and fold it
 /// from the right, so that `a^b^c = a^(b^c)` and an exponent written `-e^rest` means
 /// `-(e^rest)` (so `2^-x^2 = 2^(-(x^2))`), as in mathematics.
-fn power_chain(node: &N) -> Result<Expr, String> {
+fn power_chain(node: &N) -> Result<Expr, Syntax> {
     // Elements right to left: e_k, …, e_1, then the base a.
     let mut rev = Vec::new();
     let mut cur = node;
@@ -214,7 +242,12 @@ fn power_chain(node: &N) -> Result<Expr, String> {
                 rev.push(r);
                 cur = l;
             }
-            _ => return Err("operator ^ needs two operands".into()),
+            _ => {
+                return Err(Syntax::Operands {
+                    operator: "^".into(),
+                    needs: "two operands",
+                })
+            }
         }
     }
     let base = convert(cur)?;

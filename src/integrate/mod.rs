@@ -8,7 +8,7 @@
 
 mod tableau;
 
-pub use tableau::Tableau;
+pub use tableau::{Tableau, TableauError};
 
 /// Default blow-up threshold: max|ρ_i| beyond 100 × its initial value (or, for zero
 /// initial data, its value after the first step).

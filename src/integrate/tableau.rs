@@ -123,53 +123,111 @@ impl Tableau {
     }
 
     /// Check the structural and order-1..=3 consistency conditions; returns the first violated.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), TableauError> {
         let s = self.stages();
         if self.c.len() != s || self.a.len() != s {
-            return Err("c, a and b must have one entry per stage".into());
+            return Err(TableauError::Shape("c, a and b must have one entry per stage"));
         }
         for (i, row) in self.a.iter().enumerate() {
             if row.len() != i {
-                return Err(format!("row {i} of a must have {i} entries (explicit method)"));
+                return Err(TableauError::RowLength { row: i });
             }
             let sum: f64 = row.iter().sum();
             if (sum - self.c[i]).abs() > 1e-14 {
-                return Err(format!("row sum of a ({sum}) differs from c_{i} = {}", self.c[i]));
+                return Err(TableauError::RowSum {
+                    row: i,
+                    sum,
+                    c: self.c[i],
+                });
             }
         }
         let b1: f64 = self.b.iter().sum();
         if (b1 - 1.0).abs() > 1e-14 {
-            return Err(format!("Σ b_i = {b1}, must be 1"));
+            return Err(TableauError::Condition {
+                sum: "Σ b_i",
+                value: b1,
+                expected: "1",
+            });
         }
         if self.order >= 2 {
             let v: f64 = self.b.iter().zip(&self.c).map(|(b, c)| b * c).sum();
             if (v - 0.5).abs() > 1e-14 {
-                return Err(format!("Σ b_i c_i = {v}, must be 1/2 for order 2"));
+                return Err(TableauError::Condition {
+                    sum: "Σ b_i c_i",
+                    value: v,
+                    expected: "1/2 for order 2",
+                });
             }
         }
         if self.order >= 3 {
             let v: f64 = self.b.iter().zip(&self.c).map(|(b, c)| b * c * c).sum();
             if (v - 1.0 / 3.0).abs() > 1e-14 {
-                return Err(format!("Σ b_i c_i² = {v}, must be 1/3 for order 3"));
+                return Err(TableauError::Condition {
+                    sum: "Σ b_i c_i²",
+                    value: v,
+                    expected: "1/3 for order 3",
+                });
             }
         }
         if let Some(bh) = &self.b_hat {
             if bh.len() != s {
-                return Err("b_hat must have one entry per stage".into());
+                return Err(TableauError::Shape("b_hat must have one entry per stage"));
             }
             let sum: f64 = bh.iter().sum();
             if (sum - 1.0).abs() > 1e-14 {
-                return Err(format!("Σ b̂_i = {sum}, must be 1"));
+                return Err(TableauError::Condition {
+                    sum: "Σ b̂_i",
+                    value: sum,
+                    expected: "1",
+                });
             }
             if self.order_embedded >= 2 {
                 let v: f64 = bh.iter().zip(&self.c).map(|(b, c)| b * c).sum();
                 if (v - 0.5).abs() > 1e-14 {
-                    return Err(format!("Σ b̂_i c_i = {v}, must be 1/2 for an embedded order 2"));
+                    return Err(TableauError::Condition {
+                        sum: "Σ b̂_i c_i",
+                        value: v,
+                        expected: "1/2 for an embedded order 2",
+                    });
                 }
             }
         }
         Ok(())
     }
+}
+
+/// A Butcher tableau that is not a consistent explicit method of its stated order.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum TableauError {
+    /// Arrays of the wrong lengths.
+    #[error("{0}")]
+    Shape(&'static str),
+    /// Row `row` of a is not strictly lower triangular.
+    #[error("row {row} of a must have {row} entries (explicit method)")]
+    RowLength {
+        /// The row.
+        row: usize,
+    },
+    /// A row of a does not sum to its node.
+    #[error("row sum of a ({sum}) differs from c_{row} = {c}")]
+    RowSum {
+        /// The row.
+        row: usize,
+        /// Its sum.
+        sum: f64,
+        /// c_row.
+        c: f64,
+    },
+    /// An order condition fails.
+    #[error("{sum} = {value}, must be {expected}")]
+    Condition {
+        /// The sum, as written.
+        sum: &'static str,
+        /// Its value.
+        value: f64,
+        /// What it must be.
+        expected: &'static str,
+    },
 }
 
 #[cfg(test)]

@@ -28,13 +28,18 @@ pub enum Series {
     B,
 }
 
+/// A series name other than A or B.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("unknown series '{0}', expected A or B")]
+pub struct UnknownSeries(pub String);
+
 impl std::str::FromStr for Series {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownSeries;
+    fn from_str(s: &str) -> Result<Self, UnknownSeries> {
         match s {
             "A" | "a" => Ok(Series::A),
             "B" | "b" => Ok(Series::B),
-            other => Err(format!("unknown series '{other}', expected A or B")),
+            other => Err(UnknownSeries(other.to_string())),
         }
     }
 }

@@ -6,7 +6,9 @@
 
 use super::spec::{self, NumberOrExpr, Spec};
 use super::{Field, Problem};
-use crate::expr::{self, names, slots_used, Allowed, Definitions, Expr, Hoisted, LangError, Program, Slot};
+use crate::expr::{
+    self, names, slots_used, Allowed, CompileError, Definitions, Expr, Hoisted, LangError, Program, Slot,
+};
 use crate::grid::MAX_DIM;
 use crate::integrate::{Tableau, TimeStep};
 use crate::kernel::Kernel;
@@ -185,7 +187,7 @@ pub struct CompiledFlux {
 
 impl CompiledFlux {
     /// Compile a lowered flux expression.
-    pub fn new(expr: &Expr, dim: usize) -> Result<Self, String> {
+    pub fn new(expr: &Expr, dim: usize) -> Result<Self, CompileError> {
         let program = Program::compile(std::slice::from_ref(expr), dim)?;
         let hoisted = Program::compile_hoisted(std::slice::from_ref(expr), dim)?;
         // f with [ρ] and ∇[ρ] set to zero, simplified: literally 0 means f vanishes wherever
@@ -273,7 +275,7 @@ pub struct CompiledField {
 
 impl CompiledField {
     /// Compile a lowered expression of t and the coordinates.
-    pub fn new(expr: &Expr, dim: usize) -> Result<Self, String> {
+    pub fn new(expr: &Expr, dim: usize) -> Result<Self, CompileError> {
         Ok(CompiledField {
             program: Program::compile(std::slice::from_ref(expr), dim)?,
         })
@@ -514,7 +516,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
     let d_grad: Vec<Expr> = (0..dim)
         .map(|d| expr::diff(&f_expr, &names::grad_name(d, dim)))
         .collect();
-    let compile_err = |key: &str, m: String| cx.err(key, format!("cannot compile: {m}"));
+    let compile_err = |key: &str, m: CompileError| cx.err(key, format!("cannot compile: {m}"));
     let flux = CompiledFlux::new(&f_expr, dim).map_err(|m| compile_err("pde.f", m))?;
     let (instructions, registers) = (flux.program().instructions(), flux.program().registers());
     let hoisted = flux.hoisted().map(|h| (h.pre.outputs(), h.main.instructions()));

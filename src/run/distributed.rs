@@ -84,9 +84,9 @@ impl Run {
                 // The common part is written last, and only when every piece exists.
                 let all_written = worst(world, mine.is_err() as u8) == 0;
                 let written = match (mine, all_written) {
-                    (Err(e), _) => Err(format!("rank {rank}: {e}")),
-                    (Ok(()), false) => Err("not every rank could write its checkpoint state".into()),
-                    (Ok(()), true) if root => info.write_common(&dir).map_err(|e| e.to_string()),
+                    (Err(e), _) => Err(Box::new(e)),
+                    (Ok(()), false) => Err(Box::new(RunError::OtherRank)),
+                    (Ok(()), true) if root => info.write_common(&dir).map_err(Box::new),
                     (Ok(()), true) => Ok(()),
                 };
                 return Err(RunError::Interrupted {

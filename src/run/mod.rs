@@ -132,8 +132,9 @@ pub enum RunError {
         file: String,
         /// The solver's reason.
         source: Box<SolveError>,
-        /// The failure report written (summary.json, last_finite.csv), or why it was not.
-        report: Result<Vec<PathBuf>, String>,
+        /// The failure report written (summary.json, last_finite.csv), or why it was not
+        /// ([`RunError::FailureReport`]).
+        report: Result<Vec<PathBuf>, Box<RunError>>,
     },
     /// Stopped by the [`Cancel`] token, with a checkpoint (or the reason there is none).
     #[error("interrupted at t = {t} after step {step}; {}", match checkpoint {
@@ -149,8 +150,8 @@ pub enum RunError {
         t: f64,
         /// Steps taken.
         step: u64,
-        /// The output directory holding `checkpoint/`.
-        checkpoint: Result<PathBuf, String>,
+        /// The output directory holding `checkpoint/`, or why it could not be written.
+        checkpoint: Result<PathBuf, Box<RunError>>,
         /// The command that continues the run.
         resume: String,
         /// The processes of a distributed run.
@@ -173,6 +174,14 @@ pub enum RunError {
         /// The writer's first error.
         message: String,
     },
+    /// The failure report of a failed solve could not be written.
+    #[error("could not write the failure report into {dir}: {source}")]
+    FailureReport {
+        /// The output directory.
+        dir: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
     /// Another rank of a distributed run failed to write its results.
     #[error("another rank could not write its results")]
     OtherRank,
@@ -184,7 +193,11 @@ impl RunError {
         match self {
             RunError::Load(_) | RunError::Refused { .. } | RunError::Checkpoint(_) | RunError::Input { .. } => 2,
             RunError::Interrupted { .. } => 130,
-            RunError::Failed { .. } | RunError::Write { .. } | RunError::Snapshots { .. } | RunError::OtherRank => 3,
+            RunError::Failed { .. }
+            | RunError::Write { .. }
+            | RunError::Snapshots { .. }
+            | RunError::FailureReport { .. }
+            | RunError::OtherRank => 3,
         }
     }
 }
@@ -463,8 +476,12 @@ impl Run {
             Some(dir) => {
                 let p = &self.loaded.problem;
                 let grid = Grid::new(&p.lower, &p.upper, self.loaded.h).ok();
-                crate::output::write_failure(dir, self.failure_head(), grid.as_ref(), &e)
-                    .map_err(|w| format!("could not write the failure report into {}: {w}", dir.display()))
+                crate::output::write_failure(dir, self.failure_head(), grid.as_ref(), &e).map_err(|source| {
+                    Box::new(RunError::FailureReport {
+                        dir: dir.to_path_buf(),
+                        source,
+                    })
+                })
             }
             None => Ok(Vec::new()),
         };
@@ -496,7 +513,7 @@ impl Run {
                 let written = info
                     .write(&dir, &checkpoint.state, None)
                     .map(|()| dir.clone())
-                    .map_err(|e| e.to_string());
+                    .map_err(Box::new);
                 return Err(RunError::Interrupted {
                     t,
                     step,
