@@ -1,5 +1,6 @@
-//! The library from Rust: a problem built in code (f, ρ₀ and the exact solution as
-//! closures), solved, and its errors read — no problem file.
+//! The library from Rust: a problem built in code (f, ∂f, ρ₀ and the exact solution as
+//! closures), solved with a computed stable step (`cfl`), and its errors read — no problem
+//! file.
 //!
 //!     cargo run --release --example library_api
 //!
@@ -7,7 +8,7 @@
 
 use kpde::kernel::Kernel;
 use kpde::problem::{field, Problem};
-use kpde::rhs::{Engine, PointFlux};
+use kpde::rhs::{Engine, PointDerivatives, PointFlux};
 use kpde::solve::{solve, Discretisation, SolveOptions, TimeStep};
 use kpde::stencil::Needs;
 use std::sync::Arc;
@@ -31,12 +32,16 @@ fn main() {
         flux: Arc::new(flux),
         initial: field(|_t, x| bump(x[0])),
         exact: Some(field(move |t, x| bump(x[0] - c * t))),
-        // No symbolic derivatives here, so give a fixed step (the file route computes it).
-        derivatives: None,
+        // ∂f/∂ρ = 0 and ∂f/∂ρ_x = c: with them the solver estimates the stable step, so the
+        // run below can ask for a fraction of it (cfl) instead of guessing a dt.
+        derivatives: Some(Arc::new(PointDerivatives::new(1, move |_t, _x, _rho, _grad, d| {
+            d[0] = 0.0;
+            d[1] = c;
+        }))),
     };
     println!(
-        "{:>10} {:>10} {:>8} {:>14} {:>14}",
-        "h", "eps", "steps", "linf_error", "final L2,h"
+        "{:>10} {:>10} {:>12} {:>8} {:>14} {:>14}",
+        "h", "eps", "stable dt", "steps", "linf_error", "final L2,h"
     );
     for k in 0..4 {
         let eps = 0.25 / 2f64.powi(k);
@@ -46,15 +51,20 @@ fn main() {
             eps,
         };
         let options = SolveOptions {
-            time_step: TimeStep::EpsFraction(0.2),
+            time_step: TimeStep::Cfl(0.5),
             engine: Engine::Auto,
             ..SolveOptions::default()
         };
         let sol = solve(&problem, &scheme, &options).expect("the run succeeds");
         let e = sol.errors.expect("the problem has an exact solution");
         println!(
-            "{:>10.3e} {:>10.3e} {:>8} {:>14.4e} {:>14.4e}",
-            scheme.h, eps, sol.steps, e.linf_error, e.l2_error_final
+            "{:>10.3e} {:>10.3e} {:>12.4e} {:>8} {:>14.4e} {:>14.4e}",
+            scheme.h,
+            eps,
+            sol.stable.as_ref().map_or(f64::NAN, |s| s.dt),
+            sol.steps,
+            e.linf_error,
+            e.l2_error_final
         );
     }
 }

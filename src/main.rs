@@ -170,8 +170,7 @@ impl Drop for Bar {
 
 /// The run to do: continued from a checkpoint, or the file with the command line's values.
 /// Failures are printed when `talk` (not by MPI ranks other than 0); the exit code is returned.
-pub fn prepare(args: &RunArgs, ranks: usize, rank: Option<usize>, talk: bool) -> Result<Run, u8> {
-    let s = settings(&args.common, ranks, !args.no_overlap).map_err(|_| 2u8)?;
+pub fn prepare(args: &RunArgs, s: Settings, ranks: usize, rank: Option<usize>, talk: bool) -> Result<Run, u8> {
     let run = match &args.resume {
         Some(dir) => Run::resume(dir, s, ranks, rank),
         None => {
@@ -198,7 +197,10 @@ pub fn prepare(args: &RunArgs, ranks: usize, rank: Option<usize>, talk: bool) ->
 
 fn run(args: RunArgs) -> ExitCode {
     let cancel = cancel_on_signals();
-    let run = match prepare(&args, 1, None, true) {
+    let prepared = settings(&args.common, 1, !args.no_overlap)
+        .map_err(|_| 2)
+        .and_then(|s| prepare(&args, s, 1, None, true));
+    let run = match prepared {
         Ok(r) => r,
         Err(code) => return ExitCode::from(code),
     };

@@ -80,6 +80,59 @@ pub trait Flux: Send + Sync {
     }
 }
 
+/// ∂f/∂ρ and ∂f/∂(∂_dρ), d = 1 … n, over a block of points: what the stable-step estimate
+/// ([`crate::stability`]) needs of f. The problem file's symbolic derivatives (a compiled
+/// program) implement it, and so does [`PointDerivatives`] for closures.
+pub trait FluxDerivatives: Send + Sync {
+    /// Space dimension n.
+    fn dim(&self) -> usize;
+    /// `outs[0][p]` = ∂f/∂ρ and `outs[1 + d][p]` = ∂f/∂(∂_dρ) at point p of the block, for
+    /// the inputs \[ρ\] = `rho`, ∇\[ρ\] = `grad`. A non-finite value (f not differentiable
+    /// there) is replaced by difference quotients of f by the estimate.
+    fn eval_block(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]);
+}
+
+/// The derivatives of a flux given point by point as a Rust closure
+/// `d(t, x, rho, grad, out)` that writes ∂f/∂ρ into `out[0]` and ∂f/∂(∂_dρ) into `out[1 + d]`.
+pub struct PointDerivatives<F> {
+    dim: usize,
+    d: F,
+}
+
+impl<F> PointDerivatives<F>
+where
+    F: Fn(f64, &[f64], f64, &[f64], &mut [f64]) + Send + Sync,
+{
+    /// Derivatives of a flux on `dim` axes.
+    pub fn new(dim: usize, d: F) -> Self {
+        assert!((1..=MAX_DIM).contains(&dim));
+        PointDerivatives { dim, d }
+    }
+}
+
+impl<F> FluxDerivatives for PointDerivatives<F>
+where
+    F: Fn(f64, &[f64], f64, &[f64], &mut [f64]) + Send + Sync,
+{
+    fn dim(&self) -> usize {
+        self.dim
+    }
+    fn eval_block(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]) {
+        let dim = self.dim;
+        let (mut xp, mut gp, mut out) = ([0.0; MAX_DIM], [0.0; MAX_DIM], [0.0; MAX_DIM + 1]);
+        for p in 0..rho.len() {
+            for d in 0..dim {
+                xp[d] = x.axis(d)[p];
+                gp[d] = if grad.dim() == dim { grad.axis(d)[p] } else { 0.0 };
+            }
+            (self.d)(t, &xp[..dim], rho[p], &gp[..dim], &mut out[..dim + 1]);
+            for (o, v) in outs.iter_mut().zip(&out[..dim + 1]) {
+                o[p] = *v;
+            }
+        }
+    }
+}
+
 /// A flux given point by point as a Rust closure `f(t, x, rho, grad)`.
 pub struct PointFlux<F> {
     dim: usize,

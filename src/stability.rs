@@ -24,9 +24,8 @@
 // `!(a <= b)` is deliberate: it is true for NaN, so a NaN rate is never hidden.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use crate::expr::Program;
 use crate::integrate::Tableau;
-use crate::rhs::{Fields, Flux, FluxBlock, SemiDiscrete};
+use crate::rhs::{Fields, Flux, FluxBlock, FluxDerivatives, SemiDiscrete};
 use crate::stencil::Stencil;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -196,16 +195,21 @@ pub struct StabilityEstimator {
     sigma: Vec<f64>,
     r_imag: f64,
     r_real: f64,
-    derivatives: Arc<Program>,
+    derivatives: Arc<dyn FluxDerivatives>,
     flux: Arc<dyn Flux>,
 }
 
 impl StabilityEstimator {
     /// Precompute what does not depend on the state.
-    pub fn new(semi: &SemiDiscrete, tableau: &Tableau, derivatives: Arc<Program>, flux: Arc<dyn Flux>) -> Self {
+    pub fn new(
+        semi: &SemiDiscrete,
+        tableau: &Tableau,
+        derivatives: Arc<dyn FluxDerivatives>,
+        flux: Arc<dyn Flux>,
+    ) -> Self {
         let (sigma0, sigma) = symbol_maxima(semi.stencil());
         let (r_imag, r_real) = stability_extents(tableau);
-        assert_eq!(derivatives.outputs(), semi.grid().dim() + 1);
+        assert_eq!(derivatives.dim(), semi.grid().dim());
         StabilityEstimator {
             sigma0,
             sigma,
@@ -239,7 +243,7 @@ impl StabilityEstimator {
             let x = Fields::new(coords, n, start, len);
             let rho = &values[start..start + len];
             let g = Fields::new(grad, n, start, len);
-            self.derivatives.eval(t, x, rho, g, &mut refs);
+            self.derivatives.eval_block(t, x, rho, g, &mut refs);
             let bad = (0..len)
                 .filter(|&p| include(start + p) && bufs.iter().any(|b| !b[p].is_finite()))
                 .count();
@@ -412,7 +416,7 @@ fn ratio(part: f64, r: f64) -> f64 {
 /// [`StabilityEstimator`]).
 pub fn estimate(
     semi: &SemiDiscrete,
-    derivatives: Arc<Program>,
+    derivatives: Arc<dyn FluxDerivatives>,
     flux: Arc<dyn Flux>,
     t: f64,
     tableau: &Tableau,

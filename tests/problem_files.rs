@@ -125,3 +125,67 @@ fn symbolic_source_equals_the_verified_source_of_p2a() {
     }
     assert!(inside > 300, "most samples should hit the bump's support: {inside}");
 }
+
+/// A problem written with closures gets the stable step from its closure derivatives: the
+/// same as the file route's symbolic derivatives of the same f (2-D Burgers-like
+/// f = ρ·(a ρ_x + b ρ_y), whose step depends on the state through ∂f/∂∇ρ = ρ·(a, b) and
+/// ∂f/∂ρ = a ρ_x + b ρ_y), and a `cfl` run is possible.
+#[test]
+fn closure_derivatives_give_the_file_routes_stable_step() {
+    use kpde::problem::{field, Problem};
+    use kpde::rhs::{PointDerivatives, PointFlux};
+    use kpde::solve::{initial_stable_step, solve, SolveOptions, TimeStep};
+    use std::sync::Arc;
+    let text = r#"
+dim = 2
+[pde]
+f = "rho*(0.5*rho_x - 0.25*rho_y)"
+initial = "max(0, 1 - (x^2 + y^2))^4"
+[domain]
+lower = [-1.5, -1.5]
+upper = [1.5, 1.5]
+t_end = 0.1
+[discretisation]
+h = 0.05
+eps = 0.3
+[time]
+cfl = 0.5
+"#;
+    let l = kpde::problem::load::load_str(text, "inline.kpde", &Default::default()).unwrap();
+    let disc = l.discretisation();
+    let (a, b) = (0.5, -0.25);
+    let closures = Problem {
+        title: "closures".into(),
+        dim: 2,
+        lower: vec![-1.5, -1.5],
+        upper: vec![1.5, 1.5],
+        t_end: 0.1,
+        flux: Arc::new(PointFlux::new(2, move |_t, _x, r, g| r * (a * g[0] + b * g[1]))),
+        initial: field(|_t, x| (1.0 - (x[0] * x[0] + x[1] * x[1])).max(0.0).powi(4)),
+        exact: None,
+        derivatives: Some(Arc::new(PointDerivatives::new(2, move |_t, _x, r, g, out| {
+            out[0] = a * g[0] + b * g[1];
+            out[1] = a * r;
+            out[2] = b * r;
+        }))),
+    };
+    let from_file = initial_stable_step(&l.problem, &disc, &l.tableau).unwrap();
+    let from_closures = initial_stable_step(&closures, &disc, &l.tableau).unwrap();
+    assert!(from_file.dt.is_finite() && from_file.dt > 0.0);
+    approx::assert_relative_eq!(from_closures.dt, from_file.dt, max_relative = 1e-12);
+    // Without derivatives the closure problem cannot use cfl; with them it runs.
+    let options = SolveOptions {
+        time_step: TimeStep::Cfl(0.5),
+        ..SolveOptions::default()
+    };
+    let none = Problem {
+        derivatives: None,
+        ..closures.clone()
+    };
+    assert!(matches!(
+        solve(&none, &disc, &options),
+        Err(kpde::solve::SolveError::NoDerivatives)
+    ));
+    let sol = solve(&closures, &disc, &options).unwrap();
+    approx::assert_relative_eq!(sol.stable.unwrap().dt, from_file.dt, max_relative = 1e-12);
+}

@@ -50,7 +50,10 @@ pub fn run(args: RunArgs) -> ExitCode {
             ExitCode::from(e.exit_code())
         }
     };
-    let prepared = prepare(&args, size, Some(world.rank() as usize), root);
+    // --max-memory is per rank; its default shares 80 % of this machine among its ranks.
+    let prepared = crate::settings(&args.common, local_ranks(), !args.no_overlap)
+        .map_err(|_| 2)
+        .and_then(|s| prepare(&args, s, size, Some(world.rank() as usize), root));
     let status = kpde::run::distributed::worst(&world, prepared.as_ref().err().map_or(0, |c| *c));
     let run = match (prepared, status) {
         (Ok(r), 0) => r,

@@ -7,7 +7,7 @@ pub mod load;
 pub mod spec;
 
 use crate::grid::MAX_DIM;
-use crate::rhs::{Fields, Flux};
+use crate::rhs::{Fields, Flux, FluxDerivatives};
 use std::fmt;
 use std::sync::Arc;
 
@@ -81,9 +81,9 @@ pub struct Problem {
     pub initial: Arc<dyn Field>,
     /// ρ(t, x) if known: enables error reports.
     pub exact: Option<Arc<dyn Field>>,
-    /// ∂f/∂ρ, ∂f/∂(∂_1ρ), …, ∂f/∂(∂_nρ) as one program with n + 1 outputs, if known: enables
-    /// the stable-step estimate.
-    pub derivatives: Option<Arc<crate::expr::Program>>,
+    /// ∂f/∂ρ, ∂f/∂(∂_1ρ), …, ∂f/∂(∂_nρ), if known (the file's symbolic derivatives, or a
+    /// closure's [`crate::rhs::PointDerivatives`]): enables the stable-step estimate and `cfl`.
+    pub derivatives: Option<Arc<dyn FluxDerivatives>>,
 }
 
 impl fmt::Debug for Problem {
@@ -164,4 +164,14 @@ dir = "out/{name}"        # summary.json and snapshots
         r2 = r2.join(" + "),
         shifted = shifted.join(" + ").replace("- -", "+ "),
     )
+}
+
+/// The problem file's derivatives: one compiled program with n + 1 outputs.
+impl FluxDerivatives for crate::expr::Program {
+    fn dim(&self) -> usize {
+        self.outputs() - 1
+    }
+    fn eval_block(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]) {
+        self.eval(t, x, rho, grad, outs);
+    }
 }
