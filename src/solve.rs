@@ -514,7 +514,10 @@ impl Comm for Single {
         recon: &[f64],
         y: &[f64],
     ) -> StepErrors {
-        exact_buf
+        // Chunks in parallel, merged in chunk order: rayon's reduce would combine them in a
+        // tree shaped by work stealing, and the sums of squares (not associative in floating
+        // point) would then change in the last bits from run to run.
+        let parts: Vec<StepErrors> = exact_buf
             .par_chunks_mut(POINTS_PER_TASK)
             .enumerate()
             .map(|(c, chunk)| {
@@ -528,13 +531,14 @@ impl Comm for Single {
                     &y[off..off + chunk.len()],
                 )
             })
-            .reduce(
-                || StepErrors {
-                    t,
-                    ..Default::default()
-                },
-                StepErrors::merge,
-            )
+            .collect();
+        parts.into_iter().fold(
+            StepErrors {
+                t,
+                ..Default::default()
+            },
+            StepErrors::merge,
+        )
     }
     fn non_finite_exact(&self, errors: &StepErrors, exact_buf: &[f64]) -> Option<f64> {
         // A NaN error wins every comparison, so its index points at the culprit.

@@ -10,6 +10,14 @@
 //! FNV-1a 64 hash of `state.bin`. A change meant to alter the summation order regenerates
 //! the file and says in its commit by how much the figures moved.
 //!
+//! One exception, with a bound: the two discrete L² errors at t_end (`l2_error_final`,
+//! `l2_coef_error_final`) are sums of squares over the grid, which 387b780 combined with
+//! rayon's `reduce`, in a tree shaped by work stealing — so they changed in the last bits
+//! from run to run of the 387b780 binary itself when the machine was loaded (seen on CI).
+//! The restructured loop merges the chunks in order, which is reproducible; against the
+//! recorded figures they differ by at most 3.0e-16 relative (1–2 ulp), so they are compared
+//! to 1e-15 relative. Everything else, the maxima and the final states included, is exact.
+//!
 //! About a minute in all (18 runs).
 
 use std::path::Path;
@@ -57,6 +65,12 @@ fn every_problem_file_computes_what_it_computed_before_the_restructuring() {
             match got.get(key) {
                 None => failures.push(format!("{name}: summary lacks {key}")),
                 Some(_) if key == "fold_skipped" => {}
+                Some(v) if key == "l2_error_final" || key == "l2_coef_error_final" => {
+                    let (v, w) = (v.as_f64().unwrap(), value.as_f64().unwrap());
+                    if !approx::relative_eq!(v, w, epsilon = 0.0, max_relative = 1e-15) {
+                        failures.push(format!("{name}: {key} = {v}, recorded {w}"));
+                    }
+                }
                 Some(v) if v != value => failures.push(format!("{name}: {key} = {v}, recorded {value}")),
                 Some(_) => {}
             }
