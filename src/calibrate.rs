@@ -144,6 +144,30 @@ pub struct Measurement {
     pub ratio: f64,
 }
 
+impl std::fmt::Display for Measurement {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "m = {:<4} {} points: direct {:.3} ms, fft {:.3} ms per evaluation -> ratio {:.3}",
+            self.m,
+            self.points,
+            1e3 * self.direct_seconds,
+            1e3 * self.fft_seconds,
+            self.ratio
+        )
+    }
+}
+
+/// The line `kpde calibrate` prints after the measurements: the ratio measured, the one in
+/// use before and the built-in one.
+pub fn ratio_line(ratio: f64, before: &Calibration) -> String {
+    format!(
+        "direct/FFT cost ratio {ratio:.3} (in use before: {:.3}, built in: {BUILT_IN:.3}; fastest of 9 calls each, \
+         so run it on an otherwise idle machine)",
+        before.direct_over_fft
+    )
+}
+
 /// The fastest of `reps` timed calls, after one warm-up call: on a shared machine a parallel
 /// phase waits for its slowest thread, and a thread descheduled for a time slice makes a
 /// call many times slower, so the minimum is the machine's figure, the median is not.

@@ -35,3 +35,17 @@ pub fn check_writable(dir: &Path) -> std::io::Result<()> {
     std::fs::write(&probe, b"")?;
     std::fs::remove_file(&probe)
 }
+
+/// The output directory of a study (`kpde sweep`, `kpde bench`): `out`, or
+/// `out/<kind>-<file stem>`; checked for writability.
+pub fn study_dir(out: Option<&Path>, file: &Path, kind: &str) -> std::io::Result<std::path::PathBuf> {
+    let dir = out.map(Path::to_path_buf).unwrap_or_else(|| {
+        let stem = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        std::path::PathBuf::from(format!("out/{kind}-{stem}"))
+    });
+    check_writable(&dir)?;
+    Ok(dir)
+}

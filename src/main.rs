@@ -10,7 +10,7 @@ use cli::args::{CalibrateArgs, Cli, Command, CommonArgs, NewArgs, RunArgs};
 use kpde::calibrate::Calibration;
 use kpde::problem::load::Overrides;
 use kpde::rhs::Engine;
-use kpde::run::{Cancel, Progress, Run, RunError, Settings, Summary};
+use kpde::run::{Cancel, Run, RunError, Settings};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -130,44 +130,6 @@ pub fn failed(e: RunError, talk: bool) -> ExitCode {
     ExitCode::from(e.exit_code())
 }
 
-/// A progress bar on stderr (only when it is a terminal).
-pub struct Bar(Option<indicatif::ProgressBar>, f64);
-
-impl Bar {
-    /// A bar up to `t_end`, or none.
-    pub fn new(talk: bool, t_end: f64) -> Bar {
-        use std::io::IsTerminal;
-        if !talk || !std::io::stderr().is_terminal() {
-            return Bar(None, t_end);
-        }
-        let bar = indicatif::ProgressBar::new(1000);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{bar:40} t = {msg} [{elapsed_precise}, ETA {eta}]")
-                .expect("a valid template"),
-        );
-        bar.set_message(format!("0 / {t_end}"));
-        Bar(Some(bar), t_end)
-    }
-}
-
-impl Progress for Bar {
-    fn step(&mut self, t: f64, step: u64, _dt: f64, linf_error: Option<f64>) {
-        if let (Some(b), true) = (&self.0, step % 10 == 0) {
-            b.set_position(((t / self.1).min(1.0) * 1000.0) as u64);
-            let err = linf_error.map(|e| format!(", error {e:.3e}")).unwrap_or_default();
-            b.set_message(format!("{t:.4} / {}{err} (step {step})", self.1));
-        }
-    }
-}
-
-impl Drop for Bar {
-    fn drop(&mut self) {
-        if let Some(b) = &self.0 {
-            b.finish_and_clear();
-        }
-    }
-}
-
 /// The run to do: continued from a checkpoint, or the file with the command line's values.
 /// Failures are printed when `talk` (not by MPI ranks other than 0); the exit code is returned.
 pub fn prepare(args: &RunArgs, s: Settings, ranks: usize, rank: Option<usize>, talk: bool) -> Result<Run, u8> {
@@ -180,10 +142,7 @@ pub fn prepare(args: &RunArgs, s: Settings, ranks: usize, rank: Option<usize>, t
                 }
                 return Err(2);
             };
-            let over = overrides(&args.common, args.out.clone());
-            kpde::problem::load::load_file(&file, &over)
-                .map_err(RunError::from)
-                .and_then(|l| Run::new(l, over, s, None, ranks))
+            Run::load(&file, overrides(&args.common, args.out.clone()), s, ranks)
         }
     };
     run.map_err(|e| {
@@ -217,7 +176,7 @@ fn run(args: RunArgs) -> ExitCode {
             l.problem.title, l.h, l.eps, l.problem.t_end
         );
     }
-    let result = run.execute(&mut Bar::new(talk, l.problem.t_end), &cancel);
+    let result = run.execute(&mut kpde::run::ProgressBar::new(talk, l.problem.t_end), &cancel);
     match result {
         Ok(summary) => {
             if talk {
@@ -225,19 +184,10 @@ fn run(args: RunArgs) -> ExitCode {
                     eprintln!("kpde: wrote {}", dir.join("summary.json").display());
                 }
             }
-            print_summary(&summary, args.json);
+            print!("{}", summary.render(args.json));
             ExitCode::SUCCESS
         }
         Err(e) => failed(e, talk),
-    }
-}
-
-/// The summary as one JSON object, or as text.
-pub fn print_summary(s: &Summary, json: bool) {
-    if json {
-        println!("{}", s.to_json());
-    } else {
-        print!("{s}");
     }
 }
 
@@ -245,11 +195,10 @@ fn check(args: CommonArgs) -> ExitCode {
     let Some(file) = args.file.clone() else {
         return bad_input("kpde check: give a problem file (see 'kpde check --help')");
     };
-    let s = match settings(&args, 1, true) {
-        Ok(s) => s,
-        Err(c) => return c,
+    let Ok(s) = settings(&args, 1, true) else {
+        return ExitCode::from(2);
     };
-    let report = Run::load(&file, overrides(&args, None), s).and_then(|run| kpde::check::check(&run, &args.engine));
+    let report = Run::load(&file, overrides(&args, None), s, 1).and_then(|run| kpde::check::check(&run, &args.engine));
     match report {
         Ok(r) => {
             print!("{r}");
@@ -262,22 +211,8 @@ fn check(args: CommonArgs) -> ExitCode {
 fn calibrate(args: CalibrateArgs) -> ExitCode {
     let before = calibration();
     let (ms, ratio) = kpde::calibrate::measure();
-    for m in &ms {
-        println!(
-            "m = {:<4} {} points: direct {:.3} ms, fft {:.3} ms per evaluation -> ratio {:.3}",
-            m.m,
-            m.points,
-            1e3 * m.direct_seconds,
-            1e3 * m.fft_seconds,
-            m.ratio
-        );
-    }
-    println!(
-        "direct/FFT cost ratio {ratio:.3} (in use before: {:.3}, built in: {:.3}; fastest of 9 calls each, \
-         so run it on an otherwise idle machine)",
-        before.direct_over_fft,
-        kpde::calibrate::BUILT_IN
-    );
+    ms.iter().for_each(|m| println!("{m}"));
+    println!("{}", kpde::calibrate::ratio_line(ratio, &before));
     if args.dry_run {
         return ExitCode::SUCCESS;
     }
@@ -294,26 +229,11 @@ fn calibrate(args: CalibrateArgs) -> ExitCode {
 }
 
 fn new_problem(args: NewArgs) -> ExitCode {
-    if !(1..=3).contains(&args.dim) {
-        return bad_input(format!(
-            "kpde new --dim {}: the template is for 1, 2 or 3 dimensions",
-            args.dim
-        ));
-    }
-    let path = PathBuf::from(if args.name.ends_with(".kpde") {
-        args.name.clone()
-    } else {
-        format!("{}.kpde", args.name)
-    });
-    if path.exists() && !args.force {
-        return bad_input(format!("{} exists; use --force to overwrite it", path.display()));
-    }
-    let text = kpde::problem::template(args.dim, &args.name);
-    match kpde::files::write_atomic(&path, text.as_bytes()) {
-        Ok(()) => {
+    match kpde::problem::write_template(&args.name, args.dim, args.force) {
+        Ok(path) => {
             println!("wrote {} — run it with: kpde run {}", path.display(), path.display());
             ExitCode::SUCCESS
         }
-        Err(e) => bad_input(format!("cannot write {}: {e}", path.display())),
+        Err(e) => bad_input(e),
     }
 }

@@ -871,6 +871,35 @@ pub fn sweep(req: &SweepRequest, done: &(dyn Fn(&EntryResult) + Sync)) -> Result
     })
 }
 
+impl std::fmt::Display for EntryResult {
+    /// The progress line of an entry.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.outcome {
+            Ok(v) => write!(
+                f,
+                "h = {:e}, eps = {:e}: linf_error {:.4e} ({} points, {} steps, {:.1} s)",
+                self.h, self.eps, v.linf_error, v.points, v.steps, v.wall_seconds
+            ),
+            Err(e) => write!(f, "h = {:e}, eps = {:e}: failed: {e}", self.h, self.eps),
+        }
+    }
+}
+
+impl std::fmt::Display for SweepReport {
+    /// What `kpde sweep` prints: the table, the fit with its residuals, the count.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.source == Source::Paper {
+            writeln!(f, "The paper's values (nothing was solved):\n")?;
+        }
+        writeln!(f, "{}", self.markdown)?;
+        match self.fit {
+            Some(_) => writeln!(f, "{}", self.fit_text)?,
+            None => writeln!(f, "fit: not enough entries (need 5)")?,
+        }
+        writeln!(f, "{} entries in {:.1} s", self.results.len(), self.wall_seconds)
+    }
+}
+
 impl SweepReport {
     /// `fit.json`: the fit, its residuals and where the values come from.
     pub fn fit_json(&self, file: &str) -> serde_json::Value {
@@ -955,45 +984,33 @@ impl BenchRow {
     }
 }
 
-/// Solve `file` at each (h, ε) of `pairs` with `options` (the file's method and step);
-/// `done` is called as each run finishes.
-pub fn work_precision(
-    file: &std::path::Path,
-    pairs: &[(f64, f64)],
-    options: &SolveOptions,
-    done: &mut dyn FnMut(&BenchRow),
-) -> Result<Vec<BenchRow>, EntryError> {
-    let mut rows = Vec::new();
-    for &(h, eps) in pairs {
-        let ov = Overrides {
-            h: Some(format!("{h:e}")),
-            eps: Some(format!("{eps:e}")),
-            ..Default::default()
-        };
-        let l = crate::problem::load::load_file(file, &ov)?;
-        let o = SolveOptions {
-            tableau: l.tableau.clone(),
-            time_step: l.step,
-            max_growth: l.max_growth,
-            track_errors: true,
-            ..options.clone()
-        };
-        let sol = solve(&l.problem, &l.discretisation(), &o)?;
-        let linf_error = sol.errors.as_ref().map_or(f64::NAN, |e| e.linf_error);
-        let pairs_n = (sol.taps - 1) / 2;
-        let multiply_adds =
-            sol.rhs_evaluations as f64 * crate::stencil::cost::direct_units(sol.points, pairs_n, l.problem.dim);
-        let row = BenchRow {
-            h,
-            eps,
-            solution: sol,
-            linf_error,
-            multiply_adds,
-        };
-        done(&row);
-        rows.push(row);
-    }
-    Ok(rows)
+/// Solve `file` at (h, ε) with `options` (the file's method and step).
+fn bench_row(file: &std::path::Path, h: f64, eps: f64, options: &SolveOptions) -> Result<BenchRow, EntryError> {
+    let ov = Overrides {
+        h: Some(format!("{h:e}")),
+        eps: Some(format!("{eps:e}")),
+        ..Default::default()
+    };
+    let l = crate::problem::load::load_file(file, &ov)?;
+    let o = SolveOptions {
+        tableau: l.tableau.clone(),
+        time_step: l.step,
+        max_growth: l.max_growth,
+        track_errors: true,
+        ..options.clone()
+    };
+    let sol = solve(&l.problem, &l.discretisation(), &o)?;
+    let linf_error = sol.errors.as_ref().map_or(f64::NAN, |e| e.linf_error);
+    let pairs_n = (sol.taps - 1) / 2;
+    let multiply_adds =
+        sol.rhs_evaluations as f64 * crate::stencil::cost::direct_units(sol.points, pairs_n, l.problem.dim);
+    Ok(BenchRow {
+        h,
+        eps,
+        solution: sol,
+        linf_error,
+        multiply_adds,
+    })
 }
 
 /// `bench.csv`: a row per run of a work-precision study.
@@ -1023,4 +1040,148 @@ pub fn bench_csv(rows: &[BenchRow]) -> Vec<u8> {
         write(&mut csv, r).expect("writing to memory");
     }
     csv.into_inner().expect("writing to memory")
+}
+
+/// What `kpde bench` is asked to do.
+#[derive(Clone, Debug)]
+pub struct BenchRequest {
+    /// The problem file (with an exact solution).
+    pub file: std::path::PathBuf,
+    /// Values of h, paired in order with `eps`; None (both): the file's (h, ε) and two
+    /// coarser levels, (4h, 2ε) and (2h, √2 ε).
+    pub h: Option<Vec<f64>>,
+    /// Values of ε.
+    pub eps: Option<Vec<f64>>,
+    /// Threads, engine and calibration (the method and step are the file's).
+    pub options: SolveOptions,
+}
+
+/// Why a work-precision study did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// The file did not load.
+    #[error(transparent)]
+    Load(#[from] crate::problem::load::LoadError),
+    /// The request does not fit the file or itself.
+    #[error("{0}")]
+    Request(String),
+    /// A run failed.
+    #[error("{file}: h = {h:e}, eps = {eps:e}: the solve failed: {source}")]
+    Solve {
+        /// The problem file.
+        file: String,
+        /// The entry's h.
+        h: f64,
+        /// The entry's ε.
+        eps: f64,
+        /// Why.
+        source: Box<crate::solve::SolveError>,
+    },
+}
+
+/// A finished work-precision study.
+#[derive(Clone, Debug)]
+pub struct BenchReport {
+    /// The problem's title.
+    pub title: String,
+    /// One row per (h, ε).
+    pub rows: Vec<BenchRow>,
+}
+
+impl BenchRow {
+    /// The row of the table `kpde bench` prints ([`BenchReport::HEADER`]).
+    pub fn table_row(&self) -> String {
+        let s = &self.solution;
+        format!(
+            "| {:e} | {:e} | {} | {} | {} | {} | {:.3} | {:.4e} | {:.3e} |",
+            self.h,
+            self.eps,
+            s.points,
+            s.taps,
+            s.steps,
+            s.engine,
+            s.wall_seconds,
+            self.linf_error,
+            self.rate()
+        )
+    }
+}
+
+impl BenchReport {
+    /// The head of the printed table.
+    pub const HEADER: &'static str =
+        "| h | ε | points | taps | steps | engine | wall (s) | linf_error | multiply-adds/s |\n\
+                                      |---|---|---|---|---|---|---|---|---|";
+
+    /// Write bench.csv, then the work-precision plot as bench.png and bench.svg; a plot
+    /// that cannot be drawn is returned with its name, not an error.
+    pub fn write(
+        &self,
+        dir: &std::path::Path,
+    ) -> std::io::Result<Vec<(std::path::PathBuf, Option<crate::output::PlotError>)>> {
+        crate::files::write_atomic(&dir.join("bench.csv"), &bench_csv(&self.rows))?;
+        let plot: Vec<(f64, f64, String)> = self
+            .rows
+            .iter()
+            .map(|r| (r.solution.wall_seconds, r.linf_error, r.label()))
+            .collect();
+        Ok(["bench.png", "bench.svg"]
+            .iter()
+            .map(|name| {
+                let path = dir.join(name);
+                let drawn = crate::output::work_precision_png(&path, &plot, &self.title).err();
+                (path, drawn)
+            })
+            .collect())
+    }
+}
+
+/// Run a work-precision study; `done` is called as each run finishes.
+pub fn bench(req: &BenchRequest, done: &mut dyn FnMut(&BenchRow)) -> Result<BenchReport, BenchError> {
+    let file = req.file.display().to_string();
+    let base = crate::problem::load::load_file(&req.file, &Overrides::default())?;
+    if base.problem.exact.is_none() {
+        return Err(BenchError::Request(format!(
+            "{file}: pde.exact: a work-precision study needs the exact solution"
+        )));
+    }
+    let pairs: Vec<(f64, f64)> = match (&req.h, &req.eps) {
+        (Some(hs), Some(es)) if hs.len() == es.len() => hs.iter().copied().zip(es.iter().copied()).collect(),
+        (Some(hs), Some(es)) => {
+            return Err(BenchError::Request(format!(
+                "--h has {} values and --eps {}; they are paired, so give as many of each",
+                hs.len(),
+                es.len()
+            )))
+        }
+        (None, None) => vec![
+            (4.0 * base.h, 2.0 * base.eps),
+            (2.0 * base.h, std::f64::consts::SQRT_2 * base.eps),
+            (base.h, base.eps),
+        ],
+        _ => {
+            return Err(BenchError::Request(
+                "kpde bench: give both --h and --eps, or neither".into(),
+            ))
+        }
+    };
+    let mut rows = Vec::new();
+    for (h, eps) in pairs {
+        let row = bench_row(&req.file, h, eps, &req.options).map_err(|e| match e {
+            EntryError::Load(l) => BenchError::Load(l),
+            EntryError::Solve(source) => BenchError::Solve {
+                file: file.clone(),
+                h,
+                eps,
+                source: Box::new(source),
+            },
+            other => BenchError::Request(other.to_string()),
+        })?;
+        done(&row);
+        rows.push(row);
+    }
+    Ok(BenchReport {
+        title: base.problem.title.clone(),
+        rows,
+    })
 }

@@ -2,7 +2,7 @@
 //! [`kpde::run::Run::execute_distributed`]. Only rank 0 prints.
 
 use super::args::RunArgs;
-use crate::{bad_input, cancel_on_signals, failed, prepare, print_summary};
+use crate::{bad_input, cancel_on_signals, failed, prepare};
 use kpde::run::RunError;
 use mpi::traits::*;
 use std::process::ExitCode;
@@ -75,7 +75,7 @@ pub fn run(args: RunArgs) -> ExitCode {
     match run.execute_distributed(&world, &mut kpde::run::Quiet, &cancel) {
         Ok(summary) => {
             if root {
-                print_summary(&summary, args.json);
+                print!("{}", summary.render(args.json));
             }
             ExitCode::SUCCESS
         }

@@ -3,7 +3,7 @@
 
 use super::args::{BenchArgs, KernelArgs, PlotArgs, SweepArgs};
 use crate::{bad_input, calibration, engine};
-use kpde::sweep::{parse_range, Source, SweepRequest};
+use kpde::sweep::{parse_range, SweepRequest};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -18,19 +18,9 @@ fn values(flag: &str, v: &Option<String>) -> Result<Option<Vec<f64>>, ExitCode> 
     }
 }
 
-/// The output directory of `kpde sweep`/`bench`: `--out`, or `out/<kind>-<file stem>`;
-/// checked for writability.
+/// `--out` or the study's default directory, checked for writability.
 fn output_dir(out: &Option<PathBuf>, file: &Path, kind: &str) -> Result<PathBuf, ExitCode> {
-    let dir = out.clone().unwrap_or_else(|| {
-        let stem = file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        PathBuf::from(format!("out/{kind}-{stem}"))
-    });
-    kpde::files::check_writable(&dir)
-        .map_err(|e| bad_input(format!("output directory '{}' is not writable: {e}", dir.display())))?;
-    Ok(dir)
+    kpde::files::study_dir(out.as_deref(), file, kind).map_err(|e| bad_input(format!("output directory: {e}")))
 }
 
 pub fn sweep(args: SweepArgs) -> ExitCode {
@@ -68,13 +58,7 @@ pub fn sweep(args: SweepArgs) -> ExitCode {
     }
     let report = kpde::sweep::sweep(&req, &|r| {
         if !quiet {
-            match &r.outcome {
-                Ok(v) => eprintln!(
-                    "  h = {:e}, eps = {:e}: linf_error {:.4e} ({} points, {} steps, {:.1} s)",
-                    r.h, r.eps, v.linf_error, v.points, v.steps, v.wall_seconds
-                ),
-                Err(e) => eprintln!("  h = {:e}, eps = {:e}: failed: {e}", r.h, r.eps),
-            }
+            eprintln!("  {r}");
         }
     });
     let report = match report {
@@ -84,15 +68,7 @@ pub fn sweep(args: SweepArgs) -> ExitCode {
     if !quiet && !report.skipped.is_empty() && !args.only_eps_above_h {
         eprintln!("kpde sweep: skipped {} pairs with eps <= h", report.skipped.len());
     }
-    if report.source == Source::Paper {
-        println!("The paper's values (nothing was solved):\n");
-    }
-    println!("{}", report.markdown);
-    match report.fit {
-        Some(_) => println!("{}", report.fit_text),
-        None => println!("fit: not enough entries (need 5)"),
-    }
-    println!("{} entries in {:.1} s", report.results.len(), report.wall_seconds);
+    print!("{report}");
     match report.write(&out_dir, &args.file.display().to_string()) {
         Ok(Some(e)) => eprintln!("warning: heat map not written: {e}"),
         Ok(None) if !quiet => eprintln!(
@@ -112,88 +88,55 @@ pub fn sweep(args: SweepArgs) -> ExitCode {
 }
 
 pub fn bench(args: BenchArgs) -> ExitCode {
-    let file = args.file.display().to_string();
-    let base = match kpde::problem::load::load_file(&args.file, &Default::default()) {
-        Ok(l) => l,
-        Err(e) => return bad_input(e),
-    };
-    if base.problem.exact.is_none() {
-        return bad_input(format!(
-            "{file}: pde.exact: a work-precision study needs the exact solution"
-        ));
-    }
-    let engine = match engine(&args.engine) {
-        Ok(e) => e,
-        Err(c) => return c,
-    };
-    let pairs: Vec<(f64, f64)> = match (values("--h", &args.h), values("--eps", &args.eps)) {
-        (Ok(Some(hs)), Ok(Some(es))) if hs.len() == es.len() => hs.into_iter().zip(es).collect(),
-        (Ok(Some(hs)), Ok(Some(es))) => {
-            return bad_input(format!(
-                "--h has {} values and --eps {}; they are paired, so give as many of each",
-                hs.len(),
-                es.len()
-            ))
-        }
-        (Ok(None), Ok(None)) => vec![
-            (4.0 * base.h, 2.0 * base.eps),
-            (2.0 * base.h, std::f64::consts::SQRT_2 * base.eps),
-            (base.h, base.eps),
-        ],
+    let (h, eps) = match (values("--h", &args.h), values("--eps", &args.eps)) {
+        (Ok(h), Ok(e)) => (h, e),
         (Err(c), _) | (_, Err(c)) => return c,
-        _ => return bad_input("kpde bench: give both --h and --eps, or neither"),
     };
-    let out_dir = match output_dir(&args.out, &args.file, "bench") {
-        Ok(d) => d,
-        Err(c) => return c,
+    let (engine, out_dir) = match (engine(&args.engine), output_dir(&args.out, &args.file, "bench")) {
+        (Ok(e), Ok(d)) => (e, d),
+        (Err(c), _) | (_, Err(c)) => return c,
     };
-    let options = kpde::solve::SolveOptions {
-        threads: args.threads,
-        engine,
-        direct_over_fft: calibration().direct_over_fft,
-        ..Default::default()
+    let req = kpde::sweep::BenchRequest {
+        file: args.file.clone(),
+        h,
+        eps,
+        options: kpde::solve::SolveOptions {
+            threads: args.threads,
+            engine,
+            direct_over_fft: calibration().direct_over_fft,
+            ..Default::default()
+        },
     };
-    println!("| h | ε | points | taps | steps | engine | wall (s) | linf_error | multiply-adds/s |");
-    println!("|---|---|---|---|---|---|---|---|---|");
-    let rows = kpde::sweep::work_precision(&args.file, &pairs, &options, &mut |r| {
-        let s = &r.solution;
-        println!(
-            "| {:e} | {:e} | {} | {} | {} | {} | {:.3} | {:.4e} | {:.3e} |",
-            r.h,
-            r.eps,
-            s.points,
-            s.taps,
-            s.steps,
-            s.engine,
-            s.wall_seconds,
-            r.linf_error,
-            r.rate()
-        );
-    });
-    let rows = match rows {
+    // The table's head with its first row, so that a refused request prints only the error.
+    let mut first = true;
+    let report = match kpde::sweep::bench(&req, &mut |r| {
+        if std::mem::take(&mut first) {
+            println!("{}", kpde::sweep::BenchReport::HEADER);
+        }
+        println!("{}", r.table_row());
+    }) {
         Ok(r) => r,
-        Err(kpde::sweep::EntryError::Load(e)) => return bad_input(e),
-        Err(e) => {
-            eprintln!("error: {file}: the solve failed: {e}");
+        Err(e @ kpde::sweep::BenchError::Solve { .. }) => {
+            eprintln!("error: {e}");
             return ExitCode::from(3);
         }
+        Err(e) => return bad_input(e),
     };
-    let bytes = kpde::sweep::bench_csv(&rows);
-    let plot: Vec<(f64, f64, String)> = rows
-        .iter()
-        .map(|r| (r.solution.wall_seconds, r.linf_error, r.label()))
-        .collect();
-    if let Err(e) = kpde::files::write_atomic(&out_dir.join("bench.csv"), &bytes) {
-        eprintln!("error: could not write bench.csv: {e}");
-        return ExitCode::from(3);
-    }
-    for name in ["bench.png", "bench.svg"] {
-        match kpde::output::work_precision_png(&out_dir.join(name), &plot, &base.problem.title) {
-            Ok(()) => eprintln!("kpde bench: wrote {}", out_dir.join(name).display()),
-            Err(e) => eprintln!("warning: {name} not written: {e}"),
+    match report.write(&out_dir) {
+        Ok(pictures) => {
+            for (path, failed) in pictures {
+                match failed {
+                    None => eprintln!("kpde bench: wrote {}", path.display()),
+                    Some(e) => eprintln!("warning: {} not written: {e}", path.display()),
+                }
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: could not write bench.csv: {e}");
+            ExitCode::from(3)
         }
     }
-    ExitCode::SUCCESS
 }
 
 pub fn kernels(args: KernelArgs) -> ExitCode {

@@ -99,6 +99,46 @@ impl fmt::Debug for Problem {
     }
 }
 
+/// Why `kpde new` wrote no file.
+#[derive(Debug, thiserror::Error)]
+pub enum TemplateError {
+    /// The template exists for 1, 2 and 3 dimensions.
+    #[error("kpde new --dim {0}: the template is for 1, 2 or 3 dimensions")]
+    Dimension(usize),
+    /// The file exists and `force` was not given.
+    #[error("{0} exists; use --force to overwrite it")]
+    Exists(std::path::PathBuf),
+    /// Writing failed.
+    #[error("cannot write {path}: {source}")]
+    Write {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+}
+
+/// Write the template of [`template`] for problem `name` (the file is `NAME.kpde` unless
+/// `name` ends in `.kpde`), atomically; an existing file only with `force`.
+pub fn write_template(name: &str, dim: usize, force: bool) -> Result<std::path::PathBuf, TemplateError> {
+    if !(1..=3).contains(&dim) {
+        return Err(TemplateError::Dimension(dim));
+    }
+    let path = std::path::PathBuf::from(if name.ends_with(".kpde") {
+        name.to_string()
+    } else {
+        format!("{name}.kpde")
+    });
+    if path.exists() && !force {
+        return Err(TemplateError::Exists(path));
+    }
+    crate::files::write_atomic(&path, template(dim, name).as_bytes()).map_err(|source| TemplateError::Write {
+        path: path.clone(),
+        source,
+    })?;
+    Ok(path)
+}
+
 /// A commented problem file for `kpde new`: linear transport of a smooth bump in `dim`
 /// dimensions, with its exact solution, small enough to run in a second.
 pub fn template(dim: usize, name: &str) -> String {

@@ -100,6 +100,45 @@ pub trait Progress: Send {
 pub struct Quiet;
 impl Progress for Quiet {}
 
+/// A progress bar on stderr for a terminal (a [`Progress`] for command-line front ends;
+/// nothing is shown when stderr is not a terminal or `talk` is false).
+pub struct ProgressBar(Option<indicatif::ProgressBar>, f64);
+
+impl ProgressBar {
+    /// A bar from t = 0 to `t_end`, or none.
+    pub fn new(talk: bool, t_end: f64) -> ProgressBar {
+        use std::io::IsTerminal;
+        if !talk || !std::io::stderr().is_terminal() {
+            return ProgressBar(None, t_end);
+        }
+        let bar = indicatif::ProgressBar::new(1000);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} t = {msg} [{elapsed_precise}, ETA {eta}]")
+                .expect("a valid template"),
+        );
+        bar.set_message(format!("0 / {t_end}"));
+        ProgressBar(Some(bar), t_end)
+    }
+}
+
+impl Progress for ProgressBar {
+    fn step(&mut self, t: f64, step: u64, _dt: f64, linf_error: Option<f64>) {
+        if let (Some(b), true) = (&self.0, step % 10 == 0) {
+            b.set_position(((t / self.1).min(1.0) * 1000.0) as u64);
+            let err = linf_error.map(|e| format!(", error {e:.3e}")).unwrap_or_default();
+            b.set_message(format!("{t:.4} / {}{err} (step {step})", self.1));
+        }
+    }
+}
+
+impl Drop for ProgressBar {
+    fn drop(&mut self) {
+        if let Some(b) = &self.0 {
+            b.finish_and_clear();
+        }
+    }
+}
+
 /// Why a run did not produce a summary. [`exit_code`](Self::exit_code) gives the CLI's class.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -334,10 +373,11 @@ pub struct Run {
 }
 
 impl Run {
-    /// Load `path` with `overrides` and check the run against `settings` (one process).
-    pub fn load(path: &Path, overrides: Overrides, settings: Settings) -> Result<Run, RunError> {
+    /// Load `path` with `overrides` and check the run against `settings` on `ranks`
+    /// processes.
+    pub fn load(path: &Path, overrides: Overrides, settings: Settings, ranks: usize) -> Result<Run, RunError> {
         let loaded = load_file(path, &overrides)?;
-        Run::new(loaded, overrides, settings, None, 1)
+        Run::new(loaded, overrides, settings, None, ranks)
     }
 
     /// Continue the run interrupted in the output directory `dir` (its problem text,

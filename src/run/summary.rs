@@ -281,6 +281,15 @@ impl Summary {
     pub fn to_json(&self) -> serde_json::Value {
         serde_json::to_value(self).expect("a summary serialises")
     }
+
+    /// What `kpde run` prints: the JSON object on one line, or the text.
+    pub fn render(&self, json: bool) -> String {
+        if json {
+            format!("{}\n", self.to_json())
+        } else {
+            self.to_string()
+        }
+    }
 }
 
 /// 64-bit FNV-1a hash (stable across versions and platforms), for provenance.
