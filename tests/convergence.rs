@@ -38,28 +38,32 @@ fn pow2(ks: &[i32]) -> Vec<f64> {
     ks.iter().map(|&k| 2f64.powi(k)).collect()
 }
 
-fn check(name: &str, eps: &[f64], errs: &[f64]) {
+/// Every observed order between successive levels must reach `min_order`: what the case
+/// measures (given at each call, with the orders seen when the bound was set) less a margin
+/// of about a quarter order, so a change that costs the scheme a quarter of an order fails.
+fn check(name: &str, eps: &[f64], errs: &[f64], min_order: f64) {
     let orders = observed_orders(eps, errs);
     println!("{name}: errors {errs:?}, observed orders {orders:?}");
     for w in errs.windows(2) {
         assert!(w[1] < w[0], "{name}: the error must decrease: {errs:?}");
     }
     assert!(
-        orders.iter().all(|&o| o >= 2.0),
-        "{name}: orders {orders:?} (errors {errs:?})"
+        orders.iter().all(|&o| o >= min_order),
+        "{name}: orders {orders:?} below {min_order} (errors {errs:?})"
     );
 }
 
 #[test]
-fn burgers_bump_in_1d_converges_at_order_above_2() {
+fn burgers_bump_in_1d_converges_at_order_above_3() {
     let text = std::fs::read_to_string("problems/burgers_bump.kpde").unwrap();
     let levels = pow2(&[-2, -3, -4, -5]);
     let errs = errors(&text, &levels, 32.0);
-    check("P4, 1-D", &levels, &errs);
+    // Measured 3.26, 3.62, 3.64.
+    check("P4, 1-D", &levels, &errs, 3.0);
 }
 
 #[test]
-fn transport_in_2d_converges_at_order_above_2() {
+fn transport_in_2d_converges_at_order_above_3_3() {
     // A wide C⁴ bump (radius 1) translated obliquely: at ε = 2⁻¹ … 2⁻³ the kernel is already
     // small against the bump, as for the library's P1 at ε = 2⁻³ … 2⁻⁵ (whose finest levels
     // take minutes).
@@ -79,11 +83,12 @@ eps = 0.5
 "#;
     let levels = pow2(&[-1, -2, -3]);
     let errs = errors(text, &levels, 16.0);
-    check("transport, 2-D", &levels, &errs);
+    // Measured 3.58, 3.98.
+    check("transport, 2-D", &levels, &errs, 3.3);
 }
 
 #[test]
-fn transport_in_3d_converges_at_order_above_2() {
+fn transport_in_3d_converges_at_order_above_2_9() {
     // The same wide bump in 3-D. Levels a factor √2 apart and h = ε/8 keep the finest grid at
     // 103³ points (the FFT engine makes it a few seconds); at ε/h = 8 the quadrature term is
     // already visible in 1-D at the finest levels of the paper's table, so this is the
@@ -104,5 +109,6 @@ eps = 0.8
 "#;
     let levels = [0.5, 0.5 / 2f64.sqrt(), 0.25];
     let errs = errors(text, &levels, 8.0);
-    check("transport, 3-D", &levels, &errs);
+    // Measured 3.14, 4.06.
+    check("transport, 3-D", &levels, &errs, 2.9);
 }
