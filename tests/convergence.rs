@@ -1,5 +1,6 @@
-//! Convergence in ε with h refined along (h = ε/R), in 1-D and 2-D: the error must decrease
-//! at every level and its observed order with the order-4 kernel must be at least 2.
+//! Convergence in ε with h refined along (h = ε/R), in 1-D, 2-D and 3-D: the error must
+//! decrease at every level and its observed order with the order-4 kernel must reach what
+//! each case measures less a margin (the bounds are at the calls).
 //!
 //! Why a fixed ratio is enough here: the error splits into a smoothing term ∝ ε^a and a
 //! quadrature term ∝ hᵇ/εᶜ = (h/ε)ᵇ ε^{b−c} (paper §6; its fit for series A gives a = 3.2,
