@@ -527,9 +527,10 @@ mod paper_fit {
 
     /// The procedure applied to the paper's own Table 3: rows h ≥ 2⁻¹⁴ give exponents within
     /// 0.3 of the paper's 3.2, 3.8, 4.4; the whole table gives a model that fits better (in
-    /// this measure) than the paper's printed one, with b and c about 0.5 higher. The same
-    /// numbers come out of scipy's least_squares (method "lm") on the same residuals: C₁ = 150,
-    /// a = 3.358, C₂ = 4.73, b = 4.256, c = 4.884 for the whole table.
+    /// this measure) than the paper's printed one, with b and c about 0.5 higher. The pinned
+    /// exponents are scipy's: `benches/fit_paper_table_scipy.py` (least_squares, method "lm",
+    /// on the same residuals) prints C₁ = 149.9, a = 3.3581, C₂ = 4.73, b = 4.2560,
+    /// c = 4.8836 for the whole table (its output: tests/data/fit_paper_table_scipy.txt).
     #[test]
     fn fitting_the_papers_own_table_3() {
         let rows = table('A', -14);
