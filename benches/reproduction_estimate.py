@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Estimate of the full reproduction of Tables 3 and 4 for the 50 entries with h < 2^-14
 (issue 5 target: all 92 in <= 20 minutes). Each entry is run twice, for its first 10 and
-its first 40 steps (the file's cfl step, error tracking on); the cost of a step is the
+its first 40 steps at the paper's step dt = 0.05 eps (what `kpde sweep --paper-table` runs;
+error tracking on); the cost of a step is the
 difference of the two wall times over 30 steps (so start-up costs -- FFT plans, the first
 stability estimate, allocation -- do not count per step), and the full run is the 10-step
 time plus that cost for the remaining steps (step counts from `kpde check`). The 42
@@ -28,7 +29,8 @@ for r in rows:
     if nh >= -14:
         continue
     path = "problems/burgers.kpde" if series == "A" else "problems/burgers_b.kpde"
-    args = [path, "--h", f"2^{nh}", "--eps", f"2^{ne}"]
+    # The paper's dt = 0.05 eps, as `kpde sweep --paper-table` runs the tables.
+    args = [path, "--h", f"2^{nh}", "--eps", f"2^{ne}", "--dt", f"0.05*2^{ne}"]
     check = subprocess.run([KPDE, "check", *args], capture_output=True, text=True, check=True).stdout
     steps = int(re.search(r"(\d+) steps of", check).group(1))
     t_end = float(re.search(r"t_end\s*=\s*([0-9.]+)", open(path).read()).group(1))

@@ -7,25 +7,30 @@
 //! supported kernel ζ_ε (equations (2.6), (2.7)), and the system
 //! ρ_i' = −f(t, x_i, \[ρ\]_i, ∇\[ρ\]_i) (Theorem 2.2) is integrated with Runge–Kutta.
 //!
-//! Data flows one way: [`problem`] (a `.kpde` file read by [`problem::load`], its
-//! expressions compiled by [`expr`]) → [`kernel`] + [`grid`] → [`stencil`] → [`rhs`] →
-//! [`integrate`] → [`metrics`]; [`solve::solve`] runs the whole pipeline.
+//! The layers, lowest first (docs/ARCHITECTURE.md draws them; `tests/architecture.rs`
+//! checks that no module reaches up or sideways): [`fields`], [`files`], [`kernel`],
+//! [`integrate`], [`metrics`] → [`grid`] → [`stencil`], [`decomposition`], [`expr`] →
+//! [`rhs`] → [`stability`], [`calibrate`], [`problem`] → [`solve`] (the one time loop,
+//! generic over [`solve::Comm`]) → `distributed` (MPI), [`output`] → [`run`] (the one run
+//! path of every front end), [`sweep`] → [`check`].
 //!
-//! From a problem file, as `kpde run` does it:
+//! From a problem file, as `kpde run` does it — [`run::Run`] applies the resource guard,
+//! the engine choice and the checkpoints and returns every figure of `summary.json`:
 //!
 //! ```
 //! use kpde::problem::load::{load_file, Overrides};
-//! use kpde::solve::{solve, SolveOptions};
+//! use kpde::run::{Cancel, Quiet, Run, Settings};
 //!
 //! // Series B of the paper at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
 //! let overrides = Overrides { h: Some("2^-9".into()), eps: Some("2^-6".into()), ..Default::default() };
-//! let loaded = load_file("problems/burgers_b.kpde".as_ref(), &overrides).unwrap();
-//! let scheme = loaded.discretisation();
+//! let mut loaded = load_file("problems/burgers_b.kpde".as_ref(), &overrides).unwrap();
+//! loaded.output = None; // no files (`Run::load` would write where the file's [output] says)
+//! let run = Run::new(loaded, overrides, Settings::default(), None, 1).unwrap();
 //! // The file's cfl = 0.5 of the stable step computed from the stencil and ∂f/∂(∇ρ).
-//! let options = SolveOptions { time_step: loaded.step, ..SolveOptions::default() };
-//! let sol = solve(&loaded.problem, &scheme, &options).unwrap();
-//! let err = sol.errors.unwrap().linf_error;
+//! let summary = run.execute(&mut Quiet, &Cancel::new()).unwrap();
+//! let err = summary.linf_error.unwrap();
 //! assert!((err / 3.12e-2 - 1.0).abs() < 0.05, "{err}");
+//! assert_eq!(summary.engine_calibration.source, "built-in");
 //! ```
 //!
 //! The same with the problem written in Rust:
