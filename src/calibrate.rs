@@ -64,14 +64,13 @@ pub struct Calibration {
     pub source: Source,
 }
 
-/// The calibration file's path, if a cache directory can be named.
+/// The calibration file's path: `calibration.json` in `$KPDE_CACHE_DIR`, else in `kpde/`
+/// of the platform's cache directory (`dirs::cache_dir`: `$XDG_CACHE_HOME` or `~/.cache`
+/// on Linux), if one can be named.
 pub fn cache_file() -> Option<PathBuf> {
     let dir = match std::env::var_os("KPDE_CACHE_DIR") {
         Some(d) if !d.is_empty() => PathBuf::from(d),
-        _ => match std::env::var_os("XDG_CACHE_HOME") {
-            Some(d) if !d.is_empty() => PathBuf::from(d).join("kpde"),
-            _ => PathBuf::from(std::env::var_os("HOME")?).join(".cache").join("kpde"),
-        },
+        _ => dirs::cache_dir()?.join("kpde"),
     };
     Some(dir.join("calibration.json"))
 }
