@@ -100,7 +100,7 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         format!(
             "{} vector instructions per block of {} points, {} registers",
             l.flux.instructions,
-            crate::expr::CHUNK,
+            crate::expr::BLOCK,
             l.flux.registers
         ),
     );

@@ -7,6 +7,11 @@
 /// axes cannot be stored on one machine anyway).
 pub const MAX_DIM: usize = 8;
 
+/// Points per block: f is evaluated over blocks of this many points, and a compiled
+/// program's registers hold one block (one constant for both, so that a block of f is one
+/// pass of its program).
+pub const BLOCK: usize = 256;
+
 /// A view of `dim` fields (one slice per axis) restricted to a block of points.
 #[derive(Clone, Copy, Debug)]
 pub struct Fields<'a> {

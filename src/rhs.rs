@@ -17,8 +17,7 @@ use crate::kernel::Kernel;
 use crate::stencil::{cost, ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Stencil};
 use std::sync::Arc;
 
-/// Points per flux block.
-pub const BLOCK: usize = 256;
+pub use crate::fields::BLOCK;
 
 pub use crate::fields::Fields;
 

@@ -1,7 +1,7 @@
 //! Compiling lowered expressions into block programs.
 //!
 //! A [`Program`] is a straight-line list of vector instructions over registers of
-//! [`CHUNK`] values: the expression DAG is walked once per chunk of grid points, and each
+//! [`BLOCK`] values: the expression DAG is walked once per chunk of grid points, and each
 //! instruction is a tight loop over the chunk that the compiler vectorises. Identical
 //! sub-expressions are computed once (hash-consing), registers are reused after their last
 //! use (so the working set stays in cache), and sub-expressions that depend only on `t` and
@@ -43,8 +43,7 @@ pub enum CompileError {
 
 mod fold;
 
-/// Points per chunk of a program's evaluation.
-pub const CHUNK: usize = 256;
+pub use crate::fields::BLOCK;
 
 /// Largest integer exponent evaluated by repeated multiplication.
 const MAX_POWI: i32 = 16;
@@ -705,11 +704,11 @@ impl Program {
         assert!(outs.iter().all(|o| o.len() == len));
         SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
-            let need = self.n_regs * CHUNK + self.n_scalars;
+            let need = self.n_regs * BLOCK + self.n_scalars;
             if scratch.len() < need {
                 scratch.resize(need, 0.0);
             }
-            let (regs, scalars) = scratch.split_at_mut(self.n_regs * CHUNK);
+            let (regs, scalars) = scratch.split_at_mut(self.n_regs * BLOCK);
             let scalars = &mut scalars[..self.n_scalars];
             scalars[0] = t;
             scalars[1..=self.constants.len()].copy_from_slice(&self.constants);
@@ -734,7 +733,7 @@ impl Program {
             let scalars = &*scalars;
             let mut start = 0;
             while start < len {
-                let n = CHUNK.min(len - start);
+                let n = BLOCK.min(len - start);
                 let input = |k: u32| -> &[f64] {
                     match self.inputs[k as usize] {
                         Slot::X(d) => &x.axis(d)[start..start + n],
@@ -759,7 +758,7 @@ impl Program {
                 for (o, out) in self.outputs.iter().zip(outs.iter_mut()) {
                     let dst = &mut out[start..start + n];
                     match *o {
-                        Src::Reg(r) => dst.copy_from_slice(&regs[r as usize * CHUNK..][..n]),
+                        Src::Reg(r) => dst.copy_from_slice(&regs[r as usize * BLOCK..][..n]),
                         Src::In(k) => dst.copy_from_slice(input(k)),
                         Src::Sc(k) => dst.fill(scalars[k as usize]),
                         Src::Pre(k) => dst.copy_from_slice(field(k)),
@@ -802,22 +801,22 @@ impl Program {
         n: usize,
     ) {
         let base = regs.as_mut_ptr();
-        assert!(regs.len() >= self.n_regs * CHUNK);
+        assert!(regs.len() >= self.n_regs * BLOCK);
         for ins in &self.code {
             let get = |s: Src| -> V<'_> {
                 match s {
-                    // SAFETY: register r occupies [r·CHUNK, r·CHUNK + n) inside `regs`
+                    // SAFETY: register r occupies [r·BLOCK, r·BLOCK + n) inside `regs`
                     // (checked above); the destination register of an instruction is never
                     // one of its operands (it is allocated before they are released), so
                     // this shared view does not overlap the mutable one below.
-                    Src::Reg(r) => V::S(unsafe { std::slice::from_raw_parts(base.add(r as usize * CHUNK), n) }),
+                    Src::Reg(r) => V::S(unsafe { std::slice::from_raw_parts(base.add(r as usize * BLOCK), n) }),
                     Src::In(k) => V::S(input(k)),
                     Src::Sc(k) => V::C(scalars[k as usize]),
                     Src::Pre(k) => V::S(field(k)),
                 }
             };
             // SAFETY: see above; `dst` is distinct from every operand register.
-            let out = unsafe { std::slice::from_raw_parts_mut(base.add(ins.dst as usize * CHUNK), n) };
+            let out = unsafe { std::slice::from_raw_parts_mut(base.add(ins.dst as usize * BLOCK), n) };
             exec(ins.op, get, out);
         }
     }

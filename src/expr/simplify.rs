@@ -40,8 +40,10 @@ pub fn simplify(e: &Expr) -> Expr {
     rewrite(node)
 }
 
-/// Fold `e` to a number if all its operands are numbers and the result is finite.
-fn fold(e: &Expr) -> Option<f64> {
+/// The value of `e` if all its operands are numbers and the result is finite (constant
+/// folding of the simplifier; "fold" elsewhere in kpde names the block-wise interval
+/// skipping of compiled programs, `--no-fold`).
+fn constant_value(e: &Expr) -> Option<f64> {
     let all_num = match e {
         Expr::Num(_) => return num(e),
         Expr::Var(_) => false,
@@ -79,7 +81,7 @@ fn is(e: &Expr, v: f64) -> bool {
 
 /// One rewrite at the root, children already simplified.
 fn rewrite(e: Expr) -> Expr {
-    if let Some(v) = fold(&e) {
+    if let Some(v) = constant_value(&e) {
         return Expr::Num(v);
     }
     match e {

@@ -108,8 +108,8 @@ pub trait OdeSystem {
     fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]);
 }
 
-/// Chunk length for the parallel vector updates.
-const CHUNK: usize = 16384;
+/// Values per parallel task of the vector updates (long enough to amortise a task).
+const PER_TASK: usize = 16384;
 
 /// An explicit Runge–Kutta integrator with its workspace.
 ///
@@ -254,10 +254,10 @@ fn combine_with_error(
     k: &[Vec<f64>],
     tol: Tolerance,
 ) -> f64 {
-    out.par_chunks_mut(CHUNK)
+    out.par_chunks_mut(PER_TASK)
         .enumerate()
         .map(|(c, chunk)| {
-            let start = c * CHUNK;
+            let start = c * PER_TASK;
             let mut worst = 0.0f64;
             for (o, i) in chunk.iter_mut().zip(start..) {
                 let (mut acc, mut err) = (0.0, 0.0);
@@ -281,8 +281,8 @@ fn combine_with_error(
 /// `out = y + dt Σ_j coef_j k_j` (terms with a zero coefficient skipped), in parallel.
 fn combine(out: &mut [f64], y: &[f64], dt: f64, coef: &[f64], k: &[Vec<f64>]) {
     debug_assert_eq!(coef.len(), k.len());
-    out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, chunk)| {
-        let start = c * CHUNK;
+    out.par_chunks_mut(PER_TASK).enumerate().for_each(|(c, chunk)| {
+        let start = c * PER_TASK;
         for (o, i) in chunk.iter_mut().zip(start..) {
             let mut acc = 0.0;
             for (a, kj) in coef.iter().zip(k) {

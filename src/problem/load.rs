@@ -108,7 +108,7 @@ pub struct FluxInfo {
     pub d_grad: Vec<Expr>,
     /// Vector instructions and registers of the compiled f.
     pub instructions: usize,
-    /// Registers (of [`CHUNK`](crate::expr::CHUNK) values) of the compiled f.
+    /// Registers (of [`BLOCK`](crate::expr::BLOCK) values) of the compiled f.
     pub registers: usize,
     /// With hoisting: (precomputed fields, vector instructions left per block), if f has
     /// sub-expressions of the coordinates alone worth precomputing.

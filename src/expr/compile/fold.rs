@@ -23,7 +23,7 @@
 //! the block (−0 and +0 included), and the folded evaluation is bitwise equal to the plain
 //! one — tested against it on random programs and data, and with the switch off.
 
-use super::{exec, run_bin, run_un, sign, Bin, Op, Program, Src, Un, CHUNK, V};
+use super::{exec, run_bin, run_un, sign, Bin, Op, Program, Src, Un, BLOCK, V};
 use crate::expr::Cmp;
 use std::cell::RefCell;
 
@@ -486,7 +486,7 @@ impl Program {
 
             // Execute what is needed; folded registers are read as scalars.
             let base = regs.as_mut_ptr();
-            assert!(regs.len() >= self.n_regs * CHUNK);
+            assert!(regs.len() >= self.n_regs * BLOCK);
             let mut executed = 0;
             for (i, ins) in self.code.iter().enumerate() {
                 if !s.need[i] {
@@ -506,7 +506,7 @@ impl Program {
                                 // SAFETY: as in `run_chunk`: register r lies inside
                                 // `regs` and is never the destination of the instruction
                                 // reading it.
-                                None => V::S(unsafe { std::slice::from_raw_parts(base.add(r as usize * CHUNK), n) }),
+                                None => V::S(unsafe { std::slice::from_raw_parts(base.add(r as usize * BLOCK), n) }),
                             },
                             Src::In(k) => V::S(input(k)),
                             Src::Sc(k) => V::C(scalars[k as usize]),
@@ -514,7 +514,7 @@ impl Program {
                         }
                     };
                     // SAFETY: see above; `dst` is distinct from every operand register.
-                    let out = unsafe { std::slice::from_raw_parts_mut(base.add(ins.dst as usize * CHUNK), n) };
+                    let out = unsafe { std::slice::from_raw_parts_mut(base.add(ins.dst as usize * BLOCK), n) };
                     match ins.op {
                         Op::Select(_, a, b) if s.branch[i] != 0 => match get(if s.branch[i] == 1 { a } else { b }) {
                             V::S(v) => out.copy_from_slice(v),
@@ -529,7 +529,7 @@ impl Program {
             for o in &self.outputs {
                 if let Src::Reg(r) = *o {
                     if let Some(c) = s.reg_const[r as usize] {
-                        regs[r as usize * CHUNK..][..n].fill(c);
+                        regs[r as usize * BLOCK..][..n].fill(c);
                     }
                 }
             }
@@ -577,9 +577,9 @@ mod tests {
         let e = crate::expr::parse("max(0, 1 - 2*abs(x))^6 * (35*x^2 + 3) + sin(x)").unwrap();
         let p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
         let eval = |lo: f64, fold: bool| {
-            let xs: Vec<f64> = (0..CHUNK).map(|i| lo + i as f64 * 1e-4).collect();
-            let mut out = vec![0.0; CHUNK];
-            let x = crate::fields::Fields::new(&xs, CHUNK, 0, CHUNK);
+            let xs: Vec<f64> = (0..BLOCK).map(|i| lo + i as f64 * 1e-4).collect();
+            let mut out = vec![0.0; BLOCK];
+            let x = crate::fields::Fields::new(&xs, BLOCK, 0, BLOCK);
             p.eval_with(
                 0.0,
                 x,
@@ -771,9 +771,9 @@ mod tests {
         let e = crate::expr::parse("max(0, 1 - 2*abs(x + t))^6 * (35*(x + t)^2 + 3)").unwrap();
         let p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
         for (lo, expect_folded) in [(0.6, true), (0.4, false), (-1.2, true)] {
-            let xs: Vec<f64> = (0..CHUNK).map(|i| lo + i as f64 * 1e-4).collect();
+            let xs: Vec<f64> = (0..BLOCK).map(|i| lo + i as f64 * 1e-4).collect();
             let x = crate::fields::Fields::new(&xs, xs.len(), 0, xs.len());
-            let (mut a, mut b) = (vec![1.0; CHUNK], vec![1.0; CHUNK]);
+            let (mut a, mut b) = (vec![1.0; BLOCK], vec![1.0; BLOCK]);
             let before = p.fold_counts();
             p.eval_with(
                 0.05,
