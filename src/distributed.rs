@@ -3,7 +3,7 @@
 //! The grid is split into boxes over a Cartesian communicator (`MPI_Dims_create` chooses
 //! the arrangement, [`crate::decomposition::Block`] the boxes). Every process holds its box
 //! plus a halo of m = stencil half-width points on each side, and integrates the extended
-//! array with the ordinary [`SemiDiscrete`] system and [`Integrator`]. For every
+//! array with the ordinary [`SemiDiscrete`] system and [`Integrator`](crate::integrate::Integrator). For every
 //! right-hand-side evaluation it posts non-blocking sends and receives to and from all its
 //! neighbours (diagonal ones too, for the corners) and, while they travel, computes the
 //! owned points whose stencil window needs no halo (on a worker thread; this thread keeps
