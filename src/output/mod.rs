@@ -22,28 +22,27 @@ fn num(v: f64) -> Value {
     }
 }
 
-/// Values as CSV text: one row per grid point, the coordinates then ρ_i (finite numbers only;
-/// a non-finite value is written as an empty field).
-pub fn state_csv(grid: &Grid, state: &[f64]) -> String {
+/// CSV text of values on a grid: a row per point, its coordinates and then one field per
+/// column (`(name, values)`, one value per point); a non-finite value is an empty field.
+pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
     let dim = grid.dim();
-    let mut out = String::new();
-    for d in 0..dim {
-        out.push_str(&crate::expr::names::coord_name(d, dim));
-        out.push(',');
-    }
-    out.push_str("rho\n");
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let names = (0..dim).map(|d| crate::expr::names::coord_name(d, dim));
+    w.write_record(names.chain(columns.iter().map(|c| c.0.to_string())))
+        .expect("writing to memory");
+    let field = |v: f64| if v.is_finite() { format!("{v:e}") } else { String::new() };
     let mut x = vec![0.0; dim];
-    for (i, v) in state.iter().enumerate() {
+    for i in 0..grid.len() {
         grid.point(i, &mut x);
-        for c in &x {
-            out.push_str(&format!("{c:e},"));
-        }
-        if v.is_finite() {
-            out.push_str(&format!("{v:e}"));
-        }
-        out.push('\n');
+        let row = x.iter().map(|&c| field(c)).chain(columns.iter().map(|c| field(c.1[i])));
+        w.write_record(row).expect("writing to memory");
     }
-    out
+    String::from_utf8(w.into_inner().expect("writing to memory")).expect("numbers are ASCII")
+}
+
+/// The coefficients as CSV text: the coordinates then ρ_i ([`grid_csv`]).
+pub fn state_csv(grid: &Grid, state: &[f64]) -> String {
+    grid_csv(grid, &[("rho", state)])
 }
 
 /// After a failed solve: `summary.json` (`head`, an object, with the message added) and,

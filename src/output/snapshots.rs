@@ -3,7 +3,6 @@
 //! against time. Every file is written atomically.
 
 use super::write_atomic;
-use crate::expr::names::coord_name;
 use crate::grid::Grid;
 use crate::solve::Observer;
 use std::fmt::Write as _;
@@ -152,11 +151,13 @@ impl SnapshotWriter {
             self.put("snapshots.pvd", pvd.as_bytes());
         }
         if !self.error_history.is_empty() {
-            let mut csv = String::from("t,linf_error\n");
+            let mut csv = csv::Writer::from_writer(Vec::new());
+            csv.write_record(["t", "linf_error"]).expect("writing to memory");
             for (t, e) in &self.error_history {
-                let _ = writeln!(csv, "{t:e},{e:e}");
+                csv.write_record([format!("{t:e}"), format!("{e:e}")])
+                    .expect("writing to memory");
             }
-            self.put("errors.csv", csv.as_bytes());
+            self.put("errors.csv", &csv.into_inner().expect("writing to memory"));
         }
         if self.pictures && self.error.is_none() && self.error_history.len() > 1 {
             for name in ["error.png", "error.svg"] {
@@ -173,30 +174,13 @@ impl SnapshotWriter {
 /// CSV text of a snapshot: coordinates, ρ_i, \[ρ\]_i and, if given, the exact value and
 /// \[ρ\] − exact.
 pub fn snapshot_csv(grid: &Grid, state: &[f64], recon: &[f64], exact: Option<&[f64]>) -> String {
-    let dim = grid.dim();
-    let mut out = String::new();
-    for d in 0..dim {
-        out.push_str(&coord_name(d, dim));
-        out.push(',');
+    let error: Option<Vec<f64>> = exact.map(|e| recon.iter().zip(e).map(|(r, x)| r - x).collect());
+    let mut columns: Vec<(&str, &[f64])> = vec![("rho_i", state), ("rho_rec", recon)];
+    if let (Some(e), Some(err)) = (exact, &error) {
+        columns.push(("exact", e));
+        columns.push(("error", err));
     }
-    out.push_str("rho_i,rho_rec");
-    if exact.is_some() {
-        out.push_str(",exact,error");
-    }
-    out.push('\n');
-    let mut x = vec![0.0; dim];
-    for i in 0..state.len() {
-        grid.point(i, &mut x);
-        for c in &x {
-            let _ = write!(out, "{c:e},");
-        }
-        let _ = write!(out, "{:e},{:e}", state[i], recon[i]);
-        if let Some(e) = exact {
-            let _ = write!(out, ",{:e},{:e}", e[i], recon[i] - e[i]);
-        }
-        out.push('\n');
-    }
-    out
+    super::grid_csv(grid, &columns)
 }
 
 /// VTK XML image data (ASCII) of a snapshot in 2-D or 3-D. VTK orders points with x
