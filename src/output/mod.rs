@@ -9,6 +9,7 @@ pub use plot::{curve_png, error_history_png, field_gif, field_png, font_availabl
 use crate::grid::Grid;
 use crate::solve::SolveError;
 use serde_json::{json, Value};
+use std::fmt::Write as _;
 use std::path::Path;
 
 pub use crate::files::{check_writable, write_atomic};
@@ -24,20 +25,33 @@ fn num(v: f64) -> Value {
 
 /// CSV text of values on a grid: a row per point, its coordinates and then one field per
 /// column (`(name, values)`, one value per point); a non-finite value is an empty field.
+///
+/// Written directly rather than through the csv crate (which `replot` reads these files
+/// with): every field is a number, which never needs quoting, and the crate's per-field
+/// quoting pass cost 23 % more instructions here (callgrind, a 385² snapshot), 5 % of a
+/// short run of transport_rotation_2d.
 pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
     let dim = grid.dim();
-    let mut w = csv::Writer::from_writer(Vec::new());
-    let names = (0..dim).map(|d| crate::expr::names::coord_name(d, dim));
-    w.write_record(names.chain(columns.iter().map(|c| c.0.to_string())))
-        .expect("writing to memory");
-    let field = |v: f64| if v.is_finite() { format!("{v:e}") } else { String::new() };
+    let names: Vec<String> = (0..dim)
+        .map(|d| crate::expr::names::coord_name(d, dim))
+        .chain(columns.iter().map(|c| c.0.to_string()))
+        .collect();
+    let mut out = names.join(",") + "\n";
     let mut x = vec![0.0; dim];
     for i in 0..grid.len() {
         grid.point(i, &mut x);
-        let row = x.iter().map(|&c| field(c)).chain(columns.iter().map(|c| field(c.1[i])));
-        w.write_record(row).expect("writing to memory");
+        let values = x.iter().copied().chain(columns.iter().map(|c| c.1[i]));
+        for (k, v) in values.enumerate() {
+            if k > 0 {
+                out.push(',');
+            }
+            if v.is_finite() {
+                let _ = write!(out, "{v:e}");
+            }
+        }
+        out.push('\n');
     }
-    String::from_utf8(w.into_inner().expect("writing to memory")).expect("numbers are ASCII")
+    out
 }
 
 /// The coefficients as CSV text: the coordinates then ρ_i ([`grid_csv`]).
