@@ -116,7 +116,7 @@ fn rk4_step(c: &mut Criterion) {
     )
     .unwrap();
     for (name, problem) in [("native", &native), ("file", &file.problem)] {
-        let grid = Grid::new(&problem.lower, &problem.upper, h).unwrap();
+        let grid = problem.grid(h).unwrap();
         let mut semi = SemiDiscrete::new(grid.clone(), &kernel(Series::A), eps, problem.flux.clone());
         let y0: Vec<f64> = (0..grid.len())
             .map(|i| problem.initial.at(0.0, &[grid.coord(0, i)]))
@@ -141,7 +141,7 @@ fn fold(c: &mut Criterion) {
         &kpde::problem::load::Overrides::default(),
     )
     .unwrap();
-    let grid = Grid::new(&file.problem.lower, &file.problem.upper, 2f64.powi(-14)).unwrap();
+    let grid = file.problem.grid(2f64.powi(-14)).unwrap();
     let n = grid.len();
     let xs: Vec<f64> = (0..n).map(|i| grid.coord(0, i)).collect();
     let t = 0.1;
@@ -171,7 +171,7 @@ fn fold(c: &mut Criterion) {
         });
     }
     let (h, eps) = (2f64.powi(-14), 2f64.powi(-9));
-    let grid = Grid::new(&file.problem.lower, &file.problem.upper, h).unwrap();
+    let grid = file.problem.grid(h).unwrap();
     let mut semi = SemiDiscrete::new(grid.clone(), &kernel(Series::A), eps, file.problem.flux.clone());
     let y0: Vec<f64> = (0..grid.len())
         .map(|i| file.problem.initial.at(0.0, &[grid.coord(0, i)]))

@@ -7,7 +7,7 @@
 //! The problem: ∂t ρ + c·∂x ρ = 0 on [−1, 2] with a C⁴ bump; exact ρ(t, x) = ρ₀(x − c t).
 
 use kpde::kernel::Kernel;
-use kpde::problem::{field, Problem};
+use kpde::problem::{field, Boundary, Problem};
 use kpde::rhs::{Engine, PointDerivatives, PointFlux};
 use kpde::solve::{solve, Discretisation, SolveOptions, TimeStep};
 use kpde::stencil::Needs;
@@ -28,6 +28,7 @@ fn main() {
         dim: 1,
         lower: vec![-1.0],
         upper: vec![2.0],
+        boundary: vec![Boundary::Zero; 1],
         t_end: 1.0,
         flux: Arc::new(flux),
         initial: field(|_t, x| bump(x[0])),

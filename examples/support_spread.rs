@@ -58,7 +58,7 @@ fn main() {
         eprintln!("{e}");
         std::process::exit(2)
     });
-    let grid = kpde::grid::Grid::new(&l.problem.lower, &l.problem.upper, l.h).expect("the file's grid");
+    let grid = l.problem.grid(l.h).expect("the file's grid");
     println!(
         "{}: fraction of the {} grid points with |rho_i| > tau * max|rho|",
         args.file,

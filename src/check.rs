@@ -66,7 +66,7 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         "domain",
         format!("lower {:?}, upper {:?}, t_end = {}", p.lower, p.upper, p.t_end),
     );
-    let grid = crate::grid::Grid::new(&p.lower, &p.upper, l.h).map_err(|e| RunError::Refused {
+    let grid = p.grid(l.h).map_err(|e| RunError::Refused {
         file: file.clone(),
         what: format!("discretisation.h: {e}"),
     })?;

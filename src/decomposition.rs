@@ -9,6 +9,10 @@
 //! the engine run on the extended box gives every owned point exactly its single-process
 //! inputs.
 //!
+//! Periodic axes are never split (the arrangement has one process along them): every
+//! process holds the whole circle and its engine wraps around it, as one process does, so
+//! no periodic neighbours are needed.
+//!
 //! Halos are filled in one round: every process sends to each of its up to 3ⁿ − 1
 //! neighbours (diagonal ones included, for the corners) its owned points inside that
 //! neighbour's extended box. Blocks are at least m wide, so a halo never reaches past the
@@ -66,6 +70,16 @@ pub enum DecompositionError {
         smallest: usize,
         /// The halo width m.
         halo: usize,
+    },
+    /// Every axis is periodic: there is no axis to split.
+    #[error(
+        "every axis is periodic, and a distributed run splits only zero axes (each process holds whole periodic \
+         axes, its engine wrapping around them); run with one process, or with threads (--threads), instead of \
+         mpirun -np {processes}"
+    )]
+    AllPeriodic {
+        /// The processes asked for.
+        processes: usize,
     },
     /// MPI gave no Cartesian communicator.
     #[error("MPI_Cart_create returned no communicator")]

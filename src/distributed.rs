@@ -69,22 +69,29 @@ pub struct Exchanged {
     pub exposed: f64,
 }
 
-/// `MPI_Dims_create`: a balanced arrangement of `size` processes over `dim` axes.
-pub fn dims_create(size: usize, dim: usize) -> Vec<usize> {
-    let mut dims = vec![0i32; dim];
+/// `MPI_Dims_create`: a balanced arrangement of `size` processes over `dim` axes, with one
+/// process along every axis where `unsplit` is true (periodic axes: each process holds the
+/// whole circle, and its engine wraps around it as a single process does).
+pub fn dims_create(size: usize, unsplit: &[bool]) -> Result<Vec<usize>, DecompositionError> {
+    let dim = unsplit.len();
+    if size > 1 && unsplit.iter().all(|&u| u) {
+        return Err(DecompositionError::AllPeriodic { processes: size });
+    }
+    let mut dims: Vec<i32> = unsplit.iter().map(|&u| i32::from(u)).collect();
     // SAFETY: `dims` has `dim` entries, as MPI_Dims_create requires; MPI is initialised
     // (a communicator exists whenever this module is used).
     unsafe {
         mpi::ffi::MPI_Dims_create(size as i32, dim as i32, dims.as_mut_ptr());
     }
-    dims.into_iter().map(|d| d as usize).collect()
+    Ok(dims.into_iter().map(|d| d as usize).collect())
 }
 
 impl Decomposed {
     /// Split `grid` over the processes of `world` with halos of width `halo`.
     pub fn new(world: &SimpleCommunicator, grid: &Grid, halo: usize) -> Result<Decomposed, DecompositionError> {
         let dim = grid.dim();
-        let dims = dims_create(world.size() as usize, dim);
+        let unsplit: Vec<bool> = (0..dim).map(|d| grid.periodic(d)).collect();
+        let dims = dims_create(world.size() as usize, &unsplit)?;
         let idims: Vec<i32> = dims.iter().map(|&d| d as i32).collect();
         let comm = world
             .create_cartesian_communicator(&idims, &vec![false; dim], false)
@@ -348,7 +355,7 @@ pub fn decompose(
 ) -> Result<Decomposed, SolveError> {
     let h = positive("h", disc.h)?;
     let eps = positive("eps", disc.eps)?;
-    let grid = Grid::new(&problem.lower, &problem.upper, h)?;
+    let grid = problem.grid(h)?;
     let half_width = Stencil::half_width_for(disc.kernel.support() * eps, h);
     Decomposed::new(world, &grid, half_width).map_err(|e| SolveError::Unsupported { what: e.to_string() })
 }
@@ -535,6 +542,30 @@ impl Comm for Decomposed {
     }
     fn any(&self, flag: bool) -> bool {
         Decomposed::any(self, flag)
+    }
+    fn max_where(
+        &self,
+        _local_len: usize,
+        value: &(dyn Fn(usize) -> f64 + Sync),
+        mask: Option<&[bool]>,
+    ) -> (f64, usize) {
+        let mut best = (f64::NEG_INFINITY, 0usize);
+        for &(e, g) in &self.owned {
+            if mask.is_none_or(|m| m[e]) {
+                let v = value(e);
+                if v > best.0 {
+                    best = (v, g);
+                }
+            }
+        }
+        // The first rank's point wins ties, as the owned points' order does within a rank.
+        let mut out = (f64::NEG_INFINITY, 0usize);
+        for v in self.gather(&[best.0, best.1 as f64]) {
+            if v[0] > out.0 {
+                out = (v[0], v[1] as usize);
+            }
+        }
+        out
     }
     fn last_state(&self, _previous: &[f64]) -> Vec<f64> {
         Vec::new()

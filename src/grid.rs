@@ -1,7 +1,9 @@
 //! The regular grid x_i = i·h, i ∈ Zⁿ, restricted to a box (the paper's Ω₁).
 //!
 //! Points are stored row-major: the last axis varies fastest. The grid evaluates nothing;
-//! it only maps between flat indices, multi-indices and coordinates.
+//! it only maps between flat indices, multi-indices and coordinates, and records for each
+//! axis what lies beyond its ends ([`Boundary`]): zeros (the method's setting on Rⁿ) or
+//! the grid itself again (a periodic axis, a circle of N = (upper − lower)/h points).
 
 pub use crate::fields::MAX_DIM;
 
@@ -40,6 +42,31 @@ pub enum GridError {
         /// Spacing.
         h: f64,
     },
+    /// A periodic axis whose length is not a whole number of cells.
+    #[error(
+        "periodic axis {axis}: (upper − lower)/h = ({upper} − {lower})/{h} = {cells} is not a whole number of \
+         cells; expected upper − lower = N·h for an integer N"
+    )]
+    Period {
+        /// Axis.
+        axis: usize,
+        /// Lower bound.
+        lower: f64,
+        /// Upper bound.
+        upper: f64,
+        /// Spacing.
+        h: f64,
+        /// (upper − lower)/h.
+        cells: f64,
+    },
+    /// The boundary list disagrees in length with the dimension.
+    #[error("{given} boundary entries for dimension {dim}")]
+    BoundaryShape {
+        /// Dimension.
+        dim: usize,
+        /// Entries given.
+        given: usize,
+    },
     /// No grid point falls inside an axis of the box.
     #[error("no grid point i·h (h = {h}) lies in [{lower}, {upper}] on axis {axis}")]
     NoPoints {
@@ -54,6 +81,42 @@ pub enum GridError {
     },
 }
 
+/// What the convolutions see beyond the ends of an axis.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Boundary {
+    /// The state is taken as zero outside the box (the problem lives on Rⁿ and its solution
+    /// is expected to vanish near the box's edge). The points are the multiples of h in
+    /// [lower, upper], both ends included.
+    #[default]
+    Zero,
+    /// The axis is a circle of length upper − lower: the points are the multiples of h in
+    /// [lower, upper), and the convolution wraps around.
+    Periodic,
+}
+
+impl Boundary {
+    /// Parse `zero` or `periodic`.
+    pub fn by_name(s: &str) -> Option<Boundary> {
+        match s {
+            "zero" => Some(Boundary::Zero),
+            "periodic" => Some(Boundary::Periodic),
+            _ => None,
+        }
+    }
+    /// The word used in problem files and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Boundary::Zero => "zero",
+            Boundary::Periodic => "periodic",
+        }
+    }
+}
+
+/// Relative tolerance (of a cell) within which a bound counts as a multiple of h, and a
+/// period as a multiple of h.
+pub const CELL_TOL: f64 = 1e-9;
+
 /// A box of grid points: (first multi-index, points per axis).
 pub type GridBox = (Vec<usize>, Vec<usize>);
 
@@ -64,13 +127,27 @@ pub struct Grid {
     first: Vec<i64>,
     shape: Vec<usize>,
     strides: Vec<usize>,
+    boundary: Vec<Boundary>,
 }
 
 impl Grid {
     /// All points i·h with lower ≤ i·h ≤ upper on every axis. A bound that is an integer
     /// multiple of h up to rounding (relative 1e-9 of a cell) counts as inside.
     pub fn new(lower: &[f64], upper: &[f64], h: f64) -> Result<Self, GridError> {
+        Self::with_boundary(lower, upper, h, &vec![Boundary::Zero; lower.len()])
+    }
+
+    /// As [`new`](Self::new) with a boundary per axis: a periodic axis has the
+    /// N = (upper − lower)/h points i·h in [lower, upper) (N must be an integer up to
+    /// [`CELL_TOL`]).
+    pub fn with_boundary(lower: &[f64], upper: &[f64], h: f64, boundary: &[Boundary]) -> Result<Self, GridError> {
         let dim = lower.len();
+        if boundary.len() != dim {
+            return Err(GridError::BoundaryShape {
+                dim,
+                given: boundary.len(),
+            });
+        }
         if lower.len() != upper.len() {
             return Err(GridError::Shape {
                 dim,
@@ -95,9 +172,23 @@ impl Grid {
                     upper: hi,
                 });
             }
-            let tol = 1e-9;
+            let tol = CELL_TOL;
             let i0 = (lo / h - tol).ceil() as i64;
-            let i1 = (hi / h + tol).floor() as i64;
+            let mut i1 = (hi / h + tol).floor() as i64;
+            if boundary[axis] == Boundary::Periodic {
+                let cells = (hi - lo) / h;
+                let n = cells.round();
+                if (cells - n).abs() > tol * cells.max(1.0) || n < 1.0 {
+                    return Err(GridError::Period {
+                        axis,
+                        lower: lo,
+                        upper: hi,
+                        h,
+                        cells,
+                    });
+                }
+                i1 = i0 + n as i64 - 1;
+            }
             if i1 < i0 {
                 return Err(GridError::NoPoints {
                     axis,
@@ -118,11 +209,13 @@ impl Grid {
             first,
             shape,
             strides,
+            boundary: boundary.to_vec(),
         })
     }
 
     /// The sub-grid of the points with multi-indices `lo .. lo + shape` (same spacing; the
-    /// coordinates are the same numbers as in `self`, computed from the same integers).
+    /// coordinates are the same numbers as in `self`, computed from the same integers). A
+    /// periodic axis stays periodic only if the block spans all of it.
     pub fn block(&self, lo: &[usize], shape: &[usize]) -> Grid {
         assert_eq!(lo.len(), self.dim());
         assert_eq!(shape.len(), self.dim());
@@ -142,7 +235,30 @@ impl Grid {
             first: self.first.iter().zip(lo).map(|(&f, &l)| f + l as i64).collect(),
             shape: shape.to_vec(),
             strides,
+            boundary: (0..dim)
+                .map(|d| {
+                    if shape[d] == self.shape[d] {
+                        self.boundary[d]
+                    } else {
+                        Boundary::Zero
+                    }
+                })
+                .collect(),
         }
+    }
+
+    /// What lies beyond the ends of each axis.
+    pub fn boundary(&self) -> &[Boundary] {
+        &self.boundary
+    }
+    /// True if axis `d` is periodic.
+    #[inline]
+    pub fn periodic(&self, d: usize) -> bool {
+        self.boundary[d] == Boundary::Periodic
+    }
+    /// True if any axis is periodic.
+    pub fn any_periodic(&self) -> bool {
+        self.boundary.contains(&Boundary::Periodic)
     }
 
     /// Dimension n.
@@ -230,6 +346,32 @@ mod tests {
         g.point(g.len() - 1, &mut x);
         assert!((x[0] - 0.5).abs() < 1e-15 && (x[1] - 0.2).abs() < 1e-15);
         assert_eq!(g.strides(), &[3, 1]);
+    }
+
+    #[test]
+    fn periodic_axes_exclude_the_upper_end() {
+        use Boundary::*;
+        // [0, 1) with h = 1/8: the 8 points 0, 1/8, …, 7/8.
+        let g = Grid::with_boundary(&[0.0, 0.0], &[1.0, 1.0], 0.125, &[Periodic, Zero]).unwrap();
+        assert_eq!(g.shape(), &[8, 9]);
+        assert_eq!(g.coord(0, 7), 0.875);
+        assert!(g.periodic(0) && !g.periodic(1));
+        // A lower bound off the lattice: the multiples of h in [−0.3, 0.7), still 10 of them.
+        let g = Grid::with_boundary(&[-0.3], &[0.7], 0.1, &[Periodic]).unwrap();
+        assert_eq!(g.shape(), &[10]);
+        assert!((g.coord(0, 0) + 0.3).abs() < 1e-12 && g.coord(0, 9) < 0.7);
+        // A period that is not a whole number of cells.
+        let e = Grid::with_boundary(&[0.0], &[1.0], 0.3, &[Periodic]).unwrap_err();
+        assert!(matches!(e, GridError::Period { .. }), "{e}");
+        assert!(e.to_string().contains("3.33"), "{e}");
+        assert!(matches!(
+            Grid::with_boundary(&[0.0], &[1.0], 0.1, &[Periodic, Zero]),
+            Err(GridError::BoundaryShape { dim: 1, given: 2 })
+        ));
+        // A block keeps a periodic axis only where it spans it.
+        let g = Grid::with_boundary(&[0.0, 0.0], &[1.0, 1.0], 0.125, &[Periodic, Periodic]).unwrap();
+        let b = g.block(&[0, 2], &[8, 4]);
+        assert_eq!(b.boundary(), &[Periodic, Zero]);
     }
 
     #[test]

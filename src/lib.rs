@@ -58,6 +58,7 @@ pub mod expr;
 pub mod fields;
 pub mod files;
 pub mod grid;
+pub mod guards;
 pub mod integrate;
 pub mod kernel;
 pub mod metrics;

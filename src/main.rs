@@ -78,6 +78,7 @@ pub fn overrides(c: &CommonArgs, out: Option<PathBuf>) -> Overrides {
         scheme: c.scheme.clone(),
         out,
         set: c.set.clone(),
+        strict: c.strict,
     }
 }
 
@@ -176,7 +177,8 @@ fn run(args: RunArgs) -> ExitCode {
             l.problem.title, l.h, l.eps, l.problem.t_end
         );
     }
-    let result = run.execute(&mut kpde::run::ProgressBar::new(talk, l.problem.t_end), &cancel);
+    let mut progress = kpde::run::ProgressBar::new(talk, l.problem.t_end).warnings(!args.quiet);
+    let result = run.execute(&mut progress, &cancel);
     match result {
         Ok(summary) => {
             if talk {

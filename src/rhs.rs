@@ -214,10 +214,8 @@ impl Engine {
         match self {
             Engine::Auto => {
                 let direct = cost::direct_units(grid.len(), stencil.pairs(), grid.dim()) * direct_over_fft;
-                let l: f64 = grid
-                    .shape()
-                    .iter()
-                    .map(|&s| crate::stencil::fast_size(s + 2 * stencil.half_width()) as f64)
+                let l: f64 = (0..grid.dim())
+                    .map(|d| cost::fft_length(grid.shape()[d], stencil.half_width(), grid.periodic(d)))
                     .product();
                 let fft = cost::fft_units(l, needs.count());
                 if fft < direct {

@@ -4,6 +4,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use crate::grid::{Grid, GridError, MAX_DIM};
+use crate::guards::{GuardAction, GuardKind, GuardState, GuardWarning, Guards};
 use crate::integrate::{Integrator, OdeSystem, PiController, Tableau, Tolerance};
 use crate::metrics::{ErrorReport, ErrorTracker, StepErrors};
 use crate::problem::Problem;
@@ -55,6 +56,8 @@ pub struct SolveOptions {
     /// is being exchanged (with an engine that can restrict its outputs); false: the whole
     /// extended box after the exchange.
     pub overlap_exchange: bool,
+    /// The validity guards (box edge, smoothness; [`crate::guards`]).
+    pub guards: Guards,
 }
 
 impl Default for SolveOptions {
@@ -73,6 +76,7 @@ impl Default for SolveOptions {
             fold: true,
             resume: None,
             overlap_exchange: true,
+            guards: Guards::default(),
         }
     }
 }
@@ -112,6 +116,9 @@ pub struct Checkpoint {
     pub controller_prev: u64,
     /// The error tracker.
     pub tracker: ErrorTracker,
+    /// The guards' state (what has fired, S₀).
+    #[serde(default)]
+    pub guards: GuardState,
     /// Wall seconds spent before the interruption.
     pub wall_seconds: f64,
     /// Right-hand-side evaluations before the interruption.
@@ -175,7 +182,9 @@ impl SolveError {
     /// The last finite state, for failures that have one.
     pub fn last_state(&self) -> Option<&LastState> {
         match self {
-            SolveError::NonFinite { last, .. } | SolveError::BlowUp { last, .. } => Some(last),
+            SolveError::NonFinite { last, .. } | SolveError::BlowUp { last, .. } | SolveError::Guard { last, .. } => {
+                Some(last)
+            }
             _ => None,
         }
     }
@@ -286,6 +295,14 @@ pub enum SolveError {
         /// The last finite state (the step before).
         last: Box<LastState>,
     },
+    /// A guard set to stop fired.
+    #[error("{warning} (the guard is set to stop: [checks] {} = \"stop\" or --strict)", match warning.kind { GuardKind::Edge => "edge", GuardKind::Smoothness => "smoothness" })]
+    Guard {
+        /// What fired.
+        warning: GuardWarning,
+        /// The state when it fired.
+        last: Box<LastState>,
+    },
     /// The observer asked to stop (e.g. on SIGINT); the checkpoint continues the run.
     #[error("interrupted at t = {t} after step {step}")]
     Interrupted {
@@ -364,6 +381,8 @@ pub struct Solution {
     pub engine: &'static str,
     /// Worker threads used.
     pub threads: usize,
+    /// What the guards reported (empty when nothing fired).
+    pub warnings: Vec<GuardWarning>,
 }
 
 /// Hooks called by the solver as the run advances (progress, snapshots); every method has
@@ -386,6 +405,9 @@ pub trait Observer: Send {
     fn should_stop(&self) -> bool {
         false
     }
+    /// A guard fired (once per guard and run; also when it is set to stop, just before the
+    /// solve returns [`SolveError::Guard`]).
+    fn warning(&mut self, _warning: &GuardWarning) {}
 }
 
 /// The first stable-step estimate, the current one and the smallest so far: from the
@@ -471,6 +493,10 @@ pub trait Comm {
     fn estimate(&self, e: &StabilityEstimator, semi: &SemiDiscrete, t: f64) -> StableStep;
     /// True on every process if `flag` is on any.
     fn any(&self, flag: bool) -> bool;
+    /// max of `value(i)` over the owned points i < `local_len` of the local grid (those with
+    /// `mask[i]` if given), over all processes, with the global index where it is attained.
+    fn max_where(&self, local_len: usize, value: &(dyn Fn(usize) -> f64 + Sync), mask: Option<&[bool]>)
+        -> (f64, usize);
     /// The copy of the state before a failed step kept for the failure report (a
     /// distributed run keeps none: each rank holds only its box).
     fn last_state(&self, previous: &[f64]) -> Vec<f64>;
@@ -551,9 +577,41 @@ impl Comm for Single {
     fn any(&self, flag: bool) -> bool {
         flag
     }
+    fn max_where(
+        &self,
+        local_len: usize,
+        value: &(dyn Fn(usize) -> f64 + Sync),
+        mask: Option<&[bool]>,
+    ) -> (f64, usize) {
+        max_where(local_len, value, mask)
+    }
     fn last_state(&self, previous: &[f64]) -> Vec<f64> {
         previous.to_vec()
     }
+}
+
+/// max of `value(i)` for i < n (with `mask[i]` if given) and the first index attaining it;
+/// chunks in parallel, merged in order.
+pub(crate) fn max_where(n: usize, value: &(dyn Fn(usize) -> f64 + Sync), mask: Option<&[bool]>) -> (f64, usize) {
+    const CH: usize = 16384;
+    let parts: Vec<(f64, usize)> = (0..n.div_ceil(CH))
+        .into_par_iter()
+        .map(|c| {
+            let mut best = (f64::NEG_INFINITY, 0);
+            for i in c * CH..(c * CH + CH).min(n) {
+                if mask.is_none_or(|m| m[i]) {
+                    let v = value(i);
+                    if v > best.0 {
+                        best = (v, i);
+                    }
+                }
+            }
+            best
+        })
+        .collect();
+    parts
+        .into_iter()
+        .fold((f64::NEG_INFINITY, 0), |a, b| if b.0 > a.0 { b } else { a })
 }
 
 /// Points per parallel task when the initial data and the exact solution are evaluated
@@ -656,7 +714,7 @@ pub fn solve_on<C: Comm, R>(
         positive("atol", tol.atol)?;
     }
     positive("max_growth", options.max_growth)?;
-    let grid = Grid::new(&problem.lower, &problem.upper, h)?;
+    let grid = problem.grid(h)?;
     let n = grid.len();
     let dim = grid.dim();
     let point = |i: usize| {
@@ -689,7 +747,15 @@ pub fn solve_on<C: Comm, R>(
     semi.set_skip_empty(options.skip_empty);
     semi.set_hoist(options.hoist);
     semi.set_fold(options.fold);
-    if track || observer.needs_reconstruction() {
+    let guards = options.guards;
+    let local_half_width = semi.stencil().half_width();
+    let edge_band = (guards.edge != GuardAction::Off)
+        .then(|| crate::guards::edge_band(&grid, &local, semi.stencil().half_width()))
+        .flatten();
+    let smoothness_on = guards.smoothness != GuardAction::Off;
+    // The guards read [ρ]: computed on every evaluation when one is on (an extra convolution
+    // only for an f that does not read ρ, run without an exact solution and snapshots).
+    if track || observer.needs_reconstruction() || edge_band.is_some() || smoothness_on {
         semi.require_values();
     }
     let mut exact_buf = vec![0.0; if track { ne } else { 0 }];
@@ -703,6 +769,7 @@ pub fn solve_on<C: Comm, R>(
         }
     }
     let mut tracker = resume.map_or_else(ErrorTracker::new, |c| c.tracker.clone());
+    let mut guard_state = resume.map_or_else(GuardState::default, |c| c.guards.clone());
     let mut integ = match resume {
         // A halo is overwritten by the exchange before every evaluation, so only the owned
         // values matter.
@@ -771,6 +838,83 @@ pub fn solve_on<C: Comm, R>(
 
     // Blow-up reference: max|ρ_i(0)|, or after the first step for zero initial data.
     let mut reference = comm.max_abs(integ.state()).0;
+    // The guards' checks: the smoothness indicator S = max|ρ_i − [ρ]_i| / max|ρ| and the
+    // largest |ρ|, |[ρ]| in the edge band, against max|ρ|. Fires each guard at most once.
+    let check_guards = |t: f64,
+                        y: &[f64],
+                        recon: &[f64],
+                        norm: f64,
+                        state: &mut GuardState,
+                        observer: &mut dyn Observer|
+     -> Result<(), SolveError> {
+        let mut fired = Vec::new();
+        if let Some(band) = &edge_band {
+            if !state.fired(GuardKind::Edge) && norm > 0.0 {
+                let (e, at) = comm.max_where(ne, &|i| y[i].abs().max(recon[i].abs()), Some(band));
+                if e > crate::guards::EDGE_THRESHOLD * norm {
+                    let x = point(at);
+                    let edge = crate::guards::edge_name(&grid, &x, local_half_width);
+                    let message = crate::guards::edge_message(t, &x, &edge, e / norm);
+                    fired.push((
+                        guards.edge,
+                        GuardWarning {
+                            kind: GuardKind::Edge,
+                            t,
+                            x,
+                            message,
+                        },
+                    ));
+                }
+            }
+        }
+        if smoothness_on && !state.fired(GuardKind::Smoothness) && norm > 0.0 {
+            let (s, at) = comm.max_where(ne, &|i| (y[i] - recon[i]).abs(), None);
+            let s = s / norm;
+            match state.smoothness_threshold() {
+                None => state.s0 = Some(s.to_bits()),
+                Some(threshold) if s > threshold => {
+                    let x = point(at);
+                    let s0 = f64::from_bits(state.s0.expect("set with the threshold"));
+                    let message = crate::guards::smoothness_message(t, &x, s, s0, threshold);
+                    fired.push((
+                        guards.smoothness,
+                        GuardWarning {
+                            kind: GuardKind::Smoothness,
+                            t,
+                            x,
+                            message,
+                        },
+                    ));
+                }
+                Some(_) => {}
+            }
+        }
+        for (action, w) in fired {
+            observer.warning(&w);
+            state.warnings.push(w.clone());
+            if action == GuardAction::Stop {
+                return Err(SolveError::Guard {
+                    warning: w,
+                    last: Box::new(LastState {
+                        t,
+                        state: comm.last_state(y),
+                    }),
+                });
+            }
+        }
+        Ok(())
+    };
+    if resume.is_none() {
+        // S₀, and the edge of the initial data (after priming, [ρ] is that of ρ(0)).
+        check_guards(
+            0.0,
+            integ.state(),
+            sys.semi().reconstruction(),
+            reference,
+            &mut guard_state,
+            observer,
+        )?;
+    }
     let mut controller = PiController::new(options.tableau.order_embedded);
     let mut dt_try = cap.min(t_end);
     let (mut steps, mut rejected, mut in_a_row) = (0u64, 0u64, 0u64);
@@ -892,6 +1036,9 @@ pub fn solve_on<C: Comm, R>(
         } else {
             observer.step(t, steps, dt, None);
         }
+        if (edge_band.is_some() || smoothness_on) && (steps % guards.every.max(1) == 0 || last_step) {
+            check_guards(t, y, sys.semi().reconstruction(), norm, &mut guard_state, observer)?;
+        }
         if observer.wants_snapshot(t, last_step) {
             let exact_now = track.then(|| comm.owned(&exact_buf));
             observer.snapshot(
@@ -925,6 +1072,7 @@ pub fn solve_on<C: Comm, R>(
                 dt_try: dt_try.to_bits(),
                 controller_prev: controller.memory().to_bits(),
                 tracker: tracker.clone(),
+                guards: guard_state.clone(),
                 wall_seconds: wall_before + start.elapsed().as_secs_f64(),
                 rhs_evaluations: evaluations_before + sys.semi().evaluations(),
                 state: comm.owned(integ.state()).into_owned(),
@@ -962,6 +1110,7 @@ pub fn solve_on<C: Comm, R>(
         stable_dt_min,
         engine: semi.engine_name(),
         threads: rayon::current_num_threads(),
+        warnings: guard_state.warnings,
     };
     Ok((solution, finish(&sys, &exact_buf)))
 }
@@ -1011,7 +1160,7 @@ pub fn initial_stable_step(
     let derivatives = problem.derivatives.as_ref().ok_or(SolveError::NoDerivatives)?;
     let h = positive("h", scheme.h)?;
     let eps = positive("eps", scheme.eps)?;
-    let grid = Grid::new(&problem.lower, &problem.upper, h)?;
+    let grid = problem.grid(h)?;
     let n = grid.len();
     let coords = grid.coordinates_axis_major();
     let mut y0 = vec![0.0; n];

@@ -9,7 +9,7 @@ use std::path::Path;
 const LAYERS: &[&[&str]] = &[
     &["fields", "files", "kernel", "integrate", "metrics"],
     &["grid"],
-    &["stencil", "decomposition", "expr"],
+    &["stencil", "decomposition", "expr", "guards"],
     &["rhs"],
     &["stability", "calibrate", "problem"],
     &["solve"],

@@ -18,6 +18,9 @@
 //! recorded figures they differ by at most 3.0e-16 relative (1–2 ulp), so they are compared
 //! to 1e-15 relative. Everything else, the maxima and the final states included, is exact.
 //!
+//! The same runs check that no validity guard fires on these smooth files (their summaries'
+//! `warnings` lists are empty).
+//!
 //! About a minute in all (18 runs).
 
 use std::path::Path;
@@ -61,6 +64,11 @@ fn every_problem_file_computes_what_it_computed_before_the_restructuring() {
             .unwrap();
         assert!(o.status.success(), "{name}: {}", String::from_utf8_lossy(&o.stderr));
         let got: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        // Every shipped file is smooth and stays inside its box: the validity guards must
+        // stay silent on it (issue 17).
+        if got["warnings"] != serde_json::json!([]) {
+            failures.push(format!("{name}: the guards fired: {}", got["warnings"]));
+        }
         for (key, value) in want["summary"].as_object().unwrap() {
             match got.get(key) {
                 None => failures.push(format!("{name}: summary lacks {key}")),

@@ -193,6 +193,54 @@ type Case = (&'static str, Option<String>, Vec<&'static str>, Vec<&'static str>)
 fn bad_cases() -> Vec<Case> {
     vec![
         (
+            "periodic axis not a whole number of cells",
+            Some(
+                edit("t_end = 0.25", "t_end = 0.25\nboundary = \"periodic\"").replace("upper = [1]", "upper = [1.001]"),
+            ),
+            vec![],
+            vec![
+                "domain.boundary",
+                "axis 0 is periodic",
+                "2.001",
+                "256.128",
+                "whole number of cells",
+                "discretisation.h",
+            ],
+        ),
+        (
+            "periodic stencil wrapping onto itself",
+            Some(edit("t_end = 0.25", "t_end = 0.25\nboundary = \"periodic\"")),
+            vec!["--eps", "1.5"],
+            vec![
+                "domain.boundary",
+                "N = 256",
+                "2m + 1 = 383",
+                "wrap onto itself",
+                "2m + 1 ≤ N",
+            ],
+        ),
+        (
+            "boundary list of the wrong length",
+            Some(edit(
+                "t_end = 0.25",
+                "t_end = 0.25\nboundary = [\"periodic\", \"zero\"]",
+            )),
+            vec![],
+            vec!["domain.boundary", "has 2 entries", "expected 1"],
+        ),
+        (
+            "unknown boundary word",
+            Some(edit("t_end = 0.25", "t_end = 0.25\nboundary = [\"wrap\"]")),
+            vec![],
+            vec!["domain.boundary[0]", "\"wrap\"", "\"zero\" or \"periodic\""],
+        ),
+        (
+            "unknown guard action",
+            Some(format!("{GOOD}\n[checks]\nedge = \"loud\"\n")),
+            vec![],
+            vec!["checks.edge", "\"loud\"", "\"warn\", \"stop\" or \"off\""],
+        ),
+        (
             "unknown variable",
             Some(edit(r#""a*rho_x""#, r#""a*rho_x + q""#)),
             vec![],

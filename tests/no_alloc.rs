@@ -1,6 +1,5 @@
 //! After the first step, a time step allocates nothing (counting global allocator).
 
-use kpde::grid::Grid;
 use kpde::integrate::{Integrator, Tableau};
 use kpde::problem::benchmarks::{burgers, kernel, Series};
 use kpde::rhs::SemiDiscrete;
@@ -30,7 +29,7 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn a_time_step_allocates_nothing_after_the_first() {
     let problem = burgers(Series::A);
-    let grid = Grid::new(&problem.lower, &problem.upper, 2f64.powi(-10)).unwrap();
+    let grid = problem.grid(2f64.powi(-10)).unwrap();
     let y0: Vec<f64> = (0..grid.len())
         .map(|i| problem.initial.at(0.0, &[grid.coord(0, i)]))
         .collect();

@@ -132,7 +132,7 @@ fn symbolic_source_equals_the_verified_source_of_p2a() {
 /// ∂f/∂ρ = a ρ_x + b ρ_y), and a `cfl` run is possible.
 #[test]
 fn closure_derivatives_give_the_file_routes_stable_step() {
-    use kpde::problem::{field, Problem};
+    use kpde::problem::{field, Boundary, Problem};
     use kpde::rhs::{PointDerivatives, PointFlux};
     use kpde::solve::{initial_stable_step, solve, SolveOptions, TimeStep};
     use std::sync::Arc;
@@ -159,6 +159,7 @@ cfl = 0.5
         dim: 2,
         lower: vec![-1.5, -1.5],
         upper: vec![1.5, 1.5],
+        boundary: vec![Boundary::Zero; 2],
         t_end: 0.1,
         flux: Arc::new(PointFlux::new(2, move |_t, _x, r, g| r * (a * g[0] + b * g[1]))),
         initial: field(|_t, x| (1.0 - (x[0] * x[0] + x[1] * x[1])).max(0.0).powi(4)),

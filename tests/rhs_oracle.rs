@@ -352,7 +352,7 @@ fn blocks_with_zero_inputs_skip_f_only_where_f_vanishes() {
     use kpde::problem::load::{load_file, load_str, Overrides};
     use kpde::rhs::Engine;
     let semi_of = |l: &kpde::problem::load::Loaded| {
-        let grid = Grid::new(&l.problem.lower, &l.problem.upper, l.h).unwrap();
+        let grid = l.problem.grid(l.h).unwrap();
         SemiDiscrete::with_engine(grid, &l.kernel, l.eps, l.problem.flux.clone(), Engine::Direct)
     };
     // P1: f = −y ρ_x + x ρ_y vanishes with its inputs; the initial bump covers 5 % of the box.
@@ -395,4 +395,140 @@ fn blocks_with_zero_inputs_skip_f_only_where_f_vanishes() {
     assert!(text.contains("ln(rho)*rho"));
     let lnp = load_str(&text, "ln.kpde", &Overrides::default()).unwrap();
     assert!(!semi_of(&lnp).skips_zero_blocks());
+}
+
+/// Grids with periodic axes (box lengths whole multiples of h) and their kernels.
+fn periodic_setups() -> Vec<(Grid, Kernel, f64)> {
+    use kpde::grid::Boundary::{Periodic as P, Zero as Z};
+    let g = |lo: &[f64], hi: &[f64], h: f64, b: &[kpde::grid::Boundary]| Grid::with_boundary(lo, hi, h, b).unwrap();
+    vec![
+        (
+            g(&[-1.0], &[1.0], 0.01, &[P]),
+            Kernel::wendland(1, 2, 4).unwrap(),
+            0.203,
+        ),
+        (
+            g(&[-1.0, -0.6], &[1.0, 0.8], 0.05, &[P, Z]),
+            Kernel::wendland(2, 2, 6).unwrap(),
+            0.31,
+        ),
+        (
+            g(&[-1.0, -0.6], &[1.0, 0.8], 0.05, &[Z, P]),
+            Kernel::wendland(2, 2, 6).unwrap(),
+            0.31,
+        ),
+        (
+            g(&[-1.0, -0.6], &[1.0, 0.8], 0.05, &[P, P]),
+            Kernel::wendland(2, 2, 6).unwrap(),
+            0.31,
+        ),
+        (
+            g(&[-0.48, -0.4, -0.32], &[0.48, 0.56, 0.4], 0.08, &[P, Z, P]),
+            Kernel::wendland(3, 1, 4).unwrap(),
+            0.29,
+        ),
+        (
+            g(&[-0.48, -0.4, -0.32], &[0.48, 0.56, 0.4], 0.08, &[P, P, P]),
+            Kernel::wendland(3, 1, 4).unwrap(),
+            0.29,
+        ),
+    ]
+}
+
+#[test]
+fn periodic_oracle_equals_the_zero_oracle_on_a_tiled_grid() {
+    // Independent check of the periodic naive loop: on a zero grid three periods long
+    // along the periodic axis, holding the state three times, the middle period's
+    // convolution is the periodic one (the stencil is shorter than a period).
+    for (grid, kernel, eps) in periodic_setups().into_iter().filter(|(g, _, _)| g.dim() <= 2) {
+        let dim = grid.dim();
+        let a = (0..dim).find(|&d| grid.periodic(d)).unwrap();
+        if (0..dim).filter(|&d| grid.periodic(d)).count() > 1 {
+            continue;
+        }
+        let rho = random_state(grid.len(), 5);
+        let (pv, pg) = naive_convolution(&grid, &kernel, eps, &rho);
+        let h = grid.h();
+        let n = grid.shape()[a];
+        let period = n as f64 * h;
+        let lower: Vec<f64> = (0..dim)
+            .map(|d| grid.coord(d, 0) - if d == a { period } else { 0.0 })
+            .collect();
+        let upper: Vec<f64> = (0..dim)
+            .map(|d| grid.coord(d, grid.shape()[d] - 1) + if d == a { period } else { 0.0 })
+            .collect();
+        let big = Grid::new(&lower, &upper, h).unwrap();
+        assert_eq!(big.shape()[a], 3 * n);
+        let mut tiled = vec![0.0; big.len()];
+        let mut ix = vec![0usize; dim];
+        for (p, v) in tiled.iter_mut().enumerate() {
+            big.unflatten(p, &mut ix);
+            ix[a] %= n;
+            *v = rho[(0..dim).map(|d| ix[d] * grid.strides()[d]).sum::<usize>()];
+        }
+        let (zv, zg) = naive_convolution(&big, &kernel, eps, &tiled);
+        let (nb, np) = (big.len(), grid.len());
+        for p in 0..np {
+            grid.unflatten(p, &mut ix);
+            ix[a] += n;
+            let q: usize = (0..dim).map(|d| ix[d] * big.strides()[d]).sum();
+            approx::assert_abs_diff_eq!(pv[p], zv[q], epsilon = 1e-12);
+            for d in 0..dim {
+                approx::assert_abs_diff_eq!(pg[d * np + p], zg[d * nb + q], epsilon = 1e-10);
+            }
+        }
+    }
+}
+
+#[test]
+fn engines_wrap_around_periodic_axes_as_the_oracle_does() {
+    for (grid, kernel, eps) in periodic_setups() {
+        let dim = grid.dim();
+        let n = grid.len();
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        // A random state, and states with compact supports at the start, at the end and on
+        // both sides of the seam of each periodic axis (the skip must keep the windows that
+        // read them across the seam).
+        let full = random_state(n, 41 + dim as u64);
+        let mut states = vec![full.clone()];
+        let mut ix = vec![0usize; dim];
+        for a in (0..dim).filter(|&d| grid.periodic(d)) {
+            let na = grid.shape()[a];
+            let keeps: [&dyn Fn(usize) -> bool; 3] = [&|i| i <= 2, &|i| i + 3 >= na, &|i| i <= 2 || i + 3 >= na];
+            for keep in keeps {
+                let mut s = full.clone();
+                for (p, v) in s.iter_mut().enumerate() {
+                    grid.unflatten(p, &mut ix);
+                    if !keep(ix[a]) {
+                        *v = 0.0;
+                    }
+                }
+                states.push(s);
+            }
+        }
+        for rho in &states {
+            let (nv, ng) = naive_convolution(&grid, &kernel, eps, rho);
+            let mut outs = Vec::new();
+            for (fma, skip) in [(true, true), (false, true), (true, false)] {
+                let mut eng = DirectEngine::new(&grid, &st);
+                eng.set_fma(fma);
+                eng.set_skip_empty(skip);
+                let mut v = vec![7.0; n];
+                let mut g = vec![7.0; dim * n];
+                eng.apply(rho, &Needs::all(dim), &mut v, &mut g);
+                outs.push((format!("direct fma={fma} skip={skip}"), v, g));
+            }
+            let mut eng = FftEngine::new(&grid, &st);
+            let mut v = vec![7.0; n];
+            let mut g = vec![7.0; dim * n];
+            eng.apply(rho, &Needs::all(dim), &mut v, &mut g);
+            outs.push(("fft".into(), v, g));
+            for (name, v, g) in &outs {
+                // The engines sum in another order than the oracle: rounding only.
+                let dv = max_rel_diff(v, &nv);
+                let dg = max_rel_diff(g, &ng);
+                assert!(dv < 1e-12 && dg < 1e-12, "{:?} {name}: {dv:e} {dg:e}", grid.boundary());
+            }
+        }
+    }
 }

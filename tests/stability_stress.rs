@@ -131,7 +131,7 @@ fn long_transport_runs_do_not_gain_l2_norm() {
         let l = load(text);
         let n0: Vec<f64> = {
             // Initial coefficients through a zero-length solve would be circular; evaluate ρ₀.
-            let g = kpde::grid::Grid::new(&l.problem.lower, &l.problem.upper, l.h).unwrap();
+            let g = l.problem.grid(l.h).unwrap();
             let mut x = vec![0.0; dim];
             (0..g.len())
                 .map(|i| {

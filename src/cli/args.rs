@@ -252,6 +252,11 @@ pub struct CommonArgs {
     /// machine's memory).
     #[arg(long, value_name = "GIB")]
     pub max_memory: Option<f64>,
+    /// Stop (exit 3) when a validity guard fires — the solution reaching a zero edge of the
+    /// box, or ceasing to be smooth — instead of warning (sets [checks] edge and smoothness
+    /// to "stop").
+    #[arg(long)]
+    pub strict: bool,
     /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,
     /// --set 'pde.f="rho_x"' (repeatable; applied after the file, before the options above).
     #[arg(long, value_name = "KEY=VALUE", allow_hyphen_values = true)]

@@ -72,7 +72,8 @@ pub fn run(args: RunArgs) -> ExitCode {
             run.loaded.problem.title
         );
     }
-    match run.execute_distributed(&world, &mut kpde::run::Quiet, &cancel) {
+    let mut progress = kpde::run::ProgressBar::new(false, run.loaded.problem.t_end).warnings(root && !args.quiet);
+    match run.execute_distributed(&world, &mut progress, &cancel) {
         Ok(summary) => {
             if root {
                 print!("{}", summary.render(args.json));

@@ -14,7 +14,7 @@
 //! * Series B: kernel φ_{1,1}; θ(r) = (3/2)(1 − r)₊⁴(4r + 1), the φ_{2,1} shape normalised
 //!   on the line.
 
-use super::{field, Problem};
+use super::{field, Boundary, Problem};
 use crate::kernel::{Kernel, RadialFunction, Wendland};
 use crate::rhs::PointFlux;
 use std::sync::Arc;
@@ -92,6 +92,7 @@ pub fn burgers(series: Series) -> Problem {
         dim: 1,
         lower: vec![-1.25],
         upper: vec![0.75],
+        boundary: vec![Boundary::Zero; 1],
         t_end: 0.5,
         flux: Arc::new(flux),
         initial: field(move |_t: f64, x: &[f64]| psi(&*th_i, x[0]).0),

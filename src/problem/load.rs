@@ -4,12 +4,13 @@
 //! Every failure is a [`LoadError`] naming the file, the key (or command-line option), the
 //! offending text and what was expected.
 
-use super::spec::{self, NumberOrExpr, Spec};
-use super::{Field, Problem};
+use super::spec::{self, BoundarySpec, NumberOrExpr, Spec};
+use super::{Boundary, Field, Problem};
 use crate::expr::{
     self, names, slots_used, Allowed, CompileError, Definitions, Expr, Hoisted, LangError, Program, Slot,
 };
 use crate::grid::MAX_DIM;
+use crate::guards::{GuardAction, Guards};
 use crate::integrate::{Tableau, TimeStep};
 use crate::kernel::Kernel;
 use crate::rhs::{Fields, Flux, FluxBlock};
@@ -64,6 +65,9 @@ pub struct Overrides {
     /// `params.delta=0.25`, `functions."psi(s)"="…"`), applied in order after the file.
     #[serde(default)]
     pub set: Vec<String>,
+    /// `--strict`: every guard set to stop.
+    #[serde(default)]
+    pub strict: bool,
 }
 
 /// Default tolerances of adaptive stepping.
@@ -119,6 +123,8 @@ pub struct FluxInfo {
 pub struct Loaded {
     /// The file as given.
     pub path: PathBuf,
+    /// The validity guards (`[checks]`, `--strict`).
+    pub guards: Guards,
     /// Its text.
     pub text: String,
     /// The continuous problem with compiled expressions.
@@ -558,6 +564,36 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             ));
         }
     }
+    let words: Vec<(String, &str)> = match &spec.domain.boundary {
+        None => vec![("domain.boundary".to_string(), "zero"); dim],
+        Some(BoundarySpec::All(w)) => vec![("domain.boundary".to_string(), w.as_str()); dim],
+        Some(BoundarySpec::PerAxis(list)) => {
+            if list.len() != dim {
+                return Err(cx.err(
+                    "domain.boundary",
+                    format!(
+                        "has {} entries; expected {dim}, one per axis (dim = {dim}), or one word for all axes",
+                        list.len()
+                    ),
+                ));
+            }
+            list.iter()
+                .enumerate()
+                .map(|(i, w)| (format!("domain.boundary[{i}]"), w.as_str()))
+                .collect()
+        }
+    };
+    let boundary = words
+        .iter()
+        .map(|(key, w)| {
+            Boundary::by_name(w).ok_or_else(|| {
+                cx.err(
+                    key.as_str(),
+                    format!("\"{w}\" is not a boundary; expected \"zero\" or \"periodic\""),
+                )
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     let t_end = match &ov.t_end {
         Some(s) => positive("--t-end", option("--t-end", s)?, format!("--t-end {s}"))?,
         None => positive(
@@ -635,6 +671,40 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         cx.err(key, e.to_string())
     })?;
 
+    // Periodic axes: a whole number N of cells, and a stencil that does not wrap onto itself.
+    let h_key = if ov.h.is_some() { "--h" } else { "discretisation.h" };
+    let m = crate::stencil::Stencil::half_width_for(kernel.support() * eps, h);
+    for d in (0..dim).filter(|&d| boundary[d] == Boundary::Periodic) {
+        let key = if matches!(spec.domain.boundary, Some(BoundarySpec::PerAxis(_))) {
+            format!("domain.boundary[{d}]")
+        } else {
+            "domain.boundary".to_string()
+        };
+        let cells = (upper[d] - lower[d]) / h;
+        let n = cells.round();
+        if (cells - n).abs() > crate::grid::CELL_TOL * cells.max(1.0) || n < 1.0 {
+            return Err(cx.err(
+                key,
+                format!(
+                    "axis {d} is periodic, but its length upper − lower = {} is {cells} cells of h = {h}, not a whole \
+                     number of cells; expected a period upper − lower that is N·h for an integer N ({h_key})",
+                    upper[d] - lower[d]
+                ),
+            ));
+        }
+        if 2 * m + 1 > n as usize {
+            return Err(cx.err(
+                key,
+                format!(
+                    "axis {d} is periodic with N = {n} points, but the stencil spans 2m + 1 = {} points (m = {m} for \
+                     eps = {eps}, h = {h}): the kernel would wrap onto itself; expected 2m + 1 ≤ N (a smaller eps or \
+                     a longer period)",
+                    2 * m + 1
+                ),
+            ));
+        }
+    }
+
     // Time.
     let scheme_name = ov
         .scheme
@@ -711,12 +781,34 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             every: spec.output.every,
         });
 
+    // Guards.
+    let action = |key: &str, v: &Option<String>| -> Result<GuardAction, LoadError> {
+        match v {
+            None => Ok(GuardAction::Warn),
+            Some(w) => GuardAction::by_name(w).ok_or_else(|| {
+                cx.err(
+                    key,
+                    format!("\"{w}\" is not a guard action; expected \"warn\", \"stop\" or \"off\""),
+                )
+            }),
+        }
+    };
+    let mut guards = Guards {
+        edge: action("checks.edge", &spec.checks.edge)?,
+        smoothness: action("checks.smoothness", &spec.checks.smoothness)?,
+        ..Guards::default()
+    };
+    if ov.strict {
+        guards = guards.strict();
+    }
+
     let slots: Vec<Slot> = slots_used(&f_expr, dim).into_iter().collect();
     let problem = Problem {
         title: spec.title.clone().unwrap_or_else(|| cx.file.to_string()),
         dim,
         lower,
         upper,
+        boundary,
         t_end,
         flux: Arc::new(flux),
         initial: Arc::new(initial),
@@ -724,6 +816,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         derivatives: Some(Arc::new(derivatives)),
     };
     Ok(Loaded {
+        guards,
         path: PathBuf::from(cx.file),
         text: text.to_string(),
         problem,

@@ -6,7 +6,8 @@ pub mod benchmarks;
 pub mod load;
 pub mod spec;
 
-use crate::grid::MAX_DIM;
+pub use crate::grid::Boundary;
+use crate::grid::{Grid, GridError, MAX_DIM};
 use crate::rhs::{Fields, Flux, FluxDerivatives};
 use std::fmt;
 use std::sync::Arc;
@@ -73,6 +74,8 @@ pub struct Problem {
     pub lower: Vec<f64>,
     /// Upper corner.
     pub upper: Vec<f64>,
+    /// What lies beyond each axis's ends: zeros (the default) or the axis again (periodic).
+    pub boundary: Vec<Boundary>,
     /// Final time T.
     pub t_end: f64,
     /// The function f.
@@ -93,9 +96,17 @@ impl fmt::Debug for Problem {
             .field("dim", &self.dim)
             .field("lower", &self.lower)
             .field("upper", &self.upper)
+            .field("boundary", &self.boundary)
             .field("t_end", &self.t_end)
             .field("exact", &self.exact.is_some())
             .finish()
+    }
+}
+
+impl Problem {
+    /// The grid of spacing `h` on the problem's box, with its boundaries.
+    pub fn grid(&self, h: f64) -> Result<Grid, GridError> {
+        Grid::with_boundary(&self.lower, &self.upper, h, &self.boundary)
     }
 }
 

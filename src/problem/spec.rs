@@ -78,6 +78,19 @@ pub struct Spec {
     /// Output.
     #[serde(default)]
     pub output: OutputSpec,
+    /// The validity guards.
+    #[serde(default)]
+    pub checks: ChecksSpec,
+}
+
+/// `[checks]`: what the guards do (`"warn"`, `"stop"` or `"off"`); every key optional.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChecksSpec {
+    /// The solution reaching a zero edge of the box.
+    pub edge: Option<String>,
+    /// The solution ceasing to be smooth (a shock or kink forming).
+    pub smoothness: Option<String>,
 }
 
 /// `[pde]`: f, ρ₀ and optionally the exact solution.
@@ -102,6 +115,18 @@ pub struct DomainSpec {
     pub upper: Vec<NumberOrExpr>,
     /// Final time.
     pub t_end: NumberOrExpr,
+    /// `"zero"` (default), `"periodic"`, or one of them per axis.
+    pub boundary: Option<BoundarySpec>,
+}
+
+/// `[domain] boundary`: one word for every axis, or a list with one per axis.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum BoundarySpec {
+    /// The same for every axis.
+    All(String),
+    /// One per axis.
+    PerAxis(Vec<String>),
 }
 
 /// `[kernel]`; every key optional.

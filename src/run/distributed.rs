@@ -8,7 +8,6 @@
 use super::checkpoint::ResumeInfo;
 use super::{write, write_summary, Cancel, Distribution, Progress, Run, RunError, RunObserver, Summary};
 use crate::distributed::{decompose, solve_observed, Decomposed};
-use crate::grid::Grid;
 use crate::output::snapshots::{piece_vti, pvti, SnapshotWriter};
 use crate::solve::SolveError;
 use mpi::collective::SystemOperation;
@@ -58,7 +57,7 @@ impl Run {
             file: l.path.display().to_string(),
             what: format!("{size} ranks: {e}"),
         })?;
-        let grid = Grid::new(&l.problem.lower, &l.problem.upper, l.h).expect("checked by the decomposition");
+        let grid = l.problem.grid(l.h).expect("checked by the decomposition");
         let writer = l.output.as_ref().map(|o| {
             SnapshotWriter::pieces(
                 &o.dir,
@@ -97,7 +96,7 @@ impl Run {
                     ranks: Some(size),
                 });
             }
-            Err(e) => return Err(self.failure(e)),
+            Err(e) => return Err(self.failure(e, &observer.warnings)),
         };
         let mut summary = self.summary(sol.solution);
         // Halo exchange times, the largest over the ranks (a collective: every rank takes part).

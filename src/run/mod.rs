@@ -19,7 +19,8 @@ mod summary;
 pub use summary::{fnv1a64, Distribution, EngineCalibration, FoldSkipped, KernelSummary, Summary};
 
 use crate::calibrate::Calibration;
-use crate::grid::{Grid, GridError};
+use crate::grid::GridError;
+use crate::guards::GuardWarning;
 use crate::problem::load::{load_file, load_str, LoadError, Loaded, Overrides};
 use crate::rhs::Engine;
 use crate::solve::{solve_observed, Observer, SolveError, SolveOptions};
@@ -94,6 +95,8 @@ impl Cancel {
 pub trait Progress: Send {
     /// Time reached, step number, dt and the step's error (with an exact solution).
     fn step(&mut self, _t: f64, _step: u64, _dt: f64, _linf_error: Option<f64>) {}
+    /// A guard fired (it is also recorded in the summary's `warnings`).
+    fn warning(&mut self, _warning: &GuardWarning) {}
 }
 
 /// No progress reports.
@@ -102,14 +105,14 @@ impl Progress for Quiet {}
 
 /// A progress bar on stderr for a terminal (a [`Progress`] for command-line front ends;
 /// nothing is shown when stderr is not a terminal or `talk` is false).
-pub struct ProgressBar(Option<indicatif::ProgressBar>, f64);
+pub struct ProgressBar(Option<indicatif::ProgressBar>, f64, bool);
 
 impl ProgressBar {
     /// A bar from t = 0 to `t_end`, or none.
     pub fn new(talk: bool, t_end: f64) -> ProgressBar {
         use std::io::IsTerminal;
         if !talk || !std::io::stderr().is_terminal() {
-            return ProgressBar(None, t_end);
+            return ProgressBar(None, t_end, talk);
         }
         let bar = indicatif::ProgressBar::new(1000);
         bar.set_style(
@@ -117,11 +120,26 @@ impl ProgressBar {
                 .expect("a valid template"),
         );
         bar.set_message(format!("0 / {t_end}"));
-        ProgressBar(Some(bar), t_end)
+        ProgressBar(Some(bar), t_end, talk)
+    }
+
+    /// Print the guards' warnings on stderr (`warning: …`) or not, whatever `talk` said
+    /// (a `--json` run shows no bar but still warns).
+    pub fn warnings(mut self, on: bool) -> ProgressBar {
+        self.2 = on;
+        self
     }
 }
 
 impl Progress for ProgressBar {
+    fn warning(&mut self, w: &GuardWarning) {
+        if self.2 {
+            match &self.0 {
+                Some(b) => b.suspend(|| eprintln!("warning: {w}")),
+                None => eprintln!("warning: {w}"),
+            }
+        }
+    }
     fn step(&mut self, t: f64, step: u64, _dt: f64, linf_error: Option<f64>) {
         if let (Some(b), true) = (&self.0, step % 10 == 0) {
             b.set_position(((t / self.1).min(1.0) * 1000.0) as u64);
@@ -283,7 +301,7 @@ pub struct MemoryEstimate {
 pub fn memory_estimate(loaded: &Loaded, ranks: usize) -> Result<MemoryEstimate, GridError> {
     let p = &loaded.problem;
     let dim = p.dim;
-    let grid = Grid::new(&p.lower, &p.upper, loaded.h)?;
+    let grid = p.grid(loaded.h)?;
     let m = Stencil::half_width_for(loaded.kernel.support() * loaded.eps, loaded.h);
     let stages = loaded.tableau.stages();
     let n: f64 = grid.shape().iter().map(|&s| s as f64).product();
@@ -456,6 +474,7 @@ impl Run {
             fold: s.fold,
             resume: self.resume.as_ref().map(|r| Arc::new(r.solver.clone())),
             overlap_exchange: s.overlap_exchange,
+            guards: l.guards,
             ..SolveOptions::default()
         }
     }
@@ -489,9 +508,10 @@ impl Run {
     }
 
     /// The head of the failure report's summary.json.
-    pub(crate) fn failure_head(&self) -> serde_json::Value {
+    pub(crate) fn failure_head(&self, warnings: &[GuardWarning]) -> serde_json::Value {
         let l = &self.loaded;
         serde_json::json!({
+            "warnings": warnings,
             "status": "failed",
             "kpde_version": env!("CARGO_PKG_VERSION"),
             "file": l.path.display().to_string(),
@@ -504,7 +524,7 @@ impl Run {
 
     /// A solver error as the run's error: bad input, or a failure with its report written
     /// into the output directory.
-    pub(crate) fn failure(&self, e: SolveError) -> RunError {
+    pub(crate) fn failure(&self, e: SolveError, warnings: &[GuardWarning]) -> RunError {
         let file = self.loaded.path.display().to_string();
         if e.is_input_error() {
             return RunError::Input {
@@ -515,8 +535,8 @@ impl Run {
         let report = match self.output_dir() {
             Some(dir) => {
                 let p = &self.loaded.problem;
-                let grid = Grid::new(&p.lower, &p.upper, self.loaded.h).ok();
-                crate::output::write_failure(dir, self.failure_head(), grid.as_ref(), &e).map_err(|source| {
+                let grid = p.grid(self.loaded.h).ok();
+                crate::output::write_failure(dir, self.failure_head(warnings), grid.as_ref(), &e).map_err(|source| {
                     Box::new(RunError::FailureReport {
                         dir: dir.to_path_buf(),
                         source,
@@ -535,7 +555,7 @@ impl Run {
     /// Solve on this process, reporting to `progress`, stopping when `cancel` is set.
     pub fn execute(&self, progress: &mut dyn Progress, cancel: &Cancel) -> Result<Summary, RunError> {
         let l = &self.loaded;
-        let grid = Grid::new(&l.problem.lower, &l.problem.upper, l.h).map_err(|e| RunError::Refused {
+        let grid = l.problem.grid(l.h).map_err(|e| RunError::Refused {
             file: l.path.display().to_string(),
             what: format!("discretisation.h: {e}"),
         })?;
@@ -562,7 +582,7 @@ impl Run {
                     ranks: None,
                 });
             }
-            Err(e) => return Err(self.failure(e)),
+            Err(e) => return Err(self.failure(e, &observer.warnings)),
         };
         let mut summary = self.summary(sol);
         if let Some(w) = observer.writer.as_mut() {
@@ -616,6 +636,8 @@ pub(crate) struct RunObserver<'a> {
     pub(crate) writer: Option<crate::output::snapshots::SnapshotWriter>,
     progress: &'a mut dyn Progress,
     cancel: &'a Cancel,
+    /// The guards' warnings so far (a resumed run starts with the interrupted run's).
+    pub(crate) warnings: Vec<GuardWarning>,
 }
 
 impl<'a> RunObserver<'a> {
@@ -632,6 +654,7 @@ impl<'a> RunObserver<'a> {
             writer,
             progress,
             cancel,
+            warnings: resume.map(|r| r.solver.guards.warnings.clone()).unwrap_or_default(),
         })
     }
 }
@@ -651,6 +674,10 @@ impl Observer for RunObserver<'_> {
     }
     fn should_stop(&self) -> bool {
         self.cancel.is_cancelled()
+    }
+    fn warning(&mut self, w: &GuardWarning) {
+        self.warnings.push(w.clone());
+        self.progress.warning(w);
     }
     fn snapshot(&mut self, t: f64, step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
         if let Some(w) = self.writer.as_mut() {

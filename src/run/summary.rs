@@ -183,6 +183,10 @@ pub struct Summary {
     pub fold_skipped: Option<FoldSkipped>,
     /// The run's memory estimate (bytes per process), the figure the guard compared.
     pub memory_estimate_bytes: f64,
+    /// What lies beyond each axis's ends ("zero" or "periodic").
+    pub boundary: Vec<&'static str>,
+    /// What the validity guards reported (an empty list when nothing fired).
+    pub warnings: Vec<crate::guards::GuardWarning>,
     /// Files written into the output directory.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub files: Option<Vec<String>>,
@@ -270,6 +274,8 @@ impl Summary {
             fold: true,
             fold_skipped: (f.is_some() || exact.is_some()).then_some(FoldSkipped { f, exact }),
             memory_estimate_bytes,
+            boundary: loaded.problem.boundary.iter().map(|b| b.name()).collect(),
+            warnings: sol.warnings.clone(),
             files: None,
             resumed: false,
             distribution: None,
@@ -369,6 +375,20 @@ impl std::fmt::Display for Summary {
         }
         if let Some(d) = &self.distribution {
             writeln!(f, "  ranks    {} ({:?} blocks)", d.ranks, d.decomposition)?;
+        }
+        if self.boundary.contains(&"periodic") {
+            writeln!(f, "  boundary {}", self.boundary.join(", "))?;
+        }
+        for w in &self.warnings {
+            let kind = match w.kind {
+                crate::guards::GuardKind::Edge => "edge",
+                crate::guards::GuardKind::Smoothness => "smoothness",
+            };
+            writeln!(
+                f,
+                "  WARNING  {kind} guard at t = {:.6}: see summary.json \"warnings\"",
+                w.t
+            )?;
         }
         Ok(())
     }

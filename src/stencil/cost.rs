@@ -17,6 +17,23 @@ pub fn direct_units(points: usize, pairs: usize, dim: usize) -> f64 {
     points as f64 * pairs as f64 * (dim + 1) as f64
 }
 
+/// The transform length the model charges for an axis of `n` points and stencil half-width
+/// `m`: a zero axis is padded to the next fast size ≥ n + 2m; a periodic axis is transformed
+/// at exactly n points, which may be awkward. A length with a prime factor above 7 is
+/// charged as rustfft's fallback for such sizes (Bluestein's algorithm: three transforms of
+/// a fast size ≥ 2n − 1), a rough estimate that keeps a long, prime periodic axis from
+/// looking cheap.
+pub fn fft_length(n: usize, m: usize, periodic: bool) -> f64 {
+    if !periodic {
+        return super::fast_size(n + 2 * m) as f64;
+    }
+    if super::fast_size(n) == n {
+        n as f64
+    } else {
+        3.0 * super::fast_size(2 * n - 1) as f64
+    }
+}
+
 /// Model units of the FFT engine for padded length `l` (points) and `outputs` convolutions:
 /// one forward and one inverse transform per output, plus the pointwise products.
 pub fn fft_units(l: f64, outputs: usize) -> f64 {

@@ -1,7 +1,8 @@
 //! Direct convolution: for every output point, a sum over the stencil's (k, −k) pairs.
 //!
-//! The state is copied into a zero-padded array (halo of m points on every axis) so the
-//! inner loops never test bounds. Outputs are processed in short blocks along the last
+//! The state is copied into a padded array (halo of m points on every axis) so the inner
+//! loops never test bounds. On a zero axis the halo stays zero; on a periodic axis it holds
+//! copies of the points at the other end (wrapped index ranges), refreshed on every call. Outputs are processed in short blocks along the last
 //! (contiguous) axis with all accumulators of a block held in registers; the block loop
 //! runs over the pairs, so each pair costs two contiguous loads per block and the loads
 //! vectorise. On x86-64 with AVX2+FMA (detected at run time) the same code is compiled
@@ -50,6 +51,8 @@ pub struct DirectEngine {
     row_strides: Vec<usize>,
     /// Padded row index of each grid line.
     line_rows: Vec<usize>,
+    /// Axes whose halo holds the other end's points.
+    periodic: Vec<bool>,
     /// Output sets offered by `set_output_sets`: work items (line, first column, length).
     output_sets: Vec<Vec<(usize, usize, usize)>>,
     /// The selected set (`None`: every output).
@@ -62,6 +65,14 @@ impl DirectEngine {
         assert_eq!(grid.dim(), stencil.dim());
         let dim = grid.dim();
         let m = stencil.half_width();
+        for d in (0..dim).filter(|&d| grid.periodic(d)) {
+            assert!(
+                2 * m < grid.shape()[d],
+                "periodic axis {d}: the stencil (2m + 1 = {}) wraps onto itself on {} points",
+                2 * m + 1,
+                grid.shape()[d]
+            );
+        }
         let pshape: Vec<usize> = grid.shape().iter().map(|s| s + 2 * m).collect();
         let mut pstrides = vec![1usize; dim];
         for d in (0..dim.saturating_sub(1)).rev() {
@@ -110,6 +121,7 @@ impl DirectEngine {
             row_nonzero: vec![(0, 0); rows],
             row_strides,
             line_rows,
+            periodic: (0..dim).map(|d| grid.periodic(d)).collect(),
             output_sets: Vec::new(),
             active: None,
         }
@@ -243,6 +255,70 @@ impl DirectEngine {
                 .collect();
             for (line, r) in ranges.into_iter().enumerate() {
                 self.row_nonzero[self.line_rows[line]] = r;
+            }
+        }
+        if self.periodic.contains(&true) {
+            self.wrap_halos();
+        }
+    }
+
+    /// Fill the halo of every periodic axis with the points at the axis's other end, and
+    /// the non-zero ranges of the rows that fill touches. Axes are done in order, each copying
+    /// whole slabs (halos of the earlier axes included), so the corners of two periodic axes
+    /// receive the diagonal neighbour's points.
+    fn wrap_halos(&mut self) {
+        let dim = self.dim;
+        let m = self.m;
+        if m == 0 {
+            return;
+        }
+        let pshape: Vec<usize> = self.shape.iter().map(|s| s + 2 * m).collect();
+        for d in (0..dim).filter(|&d| self.periodic[d]) {
+            let n = self.shape[d];
+            let inner = self.pstrides[d];
+            let outer: usize = pshape[..d].iter().product();
+            // Padded index a of the halo reads padded index a + n (left) or a − n (right).
+            let pairs: Vec<(usize, usize)> = (0..m)
+                .map(|a| (a, a + n))
+                .chain((n + m..n + 2 * m).map(|a| (a, a - n)))
+                .collect();
+            for o in 0..outer {
+                let base = o * pshape[d] * inner;
+                for &(dst, src) in &pairs {
+                    self.padded
+                        .copy_within(base + src * inner..base + (src + 1) * inner, base + dst * inner);
+                }
+            }
+            if d < dim - 1 {
+                // The copied slabs are whole rows: their ranges travel with them.
+                let rs = self.row_strides[d];
+                for o in 0..outer {
+                    let base = o * pshape[d] * rs;
+                    for &(dst, src) in &pairs {
+                        self.row_nonzero
+                            .copy_within(base + src * rs..base + (src + 1) * rs, base + dst * rs);
+                    }
+                }
+            } else {
+                // Along a row: the left halo holds columns [n, n + m) and the right one
+                // [m, 2m); widen each row's range to cover the copies of its non-zero part.
+                // A support straddling the seam gives one range over nearly the whole row
+                // (the skip is then conservative there, never wrong).
+                for r in self.row_nonzero.iter_mut() {
+                    let (f, e) = (r.0 as usize, r.1 as usize);
+                    if f >= e {
+                        continue;
+                    }
+                    let mut nf = f;
+                    let mut ne = e;
+                    if e > n {
+                        nf = nf.min(f.max(n) - n);
+                    }
+                    if f < 2 * m {
+                        ne = ne.max(e.min(2 * m) + n);
+                    }
+                    *r = (nf as u32, ne as u32);
+                }
             }
         }
     }

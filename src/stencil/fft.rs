@@ -1,8 +1,10 @@
-//! Convolution by FFT: zero-padded linear convolution on the whole grid.
+//! Convolution by FFT: zero-padded linear convolution on the whole grid, circular along
+//! periodic axes.
 //!
 //! With the weights w(k) = hⁿζ_ε(kh) and g(k) = hⁿ∇ζ_ε(kh) placed on a periodic array of
 //! L_d ≥ n_d + 2m points per axis (negative offsets wrapped), \[ρ\] = w ⋆ ρ and ∇\[ρ\] = g ⋆ ρ are
-//! products in Fourier space and no wrap-around reaches the grid. One forward transform of
+//! products in Fourier space and no wrap-around reaches the grid. A periodic axis is not
+//! padded: its length is exactly its N points, and the wrap-around is the periodic sum. One forward transform of
 //! ρ per evaluation is shared by the n + 1 outputs; the weights' transforms are computed
 //! once. The cost per evaluation is O(L log L) whatever m, against O(N mⁿ) for the direct
 //! sum, so the FFT wins for wide stencils. Results agree with the direct engine to rounding
@@ -80,7 +82,16 @@ impl FftEngine {
         let dim = grid.dim();
         let m = stencil.half_width();
         let shape = grid.shape().to_vec();
-        let lens: Vec<usize> = shape.iter().map(|&n| fast_size(n + 2 * m)).collect();
+        let lens: Vec<usize> = (0..dim)
+            .map(|d| {
+                if grid.periodic(d) {
+                    assert!(2 * m < shape[d], "periodic axis {d}: the stencil wraps onto itself");
+                    shape[d]
+                } else {
+                    fast_size(shape[d] + 2 * m)
+                }
+            })
+            .collect();
         let mut cshape = lens.clone();
         cshape[dim - 1] = lens[dim - 1] / 2 + 1;
         let rlen: usize = lens.iter().product();

@@ -9,8 +9,9 @@
 //! ```
 //!
 //! w is even in k and g is odd, so every engine works on pairs (k, −k):
-//! w_k (ρ_{i−k} + ρ_{i+k}) and g_k (ρ_{i−k} − ρ_{i+k}). Values outside the grid are zero
-//! (the solution is assumed to vanish near the edge of the box, the paper's Ω₁).
+//! w_k (ρ_{i−k} + ρ_{i+k}) and g_k (ρ_{i−k} − ρ_{i+k}). Beyond a zero axis's ends the values
+//! are zero (the solution is assumed to vanish near the edge of the box, the paper's Ω₁);
+//! beyond a periodic axis's ends they are the points at its other end (indices mod N).
 //!
 //! The stencil knows nothing of the flux f: it is told which outputs ([`Needs`]) to compute.
 
@@ -281,17 +282,35 @@ pub fn naive_convolution(grid: &Grid, kernel: &Kernel, eps: f64, rho: &[f64]) ->
     for i in 0..n {
         grid.unflatten(i, &mut ii);
         grid.point(i, &mut xi);
-        // Scan the window of multi-indices within `reach` of ii.
-        let lo: Vec<i64> = (0..dim).map(|d| (ii[d] as i64 - reach).max(0)).collect();
+        // Scan the window of multi-indices within `reach` of ii: clipped to the grid on a
+        // zero axis, unclipped (and read mod N) on a periodic one.
+        let lo: Vec<i64> = (0..dim)
+            .map(|d| {
+                let l = ii[d] as i64 - reach;
+                if grid.periodic(d) {
+                    l
+                } else {
+                    l.max(0)
+                }
+            })
+            .collect();
         let hi: Vec<i64> = (0..dim)
-            .map(|d| (ii[d] as i64 + reach).min(grid.shape()[d] as i64 - 1))
+            .map(|d| {
+                let u = ii[d] as i64 + reach;
+                if grid.periodic(d) {
+                    u
+                } else {
+                    u.min(grid.shape()[d] as i64 - 1)
+                }
+            })
             .collect();
         let mut jj: Vec<i64> = lo.clone();
         'scan: loop {
             let mut flat = 0usize;
             for d in 0..dim {
-                flat += jj[d] as usize * grid.strides()[d];
-                diff[d] = xi[d] - grid.coord(d, jj[d] as usize);
+                let j = jj[d].rem_euclid(grid.shape()[d] as i64) as usize;
+                flat += j * grid.strides()[d];
+                diff[d] = (ii[d] as i64 - jj[d]) as f64 * h;
             }
             let v = kernel.zeta_eps(&diff[..dim], eps) * hn;
             kernel.grad_zeta_eps(&diff[..dim], eps, &mut g[..dim]);

@@ -1,0 +1,238 @@
+//! Validity guards: a run says when its answer stops meaning what the method promises.
+//!
+//! Two assumptions of the scheme can fail silently during a run, and each has a guard:
+//!
+//! - **Edge** (zero axes only). The convolution takes the state as zero beyond the ends of a
+//!   zero axis: the method lives on Rⁿ and the box is expected to hold the whole support. The
+//!   guard watches the band of points within ε of every zero edge — exactly the points whose
+//!   stencil reads values taken as zero — and fires when |ρ_i| or |\[ρ\]_i| there exceeds
+//!   [`EDGE_THRESHOLD`] × max|ρ|. The scheme's own tails sit far below that: the support of the
+//!   coefficients spreads by ε with every right-hand side, but the values carried that way fall
+//!   off faster than exponentially (below 1e-12 of max|ρ| a few ε out on every file in
+//!   `problems/`), while a solution leaving the box puts values of its own size there.
+//! - **Smoothness.** The error theorem assumes a smooth solution; past a shock (Burgers) or a
+//!   kink the output is meaningless. The indicator is the part of the coefficients that the
+//!   kernel's low-pass convolution removes, in the spirit of Persson and Peraire's modal sensor:
+//!   S = max_i |ρ_i − \[ρ\]_i| / max_i |ρ_i|. For a smooth, resolved solution S is of the size
+//!   of the scheme's own error (it is at most the coefficient error plus the reconstruction
+//!   error) and stays near its initial value S₀; when a shock forms, the coefficients grow a
+//!   grid-scale part that the convolution filters out, and S climbs by orders of magnitude
+//!   within a fraction of the breaking time. The guard fires when
+//!   S > max([`SMOOTHNESS_FLOOR`], [`SMOOTHNESS_GROWTH`] × S₀): growth, so that a coarse but
+//!   smooth run (whose S is large from the start, e.g. 0.1 on the rotation file's defaults)
+//!   is not mistaken for a shock, and a floor, so that a growth from rounding level is not
+//!   either.
+//!
+//! Both are checked every [`Guards::every`] steps and at t_end, on quantities the time loop
+//! already has (the state and its reconstruction), with reductions over the owned points
+//! of every process. Each guard fires at most once per run.
+
+use crate::grid::{Boundary, Grid, MAX_DIM};
+use serde::{Deserialize, Serialize};
+
+/// Band values above this fraction of max|ρ| fire the edge guard. Measured (2026-12-15):
+/// the largest band value on the files in `problems/` at their defaults is 1.2e-3 of max|ρ|
+/// (transport_rotation_2d, whose coarse defaults leave dispersive tails of that size across
+/// the box); the drift template's bump leaving its box gives 1.1e-2 at the first check
+/// after its support meets the band, and O(1) soon after.
+pub const EDGE_THRESHOLD: f64 = 5e-3;
+/// The smoothness indicator never fires below this (relative to max|ρ|). Measured
+/// (2026-12-15): on the files in `problems/` at their defaults S stays below 1.4e-2
+/// (transport_3d, coarse: S₀ = 1.3e-2) and grows at most 3.7-fold where it starts above 1e-4
+/// (eikonal_2d); it grows more (36×, 300×) only from 1e-7 and 1e-8, to 4e-6. A Burgers bump
+/// (1 − 4x²)₊³ has S ≈ 1e-6 until 0.6 t*, 5e-4 at 0.83 t* and 3e-2 at t* (h = 2⁻¹⁰,
+/// ε = 2⁻⁶; at h = 2⁻¹², ε = 2⁻⁷ 1.2e-3 at 0.92 t* and 2.9e-2 at t*).
+pub const SMOOTHNESS_FLOOR: f64 = 1e-2;
+/// … nor below this factor times its value at t = 0.
+pub const SMOOTHNESS_GROWTH: f64 = 20.0;
+/// Steps between checks.
+pub const DEFAULT_EVERY: u64 = 10;
+
+/// What a guard does when it fires.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GuardAction {
+    /// Print a warning, record it, carry on (the default).
+    #[default]
+    Warn,
+    /// Stop the run as failed (exit 3), keeping the last state.
+    Stop,
+    /// Do not check.
+    Off,
+}
+
+impl GuardAction {
+    /// Parse `warn`, `stop` or `off`.
+    pub fn by_name(s: &str) -> Option<GuardAction> {
+        match s {
+            "warn" => Some(GuardAction::Warn),
+            "stop" => Some(GuardAction::Stop),
+            "off" => Some(GuardAction::Off),
+            _ => None,
+        }
+    }
+}
+
+/// Which guard fired.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GuardKind {
+    /// The solution reached a zero edge of the box.
+    Edge,
+    /// The solution stopped being smooth or resolved.
+    Smoothness,
+}
+
+/// A guard that fired: where, when and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GuardWarning {
+    /// Which guard.
+    pub kind: GuardKind,
+    /// Time of the check that fired.
+    pub t: f64,
+    /// The worst point.
+    pub x: Vec<f64>,
+    /// What it means, in words.
+    pub message: String,
+}
+
+impl std::fmt::Display for GuardWarning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+/// The guards of a solve.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Guards {
+    /// The edge guard.
+    pub edge: GuardAction,
+    /// The smoothness guard.
+    pub smoothness: GuardAction,
+    /// Steps between checks (t_end is always checked).
+    pub every: u64,
+}
+
+impl Default for Guards {
+    fn default() -> Self {
+        Guards {
+            edge: GuardAction::Warn,
+            smoothness: GuardAction::Warn,
+            every: DEFAULT_EVERY,
+        }
+    }
+}
+
+impl Guards {
+    /// Both guards set to stop (`--strict`).
+    pub fn strict(self) -> Guards {
+        Guards {
+            edge: if self.edge == GuardAction::Off {
+                GuardAction::Off
+            } else {
+                GuardAction::Stop
+            },
+            smoothness: if self.smoothness == GuardAction::Off {
+                GuardAction::Off
+            } else {
+                GuardAction::Stop
+            },
+            ..self
+        }
+    }
+}
+
+/// Which local points lie within ε of a zero edge of the global grid: on a zero axis d,
+/// global index < m + 1 or ≥ N_d − m − 1 (m·h < ε). `local` is the global grid or a block of
+/// it (same spacing, its own first index). None if no axis is a zero axis.
+pub fn edge_band(global: &Grid, local: &Grid, half_width: usize) -> Option<Vec<bool>> {
+    let dim = global.dim();
+    let w = half_width + 1;
+    let zero: Vec<usize> = (0..dim).filter(|&d| global.boundary()[d] == Boundary::Zero).collect();
+    if zero.is_empty() {
+        return None;
+    }
+    let shift: Vec<i64> = (0..dim)
+        .map(|d| local.first_index()[d] - global.first_index()[d])
+        .collect();
+    let mut ix = [0usize; MAX_DIM];
+    Some(
+        (0..local.len())
+            .map(|p| {
+                local.unflatten(p, &mut ix[..dim]);
+                zero.iter().any(|&d| {
+                    let g = ix[d] as i64 + shift[d];
+                    let n = global.shape()[d] as i64;
+                    g < w as i64 || g >= n - w as i64
+                })
+            })
+            .collect(),
+    )
+}
+
+/// Which edge a global point lies on, in words ("the upper end of axis 0").
+pub fn edge_name(global: &Grid, x: &[f64], half_width: usize) -> String {
+    let dim = global.dim();
+    if let Some(d) =
+        (0..dim).find(|&d| global.boundary()[d] == Boundary::Zero && 2 * (half_width + 1) >= global.shape()[d])
+    {
+        return format!(
+            "both ends of axis {d} (the stencil, 2m + 1 = {} points, spans the box's {} points on that axis, so every \
+             point reads values beyond an edge)",
+            2 * half_width + 1,
+            global.shape()[d]
+        );
+    }
+    let mut best = (f64::INFINITY, 0usize, false);
+    for d in (0..dim).filter(|&d| global.boundary()[d] == Boundary::Zero) {
+        let lo = global.coord(d, 0);
+        let hi = global.coord(d, global.shape()[d] - 1);
+        for (dist, upper) in [(x[d] - lo, false), (hi - x[d], true)] {
+            if dist < best.0 {
+                best = (dist, d, upper);
+            }
+        }
+    }
+    format!("the {} end of axis {}", if best.2 { "upper" } else { "lower" }, best.1)
+}
+
+/// The guards' state during a solve (saved in checkpoints).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GuardState {
+    /// The smoothness indicator at t = 0 (bits), once known.
+    pub s0: Option<u64>,
+    /// What fired so far.
+    pub warnings: Vec<GuardWarning>,
+}
+
+impl GuardState {
+    /// True if `kind` has fired.
+    pub fn fired(&self, kind: GuardKind) -> bool {
+        self.warnings.iter().any(|w| w.kind == kind)
+    }
+    /// The smoothness threshold once S₀ is known.
+    pub fn smoothness_threshold(&self) -> Option<f64> {
+        self.s0
+            .map(|b| (SMOOTHNESS_GROWTH * f64::from_bits(b)).max(SMOOTHNESS_FLOOR))
+    }
+}
+
+/// The edge guard's message.
+pub fn edge_message(t: f64, x: &[f64], edge: &str, ratio: f64) -> String {
+    format!(
+        "the solution reached {edge} of the box at t = {t:.6}, x = {x:?}: |ρ| there is {ratio:.2e} of max|ρ| \
+         (threshold {EDGE_THRESHOLD:e}). Beyond a zero edge the state is taken as zero, so from here on the \
+         run solves a different problem; enlarge [domain] lower/upper, or use boundary = \"periodic\" if the \
+         problem is periodic"
+    )
+}
+
+/// The smoothness guard's message.
+pub fn smoothness_message(t: f64, x: &[f64], s: f64, s0: f64, threshold: f64) -> String {
+    format!(
+        "the solution stopped being smooth at t = {t:.6} near x = {x:?}: the grid-scale part the kernel filters \
+         out, max|ρ_i − [ρ]_i|/max|ρ| = {s:.2e}, grew from {s0:.2e} at t = 0 past {threshold:.2e} — a shock or \
+         kink is forming or the solution is no longer resolved at this eps; the scheme's error bound assumes a \
+         smooth solution, so later values are not to be trusted"
+    )
+}

@@ -1,0 +1,155 @@
+//! The validity guards through the real binary: they fire where the method's assumptions
+//! fail (a solution carried out of its box, a Burgers shock forming), stop the run with
+//! `--strict`, and stay silent on every smooth, well-posed file shipped in `problems/`.
+
+use std::path::Path;
+use std::process::Command;
+
+const KPDE: &str = env!("CARGO_BIN_EXE_kpde");
+
+struct Out {
+    code: i32,
+    stderr: String,
+    summary: serde_json::Value,
+}
+
+fn kpde(dir: &Path, args: &[&str]) -> Out {
+    let o = Command::new(KPDE).current_dir(dir).args(args).output().unwrap();
+    let summary = std::fs::read_to_string(dir.join("out/summary.json"))
+        .map(|t| serde_json::from_str(&t).unwrap())
+        .unwrap_or(serde_json::Value::Null);
+    Out {
+        code: o.status.code().unwrap_or(-1),
+        stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+        summary,
+    }
+}
+
+fn warnings(s: &serde_json::Value) -> &Vec<serde_json::Value> {
+    s["warnings"].as_array().expect("summary.json has a warnings list")
+}
+
+#[test]
+fn the_drift_template_carried_out_of_its_box_warns_and_strict_stops() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert_eq!(kpde(d, &["new", "drift", "--dim", "1"]).code, 0);
+    // Silent while the bump (radius 0.5, speed 0.5, from 0) stays inside [−1.5, 1.5].
+    let quiet = kpde(d, &["run", "drift.kpde", "--out", "out", "--json"]);
+    assert_eq!(quiet.code, 0, "{}", quiet.stderr);
+    assert!(warnings(&quiet.summary).is_empty(), "{:?}", quiet.summary["warnings"]);
+    assert!(!quiet.stderr.contains("warning"), "{}", quiet.stderr);
+    // t_end = 4: its support meets the band within ε of the upper edge at t ≈ 1.94.
+    let out = kpde(d, &["run", "drift.kpde", "--t-end", "4", "--out", "out", "--json"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let w = &warnings(&out.summary)[0];
+    assert_eq!(w["kind"], "edge");
+    let (t, x) = (w["t"].as_f64().unwrap(), w["x"][0].as_f64().unwrap());
+    assert!((1.9..2.6).contains(&t), "t = {t}");
+    assert!(x > 1.4, "x = {x}");
+    assert!(
+        out.stderr
+            .contains("warning: the solution reached the upper end of axis 0"),
+        "{}",
+        out.stderr
+    );
+    assert!(out.stderr.contains(&format!("t = {t:.6}")), "{}", out.stderr);
+    // Once per run.
+    assert_eq!(out.stderr.matches("reached the upper end").count(), 1, "{}", out.stderr);
+    // --strict: exit 3, status failed, the state when it fired kept.
+    let strict = kpde(d, &["run", "drift.kpde", "--t-end", "4", "--out", "out", "--strict"]);
+    assert_eq!(strict.code, 3, "{}", strict.stderr);
+    assert_eq!(strict.summary["status"], "failed");
+    assert_eq!(warnings(&strict.summary)[0]["kind"], "edge");
+    assert_eq!(strict.summary["last_finite_t"].as_f64(), Some(t));
+    assert!(d.join("out/last_finite.csv").exists());
+    assert!(strict.stderr.contains("--strict"), "{}", strict.stderr);
+    // [checks] edge = "off" silences it.
+    let text =
+        std::fs::read_to_string(d.join("drift.kpde")).unwrap() + "\n[checks]\nedge = \"off\"\nsmoothness = \"off\"\n";
+    std::fs::write(d.join("off.kpde"), text).unwrap();
+    let off = kpde(d, &["run", "off.kpde", "--t-end", "4", "--out", "out", "--json"]);
+    assert_eq!(off.code, 0, "{}", off.stderr);
+    assert!(warnings(&off.summary).is_empty());
+}
+
+/// Inviscid Burgers, ∂tρ + ρ ρ_x = 0, from the bump (1 − 4x²)₊³: −ρ₀′ is largest at
+/// x² = 1/20, where it is 24·x·(4/5)² = 3.434, so the breaking time is t* = 0.2912.
+const SHOCK: &str = r#"
+dim = 1
+[pde]
+f = "rho*rho_x"
+initial = "max(0, 1 - 4*x^2)^3"
+[domain]
+lower = [-1]
+upper = [1.5]
+t_end = 0.5
+[kernel]
+k = 2
+order = 4
+[discretisation]
+h = "2^-10"
+eps = "2^-6"
+[time]
+cfl = 0.5
+"#;
+
+#[test]
+fn a_burgers_shock_fires_the_smoothness_guard_near_the_breaking_time() {
+    let t_star = 1.0 / (24.0 * 0.05f64.sqrt() * 0.64);
+    assert!((t_star - 0.2912).abs() < 1e-4);
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    std::fs::write(d.join("shock.kpde"), SHOCK).unwrap();
+    for (h, eps) in [("2^-10", "2^-6"), ("2^-12", "2^-7")] {
+        let out = kpde(
+            d,
+            &["run", "shock.kpde", "--h", h, "--eps", eps, "--out", "out", "--json"],
+        );
+        assert_eq!(out.code, 0, "{}", out.stderr);
+        let ws = warnings(&out.summary);
+        let w = ws
+            .iter()
+            .find(|w| w["kind"] == "smoothness")
+            .expect("a smoothness warning");
+        let t = w["t"].as_f64().unwrap();
+        println!("h = {h}, eps = {eps}: fired at t = {t} = {:.2} t*", t / t_star);
+        assert!((0.7 * t_star..=1.5 * t_star).contains(&t), "t = {t}, t* = {t_star}");
+        assert!(
+            out.stderr.contains("warning: the solution stopped being smooth"),
+            "{}",
+            out.stderr
+        );
+        let strict = kpde(
+            d,
+            &["run", "shock.kpde", "--h", h, "--eps", eps, "--out", "out", "--strict"],
+        );
+        assert_eq!(strict.code, 3, "{}", strict.stderr);
+        assert_eq!(strict.summary["status"], "failed");
+        assert_eq!(warnings(&strict.summary).last().unwrap()["kind"], "smoothness");
+    }
+    // Stopped well before the shock (t_end = 0.5 t*), the same problem is silent.
+    let early = kpde(d, &["run", "shock.kpde", "--t-end", "0.145", "--out", "out", "--json"]);
+    assert_eq!(early.code, 0);
+    assert!(warnings(&early.summary).is_empty(), "{:?}", early.summary["warnings"]);
+}
+
+#[test]
+fn the_periodic_files_run_without_warnings() {
+    // The other files of problems/ are checked for silence by tests/behaviour.rs, which runs
+    // each at its defaults with both engines.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for f in ["transport_periodic_1d", "transport_periodic_2d", "burgers_periodic_1d"] {
+        let dir = tempfile::tempdir().unwrap();
+        let file = root.join(format!("problems/{f}.kpde"));
+        let out = kpde(dir.path(), &["run", file.to_str().unwrap(), "--out", "out", "--json"]);
+        assert_eq!(out.code, 0, "{f}: {}", out.stderr);
+        assert!(warnings(&out.summary).is_empty(), "{f}: {:?}", out.summary["warnings"]);
+        assert!(!out.stderr.contains("warning"), "{f}: {}", out.stderr);
+        assert!(out.summary["boundary"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|b| b == "periodic"));
+    }
+}
