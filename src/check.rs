@@ -76,6 +76,27 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         "grid",
         format!("{} points ({} per axis), h = {}", grid.len(), per_axis.join(" × "), l.h),
     );
+    let boundary: Vec<String> = (0..dim)
+        .map(|d| match p.boundary[d] {
+            crate::grid::Boundary::Zero => format!("zero (points i·h in [{}, {}])", p.lower[d], p.upper[d]),
+            crate::grid::Boundary::Periodic => {
+                format!(
+                    "periodic (N = {} points i·h in [{}, {}))",
+                    shape[d], p.lower[d], p.upper[d]
+                )
+            }
+        })
+        .collect();
+    put("boundary", boundary.join("; "));
+    let g = l.guards;
+    put(
+        "checks",
+        format!(
+            "edge {:?}, smoothness {:?}, every {} steps and at t_end (src/guards.rs)",
+            g.edge, g.smoothness, g.every
+        )
+        .to_lowercase(),
+    );
     let ks = &l.kernel_settings;
     put(
         "kernel",

@@ -153,3 +153,58 @@ fn the_periodic_files_run_without_warnings() {
             .all(|b| b == "periodic"));
     }
 }
+
+#[test]
+fn a_resumed_run_keeps_the_warnings_and_does_not_repeat_them() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert_eq!(kpde(d, &["new", "drift", "--dim", "1"]).code, 0);
+    // A finer grid, so the run lasts long enough after the warning to be interrupted.
+    let args = ["run", "drift.kpde", "--t-end", "4", "--h", "2^-13", "--json"];
+    let full = kpde(d, &[&args[..], &["--out", "out"]].concat());
+    assert_eq!(full.code, 0, "{}", full.stderr);
+    let mut child = Command::new(KPDE)
+        .current_dir(d)
+        .args(args)
+        .args(["--out", "part"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    let mut lines = std::io::BufReader::new(child.stderr.take().unwrap()).lines();
+    for line in lines.by_ref() {
+        let line = line.unwrap();
+        first.push_str(&line);
+        first.push('\n');
+        if line.starts_with("warning: the solution reached") {
+            // SAFETY: sending a signal to our own child process.
+            unsafe {
+                libc::kill(child.id() as libc::pid_t, libc::SIGINT);
+            }
+            break;
+        }
+    }
+    first.extend(lines.map(|l| l.unwrap() + "\n"));
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "interrupted after the warning: {first}");
+    let resumed = Command::new(KPDE)
+        .current_dir(d)
+        .args(["run", "--resume", "part", "--json"])
+        .output()
+        .unwrap();
+    let second = String::from_utf8_lossy(&resumed.stderr);
+    assert!(resumed.status.success(), "{second}");
+    assert!(
+        !second.contains("reached the upper end"),
+        "warned again on resume: {second}"
+    );
+    let part: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("part/summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        part["warnings"], full.summary["warnings"],
+        "the uninterrupted run's warnings"
+    );
+    assert_eq!(part["resumed"], true);
+}

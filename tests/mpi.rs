@@ -117,6 +117,9 @@ fn compare(file: &str, extra: &[&str], ranks: usize, bitwise: bool) {
         );
     }
     assert_eq!(one["linf_error_x"], two["linf_error_x"], "{file}");
+    // The guards' reductions are global: the same warnings, at the same t and x.
+    assert_eq!(one["warnings"], two["warnings"], "{file}");
+    assert_eq!(one["boundary"], two["boundary"], "{file}");
     let shape: Vec<usize> = one["shape"]
         .as_array()
         .unwrap()
@@ -329,4 +332,59 @@ fn sigusr1_checkpoints_every_rank_and_resume_with_the_same_ranks_ends_bitwise_li
         );
     }
     assert!(!cp.exists(), "the checkpoint is removed once used");
+}
+
+/// Periodic along x (never split), zero along y (split): a bump in y carried diagonally.
+const CHANNEL: &str = r#"
+dim = 2
+[pde]
+f = "rho_x + 0.5*rho_y"
+initial = "exp(sin(2*pi*x))*bump(y)"
+exact = "exp(sin(2*pi*(x - t)))*bump(y - 0.5*t)"
+[functions]
+"bump(s)" = "max(0, 1 - (s/0.3)^2)^5"
+[domain]
+lower = [0, -1]
+upper = [1, 1]
+boundary = ["periodic", "zero"]
+t_end = 0.5
+[kernel]
+k = 2
+order = 4
+[discretisation]
+h = "2^-6"
+eps = "2^-3"
+[time]
+cfl = 0.5
+"#;
+
+#[test]
+fn periodic_axes_stay_whole_on_each_rank_and_guards_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let channel = dir.path().join("channel.kpde");
+    std::fs::write(&channel, CHANNEL).unwrap();
+    let channel = channel.to_str().unwrap();
+    compare(channel, &["--engine", "direct"], 2, true);
+    compare(channel, &["--engine", "fft"], 2, false);
+    compare(channel, &["--engine", "direct"], 3, true);
+    // Guards firing under MPI: the 2-D drift template carried out of its box (one process
+    // reports both guards at t = 2.857; compare() requires the same list from 2 ranks).
+    let o = Command::new(KPDE)
+        .current_dir(dir.path())
+        .args(["new", "drift", "--dim", "2"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let drift = dir.path().join("drift.kpde");
+    compare(
+        drift.to_str().unwrap(),
+        &["--t-end", "4", "--engine", "direct"],
+        2,
+        true,
+    );
+    // Every axis periodic: nothing to split.
+    let out = mpirun(2, &["run", "problems/transport_periodic_2d.kpde", "--json"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("every axis is periodic"), "{err}");
 }
