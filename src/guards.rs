@@ -6,7 +6,8 @@
 //!   zero axis: the method lives on Rⁿ and the box is expected to hold the whole support. The
 //!   guard watches the band of points within ε of every zero edge — exactly the points whose
 //!   stencil reads values taken as zero — and fires when |ρ_i| or |\[ρ\]_i| there exceeds
-//!   [`EDGE_THRESHOLD`] × max|ρ|. The scheme's own tails sit far below that: the support of the
+//!   max([`EDGE_THRESHOLD`], [`EDGE_OVER_S0`] · S₀) × max|ρ| (S₀ below: the scheme's own
+//!   error level, so that the dispersive tails of a coarse run do not count as the solution). The scheme's own tails sit far below that: the support of the
 //!   coefficients spreads by ε with every right-hand side, but the values carried that way fall
 //!   off faster than exponentially (below 1e-12 of max|ρ| a few ε out on every file in
 //!   `problems/`), while a solution leaving the box puts values of its own size there.
@@ -30,12 +31,19 @@
 use crate::grid::{Boundary, Grid, MAX_DIM};
 use serde::{Deserialize, Serialize};
 
-/// Band values above this fraction of max|ρ| fire the edge guard. Measured (2026-12-15):
-/// the largest band value on the files in `problems/` at their defaults is 1.2e-3 of max|ρ|
-/// (transport_rotation_2d, whose coarse defaults leave dispersive tails of that size across
-/// the box); the drift template's bump leaving its box gives 1.1e-2 at the first check
-/// after its support meets the band, and O(1) soon after.
+/// Band values above this fraction of max|ρ| fire the edge guard (or above
+/// [`EDGE_OVER_S0`] · S₀ if that is larger). Measured (2026-12-15): the largest band value on
+/// the files in `problems/` at their defaults is 1.3e-3 of max|ρ| (transport_rotation_2d,
+/// whose coarse defaults leave dispersive tails of that size across the box, S₀ = 2.0e-3);
+/// the drift template's bump leaving its box gives 1.1e-2 at the first check after its
+/// support meets the band and 0.75 at the next one.
 pub const EDGE_THRESHOLD: f64 = 5e-3;
+/// The edge threshold is at least this multiple of S₀, the scheme's own error level at
+/// t = 0: an under-resolved run spreads dispersive tails over the whole box at a few times
+/// that level, which is the scheme's error, not the solution leaving. Measured: three turns
+/// of a coarse rotation (tests/stability_stress.rs, h = 2⁻⁵, ε = 2⁻², S₀ = 1.7e-2) put
+/// 0.106 = 6.2 S₀ into the band of a box of radius 1.5.
+pub const EDGE_OVER_S0: f64 = 10.0;
 /// The smoothness indicator never fires below this (relative to max|ρ|). Measured
 /// (2026-12-15): on the files in `problems/` at their defaults S stays below 1.4e-2
 /// (transport_3d, coarse: S₀ = 1.3e-2) and grows at most 3.7-fold where it starts above 1e-4
@@ -210,18 +218,25 @@ impl GuardState {
     pub fn fired(&self, kind: GuardKind) -> bool {
         self.warnings.iter().any(|w| w.kind == kind)
     }
-    /// The smoothness threshold once S₀ is known.
-    pub fn smoothness_threshold(&self) -> Option<f64> {
-        self.s0
-            .map(|b| (SMOOTHNESS_GROWTH * f64::from_bits(b)).max(SMOOTHNESS_FLOOR))
+    /// S₀ (0 until it is known).
+    pub fn s0_value(&self) -> f64 {
+        self.s0.map_or(0.0, f64::from_bits)
+    }
+    /// The smoothness threshold: max([`SMOOTHNESS_FLOOR`], [`SMOOTHNESS_GROWTH`] · S₀).
+    pub fn smoothness_threshold(&self) -> f64 {
+        (SMOOTHNESS_GROWTH * self.s0_value()).max(SMOOTHNESS_FLOOR)
+    }
+    /// The edge threshold: max([`EDGE_THRESHOLD`], [`EDGE_OVER_S0`] · S₀).
+    pub fn edge_threshold(&self) -> f64 {
+        (EDGE_OVER_S0 * self.s0_value()).max(EDGE_THRESHOLD)
     }
 }
 
 /// The edge guard's message.
-pub fn edge_message(t: f64, x: &[f64], edge: &str, ratio: f64) -> String {
+pub fn edge_message(t: f64, x: &[f64], edge: &str, ratio: f64, threshold: f64) -> String {
     format!(
         "the solution reached {edge} of the box at t = {t:.6}, x = {x:?}: |ρ| there is {ratio:.2e} of max|ρ| \
-         (threshold {EDGE_THRESHOLD:e}). Beyond a zero edge the state is taken as zero, so from here on the \
+         (threshold {threshold:.2e}). Beyond a zero edge the state is taken as zero, so from here on the \
          run solves a different problem; enlarge [domain] lower/upper, or use boundary = \"periodic\" if the \
          problem is periodic"
     )

@@ -848,13 +848,24 @@ pub fn solve_on<C: Comm, R>(
                         observer: &mut dyn Observer|
      -> Result<(), SolveError> {
         let mut fired = Vec::new();
+        // S (needed at t = 0 for S₀, which scales both thresholds, and later while the
+        // smoothness guard is armed).
+        let smooth_armed = smoothness_on && !state.fired(GuardKind::Smoothness);
+        let s = (state.s0.is_none() || smooth_armed).then(|| {
+            let (s, at) = comm.max_where(ne, &|i| (y[i] - recon[i]).abs(), None);
+            (if norm > 0.0 { s / norm } else { 0.0 }, at)
+        });
+        if state.s0.is_none() {
+            state.s0 = s.map(|(s, _)| s.to_bits());
+        }
         if let Some(band) = &edge_band {
             if !state.fired(GuardKind::Edge) && norm > 0.0 {
                 let (e, at) = comm.max_where(ne, &|i| y[i].abs().max(recon[i].abs()), Some(band));
-                if e > crate::guards::EDGE_THRESHOLD * norm {
+                let threshold = state.edge_threshold();
+                if e > threshold * norm {
                     let x = point(at);
                     let edge = crate::guards::edge_name(&grid, &x, local_half_width);
-                    let message = crate::guards::edge_message(t, &x, &edge, e / norm);
+                    let message = crate::guards::edge_message(t, &x, &edge, e / norm, threshold);
                     fired.push((
                         guards.edge,
                         GuardWarning {
@@ -867,26 +878,21 @@ pub fn solve_on<C: Comm, R>(
                 }
             }
         }
-        if smoothness_on && !state.fired(GuardKind::Smoothness) && norm > 0.0 {
-            let (s, at) = comm.max_where(ne, &|i| (y[i] - recon[i]).abs(), None);
-            let s = s / norm;
-            match state.smoothness_threshold() {
-                None => state.s0 = Some(s.to_bits()),
-                Some(threshold) if s > threshold => {
-                    let x = point(at);
-                    let s0 = f64::from_bits(state.s0.expect("set with the threshold"));
-                    let message = crate::guards::smoothness_message(t, &x, s, s0, threshold);
-                    fired.push((
-                        guards.smoothness,
-                        GuardWarning {
-                            kind: GuardKind::Smoothness,
-                            t,
-                            x,
-                            message,
-                        },
-                    ));
-                }
-                Some(_) => {}
+        if let (true, Some((s, at))) = (smooth_armed && t > 0.0, s) {
+            let threshold = state.smoothness_threshold();
+            if s > threshold {
+                let x = point(at);
+                let s0 = state.s0_value();
+                let message = crate::guards::smoothness_message(t, &x, s, s0, threshold);
+                fired.push((
+                    guards.smoothness,
+                    GuardWarning {
+                        kind: GuardKind::Smoothness,
+                        t,
+                        x,
+                        message,
+                    },
+                ));
             }
         }
         for (action, w) in fired {

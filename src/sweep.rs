@@ -242,6 +242,8 @@ pub struct EntryValues {
     pub dt: f64,
     /// Wall time of the solve.
     pub wall_seconds: f64,
+    /// The validity guards that fired (the entry's figures are then suspect).
+    pub warnings: Vec<crate::guards::GuardKind>,
 }
 
 /// How the entries of a sweep are solved.
@@ -290,9 +292,11 @@ pub fn run_entries(
                 max_growth: l.max_growth,
                 engine: crate::rhs::Engine::Auto,
                 direct_over_fft,
+                guards: l.guards,
                 ..SolveOptions::default()
             };
             let sol = solve(&l.problem, &scheme, &options)?;
+            let warnings = sol.warnings.iter().map(|w| w.kind).collect();
             let e = sol.errors.ok_or(EntryError::NoExact)?;
             Ok(EntryValues {
                 linf_error: e.linf_error,
@@ -302,6 +306,7 @@ pub fn run_entries(
                 steps: sol.steps,
                 dt: sol.dt,
                 wall_seconds: sol.wall_seconds,
+                warnings,
             })
         })();
         let r = EntryResult { h, eps, outcome };
@@ -809,6 +814,7 @@ pub fn sweep(req: &SweepRequest, done: &(dyn Fn(&EntryResult) + Sync)) -> Result
                             steps: 0,
                             dt: 0.0,
                             wall_seconds: 0.0,
+                            warnings: Vec::new(),
                         })
                         .ok_or(EntryError::NotInPaper),
                 }
@@ -896,6 +902,22 @@ impl std::fmt::Display for SweepReport {
         match self.fit {
             Some(_) => writeln!(f, "{}", self.fit_text)?,
             None => writeln!(f, "fit: not enough entries (need 5)")?,
+        }
+        let flagged: Vec<String> = self
+            .results
+            .iter()
+            .filter_map(|r| match &r.outcome {
+                Ok(v) if !v.warnings.is_empty() => Some(format!("h = {:e}, eps = {:e} ({:?})", r.h, r.eps, v.warnings)),
+                _ => None,
+            })
+            .collect();
+        if !flagged.is_empty() {
+            writeln!(
+                f,
+                "warning: validity guards fired on {} entries (their errors are suspect): {}",
+                flagged.len(),
+                flagged.join("; ")
+            )?;
         }
         writeln!(f, "{} entries in {:.1} s", self.results.len(), self.wall_seconds)
     }

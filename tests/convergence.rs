@@ -30,7 +30,10 @@ fn errors(text: &str, levels: &[f64], ratio: f64) -> Vec<f64> {
                 engine: kpde::rhs::Engine::Auto,
                 ..SolveOptions::default()
             };
-            solve(&l.problem, &scheme, &options).unwrap().errors.unwrap().linf_error
+            let sol = solve(&l.problem, &scheme, &options).unwrap();
+            // Smooth problems: the validity guards stay silent at every level.
+            assert!(sol.warnings.is_empty(), "eps = {eps}: {:?}", sol.warnings);
+            sol.errors.unwrap().linf_error
         })
         .collect()
 }

@@ -73,34 +73,17 @@ fn the_drift_template_carried_out_of_its_box_warns_and_strict_stops() {
     assert!(warnings(&off.summary).is_empty());
 }
 
-/// Inviscid Burgers, ∂tρ + ρ ρ_x = 0, from the bump (1 − 4x²)₊³: −ρ₀′ is largest at
-/// x² = 1/20, where it is 24·x·(4/5)² = 3.434, so the breaking time is t* = 0.2912.
-const SHOCK: &str = r#"
-dim = 1
-[pde]
-f = "rho*rho_x"
-initial = "max(0, 1 - 4*x^2)^3"
-[domain]
-lower = [-1]
-upper = [1.5]
-t_end = 0.5
-[kernel]
-k = 2
-order = 4
-[discretisation]
-h = "2^-10"
-eps = "2^-6"
-[time]
-cfl = 0.5
-"#;
-
 #[test]
 fn a_burgers_shock_fires_the_smoothness_guard_near_the_breaking_time() {
     let t_star = 1.0 / (24.0 * 0.05f64.sqrt() * 0.64);
     assert!((t_star - 0.2912).abs() < 1e-4);
+    // examples/burgers_shock.kpde: ∂tρ + ρ ρ_x = 0 from the bump (1 − 4x²)₊³; −ρ₀′ is largest
+    // at x² = 1/20, where it is 24·x·(4/5)² = 3.434, so the breaking time is t* = 0.2912.
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    std::fs::write(d.join("shock.kpde"), SHOCK).unwrap();
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/burgers_shock.kpde")).unwrap();
+    std::fs::write(d.join("shock.kpde"), text).unwrap();
     for (h, eps) in [("2^-10", "2^-6"), ("2^-12", "2^-7")] {
         let out = kpde(
             d,

@@ -51,6 +51,14 @@ fn check_series(series: Series, name: &str, per_entry: f64, median_tol: f64, kee
             ..SolveOptions::default()
         };
         let sol = solve(&problem, &scheme, &opts).expect("benchmark solves");
+        // The benchmark is smooth and its bump stays inside Ω₁: no guard may fire.
+        assert!(
+            sol.warnings.is_empty(),
+            "h = 2^{}, eps = 2^{}: {:?}",
+            e.nu_h,
+            e.nu_eps,
+            sol.warnings
+        );
         let err = sol.errors.expect("exact solution known").linf_error;
         let ratio = err / e.paper;
         println!(

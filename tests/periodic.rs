@@ -18,11 +18,10 @@ fn linf(text: &str, h: &str, eps: &str, dt: Option<&str>) -> f64 {
         time_step: l.step,
         ..SolveOptions::default()
     };
-    solve(&l.problem, &l.discretisation(), &options)
-        .unwrap()
-        .errors
-        .unwrap()
-        .linf_error
+    let sol = solve(&l.problem, &l.discretisation(), &options).unwrap();
+    // Smooth and periodic (no zero edge): the guards stay silent.
+    assert!(sol.warnings.is_empty(), "h = {h}, eps = {eps}: {:?}", sol.warnings);
+    sol.errors.unwrap().linf_error
 }
 
 #[test]

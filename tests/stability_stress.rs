@@ -28,13 +28,19 @@ fn run(l: &Loaded, time_step: TimeStep) -> Result<kpde::solve::Solution, SolveEr
 const COORDS: [&str; 3] = ["x", "y", "z"];
 
 /// A random linear transport problem: ∂t ρ + a(x)·∇ρ = 0 with constant or variable speed.
-fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64) {
+/// Returns the file, the amplitude, and a bound on how far the bump (radius 0.4, at the
+/// origin) can reach by t_end, kernel width included, measured from the box's edge
+/// (negative: inside).
+fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64, f64) {
+    let mut travel = 0.0f64;
     let amplitude = 10f64.powf(rng.gen_range(-1.0..1.0));
     let mut terms = Vec::new();
     for d in 0..dim {
         let c = COORDS[d];
-        let a0 = rng.gen_range(-1.5..1.5);
-        let speed = if rng.gen_bool(0.5) {
+        let a0: f64 = rng.gen_range(-1.5..1.5);
+        let variable = rng.gen_bool(0.5);
+        travel = travel.max((a0.abs() + if variable { 0.5 } else { 0.0 }) * 0.4);
+        let speed = if !variable {
             format!("{a0}")
         } else {
             // Variable speed, bounded by |a0| + 0.5.
@@ -50,8 +56,11 @@ fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64) {
         _ => (2f64.powi(-4), [8.0, 9.0][rng.gen_range(0..2)]),
     };
     let eps = h * ratio;
-    let box_ = vec!["-1.0"; dim].join(", ");
-    let box_up = vec!["1.0"; dim].join(", ");
+    // [−2, 2]ⁿ in 1-D and 2-D, where the bump can travel 0.8 and stay inside; [−1, 1]³ keeps
+    // 3-D cheap (there the guards are not required to stay silent).
+    let half = if dim < 3 { 2.0 } else { 1.0 };
+    let box_ = vec![format!("{}", -half); dim].join(", ");
+    let box_up = vec![format!("{half}"); dim].join(", ");
     let text = format!(
         "dim = {dim}\n[pde]\nf = \"{}\"\ninitial = \"{amplitude}*max(0, 1 - ({})/0.16)^5\"\n\
          [domain]\nlower = [{box_}]\nupper = [{box_up}]\nt_end = 0.4\n\
@@ -59,15 +68,16 @@ fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64) {
         terms.join(" + "),
         r2.join(" + ")
     );
-    (text, amplitude)
+    (text, amplitude, 0.4 + travel + eps - half)
 }
 
 #[test]
 fn random_transport_problems_stay_stable_with_the_default_cfl() {
     let mut rng = ChaCha8Rng::seed_from_u64(20261212);
+    let mut silent = 0;
     for case in 0..15 {
         let dim = 1 + case % 3;
-        let (text, amplitude) = transport_problem(&mut rng, dim);
+        let (text, amplitude, reach) = transport_problem(&mut rng, dim);
         let l = load(&text);
         let sol = run(&l, l.step).unwrap_or_else(|e| panic!("case {case}: {e}\n{text}"));
         let max = sol.state.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -77,7 +87,16 @@ fn random_transport_problems_stay_stable_with_the_default_cfl() {
             "case {case}: max |rho| {max} vs amplitude {amplitude}\n{text}"
         );
         assert!(sol.steps >= 2, "case {case}");
+        // The validity guards: silent when the bump cannot come within ε of the box's edge
+        // (reach bounds every axis's excursion; the band starts ε inside the edge, and a
+        // further ε of margin covers the scheme's smoothed tails); a bump that can may warn.
+        if reach < -2.0 * l.eps {
+            silent += 1;
+            assert!(sol.warnings.is_empty(), "case {case}: {:?}\n{text}", sol.warnings);
+        }
     }
+    // Enough of the cases stay inside to test the silence (the 1-D and 2-D ones).
+    assert!(silent >= 5, "only {silent} cases stayed inside the box");
 }
 
 #[test]
@@ -93,6 +112,7 @@ fn burgers_amplitudes_up_to_the_edge_of_the_estimate() {
         );
         let l = load(&text);
         let sol = run(&l, l.step).unwrap_or_else(|e| panic!("A = {amplitude}: {e}"));
+        assert!(sol.warnings.is_empty(), "A = {amplitude}: {:?}", sol.warnings);
         let e = sol.errors.unwrap();
         // Stable and accurate: at this resolution the error is a small fraction of A.
         assert!(
@@ -115,8 +135,13 @@ fn long_transport_runs_do_not_gain_l2_norm() {
     // 1-D: a bump of diameter 0.25 carried 20 diameters; 2-D: three turns of a rotation.
     let cases = [
         (
-            "dim = 1\n[pde]\nf = \"rho_x\"\ninitial = \"max(0, 1 - (x - 4.75)^2/0.015625)^5\"\n\
-             [domain]\nlower = [-0.5]\nupper = [5.5]\nt_end = 5.0\n\
+            // ∂tρ − ρ_x = 0 carries the bump left, from 4.75 to −0.25. (Until the edge guard
+            // existed this read f = rho_x, which carried it right and out of the box at
+            // t ≈ 0.75; the zero extension kept the mass piled at the edge, so the norm checks
+            // below passed without testing a long transport.) The box reaches to −1 so that
+            // the bump's smoothed tails at t = 5 stay clear of the band within ε of the edge.
+            "dim = 1\n[pde]\nf = \"-rho_x\"\ninitial = \"max(0, 1 - (x - 4.75)^2/0.015625)^5\"\n\
+             [domain]\nlower = [-1.0]\nupper = [5.5]\nt_end = 5.0\n\
              [discretisation]\nh = \"2^-7\"\neps = \"2^-4\"\n[time]\ncfl = 0.95\n",
             1,
         ),
@@ -143,6 +168,7 @@ fn long_transport_runs_do_not_gain_l2_norm() {
         let before = l2h(&n0, l.h, dim);
         let sol = run(&l, l.step).unwrap();
         let after = l2h(&sol.state, l.h, dim);
+        assert!(sol.warnings.is_empty(), "{dim}-D: {:?}", sol.warnings);
         assert!(after <= 1.01 * before, "{dim}-D: L2 norm {before} → {after}");
         // The scheme is dissipative but not absurdly so.
         assert!(after > 0.3 * before, "{dim}-D: L2 norm {before} → {after}");
