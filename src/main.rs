@@ -96,6 +96,7 @@ pub fn settings(c: &CommonArgs, ranks_on_host: usize, overlap: bool) -> Result<S
             None => kpde::run::default_memory_limit(ranks_on_host),
         }),
         overlap_exchange: overlap,
+        ..Settings::default()
     })
 }
 

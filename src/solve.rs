@@ -58,6 +58,9 @@ pub struct SolveOptions {
     pub overlap_exchange: bool,
     /// The validity guards (box edge, smoothness; [`crate::guards`]).
     pub guards: Guards,
+    /// The coefficients at t = 0, instead of ρ₀ at the grid points (the grid's length, row
+    /// major; one process only).
+    pub initial: Option<std::sync::Arc<[f64]>>,
 }
 
 impl Default for SolveOptions {
@@ -77,6 +80,7 @@ impl Default for SolveOptions {
             resume: None,
             overlap_exchange: true,
             guards: Guards::default(),
+            initial: None,
         }
     }
 }
@@ -729,10 +733,24 @@ pub fn solve_on<C: Comm, R>(
     // Initial coefficients ρ_i(0) = ρ₀(x_i), evaluated over blocks of points.
     let coords = local.coordinates_axis_major();
     let mut y0 = vec![0.0; ne];
-    y0.par_chunks_mut(POINTS_PER_TASK).enumerate().for_each(|(c, chunk)| {
-        let x = Fields::new(&coords, ne, c * POINTS_PER_TASK, chunk.len());
-        problem.initial.eval_block_with(0.0, x, chunk, options.fold);
-    });
+    match &options.initial {
+        Some(given) => {
+            if given.len() != ne || comm.owned_len(&local) != ne {
+                return Err(SolveError::Unsupported {
+                    what: format!(
+                        "initial coefficients: {} values given for a grid of {n} points (and a distributed run \
+                         takes none)",
+                        given.len()
+                    ),
+                });
+            }
+            y0.copy_from_slice(given);
+        }
+        None => y0.par_chunks_mut(POINTS_PER_TASK).enumerate().for_each(|(c, chunk)| {
+            let x = Fields::new(&coords, ne, c * POINTS_PER_TASK, chunk.len());
+            problem.initial.eval_block_with(0.0, x, chunk, options.fold);
+        }),
+    }
     if let Some((i, value)) = comm.first_non_finite(&y0) {
         return Err(SolveError::NonFiniteInitial { x: point(i), value });
     }

@@ -143,6 +143,9 @@ impl ResumeInfo {
             fold: !self.no_fold,
             max_memory: base.max_memory,
             overlap_exchange: !self.no_overlap,
+            // A resumed run continues from the checkpoint's state.
+            initial: None,
+            write_checkpoint: base.write_checkpoint,
         })
     }
 

@@ -50,6 +50,12 @@ pub struct Settings {
     pub max_memory: Option<f64>,
     /// MPI: overlap the halo exchange with the interior (`--no-overlap` turns it off).
     pub overlap_exchange: bool,
+    /// The coefficients at t = 0 instead of ρ₀ at the grid points (row-major, the grid's
+    /// length; one process only).
+    pub initial: Option<Arc<[f64]>>,
+    /// Write a checkpoint when interrupted (the Python binding turns this off when it was
+    /// asked to write no files).
+    pub write_checkpoint: bool,
 }
 
 impl Default for Settings {
@@ -63,6 +69,8 @@ impl Default for Settings {
             fold: true,
             max_memory: None,
             overlap_exchange: true,
+            initial: None,
+            write_checkpoint: true,
         }
     }
 }
@@ -475,6 +483,7 @@ impl Run {
             resume: self.resume.as_ref().map(|r| Arc::new(r.solver.clone())),
             overlap_exchange: s.overlap_exchange,
             guards: l.guards,
+            initial: s.initial.clone(),
             ..SolveOptions::default()
         }
     }
@@ -570,10 +579,16 @@ impl Run {
                 let snapshots = observer.writer.as_ref().map(|w| w.export_state());
                 let dir = self.checkpoint_dir();
                 let info = ResumeInfo::of(self, &checkpoint, snapshots);
-                let written = info
-                    .write(&dir, &checkpoint.state, None)
-                    .map(|()| dir.clone())
-                    .map_err(Box::new);
+                let written = if self.settings.write_checkpoint {
+                    info.write(&dir, &checkpoint.state, None)
+                        .map(|()| dir.clone())
+                        .map_err(Box::new)
+                } else {
+                    Err(Box::new(RunError::Refused {
+                        file: self.loaded.path.display().to_string(),
+                        what: "no checkpoint written (the caller asked for no files)".into(),
+                    }))
+                };
                 return Err(RunError::Interrupted {
                     t,
                     step,
