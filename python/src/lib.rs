@@ -200,7 +200,10 @@ impl Result {
         self.history.clone_ref(py)
     }
     fn __repr__(&self) -> String {
-        format!("kpde.Result(steps={}, linf_error={:?})", self.steps, self.linf_error)
+        match self.linf_error {
+            Some(e) => format!("kpde.Result(steps={}, linf_error={e:e})", self.steps),
+            None => format!("kpde.Result(steps={}, no exact solution)", self.steps),
+        }
     }
 }
 
@@ -301,9 +304,9 @@ impl Problem {
         if let Some(a) = &initial {
             if a.shape() != grid.shape() {
                 return Err(InputError::new_err(format!(
-                    "initial: an array of shape {:?} was given; expected {:?}, the grid's points per axis (h = {})",
-                    a.shape(),
-                    grid.shape(),
+                    "initial: an array of shape {} was given; expected {}, the grid's points per axis (h = {})",
+                    tuple_text(a.shape()),
+                    tuple_text(grid.shape()),
                     loaded.h
                 )));
             }
@@ -483,6 +486,16 @@ impl Problem {
 
     fn __repr__(&self) -> String {
         format!("kpde.Problem({:?})", self.file)
+    }
+}
+
+/// A shape as Python writes a tuple: (3, 3), (65,).
+fn tuple_text(shape: &[usize]) -> String {
+    let parts: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
+    if parts.len() == 1 {
+        format!("({},)", parts[0])
+    } else {
+        format!("({})", parts.join(", "))
     }
 }
 
