@@ -108,7 +108,7 @@ fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
     )))
 }
 
-/// Reports progress to Python and watches for Ctrl-C, at most every `PERIOD`.
+/// Reports progress to Python at most every `PERIOD`, and records the error history.
 struct PyProgress {
     callback: Option<Py<PyAny>>,
     cancel: Cancel,
@@ -129,18 +129,14 @@ impl Progress for PyProgress {
             return;
         }
         self.last = Instant::now();
-        Python::with_gil(|py| {
-            // Signals are delivered to the main thread's handler; check_signals runs it and
-            // returns its exception (KeyboardInterrupt for Ctrl-C).
-            let r = py.check_signals().and_then(|()| match &self.callback {
-                Some(cb) => cb.call1(py, (t, step, linf_error)).map(|_| ()),
-                None => Ok(()),
+        if let Some(cb) = &self.callback {
+            Python::with_gil(|py| {
+                if let Err(e) = cb.call1(py, (t, step, linf_error)) {
+                    self.error = Some(e);
+                    self.cancel.cancel();
+                }
             });
-            if let Err(e) = r {
-                self.error = Some(e);
-                self.cancel.cancel();
-            }
-        });
+        }
     }
 }
 
@@ -329,10 +325,31 @@ impl Problem {
             history_t: Vec::new(),
             history_error: Vec::new(),
         };
-        let result = py.allow_threads(|| run.execute(&mut progress, &cancel));
-        if let Some(e) = progress.error.take() {
+        // The solve runs on its own thread (on a pool of `threads` workers if given); this
+        // thread, the caller's, waits without the GIL and checks Python's signals every
+        // 20 ms: Python runs its handlers (Ctrl-C → KeyboardInterrupt) only on the main
+        // thread, so the check must happen here. A pending signal cancels the run, which
+        // stops at the end of a step.
+        let (result, pending) = std::thread::scope(|s| {
+            let progress = &mut progress;
+            let (run, cancel_ref) = (&run, &cancel);
+            let handle = s.spawn(move || run.execute(progress, cancel_ref));
+            let mut pending = None;
+            while !handle.is_finished() {
+                py.allow_threads(|| std::thread::sleep(Duration::from_millis(20)));
+                if pending.is_none() {
+                    if let Err(e) = py.check_signals() {
+                        pending = Some(e);
+                        cancel.cancel();
+                    }
+                }
+            }
+            (handle.join(), pending)
+        });
+        if let Some(e) = pending.or_else(|| progress.error.take()) {
             return Err(e);
         }
+        let result = result.map_err(|_| PyRuntimeError::new_err("the solver thread panicked"))?;
         let summary = result.map_err(|e| run_error(py, e))?;
         let json = py.import("json")?.call_method1("loads", (summary.render(true),))?;
         let summary_dict = json.downcast_into::<PyDict>()?;

@@ -153,13 +153,17 @@ def test_progress_callback_is_called_and_throttled():
         p.solve(t_end=5.0, progress=lambda t, s, e: 1 / 0)
 
 
-def test_ctrl_c_stops_and_raises_keyboard_interrupt():
+@pytest.mark.parametrize("threads", [None, 1, 2])
+def test_ctrl_c_stops_and_raises_keyboard_interrupt(threads, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     p = kpde.load(str(ROOT / "problems" / "burgers.kpde"))
-    timer = threading.Timer(0.3, lambda: signal.raise_signal(signal.SIGINT))
+    # SIGINT to this process from another thread, as a terminal's Ctrl-C would send it.
+    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     with pytest.raises(KeyboardInterrupt):
-        p.solve(h="2^-14", t_end=5.0)  # tens of seconds uninterrupted
+        p.solve(h="2^-14", t_end=5.0, threads=threads)  # tens of seconds uninterrupted
     timer.cancel()
+    assert list(tmp_path.iterdir()) == [], "no checkpoint files when out=None"
 
 
 def test_check_sweep_and_kernel():
