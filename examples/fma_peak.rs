@@ -78,9 +78,12 @@ fn rate(threads: usize, lanes: usize, iters: u64, f: fn(u64) -> f64) -> (f64, f6
     (fmas / secs, sums.iter().sum())
 }
 
+/// (name, lanes per FMA, iterations, the chains).
+type Kind = (&'static str, usize, u64, fn(u64) -> f64);
+
 fn main() {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let mut kinds: Vec<(&str, usize, u64, fn(u64) -> f64)> = Vec::new();
+    let mut kinds: Vec<Kind> = Vec::new();
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("fma") {

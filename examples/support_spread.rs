@@ -38,7 +38,7 @@ impl Observer for Spread {
         self.step = step;
     }
     fn wants_snapshot(&self, _t: f64, last: bool) -> bool {
-        last || self.step % self.every == 0
+        last || self.step.is_multiple_of(self.every)
     }
     fn snapshot(&mut self, t: f64, step: u64, state: &[f64], _recon: &[f64], _exact: Option<&[f64]>) {
         let max = state.iter().fold(0.0f64, |m, v| m.max(v.abs()));

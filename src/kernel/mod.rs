@@ -378,7 +378,7 @@ impl Kernel {
 }
 
 fn check_order(order: usize) -> Result<(), KernelError> {
-    if order < 2 || order % 2 != 0 {
+    if order < 2 || !order.is_multiple_of(2) {
         return Err(KernelError::BadOrder { order });
     }
     Ok(())

@@ -39,7 +39,7 @@ pub fn sphere_area_exact(d: usize) -> (BigRational, u32) {
     assert!(d >= 1, "dimension must be at least 1");
     let fact = |j: usize| -> BigInt { (1..=j).fold(BigInt::one(), |acc, i| acc * BigInt::from(i)) };
     let m = d / 2;
-    if d % 2 == 0 {
+    if d.is_multiple_of(2) {
         (BigRational::new(BigInt::from(2), fact(m - 1)), m as u32)
     } else {
         let num = BigInt::from(2) * BigInt::from(4).pow(m as u32) * fact(m);

@@ -149,7 +149,7 @@ impl Progress for ProgressBar {
         }
     }
     fn step(&mut self, t: f64, step: u64, _dt: f64, linf_error: Option<f64>) {
-        if let (Some(b), true) = (&self.0, step % 10 == 0) {
+        if let (Some(b), true) = (&self.0, step.is_multiple_of(10)) {
             b.set_position(((t / self.1).min(1.0) * 1000.0) as u64);
             let err = linf_error.map(|e| format!(", error {e:.3e}")).unwrap_or_default();
             b.set_message(format!("{t:.4} / {}{err} (step {step})", self.1));

@@ -29,7 +29,7 @@ pub fn fast_size(n: usize) -> usize {
     loop {
         let mut r = m;
         for p in [2, 3, 5, 7] {
-            while r % p == 0 {
+            while r.is_multiple_of(p) {
                 r /= p;
             }
         }
@@ -185,7 +185,7 @@ impl FftEngine {
                     // The imaginary parts of the DC and Nyquist terms are rounding noise of a
                     // real signal's transform; c2r insists they be zero.
                     row[0].im = 0.0;
-                    if last % 2 == 0 {
+                    if last.is_multiple_of(2) {
                         row[clast - 1].im = 0.0;
                     }
                     c2r.process_with_scratch(row, out, scratch)
