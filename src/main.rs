@@ -10,7 +10,7 @@ use cli::args::{CalibrateArgs, Cli, Command, CommonArgs, NewArgs, RunArgs};
 use kpde::calibrate::Calibration;
 use kpde::problem::load::Overrides;
 use kpde::rhs::Engine;
-use kpde::run::{Cancel, Run, RunError, Settings};
+use kpde::run::{Cancel, ProgressBar, Run, RunError, Settings};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -178,9 +178,8 @@ fn run(args: RunArgs) -> ExitCode {
             l.problem.title, l.h, l.eps, l.problem.t_end
         );
     }
-    let mut progress = kpde::run::ProgressBar::new(talk, l.problem.t_end).warnings(!args.quiet);
-    let result = run.execute(&mut progress, &cancel);
-    match result {
+    let mut bar = ProgressBar::new(talk, l.problem.t_end).warnings(!args.quiet);
+    match run.execute(&mut bar, &cancel) {
         Ok(summary) => {
             if talk {
                 if let Some(dir) = run.output_dir() {

@@ -65,9 +65,8 @@ pub enum Command {
     /// Write a commented template problem file that runs as written.
     #[command(after_help = "Example:\n  kpde new my_problem --dim 2 && kpde run my_problem.kpde")]
     New(NewArgs),
-    /// Measure this machine's direct/FFT cost ratio for the automatic engine choice and
-    /// store it in kpde's cache directory ($KPDE_CACHE_DIR, else $XDG_CACHE_HOME/kpde, else
-    /// ~/.cache/kpde); later runs read it.
+    /// Measure this machine's direct/FFT cost ratio for the automatic engine choice and store it
+    /// in kpde's cache ($KPDE_CACHE_DIR, else $XDG_CACHE_HOME/kpde, else ~/.cache/kpde).
     #[command(
         after_help = "Example:\n  kpde calibrate            (about a second; `kpde check FILE` then shows the ratio in use)"
     )]
@@ -175,8 +174,7 @@ pub struct SweepArgs {
     /// Values of ε, like --h.
     #[arg(long, allow_hyphen_values = true, value_name = "RANGE")]
     pub eps: Option<String>,
-    /// Refine along h = ε/R instead of over a table: one run per ε of --eps, and the observed
-    /// order of the error in ε between successive levels.
+    /// Refine along h = ε/R instead of over a table: one run per ε of --eps, and the observed order.
     #[arg(long, value_name = "R", conflicts_with_all = ["h", "paper_table"])]
     pub ratio: Option<f64>,
     /// Omit pairs with ε ≤ h from the table instead of listing them as skipped.
@@ -239,22 +237,18 @@ pub struct CommonArgs {
     /// Convolve also where the state is zero (turns off the empty-window skip).
     #[arg(long)]
     pub no_skip: bool,
-    /// Evaluate the parts of f that depend on the coordinates alone at every stage instead
-    /// of once per grid point at start-up (results are the same, bitwise).
+    /// Evaluate f's parts of the coordinates alone at every stage, not once per point (same results).
     #[arg(long)]
     pub no_hoist: bool,
-    /// Evaluate f and the exact solution in full on every block of points, instead of
-    /// first carrying each block's input ranges through them and skipping what is constant
-    /// there (results are the same, bitwise).
+    /// Evaluate f and the exact solution in full on every block of points instead of skipping
+    /// what is constant over the block's input ranges (results are the same, bitwise).
     #[arg(long)]
     pub no_fold: bool,
-    /// Refuse runs estimated to need more memory than this (GiB; default 80 % of the
-    /// machine's memory).
+    /// Refuse runs estimated to need more memory than this (GiB; default 80 % of the machine's).
     #[arg(long, value_name = "GIB")]
     pub max_memory: Option<f64>,
-    /// Stop (exit 3) when a validity guard fires — the solution reaching a zero edge of the
-    /// box, or ceasing to be smooth — instead of warning (sets [checks] edge and smoothness
-    /// to "stop").
+    /// Stop (exit 3) instead of warning when a validity guard fires: the solution reaching a
+    /// zero edge of the box, or ceasing to be smooth ([checks] edge and smoothness = "stop").
     #[arg(long)]
     pub strict: bool,
     /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,
@@ -279,9 +273,8 @@ pub struct RunArgs {
     /// Continue an interrupted run from the checkpoint in its output directory (no FILE).
     #[arg(long, value_name = "OUT_DIR", conflicts_with = "file")]
     pub resume: Option<PathBuf>,
-    /// Under mpirun: compute every rank's whole extended box after the halo exchange,
-    /// instead of only its own points with the interior computed during the exchange (for
-    /// comparisons; results are the same).
+    /// Under mpirun: compute each rank's whole extended box after the halo exchange instead of
+    /// overlapping the exchange with the interior (for comparisons; same results).
     #[arg(long)]
     pub no_overlap: bool,
 }

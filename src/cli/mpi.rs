@@ -1,5 +1,4 @@
-//! `kpde run` under `mpirun` (built with `--features mpi`): the same run path,
-//! [`kpde::run::Run::execute_distributed`]. Only rank 0 prints.
+//! `kpde run` under `mpirun` (`--features mpi`): the same run path, `Run::execute_distributed`; rank 0 prints.
 
 use super::args::RunArgs;
 use crate::{bad_input, cancel_on_signals, failed, prepare};
@@ -72,8 +71,8 @@ pub fn run(args: RunArgs) -> ExitCode {
             run.loaded.problem.title
         );
     }
-    let mut progress = kpde::run::ProgressBar::new(false, run.loaded.problem.t_end).warnings(root && !args.quiet);
-    match run.execute_distributed(&world, &mut progress, &cancel) {
+    let mut warn = kpde::run::ProgressBar::new(false, run.loaded.problem.t_end).warnings(root && !args.quiet);
+    match run.execute_distributed(&world, &mut warn, &cancel) {
         Ok(summary) => {
             if root {
                 print!("{}", summary.render(args.json));
