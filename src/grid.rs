@@ -117,6 +117,18 @@ impl Boundary {
 /// period as a multiple of h.
 pub const CELL_TOL: f64 = 1e-9;
 
+/// The number of points N of a periodic axis [lower, upper) of spacing h, or, if the period
+/// is not a whole number of cells (up to [`CELL_TOL`]), Err((upper − lower)/h).
+pub fn period_points(lower: f64, upper: f64, h: f64) -> Result<usize, f64> {
+    let cells = (upper - lower) / h;
+    let n = cells.round();
+    if (cells - n).abs() > CELL_TOL * cells.max(1.0) || n < 1.0 {
+        Err(cells)
+    } else {
+        Ok(n as usize)
+    }
+}
+
 /// A box of grid points: (first multi-index, points per axis).
 pub type GridBox = (Vec<usize>, Vec<usize>);
 
@@ -176,17 +188,13 @@ impl Grid {
             let i0 = (lo / h - tol).ceil() as i64;
             let mut i1 = (hi / h + tol).floor() as i64;
             if boundary[axis] == Boundary::Periodic {
-                let cells = (hi - lo) / h;
-                let n = cells.round();
-                if (cells - n).abs() > tol * cells.max(1.0) || n < 1.0 {
-                    return Err(GridError::Period {
-                        axis,
-                        lower: lo,
-                        upper: hi,
-                        h,
-                        cells,
-                    });
-                }
+                let n = period_points(lo, hi, h).map_err(|cells| GridError::Period {
+                    axis,
+                    lower: lo,
+                    upper: hi,
+                    h,
+                    cells,
+                })?;
                 i1 = i0 + n as i64 - 1;
             }
             if i1 < i0 {

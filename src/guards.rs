@@ -134,17 +134,10 @@ impl Default for Guards {
 impl Guards {
     /// Both guards set to stop (`--strict`).
     pub fn strict(self) -> Guards {
+        let stop = |a: GuardAction| if a == GuardAction::Off { a } else { GuardAction::Stop };
         Guards {
-            edge: if self.edge == GuardAction::Off {
-                GuardAction::Off
-            } else {
-                GuardAction::Stop
-            },
-            smoothness: if self.smoothness == GuardAction::Off {
-                GuardAction::Off
-            } else {
-                GuardAction::Stop
-            },
+            edge: stop(self.edge),
+            smoothness: stop(self.smoothness),
             ..self
         }
     }

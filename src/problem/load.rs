@@ -680,19 +680,17 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         } else {
             "domain.boundary".to_string()
         };
-        let cells = (upper[d] - lower[d]) / h;
-        let n = cells.round();
-        if (cells - n).abs() > crate::grid::CELL_TOL * cells.max(1.0) || n < 1.0 {
-            return Err(cx.err(
-                key,
+        let n = crate::grid::period_points(lower[d], upper[d], h).map_err(|cells| {
+            cx.err(
+                key.as_str(),
                 format!(
                     "axis {d} is periodic, but its length upper − lower = {} is {cells} cells of h = {h}, not a whole \
                      number of cells; expected a period upper − lower that is N·h for an integer N ({h_key})",
                     upper[d] - lower[d]
                 ),
-            ));
-        }
-        if 2 * m + 1 > n as usize {
+            )
+        })?;
+        if 2 * m + 1 > n {
             return Err(cx.err(
                 key,
                 format!(

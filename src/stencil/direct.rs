@@ -272,19 +272,20 @@ impl DirectEngine {
         if m == 0 {
             return;
         }
-        let pshape: Vec<usize> = self.shape.iter().map(|s| s + 2 * m).collect();
         for d in (0..dim).filter(|&d| self.periodic[d]) {
             let n = self.shape[d];
+            let plen = n + 2 * m;
             let inner = self.pstrides[d];
-            let outer: usize = pshape[..d].iter().product();
+            let outer: usize = self.shape[..d].iter().map(|s| s + 2 * m).product();
             // Padded index a of the halo reads padded index a + n (left) or a − n (right).
-            let pairs: Vec<(usize, usize)> = (0..m)
-                .map(|a| (a, a + n))
-                .chain((n + m..n + 2 * m).map(|a| (a, a - n)))
-                .collect();
+            let pairs = || {
+                (0..m)
+                    .map(move |a| (a, a + n))
+                    .chain((n + m..n + 2 * m).map(move |a| (a, a - n)))
+            };
             for o in 0..outer {
-                let base = o * pshape[d] * inner;
-                for &(dst, src) in &pairs {
+                let base = o * plen * inner;
+                for (dst, src) in pairs() {
                     self.padded
                         .copy_within(base + src * inner..base + (src + 1) * inner, base + dst * inner);
                 }
@@ -293,8 +294,8 @@ impl DirectEngine {
                 // The copied slabs are whole rows: their ranges travel with them.
                 let rs = self.row_strides[d];
                 for o in 0..outer {
-                    let base = o * pshape[d] * rs;
-                    for &(dst, src) in &pairs {
+                    let base = o * plen * rs;
+                    for (dst, src) in pairs() {
                         self.row_nonzero
                             .copy_within(base + src * rs..base + (src + 1) * rs, base + dst * rs);
                     }
