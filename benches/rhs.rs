@@ -132,7 +132,7 @@ fn rk4_step(c: &mut Criterion) {
 /// on 2¹⁴ + 1 points at t = 0.1 (compact support: about half the blocks lie outside it),
 /// a smooth flux with nothing to fold (the analysis' overhead), and one RK4 step.
 fn fold(c: &mut Criterion) {
-    use kpde::expr::{parse, Program};
+    use kpde::expr::{parse, Program, Simd};
     use kpde::rhs::Fields;
     let mut g = c.benchmark_group("fold");
     g.sample_size(30).measurement_time(Duration::from_secs(3));
@@ -169,6 +169,29 @@ fn fold(c: &mut Criterion) {
         g.bench_function(format!("smooth_f/{tag}"), |b| {
             b.iter(|| smooth.eval_with(t, x, Fields::empty(), black_box(&rho), gr, &mut [&mut out], on))
         });
+    }
+    // The three ways to run a program's blocks (same values, bitwise): native code
+    // (Cranelift), the interpreter compiled for AVX-512, the interpreter of the baseline build.
+    for (tag, native, simd) in [
+        ("native", true, Simd::detect()),
+        ("interp-avx512", false, Simd::Avx512),
+        ("interp-baseline", false, Simd::Baseline),
+    ] {
+        let (mut f, mut smooth) = (f.clone(), smooth.clone());
+        if f.set_native(native) != native || f.set_simd(simd) != simd {
+            continue; // not on this machine
+        }
+        smooth.set_native(native);
+        smooth.set_simd(simd);
+        for on in [true, false] {
+            let tag = format!("{tag}/{}", if on { "fold" } else { "nofold" });
+            g.bench_function(format!("burgers_f/{tag}"), |b| {
+                b.iter(|| f.eval_with(t, x, Fields::empty(), black_box(&rho), gr, &mut [&mut out], on))
+            });
+            g.bench_function(format!("smooth_f/{tag}"), |b| {
+                b.iter(|| smooth.eval_with(t, x, Fields::empty(), black_box(&rho), gr, &mut [&mut out], on))
+            });
+        }
     }
     let (h, eps) = (2f64.powi(-14), 2f64.powi(-9));
     let grid = file.problem.grid(h).unwrap();

@@ -545,3 +545,103 @@ fn folded_blocks_equal_the_plain_evaluation_bitwise() {
         100.0 * frac
     );
 }
+
+/// Points for comparing builds of the block loops: the folding test's blocks, then
+/// special values in every input (NaN, ±∞, ±0, ±1, the extremes of the doubles; these
+/// exercise `min`, `max`, `sign`, comparisons and `if` on the edge cases), and an odd
+/// number of points in the last block (the native code's one-point remainder loop).
+fn edge_points() -> Vec<[f64; 6]> {
+    let mut pts = foldable_points(41);
+    let special = [
+        f64::NAN,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        0.0,
+        -0.0,
+        1.0,
+        -1.0,
+        1e308,
+        5e-324,
+        -2.5,
+    ];
+    let mut s = 0x2545f4914f6cdd1du64;
+    let t = pts[0][0];
+    for _ in 0..256 + 77 {
+        let mut p = [t; 6];
+        for v in p.iter_mut().skip(1) {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            *v = special[(s % special.len() as u64) as usize];
+        }
+        pts.push(p);
+    }
+    pts
+}
+
+#[test]
+fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
+    // The three ways a program's blocks run — native code (Cranelift), the interpreter
+    // compiled for AVX-512, the interpreter of the baseline build — must give the same
+    // bits (NaN for NaN), with folding off and on, for plain and hoisted programs.
+    use kpde::expr::Simd;
+    let defs = definitions();
+    let pts = edge_points();
+    let (n, t, xs, rho, grads) = columns(&pts);
+    let x = Fields::new(&xs, n, 0, n);
+    let g = Fields::new(&grads, n, 0, n);
+    let native_count = std::cell::Cell::new(0);
+    let run = |p: &Program, native: bool, simd: Simd, fold: bool, pre: Fields<'_>| -> Vec<f64> {
+        let mut p = p.clone();
+        p.set_native(native);
+        p.set_simd(simd);
+        let mut out = vec![0.0; n];
+        p.eval_with(t, x, pre, &rho, g, &mut [&mut out], fold);
+        out
+    };
+    let check = |p: &Program, pre: Fields<'_>, e: &Expr| -> Result<(), TestCaseError> {
+        let want = run(p, false, Simd::Baseline, false, pre);
+        for (native, simd, fold) in [
+            (true, Simd::Baseline, false),
+            (true, Simd::Baseline, true),
+            (false, Simd::Avx512, false),
+            (false, Simd::Avx512, true),
+            (true, Simd::Avx512, true),
+        ] {
+            let got = run(p, native, simd, fold, pre);
+            for (i, (u, v)) in got.iter().zip(&want).enumerate() {
+                prop_assert!(
+                    u.to_bits() == v.to_bits() || (u.is_nan() && v.is_nan()),
+                    "{e}\nnative {native}, {simd:?}, fold {fold}: at point {i} {:?}: {u}, baseline interpreter {v}",
+                    pts[i]
+                );
+            }
+        }
+        Ok(())
+    };
+    runner(1500)
+        .run(&any_expr(), |e| {
+            let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
+            let prog = Program::compile(std::slice::from_ref(&lowered), 2).unwrap();
+            if prog.native() {
+                native_count.set(native_count.get() + 1);
+            }
+            check(&prog, Fields::empty(), &lowered)?;
+            if let Some(h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() {
+                let k = h.pre.outputs();
+                let mut pre = vec![0.0; k * n];
+                {
+                    let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
+                    h.pre
+                        .eval_with(0.0, x, Fields::empty(), &[], Fields::empty(), &mut outs, false);
+                }
+                check(&h.main, Fields::new(&pre, n, 0, n), &lowered)?;
+            }
+            Ok(())
+        })
+        .unwrap();
+    // Not vacuous: on x86-64 and aarch64 every program is compiled to native code.
+    if cfg!(any(target_arch = "x86_64", target_arch = "aarch64")) {
+        assert_eq!(native_count.get(), 1500, "programs without native code");
+    }
+}

@@ -6,7 +6,7 @@ use common::SplitMix;
 use kpde::grid::Grid;
 use kpde::kernel::Kernel;
 use kpde::rhs::{Flux, PointFlux, SemiDiscrete};
-use kpde::stencil::{naive_convolution, ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
+use kpde::stencil::{naive_convolution, ConvolutionEngine, DirectEngine, DirectIsa, FftEngine, Needs, Stencil};
 use std::sync::Arc;
 
 /// A flux that reads everything, nonlinearly.
@@ -139,28 +139,43 @@ fn fft_engine_equals_naive_loop_in_1_2_3_d() {
 }
 
 #[test]
-fn direct_engine_equals_naive_loop_with_and_without_fma() {
+fn direct_engine_equals_naive_loop_scalar_avx2_and_avx512() {
     for dim in 1..=3 {
         let (grid, kernel, eps) = setup(dim);
         let rho = random_state(grid.len(), 7 + dim as u64);
         let (nv, ng) = naive_convolution(&grid, &kernel, eps, &rho);
         let st = Stencil::new(&kernel, grid.h(), eps);
         assert!(st.half_width() >= 3, "the test must exercise a real stencil");
-        for fma in [false, true] {
+        let mut fused: Vec<(DirectIsa, Vec<f64>, Vec<f64>)> = Vec::new();
+        for isa in [DirectIsa::Scalar, DirectIsa::Avx2, DirectIsa::Avx512] {
             let mut eng = DirectEngine::new(&grid, &st);
-            eng.set_fma(fma);
+            if eng.set_isa(isa) != isa {
+                continue; // not on this CPU
+            }
+            let fma = isa != DirectIsa::Scalar;
             let mut v = vec![0.0; grid.len()];
             let mut g = vec![0.0; dim * grid.len()];
             eng.apply(&rho, &Needs::all(dim), &mut v, &mut g);
+            if fma {
+                // The AVX2 and AVX-512 builds do the same operations: the same bits.
+                if let Some((first, v0, g0)) = fused.first() {
+                    let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+                    assert!(
+                        same(&v, v0) && same(&g, g0),
+                        "dim {dim}: {isa:?} differs from {first:?}"
+                    );
+                }
+                fused.push((isa, v.clone(), g.clone()));
+            }
             assert!(
                 max_rel_diff(&v, &nv) < 1e-12,
-                "dim {dim} fma {fma}: values {:e}",
+                "dim {dim} {isa:?}: values {:e}",
                 max_rel_diff(&v, &nv)
             );
             for d in 0..dim {
                 let n = grid.len();
                 let e = max_rel_diff(&g[d * n..(d + 1) * n], &ng[d * n..(d + 1) * n]);
-                assert!(e < 1e-12, "dim {dim} fma {fma}: grad {d} {e:e}");
+                assert!(e < 1e-12, "dim {dim} {isa:?}: grad {d} {e:e}");
             }
         }
     }

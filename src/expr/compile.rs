@@ -42,6 +42,7 @@ pub enum CompileError {
 }
 
 mod fold;
+mod jit;
 
 pub use crate::fields::BLOCK;
 
@@ -219,6 +220,51 @@ pub struct Program {
     /// and instructions in the code. (Its address also names the program in the per-thread
     /// gate of [`fold::gate`].)
     fold_counts: Arc<[AtomicU64; 2]>,
+    /// The instruction set of the block loops.
+    simd: Simd,
+    /// The program as native code (`None` where it could not be compiled), shared by clones.
+    native: Option<Arc<jit::Native>>,
+    /// Whether blocks run the native code (where it exists) rather than the interpreter.
+    use_native: bool,
+}
+
+/// Most inputs, precomputed fields or outputs a program may have to be compiled to native
+/// code (their pointers are passed in arrays of this size on the stack).
+const MAX_NATIVE_PTRS: usize = 32;
+
+/// A folded block is interpreted only if it executes less than this share (numerator,
+/// denominator) of the program; otherwise the native code runs it whole. Per instruction
+/// and point the native code was measured 1.2× faster than the AVX-512 interpreter and
+/// 1.8× faster than the baseline one (BENCHMARKS.md, issue 18).
+const FOLD_SHARE_AVX512: (usize, usize) = (4, 5);
+const FOLD_SHARE_BASELINE: (usize, usize) = (1, 2);
+
+/// The instruction set a [`Program`]'s block loops are compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Simd {
+    /// The crate's build target (SSE2 on a default x86-64 build).
+    Baseline,
+    /// AVX-512 (F, DQ, VL, BW) with AVX2, chosen at run time.
+    Avx512,
+}
+
+impl Simd {
+    /// The widest set this CPU runs.
+    pub fn detect() -> Simd {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f")
+                && std::is_x86_feature_detected!("avx512dq")
+                && std::is_x86_feature_detected!("avx512vl")
+                && std::is_x86_feature_detected!("avx512bw")
+                && std::is_x86_feature_detected!("avx2")
+                && std::is_x86_feature_detected!("fma")
+            {
+                return Simd::Avx512;
+            }
+        }
+        Simd::Baseline
+    }
 }
 
 /// A program split for hoisting: sub-expressions of the coordinates alone (and constants)
@@ -589,6 +635,14 @@ impl Program {
             .map(|&r| src[r as usize].expect("every root is placed"))
             .collect();
         let (producers, out_producers) = fold::producers(&code, &outputs, n_regs as usize);
+        let native = if [inputs.len(), pre.len(), outputs.len()]
+            .iter()
+            .all(|&k| k <= MAX_NATIVE_PTRS)
+        {
+            jit::compile(&code, &outputs, inputs.len(), pre.len(), n_regs as usize).map(Arc::new)
+        } else {
+            None
+        };
         Program {
             dim,
             inputs,
@@ -603,6 +657,9 @@ impl Program {
             producers,
             out_producers,
             fold_counts: Arc::new([AtomicU64::new(0), AtomicU64::new(0)]),
+            simd: Simd::detect(),
+            use_native: native.is_some(),
+            native,
         }
     }
 
@@ -676,6 +733,11 @@ impl Program {
     /// ranges of each block's inputs are carried through the program first and what is
     /// constant over the block, or not needed, is not computed (see the `fold` module;
     /// results are bitwise the same either way).
+    ///
+    /// On x86-64 CPUs with AVX-512 (detected at run time) the same code runs compiled for
+    /// 512-bit vectors; the operations and their order are the same (no contraction into
+    /// fused multiply-adds, the same library calls), so the values are bitwise those of the
+    /// baseline build ([`set_simd`](Self::set_simd) chooses, for tests).
     #[allow(clippy::too_many_arguments)]
     pub fn eval_with(
         &self,
@@ -688,7 +750,6 @@ impl Program {
         fold: bool,
     ) {
         let fold = fold && self.code.len() >= fold::MIN_INSTRUCTIONS;
-        let (mut executed, mut blocks) = (0u64, 0u64);
         assert!(
             pre.dim() >= self.n_pre,
             "the program reads {} precomputed fields, {} given",
@@ -702,7 +763,7 @@ impl Program {
         );
         let len = outs.first().map_or(0, |o| o.len());
         assert!(outs.iter().all(|o| o.len() == len));
-        SCRATCH.with(|cell| {
+        let (executed, blocks) = SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
             let need = self.n_regs * BLOCK + self.n_scalars;
             if scratch.len() < need {
@@ -731,46 +792,159 @@ impl Program {
                 scalars[*dst as usize] = v;
             }
             let scalars = &*scalars;
-            let mut start = 0;
-            while start < len {
-                let n = BLOCK.min(len - start);
-                let input = |k: u32| -> &[f64] {
-                    match self.inputs[k as usize] {
-                        Slot::X(d) => &x.axis(d)[start..start + n],
-                        Slot::Rho => &rho[start..start + n],
-                        Slot::Grad(d) => &grad.axis(d)[start..start + n],
-                        Slot::T => unreachable!("t is a scalar"),
-                    }
+            fold::with_scratch(|fs| {
+                let io = BlockIo {
+                    x,
+                    pre,
+                    rho,
+                    grad,
+                    len,
+                    fold,
                 };
-                let field = |k: u32| -> &[f64] { &pre.axis(k as usize)[start..start + n] };
-                if fold && fold::gate(self.fold_id(), None) {
-                    let ran = self.run_chunk_folded(regs, scalars, &input, &field, n);
-                    fold::gate(self.fold_id(), Some(ran < self.code.len()));
-                    executed += ran as u64;
-                    blocks += 1;
-                } else {
-                    if fold {
-                        executed += self.code.len() as u64;
-                        blocks += 1;
-                    }
-                    self.run_chunk(regs, scalars, &input, &field, n);
+                #[cfg(target_arch = "x86_64")]
+                if self.simd == Simd::Avx512 {
+                    // SAFETY: `simd` is Avx512 only if this CPU has those features
+                    // (`set_simd` and `Simd::detect` check).
+                    return unsafe { self.blocks_avx512(regs, scalars, fs, &io, outs) };
                 }
-                for (o, out) in self.outputs.iter().zip(outs.iter_mut()) {
-                    let dst = &mut out[start..start + n];
-                    match *o {
-                        Src::Reg(r) => dst.copy_from_slice(&regs[r as usize * BLOCK..][..n]),
-                        Src::In(k) => dst.copy_from_slice(input(k)),
-                        Src::Sc(k) => dst.fill(scalars[k as usize]),
-                        Src::Pre(k) => dst.copy_from_slice(field(k)),
-                    }
-                }
-                start += n;
-            }
+                self.blocks(regs, scalars, fs, &io, outs)
+            })
         });
         if blocks > 0 {
             self.fold_counts[0].fetch_add(executed, Ordering::Relaxed);
             self.fold_counts[1].fetch_add(blocks * self.code.len() as u64, Ordering::Relaxed);
         }
+    }
+
+    /// The instruction set the block loops run with.
+    pub fn simd(&self) -> Simd {
+        self.simd
+    }
+
+    /// Run the block loops with `simd` if this CPU has it (else the baseline); returns the
+    /// set chosen. For tests comparing the builds, and for benchmarks.
+    pub fn set_simd(&mut self, simd: Simd) -> Simd {
+        self.simd = if simd == Simd::Avx512 {
+            Simd::detect()
+        } else {
+            Simd::Baseline
+        };
+        self.simd
+    }
+
+    /// Whether the blocks run as native code (see the `jit` module).
+    pub fn native(&self) -> bool {
+        self.use_native
+    }
+
+    /// Run the blocks as native code (if the program could be compiled to it: returns
+    /// whether it runs natively now) or through the interpreter. Values are bitwise the
+    /// same; for tests and benchmarks.
+    pub fn set_native(&mut self, on: bool) -> bool {
+        self.use_native = on && self.native.is_some();
+        self.use_native
+    }
+
+    /// [`blocks`](Self::blocks) compiled for AVX-512.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx512bw,avx2,fma")]
+    unsafe fn blocks_avx512(
+        &self,
+        regs: &mut [f64],
+        scalars: &[f64],
+        fs: &mut fold::Scratch,
+        io: &BlockIo<'_>,
+        outs: &mut [&mut [f64]],
+    ) -> (u64, u64) {
+        self.blocks(regs, scalars, fs, io, outs)
+    }
+
+    /// Run the program over every block of `io`'s points into `outs`; returns (instructions
+    /// executed, blocks) of the folded blocks.
+    #[inline(always)]
+    fn blocks(
+        &self,
+        regs: &mut [f64],
+        scalars: &[f64],
+        fs: &mut fold::Scratch,
+        io: &BlockIo<'_>,
+        outs: &mut [&mut [f64]],
+    ) -> (u64, u64) {
+        let BlockIo {
+            x,
+            pre,
+            rho,
+            grad,
+            len,
+            fold,
+        } = *io;
+        let (mut executed, mut blocks) = (0u64, 0u64);
+        let mut start = 0;
+        while start < len {
+            let n = BLOCK.min(len - start);
+            let input = |k: u32| -> &[f64] {
+                match self.inputs[k as usize] {
+                    Slot::X(d) => &x.axis(d)[start..start + n],
+                    Slot::Rho => &rho[start..start + n],
+                    Slot::Grad(d) => &grad.axis(d)[start..start + n],
+                    Slot::T => unreachable!("t is a scalar"),
+                }
+            };
+            let field = |k: u32| -> &[f64] { &pre.axis(k as usize)[start..start + n] };
+            let native = self.native.as_deref().filter(|_| self.use_native);
+            // Interpreted with folding (Some(instructions executed)), or to be run whole.
+            let folded = if fold && fold::gate(self.fold_id(), None) {
+                let (a, b) = match (native, self.simd) {
+                    (None, _) => (1, 1),
+                    (Some(_), Simd::Avx512) => FOLD_SHARE_AVX512,
+                    (Some(_), Simd::Baseline) => FOLD_SHARE_BASELINE,
+                };
+                let most = (self.code.len() * a).div_ceil(b);
+                let ran = self.run_chunk_folded(fs, regs, scalars, &input, &field, n, most);
+                fold::gate(self.fold_id(), Some(ran.is_some_and(|r| r < most)));
+                ran
+            } else {
+                None
+            };
+            if fold {
+                executed += folded.unwrap_or(self.code.len()) as u64;
+                blocks += 1;
+            }
+            if folded.is_none() {
+                if let Some(native) = native {
+                    let mut ins = [std::ptr::null::<f64>(); MAX_NATIVE_PTRS];
+                    let mut pres = [std::ptr::null::<f64>(); MAX_NATIVE_PTRS];
+                    let mut dsts = [std::ptr::null_mut::<f64>(); MAX_NATIVE_PTRS];
+                    for (k, p) in ins.iter_mut().enumerate().take(self.inputs.len()) {
+                        *p = input(k as u32).as_ptr();
+                    }
+                    for (k, p) in pres.iter_mut().enumerate().take(self.n_pre) {
+                        *p = field(k as u32).as_ptr();
+                    }
+                    for (p, out) in dsts.iter_mut().zip(outs.iter_mut()) {
+                        *p = out[start..start + n].as_mut_ptr();
+                    }
+                    // SAFETY: every pointer is the start of a slice of n values (inputs,
+                    // fields: shared; outputs: distinct mutable slices, so no overlap), and
+                    // `scalars` is this program's scalar table.
+                    unsafe { native.run(n, &ins, &pres, scalars, &dsts) };
+                    start += n;
+                    continue;
+                }
+                self.run_chunk(regs, scalars, &input, &field, n);
+            }
+            for (o, out) in self.outputs.iter().zip(outs.iter_mut()) {
+                let dst = &mut out[start..start + n];
+                match *o {
+                    Src::Reg(r) => dst.copy_from_slice(&regs[r as usize * BLOCK..][..n]),
+                    Src::In(k) => dst.copy_from_slice(input(k)),
+                    Src::Sc(k) => dst.fill(scalars[k as usize]),
+                    Src::Pre(k) => dst.copy_from_slice(field(k)),
+                }
+            }
+            start += n;
+        }
+        (executed, blocks)
     }
 
     /// Evaluate a single-output program at one point (slow path, for diagnostics).
@@ -792,6 +966,7 @@ impl Program {
         outs.into_iter().map(|v| v[0]).collect()
     }
 
+    #[inline(always)]
     fn run_chunk<'a>(
         &self,
         regs: &mut [f64],
@@ -822,18 +997,58 @@ impl Program {
     }
 }
 
+/// What [`Program::blocks`] reads: the inputs and the number of points.
+#[derive(Clone, Copy)]
+struct BlockIo<'a> {
+    x: Fields<'a>,
+    pre: Fields<'a>,
+    rho: &'a [f64],
+    grad: Fields<'a>,
+    len: usize,
+    fold: bool,
+}
+
 /// Compute one instruction's operation into `out`, reading its operands through `get`.
 #[inline(always)]
 fn exec<'v>(op: Op, get: impl Fn(Src) -> V<'v>, out: &mut [f64]) {
     match op {
         Op::Un(op, a) => run_un(op, get(a), out),
         Op::Bin(op, a, b) => run_bin(op, get(a), get(b), out),
-        Op::Select(c, a, b) => {
-            let (c, a, b) = (get(c), get(a), get(b));
-            for (p, o) in out.iter_mut().enumerate() {
-                *o = if truth(c.at(p)) { a.at(p) } else { b.at(p) };
+        Op::Select(c, a, b) => select(get(c), get(a), get(b), out),
+    }
+}
+
+/// `out = if c { a } else { b }` elementwise, one loop per kind of operand (so the loops
+/// vectorise).
+#[inline(always)]
+fn select(c: V<'_>, a: V<'_>, b: V<'_>, out: &mut [f64]) {
+    match c {
+        V::C(c) => match if truth(c) { a } else { b } {
+            V::S(v) => out.copy_from_slice(v),
+            V::C(v) => out.fill(v),
+        },
+        V::S(c) => match (a, b) {
+            (V::S(a), V::S(b)) => {
+                for (((o, &c), &x), &y) in out.iter_mut().zip(c).zip(a).zip(b) {
+                    *o = if truth(c) { x } else { y };
+                }
             }
-        }
+            (V::S(a), V::C(y)) => {
+                for ((o, &c), &x) in out.iter_mut().zip(c).zip(a) {
+                    *o = if truth(c) { x } else { y };
+                }
+            }
+            (V::C(x), V::S(b)) => {
+                for ((o, &c), &y) in out.iter_mut().zip(c).zip(b) {
+                    *o = if truth(c) { x } else { y };
+                }
+            }
+            (V::C(x), V::C(y)) => {
+                for (o, &c) in out.iter_mut().zip(c) {
+                    *o = if truth(c) { x } else { y };
+                }
+            }
+        },
     }
 }
 
@@ -845,16 +1060,6 @@ thread_local! {
 enum V<'a> {
     S(&'a [f64]),
     C(f64),
-}
-
-impl V<'_> {
-    #[inline(always)]
-    fn at(&self, p: usize) -> f64 {
-        match self {
-            V::S(s) => s[p],
-            V::C(c) => *c,
-        }
-    }
 }
 
 fn children(n: &Node) -> Vec<u32> {
@@ -918,6 +1123,7 @@ macro_rules! map2 {
     };
 }
 
+#[inline(always)]
 fn run_un(op: Un, a: V<'_>, out: &mut [f64]) {
     // The common cheap operations get their own loops (vectorised); the rest call libm.
     match op {
@@ -958,6 +1164,7 @@ fn run_un(op: Un, a: V<'_>, out: &mut [f64]) {
     }
 }
 
+#[inline(always)]
 fn run_bin(op: Bin, a: V<'_>, b: V<'_>, out: &mut [f64]) {
     match op {
         Bin::Add => map2!(a, b, out, |x, y| x + y),
@@ -966,6 +1173,16 @@ fn run_bin(op: Bin, a: V<'_>, b: V<'_>, out: &mut [f64]) {
         Bin::Div => map2!(a, b, out, |x, y| x / y),
         Bin::Min => map2!(a, b, out, |x, y| if y < x || y.is_nan() { y } else { x }),
         Bin::Max => map2!(a, b, out, |x, y| if y > x || y.is_nan() { y } else { x }),
+        // Comparisons and logic without a per-element match on the operation (so the
+        // loops vectorise); the values are those of `bin`.
+        Bin::Cmp(Cmp::Lt) => map2!(a, b, out, |x, y| (x < y) as u8 as f64),
+        Bin::Cmp(Cmp::Le) => map2!(a, b, out, |x, y| (x <= y) as u8 as f64),
+        Bin::Cmp(Cmp::Gt) => map2!(a, b, out, |x, y| (x > y) as u8 as f64),
+        Bin::Cmp(Cmp::Ge) => map2!(a, b, out, |x, y| (x >= y) as u8 as f64),
+        Bin::Cmp(Cmp::Eq) => map2!(a, b, out, |x, y| (x == y) as u8 as f64),
+        Bin::Cmp(Cmp::Ne) => map2!(a, b, out, |x, y| (x != y) as u8 as f64),
+        Bin::And => map2!(a, b, out, |x, y| (truth(x) & truth(y)) as u8 as f64),
+        Bin::Or => map2!(a, b, out, |x, y| (truth(x) | truth(y)) as u8 as f64),
         _ => map2!(a, b, out, |x, y| bin(op, x, y)),
     }
 }

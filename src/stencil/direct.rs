@@ -6,7 +6,9 @@
 //! (contiguous) axis with all accumulators of a block held in registers; the block loop
 //! runs over the pairs, so each pair costs two contiguous loads per block and the loads
 //! vectorise. On x86-64 with AVX2+FMA (detected at run time) the same code is compiled
-//! with fused multiply-adds.
+//! with fused multiply-adds, and with AVX-512 (F, DQ, VL) for 512-bit vectors and longer
+//! blocks ([`DirectIsa`]). The AVX2 and AVX-512 builds perform the same fused operations
+//! on every output in the same order, so their results are bitwise equal (tested).
 //!
 //! Every output is computed by the same sequence of operations whatever the block and
 //! thread decomposition, so results are bitwise reproducible across thread counts.
@@ -39,7 +41,7 @@ pub struct DirectEngine {
     w: Vec<f64>,
     /// Gradient weights, `dim` per pair.
     g: Vec<f64>,
-    fma: bool,
+    isa: DirectIsa,
     /// Skip segments whose whole stencil window is zero (their outputs are zero).
     skip_empty: bool,
     /// What the skip threshold is relative to (`None`: max|ρ_i| of the input).
@@ -115,7 +117,7 @@ impl DirectEngine {
             offs,
             w,
             g,
-            fma: fma_available(),
+            isa: DirectIsa::detect(),
             skip_empty: true,
             skip_scale: None,
             row_nonzero: vec![(0, 0); rows],
@@ -189,9 +191,22 @@ impl DirectEngine {
         (lo.max(j0), hi.min(j0 + len))
     }
 
-    /// Use (or not) the FMA code path; for tests that compare the two.
+    /// Use (or not) the FMA code path (the widest this CPU has); for tests that compare.
     pub fn set_fma(&mut self, on: bool) {
-        self.fma = on && fma_available();
+        self.isa = if on { DirectIsa::detect() } else { DirectIsa::Scalar };
+    }
+
+    /// Use the code path `isa` if this CPU runs it (else the next narrower one); returns the
+    /// one chosen. For tests and benchmarks.
+    pub fn set_isa(&mut self, isa: DirectIsa) -> DirectIsa {
+        let best = DirectIsa::detect();
+        self.isa = if isa > best { best } else { isa };
+        self.isa
+    }
+
+    /// The code path in use.
+    pub fn isa(&self) -> DirectIsa {
+        self.isa
     }
 
     fn fill_padded(&mut self, rho: &[f64]) {
@@ -337,6 +352,38 @@ impl DirectEngine {
     }
 }
 
+/// The instruction sets the convolution loops are compiled for, narrowest first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum DirectIsa {
+    /// The build target's instructions, separate multiplies and adds.
+    Scalar,
+    /// AVX2 with fused multiply-adds (256-bit vectors).
+    Avx2,
+    /// AVX-512 F/DQ/VL with fused multiply-adds (512-bit vectors).
+    Avx512,
+}
+
+impl DirectIsa {
+    /// The widest set this CPU runs.
+    pub fn detect() -> DirectIsa {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if fma_available()
+                && std::is_x86_feature_detected!("avx512f")
+                && std::is_x86_feature_detected!("avx512dq")
+                && std::is_x86_feature_detected!("avx512vl")
+            {
+                return DirectIsa::Avx512;
+            }
+        }
+        if fma_available() {
+            DirectIsa::Avx2
+        } else {
+            DirectIsa::Scalar
+        }
+    }
+}
+
 /// Whether the AVX2+FMA path can run on this CPU.
 pub fn fma_available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -458,16 +505,38 @@ unsafe fn segment_avx2<const D: usize, const B: usize>(
     segment::<D, B, true>(e, base, len, out0, vals, grads, want_v, want_g)
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn segment_avx512<const D: usize, const B: usize>(
+    e: &DirectEngine,
+    base: usize,
+    len: usize,
+    out0: usize,
+    vals: OutPtr,
+    grads: OutPtr,
+    want_v: bool,
+    want_g: &[bool],
+) {
+    segment::<D, B, true>(e, base, len, out0, vals, grads, want_v, want_g)
+}
+
 impl DirectEngine {
-    fn run<const D: usize, const B: usize>(&self, needs: &Needs, vals: OutPtr, grads: OutPtr, done: Option<&Done<'_>>) {
+    fn run<const D: usize, const B: usize, const W: usize>(
+        &self,
+        needs: &Needs,
+        vals: OutPtr,
+        grads: OutPtr,
+        done: Option<&Done<'_>>,
+    ) {
         let last = *self.shape.last().unwrap();
         let lines = self.len / last;
         let nseg = last.div_ceil(SEGMENT);
         let items = lines * nseg;
-        let fma = self.fma;
+        let isa = self.isa;
         let work = |line: usize, j0: usize, len: usize| {
             let out0 = line * last + j0;
-            self.compute_segment::<D, B>(needs, vals, grads, line, j0, len, fma);
+            self.compute_segment::<D, B, W>(needs, vals, grads, line, j0, len, isa);
             if let Some(done) = done {
                 // SAFETY: this item has just written outputs out0 .. out0 + len (of every
                 // component) and no other item touches them; the buffers have length n and
@@ -500,7 +569,7 @@ impl DirectEngine {
     /// len` of `line`.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn compute_segment<const D: usize, const B: usize>(
+    fn compute_segment<const D: usize, const B: usize, const W: usize>(
         &self,
         needs: &Needs,
         vals: OutPtr,
@@ -508,7 +577,7 @@ impl DirectEngine {
         line: usize,
         j0: usize,
         len: usize,
-        fma: bool,
+        isa: DirectIsa,
     ) {
         let last = *self.shape.last().unwrap();
         {
@@ -546,12 +615,21 @@ impl DirectEngine {
             zero(b, j0 + len);
             let (base, len, out0) = (base + (a - j0), b - a, out0 + (a - j0));
             #[cfg(target_arch = "x86_64")]
-            if fma {
-                // SAFETY: `fma` is true only when AVX2 and FMA were detected at run time.
-                unsafe { segment_avx2::<D, B>(self, base, len, out0, vals, grads, needs.values, &needs.grad) };
-                return;
+            match isa {
+                // SAFETY: `isa` is Avx512 (Avx2) only when those features were detected at
+                // run time (`DirectIsa::detect`). The AVX-512 blocks (W) are twice as long (as
+                // many vector accumulators); every output's operations are the same.
+                DirectIsa::Avx512 => {
+                    unsafe { segment_avx512::<D, W>(self, base, len, out0, vals, grads, needs.values, &needs.grad) };
+                    return;
+                }
+                DirectIsa::Avx2 => {
+                    unsafe { segment_avx2::<D, B>(self, base, len, out0, vals, grads, needs.values, &needs.grad) };
+                    return;
+                }
+                DirectIsa::Scalar => {}
             }
-            let _ = fma;
+            let _ = isa;
             segment::<D, B, false>(self, base, len, out0, vals, grads, needs.values, &needs.grad);
         }
     }
@@ -576,15 +654,16 @@ impl DirectEngine {
         self.fill_padded(rho);
         let vals = OutPtr(values.as_mut_ptr());
         let grads = OutPtr(grad.as_mut_ptr());
+        // Blocks of B outputs (W with AVX-512).
         match self.dim {
-            1 => self.run::<1, 16>(needs, vals, grads, done),
-            2 => self.run::<2, 8>(needs, vals, grads, done),
-            3 => self.run::<3, 8>(needs, vals, grads, done),
-            4 => self.run::<4, 4>(needs, vals, grads, done),
-            5 => self.run::<5, 4>(needs, vals, grads, done),
-            6 => self.run::<6, 4>(needs, vals, grads, done),
-            7 => self.run::<7, 4>(needs, vals, grads, done),
-            8 => self.run::<8, 4>(needs, vals, grads, done),
+            1 => self.run::<1, 16, 32>(needs, vals, grads, done),
+            2 => self.run::<2, 8, 16>(needs, vals, grads, done),
+            3 => self.run::<3, 8, 16>(needs, vals, grads, done),
+            4 => self.run::<4, 4, 8>(needs, vals, grads, done),
+            5 => self.run::<5, 4, 8>(needs, vals, grads, done),
+            6 => self.run::<6, 4, 8>(needs, vals, grads, done),
+            7 => self.run::<7, 4, 8>(needs, vals, grads, done),
+            8 => self.run::<8, 4, 8>(needs, vals, grads, done),
             d => unreachable!("grid dimension {d} exceeds MAX_DIM"),
         }
     }

@@ -19,7 +19,7 @@ pub mod cost;
 mod direct;
 mod fft;
 
-pub use direct::{fma_available, DirectEngine};
+pub use direct::{fma_available, DirectEngine, DirectIsa};
 pub use fft::{fast_size, FftEngine};
 
 use crate::grid::{Grid, GridBox, MAX_DIM};

@@ -168,6 +168,7 @@ impl Iv {
 
 /// The range of a slice; `None` if it is empty or holds a NaN or an infinity (NaNs sort
 /// beyond the infinities in total order, so they show up at an end).
+#[inline(always)]
 fn range_of(s: &[f64]) -> Option<Iv> {
     if s.is_empty() {
         return None;
@@ -358,7 +359,7 @@ fn bin_range(op: Bin, a: Option<Iv>, b: Option<Iv>) -> Option<Iv> {
 
 /// Per-thread working arrays of the analysis.
 #[derive(Default)]
-struct Scratch {
+pub(super) struct Scratch {
     range: Vec<Option<Iv>>,
     /// For an `if` decided over the block: 1 = the first branch, 2 = the second.
     branch: Vec<u8>,
@@ -370,6 +371,11 @@ struct Scratch {
 
 thread_local! {
     static FOLD: RefCell<Scratch> = RefCell::new(Scratch::default());
+}
+
+/// Run `f` with this thread's working arrays of the analysis.
+pub(super) fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
+    FOLD.with(|cell| f(&mut cell.borrow_mut()))
 }
 
 /// For each instruction, the instruction that produced each register operand (or
@@ -402,18 +408,21 @@ pub(super) fn producers(code: &[super::Instr], outputs: &[Src], n_regs: usize) -
 impl Program {
     /// [`run_chunk`](Program::run_chunk) with the per-block analysis: same register
     /// contents for every output register, bitwise. Returns the number of instructions
-    /// executed.
+    /// executed, or `None` without computing anything if that would be `most` or more (the
+    /// caller then runs the block whole, natively or interpreted).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     pub(super) fn run_chunk_folded<'a>(
         &self,
+        s: &mut Scratch,
         regs: &mut [f64],
         scalars: &[f64],
         input: &dyn Fn(u32) -> &'a [f64],
         field: &dyn Fn(u32) -> &'a [f64],
         n: usize,
-    ) -> usize {
-        FOLD.with(|cell| {
-            let mut guard = cell.borrow_mut();
-            let s = &mut *guard;
+        most: usize,
+    ) -> Option<usize> {
+        {
             let len = self.code.len();
             s.range.clear();
             s.range.resize(len, None);
@@ -484,6 +493,13 @@ impl Program {
                 }
             }
 
+            // Leave a block that would execute `most` instructions or more to the caller.
+            let to_run = (0..len)
+                .filter(|&i| s.need[i] && s.range[i].and_then(Iv::constant).is_none())
+                .count();
+            if to_run >= most {
+                return None;
+            }
             // Execute what is needed; folded registers are read as scalars.
             let base = regs.as_mut_ptr();
             assert!(regs.len() >= self.n_regs * BLOCK);
@@ -533,8 +549,8 @@ impl Program {
                     }
                 }
             }
-            executed
-        })
+            Some(executed)
+        }
     }
 }
 
@@ -575,7 +591,9 @@ mod tests {
         // must still be folded (most of them) once they come, and every value is the plain
         // one.
         let e = crate::expr::parse("max(0, 1 - 2*abs(x))^6 * (35*x^2 + 3) + sin(x)").unwrap();
-        let p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
+        let mut p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
+        // (The interpreter's gate: native code would run these short blocks whole.)
+        p.set_native(false);
         let eval = |lo: f64, fold: bool| {
             let xs: Vec<f64> = (0..BLOCK).map(|i| lo + i as f64 * 1e-4).collect();
             let mut out = vec![0.0; BLOCK];
