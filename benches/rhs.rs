@@ -13,7 +13,7 @@ use kpde::grid::Grid;
 use kpde::kernel::Kernel;
 use kpde::problem::benchmarks::{burgers, kernel, Series};
 use kpde::rhs::SemiDiscrete;
-use kpde::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
+use kpde::stencil::{ConvolutionEngine, DirectEngine, DirectIsa, FftEngine, Needs, Stencil};
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -95,6 +95,12 @@ fn engines(c: &mut Criterion) {
                 g.bench_with_input(BenchmarkId::new("direct", m), &m, |b, _| {
                     b.iter(|| e.apply(black_box(&rho), &needs, &mut v, &mut gr))
                 });
+                // The AVX2 path beside the AVX-512 one (where this CPU has both).
+                if e.isa() == DirectIsa::Avx512 && e.set_isa(DirectIsa::Avx2) == DirectIsa::Avx2 {
+                    g.bench_with_input(BenchmarkId::new("direct-avx2", m), &m, |b, _| {
+                        b.iter(|| e.apply(black_box(&rho), &needs, &mut v, &mut gr))
+                    });
+                }
             }
             let mut f = FftEngine::new(&grid, &st);
             g.bench_with_input(BenchmarkId::new("fft", m), &m, |b, _| {

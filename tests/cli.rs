@@ -867,10 +867,13 @@ fn folding_skips_the_bump_outside_its_support_and_changes_no_bit() {
     // Series A's source term and exact solution vanish where |x + t| ≥ 1/2, about half the
     // box at every step: folding must skip a large share of their instructions, and the
     // run must end bitwise like the run with --no-fold (state and every error figure).
+    // The bump's shape gets a factor cosh(min(r, 0)) = 1 (r ≥ 0): the same values, but
+    // library calls, without which native code runs every block whole (not analysed).
     let dir = tempfile::tempdir().unwrap();
     let file = std::fs::canonicalize("problems/burgers.kpde").unwrap();
     let file = file.to_str().unwrap();
-    let runs = on_and_off(dir.path(), file, &["--t-end", "0.25"], "--no-fold");
+    let shape = r#"functions."phi(r)"="9/16 * max(0, 1 - r)^6 * (35*r^2 + 18*r + 3) * cosh(min(r, 0))""#;
+    let runs = on_and_off(dir.path(), file, &["--t-end", "0.25", "--set", shape], "--no-fold");
     let (on, off) = (&runs[0], &runs[1]);
     assert_eq!((&on.0["fold"], &off.0["fold"]), (&true.into(), &false.into()));
     assert!(!on.1.is_empty() && on.1 == off.1, "folding changed the result");

@@ -493,7 +493,9 @@ fn folded_blocks_equal_the_plain_evaluation_bitwise() {
     runner(3000)
         .run(&any_expr(), |e| {
             let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
-            let prog = Program::compile(std::slice::from_ref(&lowered), 2).unwrap();
+            let mut prog = Program::compile(std::slice::from_ref(&lowered), 2).unwrap();
+            // The interpreter's folding (native code is compared with it in the test below).
+            prog.set_native(false);
             let mut plain = vec![0.0; n];
             let mut folded = vec![0.0; n];
             prog.eval_with(t, x, Fields::empty(), &rho, g, &mut [&mut plain], false);
@@ -508,7 +510,8 @@ fn folded_blocks_equal_the_plain_evaluation_bitwise() {
             if ex < all {
                 folded_trees.set(folded_trees.get() + 1);
             }
-            if let Some(h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() {
+            if let Some(mut h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() {
+                h.main.set_native(false);
                 hoisted_trees.set(hoisted_trees.get() + 1);
                 let k = h.pre.outputs();
                 let mut pre = vec![0.0; k * n];

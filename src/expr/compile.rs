@@ -226,7 +226,17 @@ pub struct Program {
     native: Option<Arc<jit::Native>>,
     /// Whether blocks run the native code (where it exists) rather than the interpreter.
     use_native: bool,
+    /// Whether the per-block folding analysis runs before native code ([`NATIVE_FOLD_CALLS`]).
+    native_fold: bool,
 }
+
+/// Native code runs a block of arithmetic faster than the folding analysis of it (measured:
+/// the analysis of the series-A flux, 70 instructions, costs about 1.5 native evaluations
+/// of the block, so folding its blocks outside the bump's support lost time); a library call
+/// (`sin`, `exp`, …) costs a hundred times an arithmetic instruction natively. So with native
+/// code, blocks are analysed only for programs with at least one call per this many
+/// instructions, where folding can save more than it costs.
+const NATIVE_FOLD_CALLS: usize = 64;
 
 /// Most inputs, precomputed fields or outputs a program may have to be compiled to native
 /// code (their pointers are passed in arrays of this size on the stack).
@@ -635,6 +645,8 @@ impl Program {
             .map(|&r| src[r as usize].expect("every root is placed"))
             .collect();
         let (producers, out_producers) = fold::producers(&code, &outputs, n_regs as usize);
+        let calls = code.iter().filter(|i| jit::is_call(&i.op)).count();
+        let native_fold = calls * NATIVE_FOLD_CALLS >= code.len();
         let native = if [inputs.len(), pre.len(), outputs.len()]
             .iter()
             .all(|&k| k <= MAX_NATIVE_PTRS)
@@ -660,6 +672,7 @@ impl Program {
             simd: Simd::detect(),
             use_native: native.is_some(),
             native,
+            native_fold,
         }
     }
 
@@ -878,6 +891,9 @@ impl Program {
             len,
             fold,
         } = *io;
+        // With native code, only programs that make library calls are analysed (the other
+        // blocks count as executed in full).
+        let analyse = fold && (self.native_fold || !self.use_native);
         let (mut executed, mut blocks) = (0u64, 0u64);
         let mut start = 0;
         while start < len {
@@ -893,7 +909,7 @@ impl Program {
             let field = |k: u32| -> &[f64] { &pre.axis(k as usize)[start..start + n] };
             let native = self.native.as_deref().filter(|_| self.use_native);
             // Interpreted with folding (Some(instructions executed)), or to be run whole.
-            let folded = if fold && fold::gate(self.fold_id(), None) {
+            let folded = if analyse && fold::gate(self.fold_id(), None) {
                 let (a, b) = match (native, self.simd) {
                     (None, _) => (1, 1),
                     (Some(_), Simd::Avx512) => FOLD_SHARE_AVX512,

@@ -281,16 +281,25 @@ fn combine_with_error(
 /// `out = y + dt Σ_j coef_j k_j` (terms with a zero coefficient skipped), in parallel.
 fn combine(out: &mut [f64], y: &[f64], dt: f64, coef: &[f64], k: &[Vec<f64>]) {
     debug_assert_eq!(coef.len(), k.len());
+    // Per point: acc = 0, then acc += a_j k_j[i] over the non-zero a_j in order, then
+    // y[i] + dt·acc — computed a short run of points at a time, one term after another, so
+    // the loops vectorise (the operations on each point are the same, in the same order).
+    const RUN: usize = 256;
     out.par_chunks_mut(PER_TASK).enumerate().for_each(|(c, chunk)| {
         let start = c * PER_TASK;
-        for (o, i) in chunk.iter_mut().zip(start..) {
-            let mut acc = 0.0;
-            for (a, kj) in coef.iter().zip(k) {
-                if *a != 0.0 {
-                    acc += a * kj[i];
+        let mut acc = [0.0f64; RUN];
+        for (r, run) in chunk.chunks_mut(RUN).enumerate() {
+            let (at, len) = (start + r * RUN, run.len());
+            let acc = &mut acc[..len];
+            acc.fill(0.0);
+            for (&a, kj) in coef.iter().zip(k).filter(|(a, _)| **a != 0.0) {
+                for (s, &v) in acc.iter_mut().zip(&kj[at..at + len]) {
+                    *s += a * v;
                 }
             }
-            *o = y[i] + dt * acc;
+            for ((o, &yi), &s) in run.iter_mut().zip(&y[at..at + len]).zip(acc.iter()) {
+                *o = yi + dt * s;
+            }
         }
     });
 }

@@ -787,7 +787,9 @@ mod tests {
         // output is the constant +0 and no instruction runs; on a block inside the support
         // everything runs. The values are the plain ones on every block.
         let e = crate::expr::parse("max(0, 1 - 2*abs(x + t))^6 * (35*(x + t)^2 + 3)").unwrap();
-        let p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
+        let mut p = Program::compile(std::slice::from_ref(&e), 1).unwrap();
+        // (The interpreter's folding: with native code this call-free program is not analysed.)
+        p.set_native(false);
         for (lo, expect_folded) in [(0.6, true), (0.4, false), (-1.2, true)] {
             let xs: Vec<f64> = (0..BLOCK).map(|i| lo + i as f64 * 1e-4).collect();
             let x = crate::fields::Fields::new(&xs, xs.len(), 0, xs.len());

@@ -99,6 +99,16 @@ extern "C" fn c_powi(x: f64, k: f64) -> f64 {
     un(Un::PowI(k as i32), x)
 }
 
+/// Whether the native code computes `op` by a library call (not open-coded).
+pub(super) fn is_call(op: &Op) -> bool {
+    match *op {
+        Op::Un(Un::PowI(k), _) => !matches!(k, -2 | -1 | 2..=8),
+        Op::Un(u, _) => unary_call(u).is_some(),
+        Op::Bin(b, _, _) => matches!(b, Bin::Pow | Bin::Atan2),
+        Op::Select(..) => false,
+    }
+}
+
 /// The library function an operation calls, if it is not open-coded.
 fn unary_call(op: Un) -> Option<extern "C" fn(f64) -> f64> {
     Some(match op {
