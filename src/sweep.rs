@@ -226,7 +226,7 @@ pub enum RangeError {
 }
 
 /// Figures of a successful entry.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct EntryValues {
     /// linf_error.
     pub linf_error: f64,
@@ -244,6 +244,66 @@ pub struct EntryValues {
     pub wall_seconds: f64,
     /// The validity guards that fired (the entry's figures are then suspect).
     pub warnings: Vec<crate::guards::GuardKind>,
+    /// Read back from the output directory of an earlier run of the same sweep, not solved
+    /// now (its wall time is the earlier solve's).
+    #[serde(skip)]
+    pub kept: bool,
+}
+
+/// A finished entry as kept in a sweep's output directory (`entries/`), with what it was
+/// computed from: it is reused only if the problem text, the `--set` values and the step
+/// rule are the same.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct KeptEntry {
+    problem: String,
+    set: Vec<String>,
+    dt_over_eps: Option<f64>,
+    h: f64,
+    eps: f64,
+    values: EntryValues,
+}
+
+/// Where a sweep keeps its finished entries, so that running it again skips them.
+#[derive(Clone, Debug)]
+pub struct Keep {
+    /// The directory (the sweep's output directory); entries go to `entries/` inside it.
+    pub dir: std::path::PathBuf,
+}
+
+impl Keep {
+    fn path(&self, h: f64, eps: f64) -> std::path::PathBuf {
+        let name = match (power_of_two(h), power_of_two(eps)) {
+            (Some(a), Some(b)) => format!("h=2^{a},eps=2^{b}.json"),
+            _ => format!("h={h:e},eps={eps:e}.json"),
+        };
+        self.dir.join("entries").join(name)
+    }
+
+    /// The kept figures of (h, ε), if an earlier run computed them from the same input.
+    fn load(&self, text: &str, base: &Overrides, dt_over_eps: Option<f64>, h: f64, eps: f64) -> Option<EntryValues> {
+        let bytes = std::fs::read(self.path(h, eps)).ok()?;
+        let k: KeptEntry = serde_json::from_slice(&bytes).ok()?;
+        let same = k.problem == text && k.set == base.set && k.dt_over_eps == dt_over_eps && k.h == h && k.eps == eps;
+        same.then_some(EntryValues { kept: true, ..k.values })
+    }
+
+    /// Keep a finished entry (written atomically; a failure to write only loses the reuse).
+    fn store(&self, text: &str, base: &Overrides, dt_over_eps: Option<f64>, h: f64, eps: f64, v: &EntryValues) {
+        let k = KeptEntry {
+            problem: text.to_string(),
+            set: base.set.clone(),
+            dt_over_eps,
+            h,
+            eps,
+            values: v.clone(),
+        };
+        let path = self.path(h, eps);
+        if let Some(parent) = path.parent() {
+            let _ = std::fs::create_dir_all(parent);
+        }
+        let json = serde_json::to_vec_pretty(&k).expect("serialises");
+        let _ = crate::files::write_atomic(&path, &json);
+    }
 }
 
 /// How the entries of a sweep are solved.
@@ -266,6 +326,7 @@ pub fn run_entries(
     base: &Overrides,
     pairs: &[(f64, f64)],
     settings: EntrySettings,
+    keep: Option<&Keep>,
     done: &(dyn Fn(&EntryResult) + Sync),
 ) -> Vec<EntryResult> {
     let EntrySettings {
@@ -273,6 +334,17 @@ pub fn run_entries(
         jobs,
         direct_over_fft,
     } = settings;
+    // Entries an earlier run of this sweep finished are read back, not solved again.
+    let mut results: Vec<Option<EntryResult>> = vec![None; pairs.len()];
+    if let Some(k) = keep {
+        for (r, &(h, eps)) in results.iter_mut().zip(pairs) {
+            if let Some(v) = k.load(text, base, dt_over_eps, h, eps) {
+                let e = EntryResult { h, eps, outcome: Ok(v) };
+                done(&e);
+                *r = Some(e);
+            }
+        }
+    }
     let one = |&(h, eps): &(f64, f64), threads: Option<usize>| -> EntryResult {
         let ov = Overrides {
             h: Some(format!("{h:e}")),
@@ -307,8 +379,12 @@ pub fn run_entries(
                 dt: sol.dt,
                 wall_seconds: sol.wall_seconds,
                 warnings,
+                kept: false,
             })
         })();
+        if let (Some(k), Ok(v)) = (keep, &outcome) {
+            k.store(text, base, dt_over_eps, h, eps, v);
+        }
         let r = EntryResult { h, eps, outcome };
         done(&r);
         r
@@ -320,10 +396,9 @@ pub fn run_entries(
     // thread, side by side, the largest first (work stealing balances the tail). In more
     // dimensions only the small entries do; the large ones get every thread in turn.
     let small_limit = if dim == 1 { f64::INFINITY } else { 2e9 };
-    let mut order: Vec<usize> = (0..pairs.len()).collect();
+    let mut order: Vec<usize> = (0..pairs.len()).filter(|&i| results[i].is_none()).collect();
     order.sort_by(|&a, &b| work(&pairs[b]).partial_cmp(&work(&pairs[a])).expect("finite work"));
     let (small, large): (Vec<usize>, Vec<usize>) = order.into_iter().partition(|&i| work(&pairs[i]) < small_limit);
-    let mut results: Vec<Option<EntryResult>> = vec![None; pairs.len()];
     if jobs > 1 && small.len() > 1 {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(jobs)
@@ -598,6 +673,10 @@ pub struct SweepRequest {
     pub set: Vec<String>,
     /// The engine cost ratio for the automatic engine choice.
     pub direct_over_fft: f64,
+    /// Keep each finished entry in this directory and reuse the ones kept there by an
+    /// earlier run of the same sweep (same problem text, `--set` values and step rule), so a
+    /// long sweep can be spread over several sittings. None: keep nothing.
+    pub keep: Option<Keep>,
 }
 
 /// Why a sweep cannot start.
@@ -815,6 +894,7 @@ pub fn sweep(req: &SweepRequest, done: &(dyn Fn(&EntryResult) + Sync)) -> Result
                             dt: 0.0,
                             wall_seconds: 0.0,
                             warnings: Vec::new(),
+                            kept: false,
                         })
                         .ok_or(EntryError::NotInPaper),
                 }
@@ -828,7 +908,7 @@ pub fn sweep(req: &SweepRequest, done: &(dyn Fn(&EntryResult) + Sync)) -> Result
             jobs,
             direct_over_fft: req.direct_over_fft,
         };
-        let results = run_entries(&loaded.text, &file, &base, &pairs, settings, done);
+        let results = run_entries(&loaded.text, &file, &base, &pairs, settings, req.keep.as_ref(), done);
         (Source::Computed, results)
     };
     let paper = if compare { series } else { None };
@@ -884,8 +964,14 @@ impl std::fmt::Display for EntryResult {
         match &self.outcome {
             Ok(v) => write!(
                 f,
-                "h = {:e}, eps = {:e}: linf_error {:.4e} ({} points, {} steps, {:.1} s)",
-                self.h, self.eps, v.linf_error, v.points, v.steps, v.wall_seconds
+                "h = {:e}, eps = {:e}: linf_error {:.4e} ({} points, {} steps, {:.1} s{})",
+                self.h,
+                self.eps,
+                v.linf_error,
+                v.points,
+                v.steps,
+                v.wall_seconds,
+                if v.kept { ", kept from an earlier run" } else { "" }
             ),
             Err(e) => write!(f, "h = {:e}, eps = {:e}: failed: {e}", self.h, self.eps),
         }

@@ -963,3 +963,49 @@ fn calibrate_writes_the_ratio_that_check_and_the_automatic_choice_then_use() {
     );
     assert_eq!(engine_of_run(&[]), "direct");
 }
+
+#[test]
+fn a_sweep_run_again_reuses_its_finished_entries() {
+    // `kpde sweep` keeps each finished entry in its output directory (entries/); the same
+    // sweep run again reads them back instead of solving, and gives the same tables. A
+    // different input (here a --set value) solves again.
+    let dir = tempfile::tempdir().unwrap();
+    let file = std::fs::canonicalize("problems/burgers.kpde").unwrap();
+    let file = file.to_str().unwrap();
+    let out = dir.path().join("sw");
+    let out_s = out.to_str().unwrap();
+    let sweep = |extra: &[&str]| {
+        let mut args = vec![
+            "sweep",
+            file,
+            "--h",
+            "2^-9:2^-10",
+            "--eps",
+            "2^-6",
+            "--set",
+            "domain.t_end=0.1",
+            "--out",
+            out_s,
+        ];
+        args.extend_from_slice(extra);
+        let r = run_in(dir.path(), &args);
+        assert_eq!(r.code, 0, "{}{}", r.stdout, r.stderr);
+        r
+    };
+    let first = sweep(&[]);
+    assert!(!first.stderr.contains("kept from an earlier run"), "{}", first.stderr);
+    let kept: Vec<_> = std::fs::read_dir(out.join("entries")).unwrap().collect();
+    assert_eq!(kept.len(), 2, "one file per entry");
+    let table = std::fs::read_to_string(out.join("table.csv")).unwrap();
+    let second = sweep(&[]);
+    assert_eq!(
+        second.stderr.matches("kept from an earlier run").count(),
+        2,
+        "{}",
+        second.stderr
+    );
+    assert_eq!(std::fs::read_to_string(out.join("table.csv")).unwrap(), table);
+    let third = sweep(&["--set", "params.delta=0.45"]);
+    assert!(!third.stderr.contains("kept from an earlier run"), "{}", third.stderr);
+    assert_ne!(std::fs::read_to_string(out.join("table.csv")).unwrap(), table);
+}

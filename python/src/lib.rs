@@ -461,6 +461,7 @@ impl Problem {
             jobs: jobs.unwrap_or_else(rayon_threads).max(1),
             set: set.unwrap_or_default(),
             direct_over_fft: kpde::calibrate::load_from(kpde::calibrate::cache_file()).direct_over_fft,
+            keep: None,
         };
         let report = py.allow_threads(|| kpde::sweep::sweep(&req, &|_| {}));
         if self.path.is_none() {
