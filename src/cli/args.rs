@@ -158,11 +158,10 @@ Examples:
   kpde sweep problems/burgers.kpde --paper-table --h 2^-9:2^-14      the paper's Table 3, rows h >= 2^-14
   kpde sweep problems/burgers_b.kpde --paper-table                   all 46 entries of Table 4 (hours)
 
-A range A:B is every power of two from A to B; a list is comma-separated. Pairs with
-eps <= h are skipped. --paper-table runs the entries the paper printed for the file's
-series (A: order-4 kernel from phi_{1,2}; B: phi_{1,1}), with the paper's dt = 0.05 eps,
-and compares each entry with the paper's value. The table (CSV, Markdown), the fit and a
-heat map of log10(error) go to --out (default out/sweep-<file name>).";
+A range A:B is every power of two from A to B; a list is comma-separated; eps <= h is skipped.
+--paper-table runs the paper's entries for the file's series (A: order-4 kernel from phi_{1,2};
+B: phi_{1,1}) at dt = 0.05 eps, beside the paper's values. Tables, fit and heat map go to --out
+(default out/sweep-<file name>) with each finished entry (entries/), reused by the same sweep.";
 
 #[derive(Args)]
 pub struct SweepArgs {

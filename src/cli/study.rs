@@ -33,6 +33,12 @@ pub fn sweep(args: SweepArgs) -> ExitCode {
         (Ok(h), Ok(e)) => (h, e),
         (Err(c), _) | (_, Err(c)) => return c,
     };
+    // Paper values never pass as computed results: they get a directory of their own.
+    let kind = if args.fit_paper_values { "paper-fit" } else { "sweep" };
+    let out_dir = match output_dir(&args.out, &args.file, kind) {
+        Ok(d) => d,
+        Err(c) => return c,
+    };
     let req = SweepRequest {
         file: args.file.clone(),
         h,
@@ -45,18 +51,7 @@ pub fn sweep(args: SweepArgs) -> ExitCode {
         jobs: args.jobs.unwrap_or_else(rayon::current_num_threads).max(1),
         set: args.set.clone(),
         direct_over_fft: calibration().direct_over_fft,
-        keep: None,
-    };
-    // Paper values never pass as computed results: they get a directory of their own.
-    let kind = if args.fit_paper_values { "paper-fit" } else { "sweep" };
-    let out_dir = match output_dir(&args.out, &args.file, kind) {
-        Ok(d) => d,
-        Err(c) => return c,
-    };
-    // Finished entries are kept there; running the same sweep again skips them.
-    let req = SweepRequest {
-        keep: Some(kpde::sweep::Keep { dir: out_dir.clone() }),
-        ..req
+        keep: Some(kpde::sweep::Keep { dir: out_dir.clone() }), // finished entries, reused by a rerun
     };
     let quiet = args.quiet;
     if !quiet {
