@@ -367,10 +367,13 @@ impl std::fmt::Display for Summary {
                 .iter()
                 .filter_map(|(k, v)| v.map(|v| format!("{:.0} % of {k}'s", 100.0 * v)))
                 .collect();
+            // With native code, programs without library calls are not analysed at all.
+            let none = [fs.f, fs.exact].iter().all(|v| v.is_none_or(|v| v == 0.0));
             writeln!(
                 f,
-                "  folding  skipped {} instructions (constant over their blocks; --no-fold: none)",
-                parts.join(", ")
+                "  folding  skipped {} instructions (constant over their blocks; --no-fold: none{})",
+                parts.join(", "),
+                if none { "; native code runs call-free programs whole" } else { "" }
             )?;
         }
         if let Some(d) = &self.distribution {
