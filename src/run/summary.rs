@@ -373,7 +373,11 @@ impl std::fmt::Display for Summary {
                 f,
                 "  folding  skipped {} instructions (constant over their blocks; --no-fold: none{})",
                 parts.join(", "),
-                if none { "; native code runs call-free programs whole" } else { "" }
+                if none {
+                    "; native code runs call-free programs whole"
+                } else {
+                    ""
+                }
             )?;
         }
         if let Some(d) = &self.distribution {
