@@ -156,6 +156,17 @@ fn direct_engine_equals_naive_loop_scalar_avx2_and_avx512() {
             let mut v = vec![0.0; grid.len()];
             let mut g = vec![0.0; dim * grid.len()];
             eng.apply(&rho, &Needs::all(dim), &mut v, &mut g);
+            // The work-item length changes no bit either (odd, to leave short tails).
+            let mut short = DirectEngine::new(&grid, &st);
+            short.set_isa(isa);
+            short.set_segment(37);
+            let (mut v2, mut g2) = (vec![0.0; grid.len()], vec![0.0; dim * grid.len()]);
+            short.apply(&rho, &Needs::all(dim), &mut v2, &mut g2);
+            let bits = |a: &[f64]| a.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert!(
+                bits(&v2) == bits(&v) && bits(&g2) == bits(&g),
+                "dim {dim} {isa:?}: segment 37 differs"
+            );
             if fma {
                 // The AVX2 and AVX-512 builds do the same operations: the same bits.
                 if let Some((first, v0, g0)) = fused.first() {

@@ -20,7 +20,7 @@ use rayon::prelude::*;
 /// Relative size below which inputs count as zero for the empty-window skip (2⁻⁶⁰ ≈ 8.7e-19).
 pub const SKIP_THRESHOLD: f64 = 8.673617379884035e-19;
 
-/// Outputs per parallel work item along the last axis.
+/// Outputs per parallel work item along the last axis (default; [`DirectEngine::set_segment`]).
 const SEGMENT: usize = 512;
 
 /// Values per parallel piece when copying the input into the padded array.
@@ -42,6 +42,8 @@ pub struct DirectEngine {
     /// Gradient weights, `dim` per pair.
     g: Vec<f64>,
     isa: DirectIsa,
+    /// Outputs per work item along the last axis.
+    segment: usize,
     /// Skip segments whose whole stencil window is zero (their outputs are zero).
     skip_empty: bool,
     /// What the skip threshold is relative to (`None`: max|ρ_i| of the input).
@@ -118,6 +120,7 @@ impl DirectEngine {
             w,
             g,
             isa: DirectIsa::detect(),
+            segment: SEGMENT,
             skip_empty: true,
             skip_scale: None,
             row_nonzero: vec![(0, 0); rows],
@@ -154,7 +157,7 @@ impl DirectEngine {
                 let (c0, c1) = (lo[dim - 1], lo[dim - 1] + shape[dim - 1]);
                 let mut j = c0;
                 while j < c1 {
-                    let len = SEGMENT.min(c1 - j);
+                    let len = self.segment.min(c1 - j);
                     items.push((line, j, len));
                     j += len;
                 }
@@ -207,6 +210,13 @@ impl DirectEngine {
     /// The code path in use.
     pub fn isa(&self) -> DirectIsa {
         self.isa
+    }
+
+    /// Outputs per work item along the last axis (at least 1; default 512). Results do not
+    /// depend on it (every output's operations are the same); for tuning benchmarks. Output
+    /// sets offered before keep their items.
+    pub fn set_segment(&mut self, segment: usize) {
+        self.segment = segment.max(1);
     }
 
     fn fill_padded(&mut self, rho: &[f64]) {
@@ -531,7 +541,8 @@ impl DirectEngine {
     ) {
         let last = *self.shape.last().unwrap();
         let lines = self.len / last;
-        let nseg = last.div_ceil(SEGMENT);
+        let seg = self.segment;
+        let nseg = last.div_ceil(seg);
         let items = lines * nseg;
         let isa = self.isa;
         let work = |line: usize, j0: usize, len: usize| {
@@ -551,12 +562,12 @@ impl DirectEngine {
                 }
             }
         };
-        // Cost per item ≈ SEGMENT × pairs; keep at least ~2^16 operations per task.
-        let min_len = (65536 / (SEGMENT * (self.offs.len() + 1))).max(1);
+        // Cost per item ≈ segment × pairs; keep at least ~2^16 operations per task.
+        let min_len = (65536 / (seg * (self.offs.len() + 1))).max(1);
         match self.active {
             None => (0..items).into_par_iter().with_min_len(min_len).for_each(|s| {
-                let j0 = (s % nseg) * SEGMENT;
-                work(s / nseg, j0, SEGMENT.min(last - j0))
+                let j0 = (s % nseg) * seg;
+                work(s / nseg, j0, seg.min(last - j0))
             }),
             Some(k) => self.output_sets[k]
                 .par_iter()

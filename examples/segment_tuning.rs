@@ -1,0 +1,58 @@
+//! The direct engine's work-item length (outputs per item along the last axis) against its
+//! speed, measured in one process with the sizes interleaved (so the machine's drifting
+//! load hits them alike): best of the rounds per size, for 2-D and 3-D grids and several m.
+//!
+//!     cargo run --release --example segment_tuning [-- ROUNDS]
+//!
+//! The results do not depend on the length (each output's operations are the same); this
+//! only chooses the default.
+use kpde::grid::Grid;
+use kpde::kernel::Kernel;
+use kpde::stencil::{ConvolutionEngine, DirectEngine, Needs, Stencil};
+use std::time::{Duration, Instant};
+
+fn main() {
+    let rounds: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(7);
+    let sizes = [128usize, 256, 512, 1024];
+    for (dim, h, ms) in [
+        (2usize, 2f64.powi(-8), &[4usize, 8, 16, 32][..]),
+        (3, 2f64.powi(-5), &[2, 4, 8][..]),
+    ] {
+        let grid = Grid::new(&vec![-1.0; dim], &vec![1.0; dim], h).unwrap();
+        let n = grid.len();
+        let mut x = vec![0.0; dim];
+        let rho: Vec<f64> = (0..n)
+            .map(|i| {
+                grid.point(i, &mut x);
+                let r2: f64 = x.iter().map(|v| v * v).sum();
+                (1.0 - r2).max(0.0).powi(3) + 0.1 * (7.0 * x[0]).sin()
+            })
+            .collect();
+        let kernel = Kernel::wendland(dim, 2, 4).unwrap();
+        for &m in ms {
+            let st = Stencil::new(&kernel, h, (m as f64 + 0.5) * h);
+            let mut e = DirectEngine::new(&grid, &st);
+            let (mut v, mut g) = (vec![0.0; n], vec![0.0; dim * n]);
+            let needs = Needs::all(dim);
+            let mut best = vec![Duration::MAX; sizes.len()];
+            for _ in 0..rounds {
+                for (k, &s) in sizes.iter().enumerate() {
+                    e.set_segment(s);
+                    let t0 = Instant::now();
+                    e.apply(&rho, &needs, &mut v, &mut g);
+                    best[k] = best[k].min(t0.elapsed());
+                }
+            }
+            let line: Vec<String> = sizes
+                .iter()
+                .zip(&best)
+                .map(|(s, b)| format!("{s}: {:.2} ms", b.as_secs_f64() * 1e3))
+                .collect();
+            println!(
+                "{dim}-D, {n} points, m = {m:2} ({} pairs): {}",
+                st.pairs(),
+                line.join(", ")
+            );
+        }
+    }
+}
