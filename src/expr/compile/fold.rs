@@ -503,7 +503,6 @@ impl Program {
             // Execute what is needed; folded registers are read as scalars.
             let base = regs.as_mut_ptr();
             assert!(regs.len() >= self.n_regs * BLOCK);
-            let mut executed = 0;
             for (i, ins) in self.code.iter().enumerate() {
                 if !s.need[i] {
                     continue;
@@ -512,7 +511,6 @@ impl Program {
                     s.reg_const[ins.dst as usize] = Some(c);
                     continue;
                 }
-                executed += 1;
                 {
                     let reg_const = &s.reg_const;
                     let get = |src: Src| -> V<'_> {
@@ -549,7 +547,8 @@ impl Program {
                     }
                 }
             }
-            Some(executed)
+            // Exactly the `to_run` instructions counted above were executed.
+            Some(to_run)
         }
     }
 }
