@@ -157,8 +157,23 @@ pub(super) fn compile(code: &[Instr], outputs: &[Src], n_inputs: usize, n_pre: u
     sig1.returns.push(AbiParam::new(types::F64));
     let mut sig2 = sig1.clone();
     sig2.params.push(AbiParam::new(types::F64));
-    let b = FunctionBuilder::new(&mut ctx.func, &mut fctx);
-    Gen::new(b, ptr, sig1, sig2, code, outputs, n_inputs, n_pre, n_regs).body();
+    Gen {
+        b: FunctionBuilder::new(&mut ctx.func, &mut fctx),
+        ptr,
+        sig1,
+        sig2,
+        code,
+        outputs,
+        n_inputs,
+        n_pre,
+        n_regs,
+        ins: Vec::new(),
+        pre: Vec::new(),
+        outs: Vec::new(),
+        // (The scalar table's pointer is a function parameter, set in `body`.)
+        scalars: Value::reserved_value(),
+    }
+    .body();
     module.define_function(id, &mut ctx).ok()?;
     module.clear_context(&mut ctx);
     module.finalize_definitions().ok()?;
@@ -189,38 +204,7 @@ struct Gen<'a> {
     scalars: Value,
 }
 
-impl<'a> Gen<'a> {
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        b: FunctionBuilder<'a>,
-        ptr: Type,
-        sig1: Signature,
-        sig2: Signature,
-        code: &'a [Instr],
-        outputs: &'a [Src],
-        n_inputs: usize,
-        n_pre: usize,
-        n_regs: usize,
-    ) -> Self {
-        // (The scalar table's pointer is a function parameter, set in `body`.)
-        let scalars = Value::reserved_value();
-        Gen {
-            b,
-            ptr,
-            sig1,
-            sig2,
-            code,
-            outputs,
-            n_inputs,
-            n_pre,
-            n_regs,
-            ins: Vec::new(),
-            pre: Vec::new(),
-            outs: Vec::new(),
-            scalars,
-        }
-    }
-
+impl Gen<'_> {
     fn flags() -> MemFlags {
         MemFlags::new().with_notrap()
     }
