@@ -466,6 +466,15 @@ fn foldable_points(seed: u64) -> Vec<[f64; 6]> {
     pts
 }
 
+/// The precomputed fields of a hoisted program at the points `x` (axis-major, n each).
+fn hoisted_fields(h: &kpde::expr::Hoisted, x: Fields<'_>, n: usize) -> Vec<f64> {
+    let mut pre = vec![0.0; h.pre.outputs() * n];
+    let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
+    h.pre
+        .eval_with(0.0, x, Fields::empty(), &[], Fields::empty(), &mut outs, false);
+    pre
+}
+
 #[test]
 fn folded_blocks_equal_the_plain_evaluation_bitwise() {
     // With folding, each block's input ranges go through the program first and what is
@@ -513,13 +522,7 @@ fn folded_blocks_equal_the_plain_evaluation_bitwise() {
             if let Some(mut h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() {
                 h.main.set_native(false);
                 hoisted_trees.set(hoisted_trees.get() + 1);
-                let k = h.pre.outputs();
-                let mut pre = vec![0.0; k * n];
-                {
-                    let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
-                    h.pre
-                        .eval_with(0.0, x, Fields::empty(), &[], Fields::empty(), &mut outs, false);
-                }
+                let pre = hoisted_fields(&h, x, n);
                 let pre = Fields::new(&pre, n, 0, n);
                 let mut a = vec![0.0; n];
                 let mut b = vec![0.0; n];
@@ -631,13 +634,7 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
             }
             check(&prog, Fields::empty(), &lowered)?;
             if let Some(h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() {
-                let k = h.pre.outputs();
-                let mut pre = vec![0.0; k * n];
-                {
-                    let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
-                    h.pre
-                        .eval_with(0.0, x, Fields::empty(), &[], Fields::empty(), &mut outs, false);
-                }
+                let pre = hoisted_fields(&h, x, n);
                 check(&h.main, Fields::new(&pre, n, 0, n), &lowered)?;
             }
             Ok(())
