@@ -49,6 +49,7 @@
 
 #![warn(missing_docs)]
 
+pub mod accuracy;
 pub mod calibrate;
 pub mod check;
 pub mod decomposition;

@@ -76,6 +76,7 @@ pub fn overrides(c: &CommonArgs, out: Option<PathBuf>) -> Overrides {
         dt: c.dt.clone(),
         cfl: c.cfl.clone(),
         scheme: c.scheme.clone(),
+        tol: c.tol.clone(),
         out,
         set: c.set.clone(),
         strict: c.strict,
@@ -96,6 +97,7 @@ pub fn settings(c: &CommonArgs, ranks_on_host: usize, overlap: bool) -> Result<S
             None => kpde::run::default_memory_limit(ranks_on_host),
         }),
         overlap_exchange: overlap,
+        estimate: !c.no_estimate,
         ..Settings::default()
     })
 }
@@ -161,11 +163,20 @@ fn run(args: RunArgs) -> ExitCode {
     let prepared = settings(&args.common, 1, !args.no_overlap)
         .map_err(|_| 2)
         .and_then(|s| prepare(&args, s, 1, None, true));
-    let run = match prepared {
+    let mut run = match prepared {
         Ok(r) => r,
         Err(code) => return ExitCode::from(code),
     };
     let talk = !args.quiet && !args.json;
+    if talk && run.loaded.tol.is_some() {
+        eprintln!(
+            "kpde: solving pilots for --tol {:e} ...",
+            run.loaded.tol.unwrap_or_default()
+        );
+    }
+    if let Err(e) = run.plan_tolerance() {
+        return failed(e, false);
+    }
     if !args.quiet {
         for w in run.warnings() {
             eprintln!("warning: {}: {w}", run.loaded.path.display());
@@ -200,7 +211,9 @@ fn check(args: CommonArgs) -> ExitCode {
     let Ok(s) = settings(&args, 1, true) else {
         return ExitCode::from(2);
     };
-    let report = Run::load(&file, overrides(&args, None), s, 1).and_then(|run| kpde::check::check(&run, &args.engine));
+    let report = Run::load(&file, overrides(&args, None), s, 1)
+        .and_then(|mut run| run.plan_tolerance().map(|_| run))
+        .and_then(|run| kpde::check::check(&run, &args.engine));
     match report {
         Ok(r) => {
             print!("{r}");

@@ -12,7 +12,6 @@
 
 use crate::problem::load::{load_str, Overrides};
 use crate::solve::{solve, SolveOptions, TimeStep};
-use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
 /// The Tables 3 and 4 of the method paper (the errata's reading of them): series, ν_h, ν_ε
@@ -58,128 +57,7 @@ pub fn paper_value(series: char, nu_h: i32, nu_eps: i32) -> Option<f64> {
         .map(|e| e.error)
 }
 
-/// The fitted model C₁ ε^a + C₂ h^b / ε^c.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ErrorFit {
-    /// C₁.
-    pub c1: f64,
-    /// a.
-    pub a: f64,
-    /// C₂.
-    pub c2: f64,
-    /// b.
-    pub b: f64,
-    /// c.
-    pub c: f64,
-    /// Root mean square of ln(e_i / model_i).
-    pub rms_log_residual: f64,
-    /// ln(e_i / model_i) per entry, in input order.
-    pub residuals: Vec<f64>,
-}
-
-impl ErrorFit {
-    /// The model's value.
-    pub fn eval(&self, h: f64, eps: f64) -> f64 {
-        self.c1 * eps.powf(self.a) + self.c2 * h.powf(self.b) / eps.powf(self.c)
-    }
-}
-
-fn model_log(p: &[f64], h: f64, eps: f64) -> f64 {
-    // ln(e^{p0} ε^{p1} + e^{p2} h^{p3} ε^{-p4}), evaluated stably.
-    let t1 = p[0] + p[1] * eps.ln();
-    let t2 = p[2] + p[3] * h.ln() - p[4] * eps.ln();
-    let m = t1.max(t2);
-    m + ((t1 - m).exp() + (t2 - m).exp()).ln()
-}
-
-fn cost(p: &[f64], data: &[(f64, f64, f64)]) -> f64 {
-    data.iter()
-        .map(|&(h, eps, e)| (e.ln() - model_log(p, h, eps)).powi(2))
-        .sum()
-}
-
-fn levenberg_marquardt(mut p: Vec<f64>, data: &[(f64, f64, f64)]) -> (Vec<f64>, f64) {
-    let n = p.len();
-    let mut lambda = 1e-3;
-    let mut current = cost(&p, data);
-    for _ in 0..500 {
-        // Residuals r_i = ln e_i − model_i and the Jacobian of the model by central differences.
-        let r = DVector::from_iterator(
-            data.len(),
-            data.iter().map(|&(h, eps, e)| e.ln() - model_log(&p, h, eps)),
-        );
-        let mut jac = DMatrix::zeros(data.len(), n);
-        for k in 0..n {
-            let step = 1e-6 * (1.0 + p[k].abs());
-            let mut up = p.clone();
-            let mut down = p.clone();
-            up[k] += step;
-            down[k] -= step;
-            for (i, &(h, eps, _)) in data.iter().enumerate() {
-                jac[(i, k)] = (model_log(&up, h, eps) - model_log(&down, h, eps)) / (2.0 * step);
-            }
-        }
-        let jtj = jac.transpose() * &jac;
-        let jtr = jac.transpose() * &r;
-        let mut improved = false;
-        for _ in 0..20 {
-            let mut a = jtj.clone();
-            for k in 0..n {
-                a[(k, k)] += lambda * (1.0 + jtj[(k, k)]);
-            }
-            let Some(delta) = a.lu().solve(&jtr) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let trial: Vec<f64> = p.iter().zip(delta.iter()).map(|(x, d)| x + d).collect();
-            let c = cost(&trial, data);
-            if c.is_finite() && c < current {
-                let gain = current - c;
-                p = trial;
-                current = c;
-                lambda = (lambda / 3.0).max(1e-12);
-                improved = gain > 1e-14 * (1.0 + current);
-                break;
-            }
-            lambda *= 4.0;
-        }
-        if !improved {
-            break;
-        }
-    }
-    (p, current)
-}
-
-/// Fit C₁ ε^a + C₂ h^b / ε^c to `(h, ε, error)` triples (at least five, all errors > 0).
-pub fn fit_error_model(data: &[(f64, f64, f64)]) -> Option<ErrorFit> {
-    let data: Vec<(f64, f64, f64)> = data.iter().copied().filter(|d| d.2 > 0.0 && d.2.is_finite()).collect();
-    if data.len() < 5 {
-        return None;
-    }
-    let mut best: Option<(Vec<f64>, f64)> = None;
-    // Starting points: a grid over the exponents, constants 1. None is the paper's answer.
-    for a in [1.0, 2.0, 4.0] {
-        for b in [2.0, 4.0, 6.0] {
-            for c in [2.0, 4.0, 6.0] {
-                let (p, cst) = levenberg_marquardt(vec![0.0, a, 0.0, b, c], &data);
-                if best.as_ref().is_none_or(|(_, bc)| cst < *bc) {
-                    best = Some((p, cst));
-                }
-            }
-        }
-    }
-    let (p, cst) = best?;
-    let residuals: Vec<f64> = data.iter().map(|&(h, eps, e)| e.ln() - model_log(&p, h, eps)).collect();
-    Some(ErrorFit {
-        c1: p[0].exp(),
-        a: p[1],
-        c2: p[2].exp(),
-        b: p[3],
-        c: p[4],
-        rms_log_residual: (cst / data.len() as f64).sqrt(),
-        residuals,
-    })
-}
+pub use crate::accuracy::fit::{fit_error_model, ErrorFit};
 
 /// The outcome of one (h, ε) entry of a sweep.
 #[derive(Clone, Debug)]

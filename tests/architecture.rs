@@ -14,6 +14,7 @@ const LAYERS: &[&[&str]] = &[
     &["stability", "calibrate", "problem"],
     &["solve"],
     &["distributed", "output"],
+    &["accuracy"],
     &["run", "sweep"],
     &["check"],
 ];

@@ -250,6 +250,13 @@ pub struct CommonArgs {
     /// zero edge of the box, or ceasing to be smooth ([checks] edge and smoothness = "stop").
     #[arg(long)]
     pub strict: bool,
+    /// Choose h and eps for this L∞ error of [ρ] at t_end (replaces [discretisation] tol): pilot
+    /// solves around the file's h and eps fit the error model, the cheapest choice meeting it runs.
+    #[arg(long, value_name = "TOL", allow_hyphen_values = true)]
+    pub tol: Option<String>,
+    /// Do not estimate the error from two companion solves (error_estimate is then null).
+    #[arg(long)]
+    pub no_estimate: bool,
     /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,
     /// --set 'pde.f="rho_x"' (repeatable; applied after the file, before the options above).
     #[arg(long, value_name = "KEY=VALUE", allow_hyphen_values = true)]

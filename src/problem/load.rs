@@ -58,6 +58,9 @@ pub struct Overrides {
     pub cfl: Option<String>,
     /// `--scheme`.
     pub scheme: Option<String>,
+    /// `--tol`.
+    #[serde(default)]
+    pub tol: Option<String>,
     /// `--out`.
     #[serde(skip)]
     pub out: Option<PathBuf>,
@@ -155,6 +158,8 @@ pub struct Loaded {
     pub exact_expr: Option<Expr>,
     /// Compiled derivatives: outputs ∂f/∂ρ, ∂f/∂ρ_x1, … (for the stable step).
     pub derivatives: Arc<Program>,
+    /// The tolerance asked for (`[discretisation] tol`, `--tol`).
+    pub tol: Option<f64>,
 }
 
 impl Loaded {
@@ -621,6 +626,25 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         )?,
     };
 
+    let tol = match (&ov.tol, &spec.discretisation.tol) {
+        (Some(s), _) => Some(("--tol", option("--tol", s)?, format!("--tol {s}"))),
+        (None, Some(t)) => Some((
+            "discretisation.tol",
+            constant("discretisation.tol", t)?,
+            format!("tol = {t}"),
+        )),
+        (None, None) => None,
+    };
+    let tol = match tol {
+        Some((key, v, text)) if !(v > 0.0 && v.is_finite()) => {
+            return Err(cx.err(
+                key,
+                format!("{text} = {v}; expected a positive finite number (the L∞ error of [ρ] at t_end to reach)"),
+            ))
+        }
+        t => t.map(|t| t.1),
+    };
+
     if eps <= h {
         let (ek, hk) = (
             if ov.eps.is_some() {
@@ -844,5 +868,6 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         initial_expr,
         exact_expr,
         derivatives: derivatives_for_check,
+        tol,
     })
 }

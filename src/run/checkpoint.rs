@@ -146,6 +146,7 @@ impl ResumeInfo {
             // A resumed run continues from the checkpoint's state.
             initial: None,
             write_checkpoint: base.write_checkpoint,
+            estimate: base.estimate,
         })
     }
 

@@ -56,6 +56,9 @@ pub struct Settings {
     /// Write a checkpoint when interrupted (the Python binding turns this off when it was
     /// asked to write no files).
     pub write_checkpoint: bool,
+    /// Estimate the error of \[ρ\] at t_end from two companion solves
+    /// ([`crate::accuracy::estimate`]; `--no-estimate` turns it off).
+    pub estimate: bool,
 }
 
 impl Default for Settings {
@@ -71,6 +74,7 @@ impl Default for Settings {
             overlap_exchange: true,
             initial: None,
             write_checkpoint: true,
+            estimate: true,
         }
     }
 }
@@ -396,6 +400,8 @@ pub struct Run {
     pub resume: Option<ResumeInfo>,
     /// The memory estimate the guard accepted.
     pub memory: MemoryEstimate,
+    /// What `--tol` chose ([`Run::plan_tolerance`]).
+    pub plan: Option<crate::accuracy::Plan>,
 }
 
 impl Run {
@@ -448,7 +454,49 @@ impl Run {
             overrides,
             resume,
             memory,
+            plan: None,
         })
+    }
+
+    /// With a tolerance (`--tol`, `[discretisation] tol`): solve the pilots, choose (h, ε)
+    /// ([`crate::accuracy::plan`]) and make them this run's, under the memory guard. Without
+    /// one, nothing. Refused (exit 2) when the choice needs more memory than the limit or no
+    /// choice meets the tolerance.
+    pub fn plan_tolerance(&mut self) -> Result<(), RunError> {
+        let Some(tol) = self.loaded.tol else {
+            return Ok(());
+        };
+        let file = self.loaded.path.display().to_string();
+        if self.resume.is_some() {
+            return Ok(());
+        }
+        let options = self.solve_options();
+        let l = &self.loaded;
+        let plan = crate::accuracy::plan(&crate::accuracy::PlanRequest {
+            problem: &l.problem,
+            disc: &l.discretisation(),
+            options: &options,
+            order: l.kernel_settings.order,
+            tol,
+        })
+        .map_err(|e| RunError::Refused {
+            file: file.clone(),
+            what: e.to_string(),
+        })?;
+        self.loaded.h = plan.h;
+        self.loaded.eps = plan.eps;
+        self.memory = resource_guard(&self.loaded, self.settings.max_memory, 1).map_err(|e| match e {
+            RunError::Refused { what, .. } => RunError::Refused {
+                file: file.clone(),
+                what: format!(
+                    "--tol {tol:e} needs h = {:.6e}, eps = {:.6e} (predicted error {:.2e}); {what}",
+                    plan.h, plan.eps, plan.predicted_error
+                ),
+            },
+            e => e,
+        })?;
+        self.plan = Some(plan);
+        Ok(())
     }
 
     /// Warnings about the regime of the discretisation (eps/h, a fixed step above the stable
@@ -513,6 +561,10 @@ impl Run {
         s.hoist = self.settings.hoist;
         s.fold = self.settings.fold;
         s.resumed = self.resume.is_some();
+        if let Some(p) = &self.plan {
+            s.total_seconds += p.pilot_seconds;
+            s.tolerance = Some(p.clone());
+        }
         s
     }
 
@@ -572,6 +624,7 @@ impl Run {
             crate::output::snapshots::SnapshotWriter::new(&o.dir, grid.clone(), o.every, true, &l.problem.title)
         });
         let mut observer = RunObserver::new(writer, progress, cancel, self.resume.as_ref())?;
+        observer.keep_final = self.settings.estimate;
         let result = solve_observed(&l.problem, &l.discretisation(), &self.solve_options(), &mut observer);
         let sol = match result {
             Ok(s) => s,
@@ -600,6 +653,18 @@ impl Run {
             Err(e) => return Err(self.failure(e, &observer.warnings)),
         };
         let mut summary = self.summary(sol);
+        if let Some(recon) = observer.final_recon.take() {
+            let options = self.solve_options();
+            summary.error_estimate = Some(crate::accuracy::estimate(&crate::accuracy::RunResult {
+                problem: &l.problem,
+                disc: &l.discretisation(),
+                options: &options,
+                order: l.kernel_settings.order,
+                recon: &recon,
+                wall_seconds: summary.wall_seconds,
+            }));
+            summary.total_seconds += summary.error_estimate.as_ref().map_or(0.0, |e| e.seconds);
+        }
         if let Some(w) = observer.writer.as_mut() {
             w.finish();
             if let Some(e) = &w.error {
@@ -653,6 +718,12 @@ pub(crate) struct RunObserver<'a> {
     cancel: &'a Cancel,
     /// The guards' warnings so far (a resumed run starts with the interrupted run's).
     pub(crate) warnings: Vec<GuardWarning>,
+    /// Keep \[ρ\] of the final step (for the error estimate).
+    pub(crate) keep_final: bool,
+    /// It, once the run has finished.
+    pub(crate) final_recon: Option<Vec<f64>>,
+    /// Whether the snapshot writer asked for the snapshot being delivered.
+    writer_wants: std::cell::Cell<bool>,
 }
 
 impl<'a> RunObserver<'a> {
@@ -670,6 +741,9 @@ impl<'a> RunObserver<'a> {
             progress,
             cancel,
             warnings: resume.map(|r| r.solver.guards.warnings.clone()).unwrap_or_default(),
+            keep_final: false,
+            final_recon: None,
+            writer_wants: std::cell::Cell::new(false),
         })
     }
 }
@@ -682,10 +756,12 @@ impl Observer for RunObserver<'_> {
         self.progress.step(t, step, dt, linf_error);
     }
     fn wants_snapshot(&self, t: f64, last: bool) -> bool {
-        self.writer.as_ref().is_some_and(|w| w.wants_snapshot(t, last))
+        let writer = self.writer.as_ref().is_some_and(|w| w.wants_snapshot(t, last));
+        self.writer_wants.set(writer);
+        writer || (self.keep_final && last)
     }
     fn needs_reconstruction(&self) -> bool {
-        self.writer.is_some()
+        self.writer.is_some() || self.keep_final
     }
     fn should_stop(&self) -> bool {
         self.cancel.is_cancelled()
@@ -695,8 +771,12 @@ impl Observer for RunObserver<'_> {
         self.progress.warning(w);
     }
     fn snapshot(&mut self, t: f64, step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
-        if let Some(w) = self.writer.as_mut() {
+        if let Some(w) = self.writer.as_mut().filter(|_| self.writer_wants.get()) {
             w.snapshot(t, step, state, recon, exact);
+        }
+        if self.keep_final {
+            // The last snapshot delivered is the final step's.
+            self.final_recon = Some(recon.to_vec());
         }
     }
 }

@@ -196,6 +196,13 @@ pub struct Summary {
     /// A distributed run's figures.
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     pub distribution: Option<Distribution>,
+    /// The estimate of linf_error_final from companion solves (null when turned off).
+    pub error_estimate: Option<crate::accuracy::ErrorEstimate>,
+    /// What `--tol` chose, and from which pilots.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<crate::accuracy::Plan>,
+    /// Seconds of everything: pilots (with `--tol`), the time loop, the estimate.
+    pub total_seconds: f64,
     /// The solver's result (not serialised; the state is in `state.bin`).
     #[serde(skip)]
     pub solution: Solution,
@@ -279,6 +286,9 @@ impl Summary {
             files: None,
             resumed: false,
             distribution: None,
+            error_estimate: None,
+            tolerance: None,
+            total_seconds: sol.wall_seconds,
             solution: sol,
         }
     }
@@ -351,6 +361,23 @@ impl std::fmt::Display for Summary {
                 )?;
             }
             None => writeln!(f, "  error    (no exact solution given)")?,
+        }
+        match &self.error_estimate {
+            Some(e) => writeln!(f, "  estimate {e}")?,
+            None => writeln!(f, "  estimate (turned off)")?,
+        }
+        if let Some(p) = &self.tolerance {
+            writeln!(
+                f,
+                "  --tol    {:e}: chose h = {:.6e}, eps = {:.6e} (predicted error {:.2e}, {:.3} s) from {} pilots in {:.3} s",
+                p.tol,
+                p.h,
+                p.eps,
+                p.predicted_error,
+                p.predicted_seconds,
+                p.pilots.len(),
+                p.pilot_seconds
+            )?;
         }
         writeln!(
             f,

@@ -1,0 +1,386 @@
+//! How accurate a run is when nothing tells us: an a-posteriori estimate of the L∞ error
+//! of \[ρ\] at t_end from two cheap companion solves ([`estimate`]), and the choice of
+//! (h, ε) that reaches a requested tolerance at the least predicted cost ([`plan`]).
+//!
+//! # The estimate
+//!
+//! The scheme's error behaves like C₁ ε^a + C₂ h^b / ε^c (the method paper's §6 fit:
+//! a ≈ 3.2, b ≈ 3.8, c ≈ 4.4 for its order-4 kernel). Along the path
+//! (h, ε) → (λh, √λ ε) both terms grow by about the same factor, since b ≈ (a + c)/2:
+//! the run's error function e(x) becomes ≈ r·e(x) with r = λ^{a/2}. A companion solve
+//! on that path therefore gives e ≈ ([ρ]_λ − [ρ]) / (r − 1) pointwise, at the grid points
+//! the two grids share. A second companion at 2λ checks the premise: from the two
+//! differences the growth exponent along the path is observed, and the estimate is
+//! vouched for only when the observed exponent changes it by at most a factor 2 (else the
+//! companions are not in the asymptotic range, or the two terms do not scale alike).
+//!
+//! The model exponent is a = order − 1/2 (the rate the paper's analysis leads one to
+//! expect, and within 10 % of its fit for both of its series). λ is 2, or 4 in 1-D,
+//! where the companions' cost ratio λ^{-2} would otherwise make them a third of the run;
+//! the companions cost about λ^{-(3n+1)/2} of the run each in n dimensions.
+//!
+//! What the estimate does not see: a time error that does not shrink with ε (a fixed
+//! `dt` in the file stays the same in the companions and cancels), and errors that do
+//! not shrink along the path at all (a solution that has left the box, a shock).
+
+pub mod fit;
+mod plan;
+
+pub use plan::{plan, Pilot, Plan, PlanError, PlanModel, PlanRequest};
+
+use crate::grid::Grid;
+use crate::guards::{GuardAction, Guards};
+use crate::problem::Problem;
+use crate::rhs::Discretisation;
+use crate::solve::{solve_observed, Observer, Solution, SolveError, SolveOptions};
+use serde::Serialize;
+
+/// The factor an estimate may move by under the observed exponent and still be vouched for.
+pub const VOUCH_FACTOR: f64 = 2.0;
+
+/// One companion solve of an estimate.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Companion {
+    /// Its grid spacing.
+    pub h: f64,
+    /// Its kernel scale.
+    pub eps: f64,
+    /// max over the shared grid points of |[ρ]_companion − [ρ]_run| at t_end.
+    pub max_difference: f64,
+    /// Seconds of its solve.
+    pub wall_seconds: f64,
+}
+
+/// An estimate of a run's `linf_error_final`, or why there is none.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct ErrorEstimate {
+    /// The estimated L∞ error of \[ρ\] at t_end (None: not available, see `note`).
+    pub value: Option<f64>,
+    /// How it was obtained.
+    pub method: String,
+    /// True when the companions agree with the model's growth rate (the estimate is in
+    /// its asymptotic range); false: treat `value` as a rough indication only.
+    pub vouched: bool,
+    /// Why it is not vouched for, or not available.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+    /// The path factor λ: companions at (λh, √λ ε) and (2λh, √(2λ) ε).
+    pub lambda: f64,
+    /// The model's exponent a/2 of the error's growth along the path.
+    pub model_exponent: f64,
+    /// The exponent the two companions show.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub observed_exponent: Option<f64>,
+    /// The estimate with the observed exponent instead of the model's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub value_observed_exponent: Option<f64>,
+    /// The companion solves.
+    pub companions: Vec<Companion>,
+    /// Seconds spent on the estimate.
+    pub seconds: f64,
+    /// Those seconds over the run's time loop.
+    pub share_of_run: f64,
+}
+
+impl ErrorEstimate {
+    /// No estimate, for `reason`.
+    pub fn unavailable(reason: impl Into<String>) -> ErrorEstimate {
+        ErrorEstimate {
+            value: None,
+            method: METHOD.into(),
+            vouched: false,
+            note: Some(reason.into()),
+            lambda: 0.0,
+            model_exponent: 0.0,
+            observed_exponent: None,
+            value_observed_exponent: None,
+            companions: Vec::new(),
+            seconds: 0.0,
+            share_of_run: 0.0,
+        }
+    }
+}
+
+impl std::fmt::Display for ErrorEstimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.value {
+            None => write!(f, "none ({})", self.note.as_deref().unwrap_or("unavailable")),
+            Some(v) => {
+                write!(
+                    f,
+                    "linf_error_final ≈ {v:.2e} (companions at {}h and {}h, {:.3} s = {:.0} % of the run)",
+                    self.lambda,
+                    2.0 * self.lambda,
+                    self.seconds,
+                    100.0 * self.share_of_run
+                )?;
+                match (&self.note, self.vouched) {
+                    (_, true) => Ok(()),
+                    (Some(n), false) => write!(f, "; NOT VOUCHED FOR: {n}"),
+                    (None, false) => write!(f, "; not vouched for"),
+                }
+            }
+        }
+    }
+}
+
+const METHOD: &str = "Richardson along (λh, √λ·ε): ([ρ]_companion − [ρ]) / (λ^(a/2) − 1) at the shared grid points, \
+                      a = kernel order − 1/2, checked by a second companion at 2λ";
+
+/// The model's error exponent a for a kernel of `order`.
+pub fn model_a(order: usize) -> f64 {
+    order as f64 - 0.5
+}
+
+/// The path factor for a run in `dim` dimensions: 2, or 4 when the companions at 2 would
+/// cost more than 15 % of the run (1-D).
+pub fn path_lambda(dim: usize) -> f64 {
+    let share = |l: f64| l.powf(-(3.0 * dim as f64 + 1.0) / 2.0) * (1.0 + 2f64.powf(-(3.0 * dim as f64 + 1.0) / 2.0));
+    if share(2.0) <= 0.15 {
+        2.0
+    } else {
+        4.0
+    }
+}
+
+/// Keeps \[ρ\] of the final step.
+#[derive(Default)]
+pub struct FinalReconstruction(pub Option<Vec<f64>>);
+
+impl Observer for FinalReconstruction {
+    fn wants_snapshot(&self, _t: f64, last: bool) -> bool {
+        last
+    }
+    fn needs_reconstruction(&self) -> bool {
+        true
+    }
+    fn snapshot(&mut self, _t: f64, _step: u64, _state: &[f64], recon: &[f64], _exact: Option<&[f64]>) {
+        self.0 = Some(recon.to_vec());
+    }
+}
+
+/// A solve of `problem` at (h, ε) and its final \[ρ\]; no guards, no error tracking unless
+/// `track`, no checkpoint.
+pub fn solve_at(
+    problem: &Problem,
+    disc: &Discretisation,
+    options: &SolveOptions,
+    h: f64,
+    eps: f64,
+    track: bool,
+) -> Result<(Solution, Vec<f64>), SolveError> {
+    let disc = Discretisation {
+        kernel: disc.kernel.clone(),
+        h,
+        eps,
+    };
+    let options = SolveOptions {
+        track_errors: track,
+        resume: None,
+        initial: None,
+        guards: Guards {
+            edge: GuardAction::Off,
+            smoothness: GuardAction::Off,
+            ..options.guards
+        },
+        ..options.clone()
+    };
+    let mut keep = FinalReconstruction::default();
+    let sol = solve_observed(problem, &disc, &options, &mut keep)?;
+    let recon = keep.0.unwrap_or_default();
+    Ok((sol, recon))
+}
+
+/// max over the points of `coarse` of |coarse − fine| (both grids over the same box, the
+/// coarse spacing an integer multiple of the fine one). None when the grids do not nest.
+pub fn max_difference(fine: &Grid, fine_values: &[f64], coarse: &Grid, coarse_values: &[f64]) -> Option<f64> {
+    let k = coarse.h() / fine.h();
+    let ki = k.round();
+    if (k - ki).abs() > 1e-9 || ki < 1.0 || fine.dim() != coarse.dim() {
+        return None;
+    }
+    let ki = ki as i64;
+    let dim = coarse.dim();
+    let mut idx = vec![0usize; dim];
+    let mut worst = 0.0f64;
+    for (j, &c) in coarse_values.iter().enumerate() {
+        coarse.unflatten(j, &mut idx);
+        let mut flat = 0usize;
+        for d in 0..dim {
+            let global = (coarse.first_index()[d] + idx[d] as i64) * ki;
+            let local = global - fine.first_index()[d];
+            if local < 0 || local as usize >= fine.shape()[d] {
+                return None;
+            }
+            flat += local as usize * fine.strides()[d];
+        }
+        let diff = (c - fine_values[flat]).abs();
+        if diff.is_nan() {
+            return None;
+        }
+        worst = worst.max(diff);
+    }
+    Some(worst)
+}
+
+/// The exponent q with ((2λ)^q − 1) / (λ^q − 1) = `ratio` (> 2^q·… increasing in q), if any
+/// in (0, 40).
+pub fn observed_exponent(lambda: f64, ratio: f64) -> Option<f64> {
+    let g = |q: f64| ((2.0 * lambda).powf(q) - 1.0) / (lambda.powf(q) - 1.0);
+    // g increases from log(2λ)/log(λ) at q → 0 towards 2^q.
+    let (mut lo, mut hi) = (1e-6, 40.0);
+    if !(ratio > g(lo) && ratio < g(hi)) {
+        return None;
+    }
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if g(mid) < ratio {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(0.5 * (lo + hi))
+}
+
+/// The inputs of an estimate: the run's problem, discretisation and options, its final
+/// \[ρ\] on its grid and its loop's seconds.
+pub struct RunResult<'a> {
+    /// The problem.
+    pub problem: &'a Problem,
+    /// Its discretisation.
+    pub disc: &'a Discretisation,
+    /// The run's solver options (the companions use them, without guards or checkpoint).
+    pub options: &'a SolveOptions,
+    /// The kernel's order.
+    pub order: usize,
+    /// \[ρ\] at t_end at the run's grid points.
+    pub recon: &'a [f64],
+    /// Seconds of the run's time loop.
+    pub wall_seconds: f64,
+}
+
+/// Estimate the run's `linf_error_final` from two companion solves (module docs).
+pub fn estimate(run: &RunResult) -> ErrorEstimate {
+    let started = std::time::Instant::now();
+    if run.options.initial.is_some() {
+        return ErrorEstimate::unavailable("the run started from given coefficients, which the companions do not have");
+    }
+    let p = run.problem;
+    let (h, eps) = (run.disc.h, run.disc.eps);
+    let Ok(grid) = p.grid(h) else {
+        return ErrorEstimate::unavailable("the run's grid could not be built");
+    };
+    if grid.len() != run.recon.len() {
+        return ErrorEstimate::unavailable("the run's final reconstruction is missing");
+    }
+    let lambda = path_lambda(p.dim);
+    let q = model_a(run.order) / 2.0;
+    let mut companions = Vec::new();
+    for l in [lambda, 2.0 * lambda] {
+        let (hc, ec) = (l * h, l.sqrt() * eps);
+        let Ok(cgrid) = p.grid(hc) else {
+            return ErrorEstimate::unavailable(format!(
+                "a companion grid with h = {hc} does not fit the box (a periodic axis's length must be a multiple of it)"
+            ));
+        };
+        if cgrid.shape().iter().any(|&s| s < 4) {
+            return ErrorEstimate::unavailable(format!(
+                "the companion grid h = {hc} has fewer than 4 points on an axis"
+            ));
+        }
+        let t0 = std::time::Instant::now();
+        let (_, recon) = match solve_at(p, run.disc, run.options, hc, ec, false) {
+            Ok(r) => r,
+            Err(e) => {
+                return ErrorEstimate::unavailable(format!("the companion solve at h = {hc}, eps = {ec} failed: {e}"))
+            }
+        };
+        let Some(d) = max_difference(&grid, run.recon, &cgrid, &recon) else {
+            return ErrorEstimate::unavailable(format!("the companion grid h = {hc} does not nest in the run's grid"));
+        };
+        companions.push(Companion {
+            h: hc,
+            eps: ec,
+            max_difference: d,
+            wall_seconds: t0.elapsed().as_secs_f64(),
+        });
+    }
+    let (d1, d2) = (companions[0].max_difference, companions[1].max_difference);
+    let value = d1 / (lambda.powf(q) - 1.0);
+    let observed = if d1 > 0.0 {
+        observed_exponent(lambda, d2 / d1)
+    } else {
+        None
+    };
+    let value_observed = observed.map(|qo| d1 / (lambda.powf(qo) - 1.0));
+    let note = match value_observed {
+        None => Some(format!(
+            "the companions do not grow apart as a power of the path factor (differences {d1:.2e} at {lambda}h, {d2:.2e} at {}h): \
+             not in the asymptotic range",
+            2.0 * lambda
+        )),
+        Some(vo) if vo > VOUCH_FACTOR * value || vo < value / VOUCH_FACTOR => Some(format!(
+            "the companions' observed exponent {:.2} is far from the model's {q:.2} (it would give {vo:.2e}): \
+             outside the asymptotic range, or the error terms do not scale alike",
+            observed.unwrap_or(f64::NAN)
+        )),
+        Some(_) => None,
+    };
+    let seconds = started.elapsed().as_secs_f64();
+    ErrorEstimate {
+        value: Some(value),
+        method: METHOD.into(),
+        vouched: note.is_none(),
+        note,
+        lambda,
+        model_exponent: q,
+        observed_exponent: observed,
+        value_observed_exponent: value_observed,
+        companions,
+        seconds,
+        share_of_run: if run.wall_seconds > 0.0 {
+            seconds / run.wall_seconds
+        } else {
+            0.0
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_observed_exponent_inverts_the_power_law() {
+        for lambda in [2.0f64, 4.0] {
+            for q in [0.5, 1.0, 1.75, 3.0] {
+                let ratio = ((2.0 * lambda).powf(q) - 1.0) / (lambda.powf(q) - 1.0);
+                let got = observed_exponent(lambda, ratio).unwrap();
+                assert!((got - q).abs() < 1e-9, "λ {lambda} q {q}: {got}");
+            }
+            // Differences that shrink towards the coarser companion fit no power law.
+            assert_eq!(observed_exponent(lambda, 0.9), None);
+        }
+    }
+
+    #[test]
+    fn the_path_factor_keeps_the_companions_cheap() {
+        assert_eq!(path_lambda(1), 4.0);
+        assert_eq!(path_lambda(2), 2.0);
+        assert_eq!(path_lambda(3), 2.0);
+    }
+
+    #[test]
+    fn differences_are_taken_at_the_shared_points() {
+        let fine = Grid::new(&[-1.0], &[1.0], 0.25).unwrap();
+        let coarse = Grid::new(&[-1.0], &[1.0], 0.5).unwrap();
+        let fv: Vec<f64> = (0..fine.len()).map(|i| fine.coord(0, i)).collect();
+        let mut cv: Vec<f64> = (0..coarse.len()).map(|i| coarse.coord(0, i)).collect();
+        assert_eq!(max_difference(&fine, &fv, &coarse, &cv), Some(0.0));
+        cv[1] += 0.125;
+        assert_eq!(max_difference(&fine, &fv, &coarse, &cv), Some(0.125));
+        let odd = Grid::new(&[-1.0], &[1.0], 0.3).unwrap();
+        assert_eq!(max_difference(&fine, &fv, &odd, &vec![0.0; odd.len()]), None);
+    }
+}

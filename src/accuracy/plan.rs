@@ -1,0 +1,385 @@
+//! `--tol`: pilot solves on a coarse lattice fit the error model's constants, and the
+//! (h, ε) with the least predicted cost whose predicted error meets the tolerance is chosen.
+//!
+//! The lattice: level s has h = h₀·2^s and three scales ε = ε₀·2^{s/2}·{2^{-1/2}, 1, 2^{1/2}}
+//! around the estimate's path through the file's (h₀, ε₀). Levels are solved from coarse to
+//! fine. After each, the constants C₁, C₂ of C₁ ε^a + C₂ h^b / ε^c are fitted to the
+//! pilots of the last two levels, with the exponents held (a from the kernel's order as
+//! in [`super::model_a`] less 0.3, which gives the paper's 3.2 for order 4; b = 3.8 and
+//! c = 4.4 from the paper's fit), and the cheapest (h, ε) meeting the tolerance under that
+//! model is found. The next, finer level is solved only while it would cost at most an
+//! eighth of that choice: the pilots stay a small share of the run and the last step of
+//! extrapolation stays short.
+//!
+//! A pilot's error is its exact error when the problem has an exact solution, else the
+//! companion estimate of [`super::estimate`]. Cost is counted in the cost model's units
+//! (grid points × the cheaper engine's work per point × right-hand sides) and turned into
+//! seconds by the pilots' own measured rate.
+
+use super::fit::{fit_constants, ErrorFit};
+use super::{estimate, solve_at, RunResult};
+use crate::integrate::TimeStep;
+use crate::problem::Problem;
+use crate::rhs::Discretisation;
+use crate::solve::SolveOptions;
+use crate::stencil::{cost, Stencil};
+use serde::Serialize;
+
+/// The paper's exponents b and c of the h-term (§6, series A).
+pub const PAPER_B: f64 = 3.8;
+/// See [`PAPER_B`].
+pub const PAPER_C: f64 = 4.4;
+/// The smallest eps/h a choice may have (unless the file's own is smaller).
+pub const MIN_RATIO: f64 = 16.0;
+/// Levels of pilots at most.
+pub const MAX_LEVELS: usize = 8;
+/// A finer pilot level is solved only while it costs at most this share of the choice.
+pub const PILOT_SHARE: f64 = 1.0 / 8.0;
+
+/// What to plan for.
+pub struct PlanRequest<'a> {
+    /// The problem.
+    pub problem: &'a Problem,
+    /// The file's discretisation (its kernel, h₀ and ε₀ anchor the lattice).
+    pub disc: &'a Discretisation,
+    /// The solver options of the run (the pilots use them).
+    pub options: &'a SolveOptions,
+    /// The kernel's order.
+    pub order: usize,
+    /// The tolerance on linf_error_final.
+    pub tol: f64,
+}
+
+/// One pilot solve.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Pilot {
+    /// Its h.
+    pub h: f64,
+    /// Its ε.
+    pub eps: f64,
+    /// Its linf_error_final (exact, or estimated).
+    pub error: f64,
+    /// "exact" or "estimated".
+    pub error_source: &'static str,
+    /// Seconds of the solve (set-up included, and its estimate's companions).
+    pub seconds: f64,
+    /// Seconds of its time loop alone.
+    pub loop_seconds: f64,
+    /// The cost model's units of the solve.
+    pub units: f64,
+}
+
+/// The fitted model the choice was made with.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct PlanModel {
+    /// C₁.
+    pub c1: f64,
+    /// a (held).
+    pub a: f64,
+    /// C₂.
+    pub c2: f64,
+    /// b (held).
+    pub b: f64,
+    /// c (held).
+    pub c: f64,
+    /// Root mean square of ln(error / model) over the pilots fitted.
+    pub rms_log_residual: f64,
+    /// The pilots fitted (the last two levels).
+    pub fitted_pilots: usize,
+}
+
+/// The choice for a tolerance.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct Plan {
+    /// The tolerance.
+    pub tol: f64,
+    /// Chosen h.
+    pub h: f64,
+    /// Chosen ε.
+    pub eps: f64,
+    /// The step the run will take (None: chosen by the stable-step rule as it goes).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dt: Option<f64>,
+    /// The model's error at the choice.
+    pub predicted_error: f64,
+    /// The predicted seconds of the run's time loop.
+    pub predicted_seconds: f64,
+    /// The model.
+    pub model: PlanModel,
+    /// Every pilot, coarse to fine.
+    pub pilots: Vec<Pilot>,
+    /// Seconds of all pilots.
+    pub pilot_seconds: f64,
+}
+
+/// Why there is no plan.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    /// The tolerance is not a positive finite number.
+    #[error("--tol {0}: expected a positive finite number (the L∞ error of [ρ] at t_end to reach)")]
+    BadTolerance(f64),
+    /// Too few pilots could be solved.
+    #[error("the pilot solves gave too few usable errors to fit the error model ({0})")]
+    NoPilots(String),
+    /// The model cannot meet the tolerance within the grids considered.
+    #[error(
+        "no (h, eps) within 2^-20 of the box and eps/h ≤ 1024 meets --tol {tol:e} under the fitted model \
+         {c1:.3e}·eps^{a} + {c2:.3e}·h^{b}/eps^{c}"
+    )]
+    Unreachable {
+        /// The tolerance.
+        tol: f64,
+        /// C₁.
+        c1: f64,
+        /// a.
+        a: f64,
+        /// C₂.
+        c2: f64,
+        /// b.
+        b: f64,
+        /// c.
+        c: f64,
+    },
+}
+
+/// The cost model's units of a solve at (h, ε); None when the grid cannot be built.
+fn units(req: &PlanRequest, h: f64, eps: f64, dt_over_eps: f64) -> Option<f64> {
+    let p = req.problem;
+    let grid = p.grid(h).ok()?;
+    let dim = p.dim;
+    let m = Stencil::half_width_for(req.disc.kernel.support() * eps, h);
+    // The stencil's offsets inside the support ball, half of them as (k, −k) pairs.
+    let ball = [1.0, std::f64::consts::PI / 4.0, std::f64::consts::PI / 6.0][dim - 1];
+    let pairs = (((2 * m + 1) as f64).powi(dim as i32) * ball / 2.0).max(1.0) as usize;
+    let direct = cost::direct_units(grid.len(), pairs, dim) * req.options.direct_over_fft;
+    let l: f64 = (0..dim)
+        .map(|d| cost::fft_length(grid.shape()[d], m, grid.periodic(d)))
+        .product();
+    let fft = cost::fft_units(l, dim + 1);
+    let dt = match req.options.time_step {
+        TimeStep::Fixed(dt) => dt,
+        TimeStep::EpsFraction(c) => c * eps,
+        _ => dt_over_eps * eps,
+    };
+    let rhs = (p.t_end / dt).ceil() * req.options.tableau.stages() as f64;
+    Some(direct.min(fft) * rhs)
+}
+
+/// Solve the pilot (h, ε) and measure or estimate its error.
+fn pilot(req: &PlanRequest, h: f64, eps: f64) -> Option<(Pilot, f64)> {
+    let exact = req.problem.exact.is_some();
+    let t0 = std::time::Instant::now();
+    let (sol, recon) = solve_at(req.problem, req.disc, req.options, h, eps, exact).ok()?;
+    let (error, source) = if exact {
+        (sol.errors.as_ref()?.linf_error_final, "exact")
+    } else {
+        let disc = Discretisation {
+            kernel: req.disc.kernel.clone(),
+            h,
+            eps,
+        };
+        let e = estimate(&RunResult {
+            problem: req.problem,
+            disc: &disc,
+            options: req.options,
+            order: req.order,
+            recon: &recon,
+            wall_seconds: sol.wall_seconds,
+        });
+        (e.value?, "estimated")
+    };
+    if !(error.is_finite() && error > 0.0) {
+        return None;
+    }
+    let dt_over_eps = sol.dt / eps;
+    let u = units(req, h, eps, dt_over_eps)?;
+    Some((
+        Pilot {
+            h,
+            eps,
+            error,
+            error_source: source,
+            seconds: t0.elapsed().as_secs_f64(),
+            loop_seconds: sol.wall_seconds,
+            units: u,
+        },
+        dt_over_eps,
+    ))
+}
+
+/// The cheapest (h, ε) under `fit` with a predicted error ≤ `tol`: (h, ε, units, error).
+fn cheapest(req: &PlanRequest, fit: &ErrorFit, dt_over_eps: f64) -> Option<(f64, f64, f64, f64)> {
+    let p = req.problem;
+    let width = (0..p.dim)
+        .map(|d| p.upper[d] - p.lower[d])
+        .fold(f64::INFINITY, f64::min);
+    let e0 = req.disc.eps;
+    let min_ratio = (e0 / req.disc.h).min(MIN_RATIO);
+    let mut best: Option<(f64, f64, f64, f64)> = None;
+    // ε over 2^-12 … 2^8 of the file's, in steps of 2^(1/16).
+    for k in -192..=128 {
+        let eps = e0 * 2f64.powf(k as f64 / 16.0);
+        let room = req.tol - fit.c1 * eps.powf(fit.a);
+        if room <= 0.0 {
+            continue;
+        }
+        let mut h = (room * eps.powf(fit.c) / fit.c2).powf(1.0 / fit.b);
+        // eps/h at least 16 (or the file's own ratio if that is smaller): below it the
+        // h-term grows far faster than the model says (the paper's Table 3 loses a factor
+        // 50 per halving of eps/h there), so the model cannot be trusted to choose it.
+        h = h.min(eps / min_ratio);
+        if eps / h > 1024.0 || h < width * 2f64.powi(-20) || h > width / 8.0 {
+            continue;
+        }
+        let h = fit_grid(p, h).unwrap_or(h);
+        let Some(u) = units(req, h, eps, dt_over_eps) else {
+            continue;
+        };
+        if best.is_none_or(|b| u < b.2) {
+            best = Some((h, eps, u, fit.eval(h, eps)));
+        }
+    }
+    best
+}
+
+/// The largest h ≤ `h` whose grid the box takes with companions at 2h, 4h and 8h: on
+/// periodic axes a period of a multiple of 8 points.
+fn fit_grid(p: &Problem, h: f64) -> Option<f64> {
+    let periodic: Vec<usize> = (0..p.dim)
+        .filter(|&d| p.boundary[d] == crate::grid::Boundary::Periodic)
+        .collect();
+    let &d = periodic.first()?;
+    let len = p.upper[d] - p.lower[d];
+    let n = ((len / h / 8.0).ceil() * 8.0).max(8.0);
+    let h = len / n;
+    // Every periodic axis must take it.
+    periodic
+        .iter()
+        .all(|&e| crate::grid::period_points(p.lower[e], p.upper[e], h).is_ok())
+        .then_some(h)
+}
+
+/// Plan a run meeting `req.tol` (module docs).
+pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
+    let tol = req.tol;
+    if !(tol > 0.0 && tol.is_finite()) {
+        return Err(PlanError::BadTolerance(tol));
+    }
+    let (h0, e0) = (req.disc.h, req.disc.eps);
+    let a = super::model_a(req.order) - 0.3;
+    let (b, c) = (PAPER_B, PAPER_C);
+    let p = req.problem;
+    // The coarsest level: 16 points on the shortest axis and eps/h ≥ 8 for its smallest ε
+    // (the paper's smallest ratio; coarser pilots are far from the asymptotic range). A file
+    // whose own eps/h is below that starts at its own h.
+    let width = (0..p.dim)
+        .map(|d| p.upper[d] - p.lower[d])
+        .fold(f64::INFINITY, f64::min);
+    let level_ok = |s: i32| {
+        let h = h0 * 2f64.powi(s);
+        let eps_min = e0 * 2f64.powf((s as f64 - 1.0) / 2.0);
+        width / h >= 16.0 && eps_min / h >= 8.0
+    };
+    let mut s = 0;
+    while s < 8 && level_ok(s + 1) {
+        s += 1;
+    }
+    let mut pilots: Vec<Pilot> = Vec::new();
+    // Pilot levels solved: s → the range of its pilots in `pilots`.
+    let mut levels: std::collections::BTreeMap<i32, std::ops::Range<usize>> = Default::default();
+    let mut dt_over_eps = f64::NAN;
+    let level_units = |s: i32, r: f64| -> f64 {
+        [-1.0, 0.0, 1.0]
+            .iter()
+            .filter_map(|j| units(req, h0 * 2f64.powi(s), e0 * 2f64.powf((s as f64 + j) / 2.0), r))
+            .sum()
+    };
+    let mut target = s as f64;
+    let mut next = Some(s);
+    while let Some(s) = next.take() {
+        let h = h0 * 2f64.powi(s);
+        let start = pilots.len();
+        for j in [-1.0, 0.0, 1.0] {
+            let eps = e0 * 2f64.powf((s as f64 + j) / 2.0);
+            if let Some((pl, r)) = pilot(req, h, eps) {
+                pilots.push(pl);
+                dt_over_eps = r;
+            }
+        }
+        levels.insert(s, start..pilots.len());
+        // Fit the two solved levels nearest the last choice (the finer one on a tie).
+        let mut near: Vec<i32> = levels.keys().copied().collect();
+        near.sort_by(|x, y| {
+            let (dx, dy) = ((*x as f64 - target).abs(), (*y as f64 - target).abs());
+            dx.total_cmp(&dy).then(x.cmp(y))
+        });
+        near.truncate(2);
+        let data: Vec<(f64, f64, f64)> = near
+            .iter()
+            .flat_map(|l| pilots[levels[l].clone()].iter().map(|p| (p.h, p.eps, p.error)))
+            .collect();
+        let Some(fit) = fit_constants(&data, a, b, c, false) else {
+            let finer = levels.keys().next().copied().unwrap_or(s) - 1;
+            if levels.len() < MAX_LEVELS {
+                next = Some(finer);
+            }
+            continue;
+        };
+        let choice = cheapest(req, &fit, dt_over_eps).ok_or(PlanError::Unreachable {
+            tol,
+            c1: fit.c1,
+            a,
+            c2: fit.c2,
+            b: fit.b,
+            c,
+        })?;
+        target = (choice.0 / h0).log2();
+        let (finest, coarsest) = (*levels.keys().next().unwrap_or(&s), *levels.keys().last().unwrap_or(&s));
+        let coarser_fits = h0 * 2f64.powi(coarsest + 1) <= width / 16.0;
+        if levels.len() == 1 {
+            // A second level, for the h-direction: the coarser one if the box takes it.
+            next = Some(if coarser_fits { coarsest + 1 } else { finest - 1 });
+        } else if levels.len() < MAX_LEVELS {
+            if target > coarsest as f64 + 0.5 && coarser_fits {
+                // The choice is coarser than every pilot: pilots there are cheaper still, and
+                // they replace an extrapolation into the range where the model is weakest.
+                next = Some(coarsest + 1);
+            } else if target < finest as f64 - 0.5 && level_units(finest - 1, dt_over_eps) <= PILOT_SHARE * choice.2 {
+                next = Some(finest - 1);
+            }
+        }
+        if next.is_some() {
+            continue;
+        }
+        let rates: Vec<f64> = pilots[levels[&near[0]].clone()]
+            .iter()
+            .map(|p| p.loop_seconds / p.units)
+            .collect();
+        let rate = rates.iter().copied().fold(f64::NAN, f64::max);
+        let fixed = match req.options.time_step {
+            TimeStep::Fixed(dt) => Some(dt),
+            TimeStep::EpsFraction(c) => Some(c * choice.1),
+            _ => None,
+        };
+        return Ok(Plan {
+            tol,
+            h: choice.0,
+            eps: choice.1,
+            dt: fixed,
+            predicted_error: choice.3,
+            predicted_seconds: rate * choice.2,
+            model: PlanModel {
+                c1: fit.c1,
+                a,
+                c2: fit.c2,
+                b: fit.b,
+                c,
+                rms_log_residual: fit.rms_log_residual,
+                fitted_pilots: data.len(),
+            },
+            pilot_seconds: pilots.iter().map(|p| p.seconds).sum(),
+            pilots,
+        });
+    }
+    Err(PlanError::NoPilots(format!("{} pilots gave an error", pilots.len())))
+}
