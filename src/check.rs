@@ -61,6 +61,27 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
     let mut lines: Vec<(String, String)> = Vec::new();
     let mut put = |label: &str, text: String| lines.push((label.to_string(), text));
     put("problem", format!("{} ({file})", p.title));
+    if let Some(plan) = &run.plan {
+        put(
+            "--tol",
+            format!(
+                "{:e}: chose h = {:.6e}, eps = {:.6e} (predicted error {:.2e}, about {:.3} s), from {} pilots in {:.3} s; \
+                 model {:.3e}·eps^{} + {:.3e}·h^{}/eps^{}",
+                plan.tol,
+                plan.h,
+                plan.eps,
+                plan.predicted_error,
+                plan.predicted_seconds,
+                plan.pilots.len(),
+                plan.pilot_seconds,
+                plan.model.c1,
+                plan.model.a,
+                plan.model.c2,
+                plan.model.b,
+                plan.model.c
+            ),
+        );
+    }
     put("dimension", format!("{dim}"));
     put(
         "domain",

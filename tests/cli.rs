@@ -773,7 +773,15 @@ fn sigint_stops_with_a_checkpoint_and_resume_ends_bitwise_like_an_uninterrupted_
     for (k, v) in a.as_object().unwrap() {
         // Figures of the process rather than of the result: the time, and the share of
         // instructions folding skipped (the resumed process counts only its own part).
-        if k == "wall_seconds" || k == "fold_skipped" {
+        if k == "wall_seconds" || k == "fold_skipped" || k == "total_seconds" {
+            continue;
+        }
+        if k == "error_estimate" {
+            // Its companions are solved afresh by the resumed process: the same figures,
+            // other seconds.
+            for f in ["value", "vouched", "observed_exponent", "note"] {
+                assert_eq!(v.get(f), b[k].get(f), "error_estimate.{f} differs");
+            }
             continue;
         }
         assert_eq!(Some(v), b.get(k), "summary field {k} differs");

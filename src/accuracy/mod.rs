@@ -35,6 +35,9 @@ use crate::rhs::Discretisation;
 use crate::solve::{solve_observed, Observer, Solution, SolveError, SolveOptions};
 use serde::Serialize;
 
+/// The smallest eps/h of a companion for the estimate to be vouched for.
+pub const MIN_COMPANION_RATIO: f64 = 4.0;
+
 /// The factor an estimate may move by under the observed exponent and still be vouched for.
 pub const VOUCH_FACTOR: f64 = 2.0;
 
@@ -289,6 +292,13 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
                 "the companion grid h = {hc} has fewer than 4 points on an axis"
             ));
         }
+        let m = crate::stencil::Stencil::half_width_for(run.disc.kernel.support() * ec, hc);
+        if (0..p.dim).any(|d| cgrid.periodic(d) && 2 * m + 1 > cgrid.shape()[d]) {
+            return ErrorEstimate::unavailable(format!(
+                "the companion stencil (2m + 1 = {}) at h = {hc}, eps = {ec} is wider than its periodic axis",
+                2 * m + 1
+            ));
+        }
         let t0 = std::time::Instant::now();
         let (_, recon) = match solve_at(p, run.disc, run.options, hc, ec, false) {
             Ok(r) => r,
@@ -314,7 +324,12 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         None
     };
     let value_observed = observed.map(|qo| d1 / (lambda.powf(qo) - 1.0));
+    let coarse_ratio = companions[1].eps / companions[1].h;
     let note = match value_observed {
+        _ if coarse_ratio < MIN_COMPANION_RATIO => Some(format!(
+            "the coarser companion has eps/h = {coarse_ratio:.2}, below {MIN_COMPANION_RATIO}: \
+             too few points per kernel width to be in the asymptotic range (use a larger eps/h)"
+        )),
         None => Some(format!(
             "the companions do not grow apart as a power of the path factor (differences {d1:.2e} at {lambda}h, {d2:.2e} at {}h): \
              not in the asymptotic range",

@@ -48,6 +48,9 @@ pub struct PlanRequest<'a> {
     pub order: usize,
     /// The tolerance on linf_error_final.
     pub tol: f64,
+    /// Whether a run at (h, ε) fits the resource limits: no finer pilots are solved once
+    /// the choice does not.
+    pub fits: &'a dyn Fn(f64, f64) -> bool,
 }
 
 /// One pilot solve.
@@ -123,7 +126,7 @@ pub enum PlanError {
     NoPilots(String),
     /// The model cannot meet the tolerance within the grids considered.
     #[error(
-        "no (h, eps) within 2^-20 of the box and eps/h ≤ 1024 meets --tol {tol:e} under the fitted model \
+        "no (h, eps) with h ≥ 2^-20 × the box width and eps/h ≤ 1024 meets --tol {tol:e} under the fitted model \
          {c1:.3e}·eps^{a} + {c2:.3e}·h^{b}/eps^{c}"
     )]
     Unreachable {
@@ -318,13 +321,27 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
             .iter()
             .flat_map(|l| pilots[levels[l].clone()].iter().map(|p| (p.h, p.eps, p.error)))
             .collect();
-        let Some(fit) = fit_constants(&data, a, b, c, false) else {
+        let Some(mut fit) = fit_constants(&data, a, b, c, false) else {
             let finer = levels.keys().next().copied().unwrap_or(s) - 1;
             if levels.len() < MAX_LEVELS {
                 next = Some(finer);
             }
             continue;
         };
+        // A term the pilots do not resolve (every error explained by the other) fits to
+        // nothing and would look free. Each constant is kept at least at half the largest
+        // value the pilots allow (where its term alone would equal the smallest error), so
+        // an unseen term is assumed as large as the data permit, within a factor 2.
+        let bound1 = data
+            .iter()
+            .map(|&(_, e, err)| err / e.powf(a))
+            .fold(f64::INFINITY, f64::min);
+        let bound2 = data
+            .iter()
+            .map(|&(h, e, err)| err * e.powf(c) / h.powf(b))
+            .fold(f64::INFINITY, f64::min);
+        fit.c1 = fit.c1.max(0.5 * bound1);
+        fit.c2 = fit.c2.max(0.5 * bound2);
         let choice = cheapest(req, &fit, dt_over_eps).ok_or(PlanError::Unreachable {
             tol,
             c1: fit.c1,
@@ -344,7 +361,10 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
                 // The choice is coarser than every pilot: pilots there are cheaper still, and
                 // they replace an extrapolation into the range where the model is weakest.
                 next = Some(coarsest + 1);
-            } else if target < finest as f64 - 0.5 && level_units(finest - 1, dt_over_eps) <= PILOT_SHARE * choice.2 {
+            } else if target < finest as f64 - 0.5
+                && level_units(finest - 1, dt_over_eps) <= PILOT_SHARE * choice.2
+                && (req.fits)(choice.0, choice.1)
+            {
                 next = Some(finest - 1);
             }
         }

@@ -311,10 +311,15 @@ pub struct MemoryEstimate {
 /// transformed kernels on the padded grid), counted whichever engine runs. With several
 /// processes each holds about its share.
 pub fn memory_estimate(loaded: &Loaded, ranks: usize) -> Result<MemoryEstimate, GridError> {
+    memory_estimate_at(loaded, loaded.h, loaded.eps, ranks)
+}
+
+/// [`memory_estimate`] with `h` and `eps` in place of the file's.
+pub fn memory_estimate_at(loaded: &Loaded, h: f64, eps: f64, ranks: usize) -> Result<MemoryEstimate, GridError> {
     let p = &loaded.problem;
     let dim = p.dim;
-    let grid = p.grid(loaded.h)?;
-    let m = Stencil::half_width_for(loaded.kernel.support() * loaded.eps, loaded.h);
+    let grid = p.grid(h)?;
+    let m = Stencil::half_width_for(loaded.kernel.support() * eps, h);
     let stages = loaded.tableau.stages();
     let n: f64 = grid.shape().iter().map(|&s| s as f64).product();
     let padded: f64 = grid.shape().iter().map(|&s| (s + 2 * m) as f64).product();
@@ -472,12 +477,18 @@ impl Run {
         }
         let options = self.solve_options();
         let l = &self.loaded;
+        let limit = self.settings.max_memory;
+        // Pilots stop refining once the choice would not fit in memory (it is refused below).
+        let fits = |h: f64, eps: f64| {
+            memory_estimate_at(l, h, eps, 1).is_ok_and(|m| limit.is_none_or(|lim| m.bytes <= lim) && m.offsets <= 2e8)
+        };
         let plan = crate::accuracy::plan(&crate::accuracy::PlanRequest {
             problem: &l.problem,
             disc: &l.discretisation(),
             options: &options,
             order: l.kernel_settings.order,
             tol,
+            fits: &fits,
         })
         .map_err(|e| RunError::Refused {
             file: file.clone(),

@@ -1,0 +1,316 @@
+//! The error estimate and `--tol`, against the exact solutions of the problem files.
+//!
+//! The estimate never sees the exact solution; the tests compare it with the exact
+//! `linf_error_final` the same run computes.
+
+use kpde::problem::load::{load_file, load_str, Overrides};
+use kpde::run::{Cancel, Quiet, Run, Settings};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const KPDE: &str = env!("CARGO_BIN_EXE_kpde");
+
+fn problems() -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems");
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "kpde"))
+        .collect();
+    v.sort();
+    v
+}
+
+fn settings() -> Settings {
+    Settings {
+        threads: Some(2),
+        ..Settings::default()
+    }
+}
+
+/// (true linf_error_final, the estimate) of a run of `path` with `overrides` (no output files).
+fn run(path: &Path, overrides: Overrides) -> (Option<f64>, kpde::accuracy::ErrorEstimate) {
+    let mut loaded = load_file(path, &overrides).unwrap();
+    loaded.output = None;
+    let run = Run::new(loaded, overrides, settings(), None, 1).unwrap();
+    let s = run.execute(&mut Quiet, &Cancel::new()).unwrap();
+    (s.linf_error_final, s.error_estimate.expect("an estimate by default"))
+}
+
+#[test]
+fn the_estimate_is_within_a_factor_3_of_the_true_error_wherever_it_vouches_for_itself() {
+    let mut vouched = Vec::new();
+    let mut report = Vec::new();
+    for path in problems() {
+        let (truth, est) = run(&path, Overrides::default());
+        let truth = truth.expect("every problem file has an exact solution");
+        let value = est
+            .value
+            .unwrap_or_else(|| panic!("{}: no estimate: {:?}", path.display(), est.note));
+        let ratio = value / truth;
+        report.push(format!(
+            "{}: true {truth:.3e}, estimate {value:.3e} (×{ratio:.2}), vouched {}",
+            path.display(),
+            est.vouched
+        ));
+        if est.vouched {
+            vouched.push(path.file_name().unwrap().to_string_lossy().into_owned());
+            assert!((1.0 / 3.0..=3.0).contains(&ratio), "{}", report.join("\n"));
+        } else {
+            assert!(est.note.is_some(), "an estimate not vouched for says why");
+        }
+        assert!(
+            est.share_of_run < 0.5,
+            "{}: the estimate cost {:.0} % of the run",
+            path.display(),
+            100.0 * est.share_of_run
+        );
+    }
+    eprintln!("{}", report.join("\n"));
+    // Silence where the method is in its range: the smooth periodic 1-D problems and the
+    // smooth 2-D ones at their files' settings (measured 2026-12-15: six of twelve files).
+    for f in [
+        "burgers_periodic_1d.kpde",
+        "transport_periodic_1d.kpde",
+        "hamilton_jacobi_2d.kpde",
+        "lyapunov_pendulum_2d.kpde",
+    ] {
+        assert!(
+            vouched.iter().any(|v| v == f),
+            "{f} should be vouched for:\n{}",
+            report.join("\n")
+        );
+    }
+}
+
+#[test]
+fn a_run_far_from_the_asymptotic_range_is_flagged() {
+    // eps/h = 4 with the companions at eps/h = 2.8 and 2: the h-term is far from its rate.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/burgers_periodic_1d.kpde");
+    let ov = Overrides {
+        h: Some("2^-9".into()),
+        eps: Some("2^-7".into()),
+        ..Overrides::default()
+    };
+    let (truth, est) = run(&path, ov);
+    assert!(!est.vouched, "true {truth:?}, estimate {est:?}");
+    assert!(
+        est.note.as_deref().unwrap_or("").contains("asymptotic"),
+        "{:?}",
+        est.note
+    );
+}
+
+#[test]
+fn the_estimate_does_not_use_the_exact_solution() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/transport_periodic_1d.kpde");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let stripped: String = text
+        .lines()
+        .filter(|l| !l.trim_start().starts_with("exact"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    assert_ne!(stripped, text, "the file has an exact line to remove");
+    let mut loaded = load_str(&stripped, "stripped.kpde", &Overrides::default()).unwrap();
+    assert!(loaded.problem.exact.is_none());
+    loaded.output = None;
+    let r = Run::new(loaded, Overrides::default(), settings(), None, 1).unwrap();
+    let s = r.execute(&mut Quiet, &Cancel::new()).unwrap();
+    let without = s.error_estimate.unwrap();
+    let (_, with) = run(&path, Overrides::default());
+    assert_eq!(without.value, with.value);
+    assert!(without.value.is_some_and(|v| v > 0.0));
+}
+
+#[test]
+fn no_estimate_turns_it_off_and_the_results_do_not_change() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/transport_periodic_1d.kpde");
+    let mut a = load_file(&path, &Overrides::default()).unwrap();
+    a.output = None;
+    let off = Run::new(
+        a,
+        Overrides::default(),
+        Settings {
+            estimate: false,
+            ..settings()
+        },
+        None,
+        1,
+    )
+    .unwrap()
+    .execute(&mut Quiet, &Cancel::new())
+    .unwrap();
+    assert!(off.error_estimate.is_none());
+    let mut b = load_file(&path, &Overrides::default()).unwrap();
+    b.output = None;
+    let on = Run::new(b, Overrides::default(), settings(), None, 1)
+        .unwrap()
+        .execute(&mut Quiet, &Cancel::new())
+        .unwrap();
+    assert_eq!(
+        off.solution.state, on.solution.state,
+        "the estimate leaves the run alone"
+    );
+    assert_eq!(off.linf_error_final, on.linf_error_final);
+}
+
+fn kpde(args: &[&str]) -> (i32, String, String) {
+    let o = Command::new(KPDE).args(args).output().unwrap();
+    (
+        o.status.code().unwrap(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+fn problem(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("problems")
+        .join(name)
+        .display()
+        .to_string()
+}
+
+#[test]
+fn tol_reaches_the_tolerance_on_the_periodic_problems() {
+    // The cheap files (a second or less per run); BENCHMARKS.md has the others.
+    for (name, tol) in [
+        ("burgers_periodic_1d.kpde", 1e-5),
+        ("transport_periodic_1d.kpde", 1e-3),
+        ("transport_periodic_1d.kpde", 1e-5),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().display().to_string();
+        let t = format!("{tol:e}");
+        let (code, stdout, stderr) = kpde(&["run", &problem(name), "--tol", &t, "--json", "--out", &out]);
+        assert_eq!(code, 0, "{stderr}");
+        let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+        let achieved = s["linf_error_final"].as_f64().unwrap();
+        assert!(
+            achieved <= 3.0 * tol,
+            "{name} --tol {tol}: achieved {achieved:e}\n{stdout}"
+        );
+        let plan = &s["tolerance"];
+        assert_eq!(plan["h"], s["h"], "the run uses the chosen h");
+        assert_eq!(plan["eps"], s["eps"]);
+        assert!(
+            plan["pilots"].as_array().unwrap().len() >= 6,
+            "two levels of pilots at least"
+        );
+        for key in ["predicted_error", "predicted_seconds", "pilot_seconds"] {
+            assert!(plan[key].as_f64().unwrap() > 0.0, "{key}");
+        }
+        assert!(plan["model"]["c1"].as_f64().unwrap() > 0.0);
+        assert!(
+            s["total_seconds"].as_f64().unwrap()
+                >= s["wall_seconds"].as_f64().unwrap() + plan["pilot_seconds"].as_f64().unwrap()
+        );
+        assert!(s["error_estimate"]["value"].as_f64().is_some());
+    }
+}
+
+#[test]
+fn tol_without_an_exact_solution_plans_from_estimates() {
+    let path = Path::new(&problem("transport_periodic_1d.kpde")).to_path_buf();
+    let text = std::fs::read_to_string(&path).unwrap();
+    let stripped: String = text
+        .lines()
+        .filter(|l| !l.trim_start().starts_with("exact"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("noexact.kpde");
+    std::fs::write(&file, stripped).unwrap();
+    let tol = 1e-4;
+    let (code, stdout, stderr) = kpde(&[
+        "run",
+        &file.display().to_string(),
+        "--tol",
+        "1e-4",
+        "--json",
+        "--out",
+        &dir.path().join("o").display().to_string(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert!(s["linf_error_final"].is_null(), "no exact solution, no error");
+    let pilots = s["tolerance"]["pilots"].as_array().unwrap();
+    assert!(pilots.iter().all(|p| p["error_source"] == "estimated"));
+    // The truth for the chosen (h, ε), from the file with its exact solution.
+    let (h, eps) = (
+        s["h"].as_f64().unwrap().to_string(),
+        s["eps"].as_f64().unwrap().to_string(),
+    );
+    let (code, stdout, stderr) = kpde(&[
+        "run",
+        &path.display().to_string(),
+        "--h",
+        &h,
+        "--eps",
+        &eps,
+        "--json",
+        "--no-estimate",
+        "--out",
+        &dir.path().join("t").display().to_string(),
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let t: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let achieved = t["linf_error_final"].as_f64().unwrap();
+    assert!(achieved <= 3.0 * tol, "achieved {achieved:e} at h = {h}, eps = {eps}");
+}
+
+#[test]
+fn check_prints_the_plan_without_the_final_solve() {
+    let (code, stdout, stderr) = kpde(&["check", &problem("transport_periodic_1d.kpde"), "--tol", "1e-5"]);
+    assert_eq!(code, 0, "{stderr}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("--tol"))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    assert!(line.contains("pilots"), "{line}");
+    assert!(line.contains("predicted error"), "{line}");
+}
+
+#[test]
+fn bad_tolerances_are_refused_with_exit_2() {
+    for bad in ["0", "-1e-5", "inf", "nan", "abc"] {
+        let (code, _, stderr) = kpde(&[
+            "run",
+            &problem("transport_periodic_1d.kpde"),
+            "--tol",
+            bad,
+            "--out",
+            "/tmp/never",
+        ]);
+        assert_eq!(code, 2, "--tol {bad}: {stderr}");
+        assert!(stderr.contains("--tol"), "--tol {bad}: {stderr}");
+    }
+    // In the file: the key and the value are named.
+    let text = std::fs::read_to_string(problem("transport_periodic_1d.kpde"))
+        .unwrap()
+        .replacen("[discretisation]", "[discretisation]\ntol = -3", 1);
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("p.kpde");
+    std::fs::write(&file, text).unwrap();
+    let (code, _, stderr) = kpde(&["check", &file.display().to_string()]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(
+        stderr.contains("discretisation.tol") && stderr.contains("-3"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_tolerance_beyond_the_memory_limit_is_refused_with_what_it_needs() {
+    let (code, _, stderr) = kpde(&[
+        "check",
+        &problem("transport_periodic_1d.kpde"),
+        "--tol",
+        "1e-7",
+        "--max-memory",
+        "0.0002",
+    ]);
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("--tol 1e-7 needs h ="), "{stderr}");
+    assert!(stderr.contains("more than the limit"), "{stderr}");
+}
