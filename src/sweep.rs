@@ -1041,6 +1041,24 @@ pub struct BenchRequest {
     pub eps: Option<Vec<f64>>,
     /// Threads, engine and calibration (the method and step are the file's).
     pub options: SolveOptions,
+    /// Also plan and run `--tol` for this tolerance, and mark its point.
+    pub tol: Option<f64>,
+}
+
+/// The point `kpde bench --tol` chose and ran.
+#[derive(Clone, Debug)]
+pub struct TolPoint {
+    /// The plan.
+    pub plan: crate::accuracy::Plan,
+    /// The chosen run.
+    pub row: BenchRow,
+}
+
+impl TolPoint {
+    /// Pilots and the chosen run's time loop.
+    pub fn total_seconds(&self) -> f64 {
+        self.plan.pilot_seconds + self.row.solution.wall_seconds
+    }
 }
 
 /// Why a work-precision study did not finish.
@@ -1073,6 +1091,8 @@ pub struct BenchReport {
     pub title: String,
     /// One row per (h, ε).
     pub rows: Vec<BenchRow>,
+    /// What `--tol` chose, if asked.
+    pub tol: Option<TolPoint>,
 }
 
 impl BenchRow {
@@ -1116,7 +1136,11 @@ impl BenchReport {
             .iter()
             .map(|name| {
                 let path = dir.join(name);
-                let drawn = crate::output::work_precision_png(&path, &plot, &self.title).err();
+                let marked = self
+                    .tol
+                    .as_ref()
+                    .map(|t| (t.total_seconds(), t.row.linf_error, format!("--tol {:e}", t.plan.tol)));
+                let drawn = crate::output::work_precision_png(&path, &plot, marked.as_ref(), &self.title).err();
                 (path, drawn)
             })
             .collect())
@@ -1167,8 +1191,32 @@ pub fn bench(req: &BenchRequest, done: &mut dyn FnMut(&BenchRow)) -> Result<Benc
         done(&row);
         rows.push(row);
     }
+    let tol = match req.tol {
+        None => None,
+        Some(tol) => {
+            let options = SolveOptions {
+                tableau: base.tableau.clone(),
+                time_step: base.step,
+                max_growth: base.max_growth,
+                ..req.options.clone()
+            };
+            let plan = crate::accuracy::plan(&crate::accuracy::PlanRequest {
+                problem: &base.problem,
+                disc: &base.discretisation(),
+                options: &options,
+                order: base.kernel_settings.order,
+                tol,
+                fits: &|_, _| true,
+            })
+            .map_err(|e| BenchError::Request(format!("{file}: {e}")))?;
+            let row =
+                bench_row(&req.file, plan.h, plan.eps, &req.options).map_err(|e| BenchError::Request(e.to_string()))?;
+            Some(TolPoint { plan, row })
+        }
+    };
     Ok(BenchReport {
         title: base.problem.title.clone(),
         rows,
+        tol,
     })
 }

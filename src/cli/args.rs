@@ -150,6 +150,9 @@ pub struct BenchArgs {
     /// Output directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also run what `kpde run --tol TOL` chooses and mark it (at its time with the pilots).
+    #[arg(long, value_name = "TOL", allow_hyphen_values = true)]
+    pub tol: Option<f64>,
 }
 
 pub const SWEEP_EXAMPLES: &str = "\

@@ -107,6 +107,7 @@ pub fn bench(args: BenchArgs) -> ExitCode {
             direct_over_fft: calibration().direct_over_fft,
             ..Default::default()
         },
+        tol: args.tol,
     };
     // The table's head with its first row, so that a refused request prints only the error.
     let mut first = true;
@@ -123,6 +124,18 @@ pub fn bench(args: BenchArgs) -> ExitCode {
         }
         Err(e) => return bad_input(e),
     };
+    if let Some(t) = &report.tol {
+        println!(
+            "--tol {:e}: h = {:e}, eps = {:e}, linf_error {:.4e}; pilots {:.3} s + run {:.3} s = {:.3} s (the red triangle)",
+            t.plan.tol,
+            t.plan.h,
+            t.plan.eps,
+            t.row.linf_error,
+            t.plan.pilot_seconds,
+            t.row.solution.wall_seconds,
+            t.total_seconds()
+        );
+    }
     match report.write(&out_dir) {
         Ok(pictures) => {
             for (path, failed) in pictures {

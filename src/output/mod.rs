@@ -96,10 +96,16 @@ pub fn heatmap_png(path: &Path, results: &[(f64, f64, Option<f64>)], title: &str
     })
 }
 
-/// The work-precision diagram of `kpde bench` as a PNG, written atomically.
-pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &str) -> Result<(), PlotError> {
+/// The work-precision diagram of `kpde bench` as a PNG, written atomically; `marked` (the
+/// point `--tol` chose) is drawn as a red triangle.
+pub fn work_precision_png(
+    path: &Path,
+    points: &[(f64, f64, String)],
+    marked: Option<&(f64, f64, String)>,
+    title: &str,
+) -> Result<(), PlotError> {
     let tmp = path.with_extension(format!("tmp-{}.png", std::process::id()));
-    plot::work_precision_png(&tmp, points, title)?;
+    plot::work_precision_png(&tmp, points, marked, title)?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         PlotError(e.to_string())

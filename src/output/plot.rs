@@ -181,8 +181,13 @@ pub fn heatmap_png(path: &Path, results: &[(f64, f64, Option<f64>)], title: &str
 
 /// A work-precision diagram: error against wall time, both on log scales, one point per
 /// run, labelled with its (h, ε).
-pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &str) -> Result<(), PlotError> {
-    let pts: Vec<&(f64, f64, String)> = points.iter().filter(|p| p.0 > 0.0 && p.1 > 0.0).collect();
+pub fn work_precision_png(
+    path: &Path,
+    points: &[(f64, f64, String)],
+    marked: Option<&(f64, f64, String)>,
+    title: &str,
+) -> Result<(), PlotError> {
+    let pts: Vec<&(f64, f64, String)> = points.iter().chain(marked).filter(|p| p.0 > 0.0 && p.1 > 0.0).collect();
     if pts.is_empty() {
         return Err("no run with a positive time and error".into());
     }
@@ -215,18 +220,29 @@ pub fn work_precision_png(path: &Path, points: &[(f64, f64, String)], title: &st
                 .x_desc("wall time (s)")
                 .y_desc("linf_error")
                 .label_style((FONT, 15))
+                .x_label_formatter(&|v| format!("{v:.3}"))
                 .y_label_formatter(&|v| format!("{v:.0e}"))
                 .draw()
                 .map_err(err)?;
         }
-        let mut sorted: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+        let line: Vec<&&(f64, f64, String)> = pts
+            .iter()
+            .filter(|p| marked.is_none_or(|m| !std::ptr::eq(**p, m)))
+            .collect();
+        let mut sorted: Vec<(f64, f64)> = line.iter().map(|p| (p.0, p.1)).collect();
         sorted.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite"));
         chart
             .draw_series(LineSeries::new(sorted, BLUE.stroke_width(2)))
             .map_err(err)?;
         chart
-            .draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 5, BLUE.filled())))
+            .draw_series(line.iter().map(|p| Circle::new((p.0, p.1), 5, BLUE.filled())))
             .map_err(err)?;
+        if let Some(m) = marked.filter(|m| m.0 > 0.0 && m.1 > 0.0) {
+            // The point `--tol` chose, at its total time (pilots included).
+            chart
+                .draw_series(std::iter::once(TriangleMarker::new((m.0, m.1), 9, RED.filled())))
+                .map_err(err)?;
+        }
         if text {
             chart
                 .draw_series(
