@@ -30,7 +30,7 @@ pub const PAPER_B: f64 = 3.8;
 /// See [`PAPER_B`].
 pub const PAPER_C: f64 = 4.4;
 /// The smallest eps/h a choice may have (unless the file's own is smaller).
-pub const MIN_RATIO: f64 = 16.0;
+pub const MIN_RATIO: f64 = 8.0;
 /// Levels of pilots at most.
 pub const MAX_LEVELS: usize = 8;
 /// A finer pilot level is solved only while it costs at most this share of the choice.
@@ -227,9 +227,8 @@ fn cheapest(req: &PlanRequest, fit: &ErrorFit, dt_over_eps: f64) -> Option<(f64,
             continue;
         }
         let mut h = (room * eps.powf(fit.c) / fit.c2).powf(1.0 / fit.b);
-        // eps/h at least 16 (or the file's own ratio if that is smaller): below it the
-        // h-term grows far faster than the model says (the paper's Table 3 loses a factor
-        // 50 per halving of eps/h there), so the model cannot be trusted to choose it.
+        // eps/h at least 8 (or the file's own ratio if that is smaller), the paper's
+        // smallest: below it the h-term grows far faster than the model says.
         h = h.min(eps / min_ratio);
         if eps / h > 1024.0 || h < width * 2f64.powi(-20) || h > width / 8.0 {
             continue;
@@ -285,6 +284,12 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
     };
     let mut s = 0;
     while s < 8 && level_ok(s + 1) {
+        s += 1;
+    }
+    // Start a level coarser still (eps/h from 5.7 at its smallest ε), where the pilots are
+    // cheap beside any run that needs the level above; the second level is then the finer
+    // one unless the choice is cheaper than that.
+    if h0 * 2f64.powi(s + 1) <= width / 16.0 {
         s += 1;
     }
     let mut pilots: Vec<Pilot> = Vec::new();
@@ -354,8 +359,14 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
         let (finest, coarsest) = (*levels.keys().next().unwrap_or(&s), *levels.keys().last().unwrap_or(&s));
         let coarser_fits = h0 * 2f64.powi(coarsest + 1) <= width / 16.0;
         if levels.len() == 1 {
-            // A second level, for the h-direction: the coarser one if the box takes it.
-            next = Some(if coarser_fits { coarsest + 1 } else { finest - 1 });
+            // A second level, for the h-direction: the finer one when it is cheap beside the
+            // choice, else the coarser one if the box takes it.
+            let finer_cheap = level_units(finest - 1, dt_over_eps) <= PILOT_SHARE * choice.2;
+            next = Some(if finer_cheap || !coarser_fits {
+                finest - 1
+            } else {
+                coarsest + 1
+            });
         } else if levels.len() < MAX_LEVELS {
             if target > coarsest as f64 + 0.5 && coarser_fits {
                 // The choice is coarser than every pilot: pilots there are cheaper still, and

@@ -446,6 +446,14 @@ impl Run {
                 what: "expected a positive number of worker threads".into(),
             });
         }
+        if ranks > 1 && loaded.tol.is_some() {
+            return Err(RunError::Refused {
+                file: loaded.path.display().to_string(),
+                what: "--tol / discretisation.tol: not available in distributed runs; plan on one process \
+                       (kpde check FILE --tol T prints the choice) and give its h and eps"
+                    .into(),
+            });
+        }
         let memory = resource_guard(&loaded, settings.max_memory, ranks)?;
         if let Some(out) = &loaded.output {
             crate::files::check_writable(&out.dir).map_err(|e| RunError::Refused {
@@ -506,6 +514,11 @@ impl Run {
             },
             e => e,
         })?;
+        // A checkpoint of this run records the choice, not the tolerance: resuming continues
+        // at these h and ε without planning again.
+        self.overrides.h = Some(format!("{:e}", plan.h));
+        self.overrides.eps = Some(format!("{:e}", plan.eps));
+        self.overrides.tol = None;
         self.plan = Some(plan);
         Ok(())
     }
