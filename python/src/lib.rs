@@ -204,7 +204,16 @@ impl Result {
 }
 
 /// Keywords the binding takes besides the named ones: the command line's switches.
-const SWITCHES: [&str; 6] = ["no_skip", "no_hoist", "no_fold", "max_memory", "strict", "set"];
+const SWITCHES: [&str; 8] = [
+    "no_skip",
+    "no_hoist",
+    "no_fold",
+    "max_memory",
+    "strict",
+    "set",
+    "tol",
+    "no_estimate",
+];
 
 fn shaped<'py>(py: Python<'py>, v: Vec<f64>, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
     Ok(PyArray1::from_vec(py, v).reshape(shape.to_vec())?.into_any())
@@ -263,6 +272,8 @@ impl Problem {
                     "strict" => ov.strict = v.extract()?,
                     "max_memory" => settings.max_memory = Some(v.extract::<f64>()? * 1024f64.powi(3)),
                     "set" => ov.set.extend(v.extract::<Vec<String>>()?),
+                    "tol" => ov.tol = Some(option_text(&v, "tol")?),
+                    "no_estimate" => settings.estimate = !v.extract::<bool>()?,
                     _ => {
                         return Err(PyTypeError::new_err(format!(
                             "solve() got an unexpected keyword argument '{k}' (the switches are {})",
@@ -315,7 +326,18 @@ impl Problem {
             }
             settings.initial = Some(Arc::from(values));
         }
-        let run = Run::new(loaded, ov, settings, None, 1).map_err(|e| run_error(py, e))?;
+        let mut run = Run::new(loaded, ov, settings, None, 1).map_err(|e| run_error(py, e))?;
+        // tol (the keyword or the file's [discretisation] tol): pilots choose h and ε.
+        if run.loaded.tol.is_some() {
+            if initial.is_some() {
+                return Err(InputError::new_err(
+                    "initial: not with tol, which chooses the grid (give h and eps instead)",
+                ));
+            }
+            py.allow_threads(|| run.plan_tolerance())
+                .map_err(|e| run_error(py, e))?;
+        }
+        let grid = run.loaded.problem.grid(run.loaded.h).map_err(input_error)?;
         let cancel = Cancel::new();
         let mut progress = PyProgress {
             callback: progress,

@@ -54,8 +54,23 @@ def test_results_are_the_command_lines_bitwise(tmp_path):
         state = np.fromfile(tmp_path / name / "state.bin", dtype="<f8")
         assert np.array_equal(r.rho.ravel(), state), name
         for k, v in cli.items():
-            if k not in ("wall_seconds", "fold_skipped", "files"):
+            if k == "error_estimate":
+                # The same estimate from the same companions; their seconds differ.
+                for f in ("value", "vouched", "observed_exponent"):
+                    assert r.summary[k].get(f) == v.get(f), f
+            elif k not in ("wall_seconds", "total_seconds", "fold_skipped", "files"):
                 assert r.summary[k] == v, k
+
+
+def test_tol_chooses_h_and_eps_and_reaches_the_tolerance():
+    r = kpde.load(str(ROOT / "problems" / "transport_periodic_1d.kpde")).solve(threads=2, tol=1e-4)
+    plan = r.summary["tolerance"]
+    assert r.summary["h"] == plan["h"] and r.summary["eps"] == plan["eps"]
+    assert len(plan["pilots"]) >= 6
+    assert r.summary["linf_error_final"] <= 3e-4
+    assert r.summary["error_estimate"]["value"] > 0
+    with pytest.raises(kpde.InputError, match="tol"):
+        kpde.load(str(ROOT / "problems" / "transport_periodic_1d.kpde")).solve(tol=-1)
 
 
 def test_out_none_writes_nothing_and_out_dir_writes_the_cli_files(tmp_path, monkeypatch):

@@ -8,7 +8,7 @@
 //! a ≈ 3.2, b ≈ 3.8, c ≈ 4.4 for its order-4 kernel). Along the path
 //! (h, ε) → (λh, √λ ε) both terms grow by about the same factor, since b ≈ (a + c)/2:
 //! the run's error function e(x) becomes ≈ r·e(x) with r = λ^{a/2}. A companion solve
-//! on that path therefore gives e ≈ ([ρ]_λ − [ρ]) / (r − 1) pointwise, at the grid points
+//! on that path therefore gives e ≈ (\[ρ\]_λ − \[ρ\]) / (r − 1) pointwise, at the grid points
 //! the two grids share. A second companion at 2λ checks the premise: from the two
 //! differences the growth exponent along the path is observed, and the estimate is
 //! vouched for only when the observed exponent changes it by at most a factor 2 (else the
@@ -48,7 +48,7 @@ pub struct Companion {
     pub h: f64,
     /// Its kernel scale.
     pub eps: f64,
-    /// max over the shared grid points of |[ρ]_companion − [ρ]_run| at t_end.
+    /// max over the shared grid points of |\[ρ\]_companion − \[ρ\]_run| at t_end.
     pub max_difference: f64,
     /// Seconds of its solve.
     pub wall_seconds: f64,
@@ -209,8 +209,8 @@ pub fn max_difference(fine: &Grid, fine_values: &[f64], coarse: &Grid, coarse_va
     for (j, &c) in coarse_values.iter().enumerate() {
         coarse.unflatten(j, &mut idx);
         let mut flat = 0usize;
-        for d in 0..dim {
-            let global = (coarse.first_index()[d] + idx[d] as i64) * ki;
+        for (d, &i) in idx.iter().enumerate() {
+            let global = (coarse.first_index()[d] + i as i64) * ki;
             let local = global - fine.first_index()[d];
             if local < 0 || local as usize >= fine.shape()[d] {
                 return None;

@@ -151,7 +151,7 @@ pub struct DiscretisationSpec {
     pub h: NumberOrExpr,
     /// Kernel scale.
     pub eps: NumberOrExpr,
-    /// Accuracy on request: the L∞ error of [ρ] at t_end to reach (h and ε are then the
+    /// Accuracy on request: the L∞ error of \[ρ\] at t_end to reach (h and ε are then the
     /// anchor of the pilot solves, not the run's).
     pub tol: Option<NumberOrExpr>,
 }
