@@ -314,3 +314,39 @@ fn a_tolerance_beyond_the_memory_limit_is_refused_with_what_it_needs() {
     assert!(stderr.contains("--tol 1e-7 needs h ="), "{stderr}");
     assert!(stderr.contains("more than the limit"), "{stderr}");
 }
+
+#[test]
+fn bench_marks_the_point_tol_chose() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().display().to_string();
+    let (code, stdout, stderr) = kpde(&[
+        "bench",
+        &problem("transport_periodic_1d.kpde"),
+        "--h",
+        "2^-9,2^-10",
+        "--eps",
+        "2^-5,2^-6",
+        "--tol",
+        "1e-4",
+        "--out",
+        &out,
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("--tol 1e-4:"))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    assert!(line.contains("pilots") && line.contains("red triangle"), "{line}");
+    // The chosen run's error, as printed, meets the tolerance within 3×.
+    let err: f64 = line
+        .split("linf_error ")
+        .nth(1)
+        .unwrap()
+        .split(';')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(err <= 3e-4, "{line}");
+    assert!(dir.path().join("bench.png").is_file());
+}
