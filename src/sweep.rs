@@ -1200,14 +1200,14 @@ pub fn bench(req: &BenchRequest, done: &mut dyn FnMut(&BenchRow)) -> Result<Benc
                 max_growth: base.max_growth,
                 ..req.options.clone()
             };
-            let plan = crate::accuracy::plan(&crate::accuracy::PlanRequest {
-                problem: &base.problem,
-                disc: &base.discretisation(),
-                options: &options,
-                order: base.kernel_settings.order,
+            let disc = base.discretisation();
+            let plan = crate::accuracy::plan(&crate::accuracy::PlanRequest::of(
+                &base,
+                &disc,
+                &options,
                 tol,
-                fits: &|_, _| true,
-            })
+                &|_, _| true,
+            ))
             .map_err(|e| BenchError::Request(format!("{file}: {e}")))?;
             let row =
                 bench_row(&req.file, plan.h, plan.eps, &req.options).map_err(|e| BenchError::Request(e.to_string()))?;

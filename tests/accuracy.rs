@@ -21,6 +21,14 @@ fn problems() -> Vec<PathBuf> {
     v
 }
 
+/// A problem file's text without its `exact` line.
+fn without_exact(text: &str) -> String {
+    text.lines()
+        .filter(|l| !l.trim_start().starts_with("exact"))
+        .map(|l| format!("{l}\n"))
+        .collect()
+}
+
 fn settings() -> Settings {
     Settings {
         threads: Some(2),
@@ -105,11 +113,7 @@ fn a_run_far_from_the_asymptotic_range_is_flagged() {
 fn the_estimate_does_not_use_the_exact_solution() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/transport_periodic_1d.kpde");
     let text = std::fs::read_to_string(&path).unwrap();
-    let stripped: String = text
-        .lines()
-        .filter(|l| !l.trim_start().starts_with("exact"))
-        .map(|l| format!("{l}\n"))
-        .collect();
+    let stripped = without_exact(&text);
     assert_ne!(stripped, text, "the file has an exact line to remove");
     let mut loaded = load_str(&stripped, "stripped.kpde", &Overrides::default()).unwrap();
     assert!(loaded.problem.exact.is_none());
@@ -213,11 +217,7 @@ fn tol_reaches_the_tolerance_on_the_periodic_problems() {
 fn tol_without_an_exact_solution_plans_from_estimates() {
     let path = Path::new(&problem("transport_periodic_1d.kpde")).to_path_buf();
     let text = std::fs::read_to_string(&path).unwrap();
-    let stripped: String = text
-        .lines()
-        .filter(|l| !l.trim_start().starts_with("exact"))
-        .map(|l| format!("{l}\n"))
-        .collect();
+    let stripped = without_exact(&text);
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("noexact.kpde");
     std::fs::write(&file, stripped).unwrap();

@@ -53,6 +53,34 @@ pub struct PlanRequest<'a> {
     pub fits: &'a dyn Fn(f64, f64) -> bool,
 }
 
+impl<'a> PlanRequest<'a> {
+    /// The request for a loaded problem file: its problem, kernel order and (in `disc`) its
+    /// discretisation.
+    pub fn of(
+        loaded: &'a crate::problem::load::Loaded,
+        disc: &'a Discretisation,
+        options: &'a SolveOptions,
+        tol: f64,
+        fits: &'a dyn Fn(f64, f64) -> bool,
+    ) -> PlanRequest<'a> {
+        PlanRequest {
+            problem: &loaded.problem,
+            disc,
+            options,
+            order: loaded.kernel_settings.order,
+            tol,
+            fits,
+        }
+    }
+}
+
+/// The shortest side of the problem's box.
+fn shortest_side(p: &Problem) -> f64 {
+    (0..p.dim)
+        .map(|d| p.upper[d] - p.lower[d])
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// One pilot solve.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Pilot {
@@ -213,9 +241,7 @@ fn pilot(req: &PlanRequest, h: f64, eps: f64) -> Option<(Pilot, f64)> {
 /// The cheapest (h, ε) under `fit` with a predicted error ≤ `tol`: (h, ε, units, error).
 fn cheapest(req: &PlanRequest, fit: &ErrorFit, dt_over_eps: f64) -> Option<(f64, f64, f64, f64)> {
     let p = req.problem;
-    let width = (0..p.dim)
-        .map(|d| p.upper[d] - p.lower[d])
-        .fold(f64::INFINITY, f64::min);
+    let width = shortest_side(p);
     let e0 = req.disc.eps;
     let min_ratio = (e0 / req.disc.h).min(MIN_RATIO);
     let mut best: Option<(f64, f64, f64, f64)> = None;
@@ -274,13 +300,13 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
     // The coarsest level: 16 points on the shortest axis and eps/h ≥ 8 for its smallest ε
     // (the paper's smallest ratio; coarser pilots are far from the asymptotic range). A file
     // whose own eps/h is below that starts at its own h.
-    let width = (0..p.dim)
-        .map(|d| p.upper[d] - p.lower[d])
-        .fold(f64::INFINITY, f64::min);
+    let width = shortest_side(p);
+    // A level fits the box with 16 points on its shortest side.
+    let in_box = |s: i32| h0 * 2f64.powi(s) <= width / 16.0;
     let level_ok = |s: i32| {
         let h = h0 * 2f64.powi(s);
         let eps_min = e0 * 2f64.powf((s as f64 - 1.0) / 2.0);
-        width / h >= 16.0 && eps_min / h >= 8.0
+        in_box(s) && eps_min / h >= 8.0
     };
     let mut s = 0;
     while s < 8 && level_ok(s + 1) {
@@ -289,7 +315,7 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
     // Start a level coarser still (eps/h from 5.7 at its smallest ε), where the pilots are
     // cheap beside any run that needs the level above; the second level is then the finer
     // one unless the choice is cheaper than that.
-    if h0 * 2f64.powi(s + 1) <= width / 16.0 {
+    if in_box(s + 1) {
         s += 1;
     }
     let mut pilots: Vec<Pilot> = Vec::new();
@@ -357,7 +383,7 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
         })?;
         target = (choice.0 / h0).log2();
         let (finest, coarsest) = (*levels.keys().next().unwrap_or(&s), *levels.keys().last().unwrap_or(&s));
-        let coarser_fits = h0 * 2f64.powi(coarsest + 1) <= width / 16.0;
+        let coarser_fits = in_box(coarsest + 1);
         if levels.len() == 1 {
             // A second level, for the h-direction: the finer one when it is cheap beside the
             // choice, else the coarser one if the box takes it.

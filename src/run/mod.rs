@@ -490,18 +490,14 @@ impl Run {
         let fits = |h: f64, eps: f64| {
             memory_estimate_at(l, h, eps, 1).is_ok_and(|m| limit.is_none_or(|lim| m.bytes <= lim) && m.offsets <= 2e8)
         };
-        let plan = crate::accuracy::plan(&crate::accuracy::PlanRequest {
-            problem: &l.problem,
-            disc: &l.discretisation(),
-            options: &options,
-            order: l.kernel_settings.order,
-            tol,
-            fits: &fits,
-        })
-        .map_err(|e| RunError::Refused {
-            file: file.clone(),
-            what: e.to_string(),
-        })?;
+        let disc = l.discretisation();
+        let plan =
+            crate::accuracy::plan(&crate::accuracy::PlanRequest::of(l, &disc, &options, tol, &fits)).map_err(|e| {
+                RunError::Refused {
+                    file: file.clone(),
+                    what: e.to_string(),
+                }
+            })?;
         self.loaded.h = plan.h;
         self.loaded.eps = plan.eps;
         self.memory = resource_guard(&self.loaded, self.settings.max_memory, 1).map_err(|e| match e {
@@ -649,7 +645,8 @@ impl Run {
         });
         let mut observer = RunObserver::new(writer, progress, cancel, self.resume.as_ref())?;
         observer.keep_final = self.settings.estimate;
-        let result = solve_observed(&l.problem, &l.discretisation(), &self.solve_options(), &mut observer);
+        let options = self.solve_options();
+        let result = solve_observed(&l.problem, &l.discretisation(), &options, &mut observer);
         let sol = match result {
             Ok(s) => s,
             Err(SolveError::Interrupted { t, step, checkpoint }) => {
@@ -678,7 +675,6 @@ impl Run {
         };
         let mut summary = self.summary(sol);
         if let Some(recon) = observer.final_recon.take() {
-            let options = self.solve_options();
             summary.error_estimate = Some(crate::accuracy::estimate(&crate::accuracy::RunResult {
                 problem: &l.problem,
                 disc: &l.discretisation(),
