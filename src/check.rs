@@ -155,6 +155,15 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
             ),
         );
     }
+    if let Some((fields, left)) = l.flux.timed {
+        put(
+            "cached per t",
+            format!(
+                "{fields} sub-expression(s) of t and the coordinates alone, computed once per distinct t \
+                 ({left} instructions per block remain; --no-hoist: every stage)"
+            ),
+        );
+    }
     let reads: Vec<String> = l.flux.slots.iter().map(|s| slot_name(*s, dim)).collect();
     put(
         "f reads",

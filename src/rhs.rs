@@ -32,8 +32,9 @@ pub struct FluxBlock<'a> {
     pub rho: &'a [f64],
     /// ∇\[ρ\] at the points (zeros in components the flux does not need).
     pub grad: Fields<'a>,
-    /// The flux's precomputed fields at the points ([`Flux::precompute`]), or none (the
-    /// flux then computes everything itself).
+    /// The flux's precomputed fields at the points ([`Flux::precompute`]), followed by its
+    /// timed fields at `t` ([`Flux::eval_timed`]) or not, or none (the flux then computes
+    /// everything itself).
     pub pre: Fields<'a>,
     /// A compiled flux may fold the block (skip what is constant over it; same results).
     pub fold: bool,
@@ -66,6 +67,15 @@ pub trait Flux: Send + Sync {
     /// Fill those fields for the points `x`, axis-major: field k of point p at
     /// `out[k·N + p]`, N = number of points.
     fn precompute(&self, _x: Fields<'_>, _out: &mut [f64]) {}
+    /// Number of per-point fields of t and x alone (no \[ρ\], no ∇\[ρ\]) that the flux can
+    /// use computed by [`eval_timed`](Self::eval_timed): the solver computes them once per
+    /// distinct t and passes them, after the precomputed fields, in [`FluxBlock::pre`].
+    fn timed_fields(&self) -> usize {
+        0
+    }
+    /// Those fields at time `t` for the points `x` (whose precomputed fields are `pre`):
+    /// field k into `outs[k]`. Folding as in [`FluxBlock::fold`].
+    fn eval_timed(&self, _t: f64, _x: Fields<'_>, _pre: Fields<'_>, _outs: &mut [&mut [f64]], _fold: bool) {}
     /// True if f(t, x, 0, 0) = 0 for every t and x (symbolically): blocks whose \[ρ\] and
     /// ∇\[ρ\] are all zero then need no evaluation. False (the default) if unknown.
     fn vanishes_at_zero(&self) -> bool {
@@ -260,6 +270,96 @@ pub struct SemiDiscrete {
     skip_empty: bool,
     /// Let a compiled f fold blocks ([`FluxBlock::fold`]).
     fold: bool,
+    /// The flux's timed fields at the latest distinct times (none when the flux has none
+    /// or hoisting is off).
+    timed: Option<TimedCache>,
+}
+
+/// The flux's timed fields ([`Flux::timed_fields`]) at the two most recent distinct times
+/// t: RK4 evaluates f at t, twice at t + dt/2 and at t + dt, which is the next step's t, so
+/// two slots make two new times per step out of four evaluations. A slot is filled block by
+/// block as f needs it (blocks f skips are not computed), and a block's values are reused
+/// only for the same points (the engines hand out the same pieces at every evaluation;
+/// another decomposition, e.g. an output set, computes its blocks anew).
+struct TimedCache {
+    /// Fields per point.
+    k: usize,
+    slots: [TimedSlot; 2],
+    /// Epochs handed out so far: a stamp is valid only for its slot's current epoch.
+    epoch: u64,
+    /// Evaluations so far (the slots' last use).
+    clock: u64,
+    /// Points at which the fields were computed, summed over fields' evaluations.
+    computed: std::sync::atomic::AtomicU64,
+}
+
+struct TimedSlot {
+    /// The bits of t the slot holds, if any.
+    key: Option<u64>,
+    epoch: u64,
+    last_used: u64,
+    /// Field f of point p at `data[f·N + p]`.
+    data: Vec<f64>,
+    /// At the first point p of each block computed: `epoch << 16 | block length`.
+    stamp: Vec<u64>,
+}
+
+/// Where a block finds a slot's fields (raw, for the engine's parallel pieces).
+#[derive(Clone, Copy)]
+struct TimedView {
+    k: usize,
+    epoch: u64,
+    data: *mut f64,
+    stamp: *mut u64,
+}
+// SAFETY: the pointers are used only inside one `rhs_part_into` call, for the disjoint
+// pieces the engine hands out (each block's stamp and values by the one thread holding it).
+unsafe impl Send for TimedView {}
+unsafe impl Sync for TimedView {}
+
+impl TimedCache {
+    fn new(k: usize, n: usize) -> Self {
+        let slot = || TimedSlot {
+            key: None,
+            epoch: 0,
+            last_used: 0,
+            data: vec![0.0; k * n],
+            stamp: vec![0; n],
+        };
+        TimedCache {
+            k,
+            slots: [slot(), slot()],
+            epoch: 0,
+            clock: 0,
+            computed: Default::default(),
+        }
+    }
+
+    /// The slot for time t: the one holding it, or else the least recently used one,
+    /// emptied (a new epoch) and given to t.
+    fn view(&mut self, t: f64) -> TimedView {
+        self.clock += 1;
+        let key = t.to_bits();
+        let i = match self.slots.iter().position(|s| s.key == Some(key)) {
+            Some(i) => i,
+            None => {
+                let i = usize::from(self.slots[1].last_used < self.slots[0].last_used);
+                self.epoch += 1;
+                let s = &mut self.slots[i];
+                s.key = Some(key);
+                s.epoch = self.epoch;
+                i
+            }
+        };
+        let s = &mut self.slots[i];
+        s.last_used = self.clock;
+        TimedView {
+            k: self.k,
+            epoch: s.epoch,
+            data: s.data.as_mut_ptr(),
+            stamp: s.stamp.as_mut_ptr(),
+        }
+    }
 }
 
 impl SemiDiscrete {
@@ -290,8 +390,10 @@ impl SemiDiscrete {
         let coords = grid.coordinates_axis_major();
         let pre = precompute(&*flux, &coords, n);
         let vanishes = flux.vanishes_at_zero() && vanishes_on_grid(&*flux, &coords, n);
+        let timed = timed_cache(&*flux, n);
         SemiDiscrete {
             pre,
+            timed,
             vanishes,
             skip_empty: true,
             fold: true,
@@ -325,9 +427,25 @@ impl SemiDiscrete {
     pub fn set_hoist(&mut self, on: bool) {
         if !on {
             self.pre = Vec::new();
-        } else if self.pre.is_empty() {
+            self.timed = None;
+        } else if self.pre.is_empty() && self.timed.is_none() {
             self.pre = precompute(&*self.flux, &self.coords, self.grid.len());
+            self.timed = timed_cache(&*self.flux, self.grid.len());
         }
+    }
+
+    /// Number of timed fields cached per distinct t ([`Flux::timed_fields`]; 0 without
+    /// hoisting).
+    pub fn timed_fields(&self) -> usize {
+        self.timed.as_ref().map_or(0, |c| c.k)
+    }
+
+    /// Points at which the timed fields were computed so far (each point once per distinct
+    /// t it was needed at, if the cache works).
+    pub fn timed_points_computed(&self) -> u64 {
+        self.timed
+            .as_ref()
+            .map_or(0, |c| c.computed.load(std::sync::atomic::Ordering::Relaxed))
     }
 
     /// Let a compiled f skip, block by block, what is constant over the block (default);
@@ -435,6 +553,9 @@ impl SemiDiscrete {
         let skip_zero = self.skips_zero_blocks();
         let fold = self.fold;
         let needs = &self.needs;
+        let n_pre = pre.len().checked_div(n).unwrap_or(0);
+        let timed = self.timed.as_mut().map(|c| c.view(t));
+        let computed = self.timed.as_ref().map(|c| &c.computed);
         let out_ptr = OutPtr(out.as_mut_ptr());
         let done = move |start: usize, vals: &[f64], grads: &[&[f64]]| {
             let len = vals.len();
@@ -448,23 +569,58 @@ impl SemiDiscrete {
                 for (g, src) in gs.iter_mut().zip(grads) {
                     *g = &src[b..b + bl];
                 }
-                let block = FluxBlock {
-                    t,
-                    x: Fields::new(coords, n, start + b, bl),
-                    rho: &vals[b..b + bl],
-                    grad: Fields::from_axes(&gs[..grads.len()]),
-                    pre: Fields::new(pre, n, start + b, bl),
-                    fold,
-                };
+                let rho = &vals[b..b + bl];
+                let grad = Fields::from_axes(&gs[..grads.len()]);
                 let o = &mut chunk[b..b + bl];
                 // f vanishes where all its inputs do: nothing to evaluate on such a block.
                 if skip_zero
-                    && (!needs.values || block.rho.iter().all(|&v| v == 0.0))
-                    && (0..grads.len()).all(|d| !needs.grad[d] || block.grad.axis(d).iter().all(|&v| v == 0.0))
+                    && (!needs.values || rho.iter().all(|&v| v == 0.0))
+                    && (0..grads.len()).all(|d| !needs.grad[d] || grad.axis(d).iter().all(|&v| v == 0.0))
                 {
                     o.fill(0.0);
                     continue;
                 }
+                let p = start + b;
+                let x = Fields::new(coords, n, p, bl);
+                let mut fields: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
+                for (f, slot) in fields.iter_mut().enumerate().take(n_pre) {
+                    *slot = &pre[f * n + p..][..bl];
+                }
+                let mut n_fields = n_pre;
+                if let Some(tv) = timed {
+                    // SAFETY: this block's points p .. p + bl belong to this piece only (see
+                    // above), and the slot's buffers have k·n values and n stamps.
+                    unsafe {
+                        let stamp = &mut *tv.stamp.add(p);
+                        let tag = (tv.epoch << 16) | bl as u64;
+                        if *stamp != tag {
+                            let mut outs: [&mut [f64]; MAX_DIM] = std::array::from_fn(|f| {
+                                if f < tv.k {
+                                    std::slice::from_raw_parts_mut(tv.data.add(f * n + p), bl)
+                                } else {
+                                    &mut []
+                                }
+                            });
+                            flux.eval_timed(t, x, Fields::from_axes(&fields[..n_pre]), &mut outs[..tv.k], fold);
+                            *stamp = tag;
+                            if let Some(c) = computed {
+                                c.fetch_add(bl as u64, std::sync::atomic::Ordering::Relaxed);
+                            }
+                        }
+                        for f in 0..tv.k {
+                            fields[n_pre + f] = std::slice::from_raw_parts(tv.data.add(f * n + p), bl);
+                        }
+                    }
+                    n_fields += tv.k;
+                }
+                let block = FluxBlock {
+                    t,
+                    x,
+                    rho,
+                    grad,
+                    pre: Fields::from_axes(&fields[..n_fields]),
+                    fold,
+                };
                 flux.eval_block(&block, o);
                 for v in o.iter_mut() {
                     *v = -*v;
@@ -497,6 +653,12 @@ fn vanishes_on_grid(flux: &dyn Flux, coords: &[f64], n: usize) -> bool {
         flux.eval_block(&block, &mut out);
         out.iter().all(|&v| v == 0.0)
     })
+}
+
+/// A cache for the flux's timed fields on `n` points, if it has any.
+fn timed_cache(flux: &dyn Flux, n: usize) -> Option<TimedCache> {
+    let k = flux.timed_fields();
+    (k > 0 && n > 0).then(|| TimedCache::new(k, n))
 }
 
 /// The flux's precomputed fields on `n` points with coordinates `coords` (axis-major).

@@ -9,7 +9,7 @@
 
 use approx::assert_abs_diff_eq;
 
-use kpde::expr::{diff, eval, parse, Allowed, Cmp, Definitions, Expr, Program};
+use kpde::expr::{diff, eval, parse, Allowed, Cmp, Definitions, Expr, Program, Slot};
 use kpde::rhs::Fields;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
@@ -388,6 +388,91 @@ fn hoisted_programs_equal_the_plain_program_bitwise() {
     // Not vacuous: many random trees have sub-expressions of the coordinates to hoist.
     let trees = hoisted_trees.get();
     assert!(trees > 40, "only {trees} of 400 trees had something to hoist");
+}
+
+#[test]
+fn timed_programs_equal_the_plain_program_bitwise() {
+    // Sub-expressions of t and x (no ρ, no ∇ρ) computed by a second program at one t and
+    // read, after the precomputed fields, by the timed main program: the plain program's
+    // bits again (NaN for NaN).
+    let defs = definitions();
+    let mut pts = points(300, 17);
+    let t = pts[0][0];
+    for p in pts.iter_mut() {
+        p[0] = t;
+    }
+    let (n, _, xs, rho, grads) = columns(&pts);
+    let timed_trees = std::cell::Cell::new(0);
+    // Random trees rarely mix t and x below a node reading ρ: add ρ times a smooth
+    // expression of t and x (which often is one), or ρ_y times it, to an arbitrary tree.
+    let trees = (any_expr(), smooth_expr(), any::<bool>()).prop_map(|(a, s, y)| {
+        let r = Expr::Var(if y { "rho_y" } else { "rho" }.into());
+        Expr::Add(b(a), b(Expr::Mul(b(r), b(s))))
+    });
+    runner(400)
+        .run(&trees, |e| {
+            let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
+            let plain = compiled_values(&lowered, &pts);
+            let Some(h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() else {
+                return Ok(());
+            };
+            let Some(tm) = &h.timed else { return Ok(()) };
+            timed_trees.set(timed_trees.get() + 1);
+            let (kp, kt) = (h.pre.outputs(), tm.fields.outputs());
+            prop_assert!(kt > 0);
+            prop_assert_eq!(tm.main.precomputed(), kp + kt);
+            prop_assert!(!tm.fields.inputs().iter().any(|s| !matches!(s, Slot::X(_))));
+            let x = Fields::new(&xs, n, 0, n);
+            let mut fields = vec![0.0; (kp + kt) * n];
+            {
+                let (pre, timed) = fields.split_at_mut(kp * n);
+                let mut outs: Vec<&mut [f64]> = pre.chunks_mut(n).collect();
+                h.pre.eval(0.0, x, &[], Fields::empty(), &mut outs);
+                let mut outs: Vec<&mut [f64]> = timed.chunks_mut(n).collect();
+                tm.fields
+                    .eval_pre(t, x, Fields::new(pre, n, 0, n), &[], Fields::empty(), &mut outs);
+            }
+            let mut got = vec![0.0; n];
+            tm.main.eval_pre(
+                t,
+                x,
+                Fields::new(&fields, n, 0, n),
+                &rho,
+                Fields::new(&grads, n, 0, n),
+                &mut [&mut got],
+            );
+            for (i, (g, p)) in got.iter().zip(&plain).enumerate() {
+                prop_assert!(
+                    g.to_bits() == p.to_bits() || (g.is_nan() && p.is_nan()),
+                    "{lowered}\nat {:?}: timed {g}, plain {p}",
+                    pts[i]
+                );
+            }
+            Ok(())
+        })
+        .unwrap();
+    // Not vacuous: random trees often combine ρ with sub-expressions of t and x.
+    let trees = timed_trees.get();
+    assert!(trees > 80, "only {trees} of 400 trees had timed parts");
+}
+
+#[test]
+fn a_source_term_is_cached_but_a_flux_without_rho_is_not() {
+    let timed = |f: &str| {
+        let e = parse(f).unwrap();
+        Program::compile_hoisted(std::slice::from_ref(&e), 2)
+            .unwrap()
+            .and_then(|h| h.timed)
+            .map(|tm| (tm.fields.outputs(), tm.main.instructions()))
+    };
+    // −ρ ρ_x plus a source of (t, x, y): one field, the main program only reads it.
+    assert_eq!(timed("-rho*rho_x - sin(x + t)*exp(-y*t)"), Some((1, 3)));
+    // Velocities depending on t and x, and a source: three fields.
+    assert_eq!(timed("cos(t*x)*rho_x + sin(t)*y*rho_y + exp(x - t)"), Some((3, 4)));
+    // Nothing reads ρ: the whole of f would be the field, no gain.
+    assert_eq!(timed("sin(x + t)*exp(y)"), None);
+    // t alone is a scalar per call already; x alone is hoisted once per point.
+    assert_eq!(timed("sin(t)*rho + exp(x)*rho_x"), None);
 }
 
 #[test]

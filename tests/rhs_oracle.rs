@@ -558,3 +558,96 @@ fn engines_wrap_around_periodic_axes_as_the_oracle_does() {
         }
     }
 }
+
+/// RK4 steps of a problem text with the timed cache (hoisting on) and without it, both
+/// engines: the states must agree bitwise; returns the points the cache computed with the
+/// direct engine and with the FFT engine, and the grid points.
+fn timed_run(text: &str, h: f64, eps: f64, steps: u64) -> (u64, u64, u64) {
+    use kpde::integrate::{Integrator, Tableau};
+    use kpde::problem::load::{load_str, Overrides};
+    use kpde::rhs::{Engine, Fields};
+    let loaded = load_str(text, "timed.kpde", &Overrides::default()).unwrap();
+    let p = &loaded.problem;
+    let grid = p.grid(h).unwrap();
+    let n = grid.len();
+    let coords = grid.coordinates_axis_major();
+    let mut y0 = vec![0.0; n];
+    p.initial.eval_block(0.0, Fields::new(&coords, n, 0, n), &mut y0);
+    let mut computed = [0; 2];
+    for (e, engine) in [Engine::Direct, Engine::Fft].into_iter().enumerate() {
+        let make = |hoist: bool| {
+            let mut s = SemiDiscrete::with_engine(grid.clone(), &loaded.kernel, eps, p.flux.clone(), engine);
+            s.set_hoist(hoist);
+            s
+        };
+        let (mut a, mut b) = (make(true), make(false));
+        assert!(a.timed_fields() > 0, "the flux has timed parts");
+        assert_eq!(b.timed_fields(), 0);
+        let mut ia = Integrator::new(Tableau::rk4(), 0.0, y0.clone());
+        let mut ib = Integrator::new(Tableau::rk4(), 0.0, y0.clone());
+        let dt = 0.05 * eps;
+        for _ in 0..steps {
+            ia.step(&mut a, dt);
+            ib.step(&mut b, dt);
+        }
+        assert!(ia.state() != &y0[..], "the state moved");
+        for (i, (u, v)) in ia.state().iter().zip(ib.state()).enumerate() {
+            assert_eq!(
+                u.to_bits(),
+                v.to_bits(),
+                "{engine:?}: point {i}: cached {u}, uncached {v}"
+            );
+        }
+        assert_eq!(b.timed_points_computed(), 0);
+        computed[e] = a.timed_points_computed();
+    }
+    (computed[0], computed[1], n as u64)
+}
+
+#[test]
+fn timed_fields_are_computed_once_per_distinct_t_and_change_nothing() {
+    // Series-A Burgers: the source term is the timed field, f never vanishes, so every
+    // point needs it at each distinct t: the first t, then t + dt/2 and t + dt per step
+    // (stage 3 repeats stage 2's t, and the next step starts at stage 4's).
+    let text = std::fs::read_to_string("problems/burgers.kpde").unwrap();
+    let steps = 12;
+    let (direct, fft, n) = timed_run(&text, 2f64.powi(-9), 2f64.powi(-5), steps);
+    assert_eq!(direct, (1 + 2 * steps) * n, "not one evaluation per distinct t");
+    assert_eq!(fft, (1 + 2 * steps) * n, "not one evaluation per distinct t");
+}
+
+#[test]
+fn timed_fields_follow_the_zero_skip() {
+    // Transport with a velocity of t and x and data of small support: f vanishes where
+    // the state does, so blocks far from the bump neither evaluate f nor its timed field
+    // (with the direct engine, whose empty windows give exact zeros; the FFT's round-off
+    // does not).
+    let text = r#"
+dim = 1
+[pde]
+f = "(1 + 0.5*cos(3*t + x))*rho_x"
+initial = "max(0, 1 - 16*x^2)^4"
+[domain]
+lower = [-2]
+upper = [2]
+t_end = 1
+[kernel]
+base = "wendland"
+k = 2
+order = 4
+[discretisation]
+h = "2^-9"
+eps = "2^-5"
+[time]
+scheme = "rk4"
+cfl = 0.5
+"#;
+    let steps = 12;
+    let (computed, _, n) = timed_run(text, 2f64.powi(-9), 2f64.powi(-5), steps);
+    assert!(computed > 0);
+    assert!(
+        computed < (1 + 2 * steps) * n / 4,
+        "the skipped blocks computed their timed fields: {computed} of {}",
+        (1 + 2 * steps) * n
+    );
+}

@@ -278,13 +278,40 @@ impl Simd {
 }
 
 /// A program split for hoisting: sub-expressions of the coordinates alone (and constants)
-/// computed once per grid point by `pre`, read by `main` as precomputed fields.
+/// computed once per grid point by `pre`, read by `main` as precomputed fields; and, if f
+/// reads ρ or ∇ρ, its sub-expressions of t and x alone ([`Timed`]).
 #[derive(Clone, Debug)]
 pub struct Hoisted {
     /// The program of the flux, reading `pre`'s outputs.
     pub main: Program,
-    /// The program of the hoisted sub-expressions (one output per precomputed field).
+    /// The program of the hoisted sub-expressions (one output per precomputed field; none
+    /// if only timed parts were found).
     pub pre: Program,
+    /// The sub-expressions of t and the coordinates (no ρ, no ∇ρ), if any are worth it.
+    pub timed: Option<Timed>,
+}
+
+/// The parts of a flux that depend on t and x but not on ρ or ∇ρ (a source term, a
+/// time-dependent velocity): a caller that evaluates f several times at the same t (the
+/// Runge–Kutta stages 2 and 3 of RK4 share t + dt/2, and the last stage of a step is the
+/// first of the next) computes them once per distinct t and passes them in.
+#[derive(Clone, Debug)]
+pub struct Timed {
+    /// The flux reading, as precomputed fields, first the outputs of [`Hoisted::pre`], then
+    /// those of `fields`.
+    pub main: Program,
+    /// The timed sub-expressions (one output each), reading [`Hoisted::pre`]'s outputs as
+    /// its precomputed fields.
+    pub fields: Program,
+}
+
+/// Keep the `keep` costliest of the nodes `v` (in their original order).
+fn keep_costliest(v: &mut Vec<u32>, cost: &[u32], keep: usize) {
+    if v.len() > keep {
+        v.sort_by_key(|&i| std::cmp::Reverse(cost[i as usize]));
+        v.truncate(keep);
+        v.sort_unstable();
+    }
 }
 
 /// Work (in rough instruction costs) below which a sub-expression of x is not worth a
@@ -443,9 +470,10 @@ impl Program {
 
     /// [`compile`](Self::compile), with the maximal sub-expressions that depend on the
     /// coordinates alone (and cost at least a few instructions) moved into a second program
-    /// evaluated once per grid point. `None` if there is nothing worth hoisting. The main
-    /// program's results are bitwise those of the plain one: the hoisted values are computed
-    /// by the same operations, only earlier.
+    /// evaluated once per grid point, and the maximal sub-expressions of t and x that f's
+    /// parts reading ρ or ∇ρ use split off as [`Timed`] fields. `None` if there is nothing
+    /// worth hoisting. The main programs' results are bitwise those of the plain one: the
+    /// hoisted values are computed by the same operations, only earlier.
     pub fn compile_hoisted(exprs: &[Expr], dim: usize) -> Result<Option<Hoisted>, CompileError> {
         let (nodes, roots) = Self::nodes(exprs, dim)?;
         let mut live = vec![false; nodes.len()];
@@ -497,28 +525,63 @@ impl Program {
                 }
             }
         }
+        let worth = |i: usize| cost[i] >= HOIST_MIN_COST && !matches!(nodes[i], Node::Const(_) | Node::Input(_));
         let mut hoisted: Vec<u32> = (0..nodes.len())
-            .filter(|&i| {
-                live[i]
-                    && spatial[i]
-                    && wanted_outside[i]
-                    && cost[i] >= HOIST_MIN_COST
-                    && !matches!(nodes[i], Node::Const(_) | Node::Input(_))
-            })
+            .filter(|&i| live[i] && spatial[i] && wanted_outside[i] && worth(i))
             .map(|i| i as u32)
             .collect();
         // Fields travel as `Fields` (at most MAX_DIM of them): keep the costliest.
-        if hoisted.len() > crate::fields::MAX_DIM {
-            hoisted.sort_by_key(|&i| std::cmp::Reverse(cost[i as usize]));
-            hoisted.truncate(crate::fields::MAX_DIM);
-            hoisted.sort_unstable();
+        keep_costliest(&mut hoisted, &cost, crate::fields::MAX_DIM);
+
+        // Timed: free of ρ and ∇ρ, reading both t and a coordinate, and wanted by a node
+        // that reads ρ or ∇ρ (the maximal such sub-expressions).
+        let mut reads_t = vec![false; nodes.len()];
+        let mut reads_x = vec![false; nodes.len()];
+        let mut rho_free = vec![false; nodes.len()];
+        for (i, n) in nodes.iter().enumerate() {
+            let kids = children(n);
+            reads_t[i] = matches!(n, Node::Input(Slot::T)) || kids.iter().any(|&c| reads_t[c as usize]);
+            reads_x[i] = matches!(n, Node::Input(Slot::X(_))) || kids.iter().any(|&c| reads_x[c as usize]);
+            rho_free[i] = match n {
+                Node::Const(_) | Node::Input(Slot::X(_)) | Node::Input(Slot::T) => true,
+                Node::Input(_) => false,
+                _ => kids.iter().all(|&c| rho_free[c as usize]),
+            };
         }
-        if hoisted.is_empty() {
+        let mut wanted_by_rho = vec![false; nodes.len()];
+        for &r in &roots {
+            wanted_by_rho[r as usize] = true;
+        }
+        for (i, n) in nodes.iter().enumerate() {
+            if live[i] && !rho_free[i] {
+                for c in children(n) {
+                    wanted_by_rho[c as usize] = true;
+                }
+            }
+        }
+        let mut timed: Vec<u32> = (0..nodes.len())
+            .filter(|&i| live[i] && rho_free[i] && reads_t[i] && reads_x[i] && wanted_by_rho[i] && worth(i))
+            .map(|i| i as u32)
+            .collect();
+        // A timed root (f free of ρ and ∇ρ altogether) gains nothing from the cache over
+        // computing it: only parts of an f that reads ρ or ∇ρ are cached.
+        timed.retain(|&i| !roots.contains(&i));
+        keep_costliest(&mut timed, &cost, crate::fields::MAX_DIM.saturating_sub(hoisted.len()));
+
+        if hoisted.is_empty() && timed.is_empty() {
             return Ok(None);
         }
+        let timed = (!timed.is_empty()).then(|| {
+            let all: Vec<u32> = hoisted.iter().chain(&timed).copied().collect();
+            Timed {
+                main: Self::from_nodes(dim, &nodes, &roots, &all),
+                fields: Self::from_nodes(dim, &nodes, &timed, &hoisted),
+            }
+        });
         Ok(Some(Hoisted {
             main: Self::from_nodes(dim, &nodes, &roots, &hoisted),
             pre: Self::from_nodes(dim, &nodes, &hoisted, &[]),
+            timed,
         }))
     }
 

@@ -120,6 +120,9 @@ pub struct FluxInfo {
     /// With hoisting: (precomputed fields, vector instructions left per block), if f has
     /// sub-expressions of the coordinates alone worth precomputing.
     pub hoisted: Option<(usize, usize)>,
+    /// With hoisting: (timed fields, vector instructions left per block), if the parts of f
+    /// that read ρ or ∇ρ use sub-expressions of t and x alone worth caching per distinct t.
+    pub timed: Option<(usize, usize)>,
 }
 
 /// A problem file, loaded and checked.
@@ -248,7 +251,14 @@ impl Flux for CompiledFlux {
         self.needs.clone()
     }
     fn eval_block(&self, b: &FluxBlock<'_>, out: &mut [f64]) {
+        // The fields passed say which program: the precomputed ones, or those and the timed
+        // ones after them (at least one more), or none.
+        let timed = self.hoisted.as_ref().and_then(|h| h.timed.as_ref());
         match &self.hoisted {
+            _ if timed.is_some_and(|tm| b.pre.dim() == tm.main.precomputed()) => {
+                let tm = timed.expect("checked");
+                tm.main.eval_with(b.t, b.x, b.pre, b.rho, b.grad, &mut [out], b.fold)
+            }
             Some(h) if b.pre.dim() == h.main.precomputed() => {
                 h.main.eval_with(b.t, b.x, b.pre, b.rho, b.grad, &mut [out], b.fold)
             }
@@ -263,11 +273,30 @@ impl Flux for CompiledFlux {
     fn vanishes_at_zero(&self) -> bool {
         self.vanishes_at_zero
     }
+    fn timed_fields(&self) -> usize {
+        self.hoisted
+            .as_ref()
+            .and_then(|h| h.timed.as_ref())
+            .map_or(0, |tm| tm.fields.outputs())
+    }
+    fn eval_timed(&self, t: f64, x: Fields<'_>, pre: Fields<'_>, outs: &mut [&mut [f64]], fold: bool) {
+        let Some(tm) = self.hoisted.as_ref().and_then(|h| h.timed.as_ref()) else {
+            return;
+        };
+        tm.fields.eval_with(t, x, pre, &[], Fields::empty(), outs, fold);
+    }
     fn fold_counts(&self) -> Option<(u64, u64)> {
         let (mut ex, mut all) = self.program.fold_counts();
         if let Some(h) = &self.hoisted {
-            let (e, a) = h.main.fold_counts();
-            (ex, all) = (ex + e, all + a);
+            let mut add = |p: &Program| {
+                let (e, a) = p.fold_counts();
+                (ex, all) = (ex + e, all + a);
+            };
+            add(&h.main);
+            if let Some(tm) = &h.timed {
+                add(&tm.main);
+                add(&tm.fields);
+            }
         }
         Some((ex, all))
     }
@@ -530,7 +559,14 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
     let compile_err = |key: &str, m: CompileError| cx.err(key, format!("cannot compile: {m}"));
     let flux = CompiledFlux::new(&f_expr, dim).map_err(|m| compile_err("pde.f", m))?;
     let (instructions, registers) = (flux.program().instructions(), flux.program().registers());
-    let hoisted = flux.hoisted().map(|h| (h.pre.outputs(), h.main.instructions()));
+    let hoisted = flux
+        .hoisted()
+        .filter(|h| h.pre.outputs() > 0)
+        .map(|h| (h.pre.outputs(), h.main.instructions()));
+    let timed = flux
+        .hoisted()
+        .and_then(|h| h.timed.as_ref())
+        .map(|t| (t.fields.outputs(), t.main.instructions()));
     let initial = CompiledField::new(&initial_expr, dim).map_err(|m| compile_err("pde.initial", m))?;
     let exact = match &exact_expr {
         Some(e) => {
@@ -863,6 +899,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             d_grad,
             instructions,
             hoisted,
+            timed,
             registers,
         },
         initial_expr,

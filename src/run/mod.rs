@@ -306,10 +306,10 @@ pub struct MemoryEstimate {
 
 /// The memory estimate of `loaded` on `ranks` processes, without allocating anything: the
 /// state, the stages and stage buffer of the integrator, the initial copy, \[ρ\] and ∇\[ρ\],
-/// the coordinates, the exact values when errors are tracked, the direct engine's padded
-/// array, and the FFT engine's arrays (the real and two complex work arrays and n + 1
-/// transformed kernels on the padded grid), counted whichever engine runs. With several
-/// processes each holds about its share.
+/// the coordinates, the exact values when errors are tracked, the flux's precomputed and
+/// timed fields, the direct engine's padded array, and the FFT engine's arrays (the real and
+/// two complex work arrays and n + 1 transformed kernels on the padded grid), counted
+/// whichever engine runs. With several processes each holds about its share.
 pub fn memory_estimate(loaded: &Loaded, ranks: usize) -> Result<MemoryEstimate, GridError> {
     memory_estimate_at(loaded, loaded.h, loaded.eps, ranks)
 }
@@ -323,7 +323,12 @@ pub fn memory_estimate_at(loaded: &Loaded, h: f64, eps: f64, ranks: usize) -> Re
     let stages = loaded.tableau.stages();
     let n: f64 = grid.shape().iter().map(|&s| s as f64).product();
     let padded: f64 = grid.shape().iter().map(|&s| (s + 2 * m) as f64).product();
-    let vectors = (1 + stages + 3 + 2 * dim + usize::from(p.exact.is_some())) as f64;
+    // The state, stages and stage buffer, the initial copy, [ρ], ∇[ρ], the coordinates, the
+    // exact values; the flux's precomputed fields, and its timed fields in two slots with a
+    // stamp per point each.
+    let timed = p.flux.timed_fields();
+    let flux_fields = p.flux.precomputed_fields() + if timed > 0 { 2 * (timed + 1) } else { 0 };
+    let vectors = (1 + stages + 3 + 2 * dim + usize::from(p.exact.is_some()) + flux_fields) as f64;
     let direct = 8.0 * (vectors * n + padded);
     let fft = padded * 8.0 + padded * 16.0 * (dim as f64 + 3.0) / 2.0;
     let ranks = ranks.max(1);
