@@ -640,24 +640,28 @@ pub fn solve_observed(
     .map(|(s, ())| s)
 }
 
-/// Run `f` on a pool of `threads` workers (None: rayon's global pool).
+/// Run `f` on a pool of `threads` workers (None: as many as rayon's global pool has). The
+/// time loop itself runs on a worker: each of its parallel phases then starts and ends on
+/// the pool, and the calling thread does not sleep and wake for every one of them (the
+/// wake-ups took a third of the time of a 16 385-point 1-D run).
 fn with_threads<T>(threads: Option<usize>, f: impl FnOnce() -> Result<T, SolveError> + Send) -> Result<T, SolveError>
 where
     T: Send,
 {
-    match threads {
-        None => f(),
-        Some(threads) => {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .map_err(|e| SolveError::Threads {
-                    threads,
-                    message: e.to_string(),
-                })?;
-            pool.install(f)
-        }
-    }
+    // Already on a worker (a sweep's pool, an MPI rank's global pool): stay there.
+    let threads = match threads {
+        None if rayon::current_thread_index().is_some() => return f(),
+        None => rayon::current_num_threads(),
+        Some(t) => t,
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| SolveError::Threads {
+            threads,
+            message: e.to_string(),
+        })?;
+    pool.install(f)
 }
 
 /// `value` if positive and finite, else [`SolveError::Parameter`] naming `what`.
