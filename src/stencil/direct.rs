@@ -38,6 +38,8 @@ pub struct DirectEngine {
     center: f64,
     /// Flat offset of each pair in the padded array.
     offs: Vec<isize>,
+    /// The largest |offset| (0 without pairs).
+    reach: usize,
     w: Vec<f64>,
     /// Gradient weights, `dim` per pair.
     g: Vec<f64>,
@@ -83,7 +85,7 @@ impl DirectEngine {
             pstrides[d] = pstrides[d + 1] * pshape[d + 1];
         }
         let plen: usize = pshape.iter().product();
-        let mut offs = Vec::with_capacity(stencil.pairs());
+        let mut offs: Vec<isize> = Vec::with_capacity(stencil.pairs());
         let mut w = Vec::with_capacity(stencil.pairs());
         let mut g = Vec::with_capacity(stencil.pairs() * dim);
         for p in 0..stencil.pairs() {
@@ -116,6 +118,7 @@ impl DirectEngine {
             padded: vec![0.0; plen],
             pstrides,
             center: stencil.center(),
+            reach: offs.iter().map(|o| o.unsigned_abs()).max().unwrap_or(0),
             offs,
             w,
             g,
@@ -417,9 +420,13 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
 }
 
 /// Accumulate one block of `B` consecutive outputs starting at padded index `base`.
+///
+/// # Safety
+/// Every window must lie in `p`: `base ≥ |off|` and `base + |off| + B ≤ p.len()` for every
+/// offset, and `g` must hold `D` weights per pair.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn block<const D: usize, const B: usize, const FMA: bool>(
+unsafe fn block<const D: usize, const B: usize, const FMA: bool>(
     p: &[f64],
     base: usize,
     center: f64,
@@ -436,15 +443,14 @@ fn block<const D: usize, const B: usize, const FMA: bool>(
     for gd in outg.iter_mut() {
         *gd = [0.0; B];
     }
+    let pp = p.as_ptr();
     for (pi, (&off, &wk)) in offs.iter().zip(w).enumerate() {
-        let lo_start = (base as isize - off) as usize;
-        let hi_start = (base as isize + off) as usize;
-        let lo = &p[lo_start..lo_start + B];
-        let hi = &p[hi_start..hi_start + B];
-        let gk = &g[pi * D..pi * D + D];
+        // SAFETY: both windows lie in p, and g has D weights per pair (the caller's promise).
+        let (lo, hi) = unsafe { (pp.offset(base as isize - off), pp.offset(base as isize + off)) };
+        let gk = unsafe { g.get_unchecked(pi * D..pi * D + D) };
         for l in 0..B {
-            let a = lo[l];
-            let b = hi[l];
+            // SAFETY: l < B, inside both windows.
+            let (a, b) = unsafe { (*lo.add(l), *hi.add(l)) };
             outv[l] = madd::<FMA>(wk, a + b, outv[l]);
             for d in 0..D {
                 outg[d][l] = madd::<FMA>(gk[d], a - b, outg[d][l]);
@@ -473,13 +479,20 @@ fn segment<const D: usize, const B: usize, const FMA: bool>(
     let mut bg = [[0.0; B]; D];
     let mut sv = [0.0; 1];
     let mut sg = [[0.0; 1]; D];
+    // Every window of the segment's outputs lies in the padded array (its halo is as wide
+    // as the stencil), and the gradient weights are D per pair: `block`'s promise.
+    assert!(base >= e.reach && base + len + e.reach <= e.padded.len());
+    assert!(e.g.len() == e.offs.len() * D && e.w.len() == e.offs.len());
     while j < len {
         let full = j + B <= len;
         let width = if full { B } else { 1 };
-        if full {
-            block::<D, B, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut bv, &mut bg);
-        } else {
-            block::<D, 1, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut sv, &mut sg);
+        // SAFETY: asserted above for outputs base .. base + len, which contain this block.
+        unsafe {
+            if full {
+                block::<D, B, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut bv, &mut bg);
+            } else {
+                block::<D, 1, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut sv, &mut sg);
+            }
         }
         // SAFETY: indices out0 + j .. out0 + j + width belong to this segment only, and
         // segments are disjoint; buffers have length n and dim·n (checked in `apply`).
