@@ -12,7 +12,6 @@
 
 use crate::problem::load::{load_str, Overrides};
 use crate::solve::{solve, SolveOptions, TimeStep};
-use rayon::prelude::*;
 
 /// The Tables 3 and 4 of the method paper (the errata's reading of them): series, ν_h, ν_ε
 /// and the printed error, for h = 2^ν_h, ε = 2^ν_ε.
@@ -278,15 +277,26 @@ pub fn run_entries(
     order.sort_by(|&a, &b| work(&pairs[b]).partial_cmp(&work(&pairs[a])).expect("finite work"));
     let (small, large): (Vec<usize>, Vec<usize>) = order.into_iter().partition(|&i| work(&pairs[i]) < small_limit);
     if jobs > 1 && small.len() > 1 {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(jobs)
-            .build()
-            .expect("a thread pool");
-        let out: Vec<(usize, EntryResult)> = pool.install(|| {
-            small
-                .par_iter()
-                .with_max_len(1)
-                .map(|&i| (i, one(&pairs[i], Some(1))))
+        // `jobs` plain threads take the entries in turn, each solving its entry on a pool
+        // of one thread. (Not a rayon pool of `jobs` workers: a worker waiting for another
+        // pool runs further jobs of its own meanwhile, so every entry would start at once.)
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let out: Vec<(usize, EntryResult)> = std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..jobs.min(small.len()))
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut mine = Vec::new();
+                        loop {
+                            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(&i) = small.get(k) else { break mine };
+                            mine.push((i, one(&pairs[i], Some(1))));
+                        }
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .flat_map(|w| w.join().expect("a sweep thread panicked"))
                 .collect()
         });
         for (i, r) in out {
