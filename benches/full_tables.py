@@ -1,0 +1,107 @@
+"""Collect the full reproduction of the paper's Tables 3 and 4 (issue 18, item 6).
+
+The entries are solved by
+
+    cargo run --release -- sweep problems/burgers.kpde   --paper-table --out docs/tables-3-4-full/series-a
+    cargo run --release -- sweep problems/burgers_b.kpde --paper-table --out docs/tables-3-4-full/series-b
+
+(each finished entry is kept in the directory's entries/, so the sweeps can be stopped and
+run again later to go on; add `--h 2^-9:2^-16`, say, to take the cheap rows first). This
+script reads the two sweeps' table.csv and writes
+
+    docs/tables-3-4-full.csv   series,nu_h,nu_eps,linf_error,paper,ratio,wall_seconds
+    docs/tables-3-4-full.md    the same as a Markdown table, with the count and summed time
+
+    python3 benches/full_tables.py [DIR]        (DIR: default docs/tables-3-4-full)
+
+It prints how many of the paper's 92 entries are there, their summed wall time, and the
+entries outside tests/paper_tables.rs's tolerances for the rows it checks (series A within
+20 %, series B within 5 % of the paper).
+"""
+import csv
+import os
+import sys
+
+root = sys.argv[1] if len(sys.argv) > 1 else "docs/tables-3-4-full"
+rows = []
+for series, sub in (("A", "series-a"), ("B", "series-b")):
+    path = os.path.join(root, sub, "table.csv")
+    if not os.path.exists(path):
+        print(f"{path}: missing (series {series} not run yet)")
+        continue
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            if r["status"] != "ok" or not r["paper"]:
+                continue
+            rows.append(
+                {
+                    "series": series,
+                    "nu_h": int(r["nu_h"]),
+                    "nu_eps": int(r["nu_eps"]),
+                    "linf_error": float(r["linf_error"]),
+                    "paper": float(r["paper"]),
+                    "ratio": float(r["ratio"]),
+                    "wall_seconds": float(r["wall_seconds"]),
+                }
+            )
+rows.sort(key=lambda r: (r["series"], -r["nu_h"], -r["nu_eps"]))
+paper_entries = 0
+with open("data/paper-tables.csv") as f:
+    paper_entries = sum(1 for _ in csv.DictReader(f))
+
+fields = ["series", "nu_h", "nu_eps", "linf_error", "paper", "ratio", "wall_seconds"]
+tmp = os.path.join("docs", "tables-3-4-full.csv.tmp")
+with open(tmp, "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=fields)
+    w.writeheader()
+    for r in rows:
+        w.writerow(
+            {
+                **r,
+                "linf_error": f"{r['linf_error']:.6e}",
+                "ratio": f"{r['ratio']:.4f}",
+                "wall_seconds": f"{r['wall_seconds']:.2f}",
+            }
+        )
+os.replace(tmp, os.path.join("docs", "tables-3-4-full.csv"))
+
+total = sum(r["wall_seconds"] for r in rows)
+BAND = {"A": 0.20, "B": 0.05}
+outside = [r for r in rows if abs(r["ratio"] - 1) > BAND[r["series"]]]
+lines = [
+    "# Tables 3 and 4 of the paper, reproduced by `kpde sweep --paper-table`",
+    "",
+    f"{len(rows)} of the paper's {paper_entries} entries; summed wall time {total:.0f} s "
+    f"({total / 60:.1f} min). dt = 0.05 eps. Written by `python3 benches/full_tables.py` "
+    "from docs/tables-3-4-full/series-{a,b}/table.csv.",
+    "",
+    "| series | h | eps | linf_error | paper | ratio | wall s |",
+    "|---|---|---|---|---|---|---|",
+]
+for r in rows:
+    lines.append(
+        f"| {r['series']} | 2^{r['nu_h']} | 2^{r['nu_eps']} | {r['linf_error']:.3e} | {r['paper']:.2e} "
+        f"| {r['ratio']:.3f} | {r['wall_seconds']:.1f} |"
+    )
+lines.append("")
+if outside:
+    lines.append("Entries outside tests/paper_tables.rs's bands (A ±20 %, B ±5 %):")
+    lines.append("")
+    for r in outside:
+        lines.append(f"- {r['series']} h = 2^{r['nu_h']}, eps = 2^{r['nu_eps']}: ratio {r['ratio']:.3f}")
+else:
+    lines.append("Every entry lies within tests/paper_tables.rs's bands (A ±20 %, B ±5 %).")
+lines.append("")
+tmp = os.path.join("docs", "tables-3-4-full.md.tmp")
+with open(tmp, "w") as f:
+    f.write("\n".join(lines))
+os.replace(tmp, os.path.join("docs", "tables-3-4-full.md"))
+
+print(f"{len(rows)} of {paper_entries} entries, summed wall time {total:.0f} s = {total / 60:.1f} min")
+for series in "AB":
+    s = [r for r in rows if r["series"] == series]
+    if s:
+        print(f"  series {series}: {len(s)} entries, {sum(r['wall_seconds'] for r in s):.0f} s")
+for r in outside:
+    print(f"  outside the band: {r['series']} h=2^{r['nu_h']} eps=2^{r['nu_eps']} ratio {r['ratio']:.3f}")
+print("wrote docs/tables-3-4-full.csv and docs/tables-3-4-full.md")
