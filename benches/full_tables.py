@@ -7,7 +7,8 @@ The entries are solved by
 
 (each finished entry is kept in the directory's entries/, so the sweeps can be stopped and
 run again later to go on; add `--h 2^-9:2^-16`, say, to take the cheap rows first). This
-script reads the two sweeps' table.csv and writes
+script reads the kept entries of both directories (entries/*.json, with dt = 0.05 eps and no
+--set) and writes
 
     docs/tables-3-4-full.csv   series,nu_h,nu_eps,linf_error,paper,ratio,wall_seconds
     docs/tables-3-4-full.md    the same as a Markdown table, with the count and summed time
@@ -19,31 +20,47 @@ entries outside tests/paper_tables.rs's tolerances for the rows it checks (serie
 20 %, series B within 5 % of the paper).
 """
 import csv
+import json
+import math
 import os
 import sys
 
 root = sys.argv[1] if len(sys.argv) > 1 else "docs/tables-3-4-full"
+paper = {}
+with open("data/paper-tables.csv") as f:
+    for r in csv.DictReader(f):
+        paper[(r["series"], int(r["nu_h"]), int(r["nu_eps"]))] = float(r["linf_error"])
 rows = []
 for series, sub in (("A", "series-a"), ("B", "series-b")):
-    path = os.path.join(root, sub, "table.csv")
-    if not os.path.exists(path):
-        print(f"{path}: missing (series {series} not run yet)")
+    # The kept entries (one JSON file per finished entry) are the record: a sweep's
+    # table.csv holds only the entries of its own invocation.
+    folder = os.path.join(root, sub, "entries")
+    if not os.path.isdir(folder):
+        print(f"{folder}: missing (series {series} not run yet)")
         continue
-    with open(path) as f:
-        for r in csv.DictReader(f):
-            if r["status"] != "ok" or not r["paper"]:
-                continue
-            rows.append(
-                {
-                    "series": series,
-                    "nu_h": int(r["nu_h"]),
-                    "nu_eps": int(r["nu_eps"]),
-                    "linf_error": float(r["linf_error"]),
-                    "paper": float(r["paper"]),
-                    "ratio": float(r["ratio"]),
-                    "wall_seconds": float(r["wall_seconds"]),
-                }
-            )
+    for name in sorted(os.listdir(folder)):
+        if not name.endswith(".json"):
+            continue
+        with open(os.path.join(folder, name)) as f:
+            e = json.load(f)
+        if e.get("dt_over_eps") != 0.05 or e.get("set"):
+            continue
+        nu_h, nu_eps = round(math.log2(e["h"])), round(math.log2(e["eps"]))
+        if (series, nu_h, nu_eps) not in paper:
+            continue
+        v = e["values"]
+        p = paper[(series, nu_h, nu_eps)]
+        rows.append(
+            {
+                "series": series,
+                "nu_h": nu_h,
+                "nu_eps": nu_eps,
+                "linf_error": v["linf_error"],
+                "paper": p,
+                "ratio": v["linf_error"] / p,
+                "wall_seconds": v["wall_seconds"],
+            }
+        )
 rows.sort(key=lambda r: (r["series"], -r["nu_h"], -r["nu_eps"]))
 paper_entries = 0
 with open("data/paper-tables.csv") as f:
@@ -73,7 +90,7 @@ lines = [
     "",
     f"{len(rows)} of the paper's {paper_entries} entries; summed wall time {total:.0f} s "
     f"({total / 60:.1f} min). dt = 0.05 eps. Written by `python3 benches/full_tables.py` "
-    "from docs/tables-3-4-full/series-{a,b}/table.csv.",
+    "from the kept entries in docs/tables-3-4-full/series-{a,b}/entries/.",
     "",
     "| series | h | eps | linf_error | paper | ratio | wall s |",
     "|---|---|---|---|---|---|---|",
