@@ -553,7 +553,7 @@ impl SemiDiscrete {
         let skip_zero = self.skips_zero_blocks();
         let fold = self.fold;
         let needs = &self.needs;
-        let n_pre = pre.len().checked_div(n).unwrap_or(0);
+        let n_pre = self.precomputed_fields();
         let timed = self.timed.as_mut().map(|c| c.view(t));
         let computed = self.timed.as_ref().map(|c| &c.computed);
         let out_ptr = OutPtr(out.as_mut_ptr());

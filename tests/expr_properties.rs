@@ -338,6 +338,18 @@ fn parser_semantics() {
     }
 }
 
+/// `got` (a split program's values) equals `plain` bitwise at every point, NaN for NaN.
+fn same_bits(what: &str, e: &Expr, pts: &[[f64; 6]], got: &[f64], plain: &[f64]) -> Result<(), TestCaseError> {
+    for (i, (g, p)) in got.iter().zip(plain).enumerate() {
+        prop_assert!(
+            g.to_bits() == p.to_bits() || (g.is_nan() && p.is_nan()),
+            "{e}\nat {:?}: {what} {g}, plain {p}",
+            pts[i]
+        );
+    }
+    Ok(())
+}
+
 #[test]
 fn hoisted_programs_equal_the_plain_program_bitwise() {
     // Sub-expressions of x and y alone moved into a program evaluated once per point: the
@@ -375,14 +387,7 @@ fn hoisted_programs_equal_the_plain_program_bitwise() {
                 Fields::new(&grads, n, 0, n),
                 &mut [&mut got],
             );
-            for (i, (g, p)) in got.iter().zip(&plain).enumerate() {
-                prop_assert!(
-                    g.to_bits() == p.to_bits() || (g.is_nan() && p.is_nan()),
-                    "{lowered}\nat {:?}: hoisted {g}, plain {p}",
-                    pts[i]
-                );
-            }
-            Ok(())
+            same_bits("hoisted", &lowered, &pts, &got, &plain)
         })
         .unwrap();
     // Not vacuous: many random trees have sub-expressions of the coordinates to hoist.
@@ -441,14 +446,7 @@ fn timed_programs_equal_the_plain_program_bitwise() {
                 Fields::new(&grads, n, 0, n),
                 &mut [&mut got],
             );
-            for (i, (g, p)) in got.iter().zip(&plain).enumerate() {
-                prop_assert!(
-                    g.to_bits() == p.to_bits() || (g.is_nan() && p.is_nan()),
-                    "{lowered}\nat {:?}: timed {g}, plain {p}",
-                    pts[i]
-                );
-            }
-            Ok(())
+            same_bits("timed", &lowered, &pts, &got, &plain)
         })
         .unwrap();
     // Not vacuous: random trees often combine ρ with sub-expressions of t and x.

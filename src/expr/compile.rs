@@ -487,16 +487,22 @@ impl Program {
                 }
             }
         }
-        // Spatial: computable from the coordinates and constants alone; cost: the
+        // Per node: free of ρ and ∇ρ, reading t, reading a coordinate; spatial (the
+        // coordinates and constants alone) is free of ρ and ∇ρ without t. Cost: the
         // instructions of the sub-expression (shared parts counted once per use).
-        let mut spatial = vec![false; nodes.len()];
+        let mut rho_free = vec![false; nodes.len()];
+        let mut reads_t = vec![false; nodes.len()];
+        let mut reads_x = vec![false; nodes.len()];
         let mut cost = vec![0u32; nodes.len()];
         for (i, n) in nodes.iter().enumerate() {
-            spatial[i] = match n {
-                Node::Const(_) | Node::Input(Slot::X(_)) => true,
+            let kids = children(n);
+            rho_free[i] = match n {
+                Node::Const(_) | Node::Input(Slot::X(_)) | Node::Input(Slot::T) => true,
                 Node::Input(_) => false,
-                _ => children(n).iter().all(|&c| spatial[c as usize]),
+                _ => kids.iter().all(|&c| rho_free[c as usize]),
             };
+            reads_t[i] = matches!(n, Node::Input(Slot::T)) || kids.iter().any(|&c| reads_t[c as usize]);
+            reads_x[i] = matches!(n, Node::Input(Slot::X(_))) || kids.iter().any(|&c| reads_x[c as usize]);
             let own: u32 = match n {
                 Node::Const(_) | Node::Input(_) => 0,
                 Node::Un(op, _) => match op {
@@ -510,21 +516,25 @@ impl Program {
                 },
                 Node::Select(..) => 1,
             };
-            cost[i] = children(n)
-                .iter()
-                .fold(own, |acc, &c| acc.saturating_add(cost[c as usize]));
+            cost[i] = kids.iter().fold(own, |acc, &c| acc.saturating_add(cost[c as usize]));
         }
-        let mut wanted_outside = vec![false; nodes.len()];
-        for &r in &roots {
-            wanted_outside[r as usize] = true;
-        }
-        for (i, n) in nodes.iter().enumerate() {
-            if live[i] && !spatial[i] {
-                for c in children(n) {
-                    wanted_outside[c as usize] = true;
+        let spatial: Vec<bool> = (0..nodes.len()).map(|i| rho_free[i] && !reads_t[i]).collect();
+        // The nodes used by a root or by a live node outside the class `inside`.
+        let wanted_by_others = |inside: &[bool]| {
+            let mut wanted = vec![false; nodes.len()];
+            for &r in &roots {
+                wanted[r as usize] = true;
+            }
+            for (i, n) in nodes.iter().enumerate() {
+                if live[i] && !inside[i] {
+                    for c in children(n) {
+                        wanted[c as usize] = true;
+                    }
                 }
             }
-        }
+            wanted
+        };
+        let wanted_outside = wanted_by_others(&spatial);
         let worth = |i: usize| cost[i] >= HOIST_MIN_COST && !matches!(nodes[i], Node::Const(_) | Node::Input(_));
         let mut hoisted: Vec<u32> = (0..nodes.len())
             .filter(|&i| live[i] && spatial[i] && wanted_outside[i] && worth(i))
@@ -535,30 +545,7 @@ impl Program {
 
         // Timed: free of ρ and ∇ρ, reading both t and a coordinate, and wanted by a node
         // that reads ρ or ∇ρ (the maximal such sub-expressions).
-        let mut reads_t = vec![false; nodes.len()];
-        let mut reads_x = vec![false; nodes.len()];
-        let mut rho_free = vec![false; nodes.len()];
-        for (i, n) in nodes.iter().enumerate() {
-            let kids = children(n);
-            reads_t[i] = matches!(n, Node::Input(Slot::T)) || kids.iter().any(|&c| reads_t[c as usize]);
-            reads_x[i] = matches!(n, Node::Input(Slot::X(_))) || kids.iter().any(|&c| reads_x[c as usize]);
-            rho_free[i] = match n {
-                Node::Const(_) | Node::Input(Slot::X(_)) | Node::Input(Slot::T) => true,
-                Node::Input(_) => false,
-                _ => kids.iter().all(|&c| rho_free[c as usize]),
-            };
-        }
-        let mut wanted_by_rho = vec![false; nodes.len()];
-        for &r in &roots {
-            wanted_by_rho[r as usize] = true;
-        }
-        for (i, n) in nodes.iter().enumerate() {
-            if live[i] && !rho_free[i] {
-                for c in children(n) {
-                    wanted_by_rho[c as usize] = true;
-                }
-            }
-        }
+        let wanted_by_rho = wanted_by_others(&rho_free);
         let mut timed: Vec<u32> = (0..nodes.len())
             .filter(|&i| live[i] && rho_free[i] && reads_t[i] && reads_x[i] && wanted_by_rho[i] && worth(i))
             .map(|i| i as u32)

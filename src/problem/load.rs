@@ -7,7 +7,7 @@
 use super::spec::{self, BoundarySpec, NumberOrExpr, Spec};
 use super::{Boundary, Field, Problem};
 use crate::expr::{
-    self, names, slots_used, Allowed, CompileError, Definitions, Expr, Hoisted, LangError, Program, Slot,
+    self, names, slots_used, Allowed, CompileError, Definitions, Expr, Hoisted, LangError, Program, Slot, Timed,
 };
 use crate::grid::MAX_DIM;
 use crate::guards::{GuardAction, Guards};
@@ -241,6 +241,11 @@ impl CompiledFlux {
     pub fn hoisted(&self) -> Option<&Hoisted> {
         self.hoisted.as_ref()
     }
+
+    /// Its sub-expressions of t and x, if any are cached per distinct t.
+    fn timed(&self) -> Option<&Timed> {
+        self.hoisted.as_ref().and_then(|h| h.timed.as_ref())
+    }
 }
 
 impl Flux for CompiledFlux {
@@ -251,14 +256,12 @@ impl Flux for CompiledFlux {
         self.needs.clone()
     }
     fn eval_block(&self, b: &FluxBlock<'_>, out: &mut [f64]) {
-        // The fields passed say which program: the precomputed ones, or those and the timed
-        // ones after them (at least one more), or none.
-        let timed = self.hoisted.as_ref().and_then(|h| h.timed.as_ref());
+        // The fields passed say which program: the precomputed ones and the timed ones
+        // after them (at least one more), or the precomputed ones, or none.
+        if let Some(tm) = self.timed().filter(|tm| b.pre.dim() == tm.main.precomputed()) {
+            return tm.main.eval_with(b.t, b.x, b.pre, b.rho, b.grad, &mut [out], b.fold);
+        }
         match &self.hoisted {
-            _ if timed.is_some_and(|tm| b.pre.dim() == tm.main.precomputed()) => {
-                let tm = timed.expect("checked");
-                tm.main.eval_with(b.t, b.x, b.pre, b.rho, b.grad, &mut [out], b.fold)
-            }
             Some(h) if b.pre.dim() == h.main.precomputed() => {
                 h.main.eval_with(b.t, b.x, b.pre, b.rho, b.grad, &mut [out], b.fold)
             }
@@ -274,16 +277,12 @@ impl Flux for CompiledFlux {
         self.vanishes_at_zero
     }
     fn timed_fields(&self) -> usize {
-        self.hoisted
-            .as_ref()
-            .and_then(|h| h.timed.as_ref())
-            .map_or(0, |tm| tm.fields.outputs())
+        self.timed().map_or(0, |tm| tm.fields.outputs())
     }
     fn eval_timed(&self, t: f64, x: Fields<'_>, pre: Fields<'_>, outs: &mut [&mut [f64]], fold: bool) {
-        let Some(tm) = self.hoisted.as_ref().and_then(|h| h.timed.as_ref()) else {
-            return;
-        };
-        tm.fields.eval_with(t, x, pre, &[], Fields::empty(), outs, fold);
+        if let Some(tm) = self.timed() {
+            tm.fields.eval_with(t, x, pre, &[], Fields::empty(), outs, fold);
+        }
     }
     fn fold_counts(&self) -> Option<(u64, u64)> {
         let (mut ex, mut all) = self.program.fold_counts();
@@ -563,10 +562,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         .hoisted()
         .filter(|h| h.pre.outputs() > 0)
         .map(|h| (h.pre.outputs(), h.main.instructions()));
-    let timed = flux
-        .hoisted()
-        .and_then(|h| h.timed.as_ref())
-        .map(|t| (t.fields.outputs(), t.main.instructions()));
+    let timed = flux.timed().map(|t| (t.fields.outputs(), t.main.instructions()));
     let initial = CompiledField::new(&initial_expr, dim).map_err(|m| compile_err("pde.initial", m))?;
     let exact = match &exact_expr {
         Some(e) => {
