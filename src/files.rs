@@ -1,4 +1,5 @@
-//! Files written safely: atomic replacement and a writability check before long work.
+//! Files written safely (atomic replacement, a writability check before long work) and the
+//! choice of how VTK snapshots encode their arrays.
 
 use std::io::Write;
 use std::path::Path;
@@ -48,4 +49,29 @@ pub fn study_dir(out: Option<&Path>, file: &Path, kind: &str) -> std::io::Result
     });
     check_writable(&dir)?;
     Ok(dir)
+}
+
+/// How the arrays of a `.vti` file are stored (`[output] vtk`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum VtkEncoding {
+    /// Raw little-endian f64 in the file's `<AppendedData>` section, each array preceded by
+    /// its length in bytes as a UInt64 (VTK's "appended raw" format): 8 bytes a value,
+    /// written at memory speed, exact. The default.
+    #[default]
+    Binary,
+    /// Each value as shortest round-trip decimal text inside its `<DataArray>`: about 23
+    /// bytes a value and, in 3-D, most of a short run's time; exact as well, and readable
+    /// with a text editor.
+    Ascii,
+}
+
+impl VtkEncoding {
+    /// `"binary"` or `"ascii"`.
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "binary" => Some(VtkEncoding::Binary),
+            "ascii" => Some(VtkEncoding::Ascii),
+            _ => None,
+        }
+    }
 }

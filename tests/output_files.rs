@@ -46,17 +46,44 @@ fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     (header, rows)
 }
 
-/// The values of the DataArray called `name` in a .vti file.
+/// The values of the DataArray called `name` in a .vti file, ASCII or appended raw binary
+/// (VTK's layout read from the file's own header: UInt64 byte counts, little-endian).
 fn vti_array(path: &Path, name: &str) -> Vec<f64> {
-    let text = std::fs::read_to_string(path).unwrap();
+    let bytes = std::fs::read(path).unwrap();
+    // The XML part ends where the raw data starts (after "_"), or at the end of the file.
+    let xml_end = find(&bytes, b"<AppendedData").unwrap_or(bytes.len());
+    let text = std::str::from_utf8(&bytes[..xml_end]).unwrap();
     let start = text.find(&format!("Name=\"{name}\"")).unwrap();
-    let body = &text[start..];
-    let open = body.find('>').unwrap() + 1;
-    let close = body.find("</DataArray>").unwrap();
-    body[open..close]
-        .split_whitespace()
-        .map(|v| v.parse().unwrap())
+    let tag = &text[start..start + text[start..].find('>').unwrap()];
+    if tag.contains("format=\"ascii\"") {
+        let body = &text[start + tag.len() + 1..];
+        let close = body.find("</DataArray>").unwrap();
+        return body[..close].split_whitespace().map(|v| v.parse().unwrap()).collect();
+    }
+    assert!(tag.contains("format=\"appended\""), "{tag}");
+    assert!(text.contains("header_type=\"UInt64\"") && text.contains("byte_order=\"LittleEndian\""));
+    let offset: usize = tag
+        .split("offset=\"")
+        .nth(1)
+        .unwrap()
+        .split('"')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let head = &bytes[xml_end..];
+    assert!(head.starts_with(b"<AppendedData encoding=\"raw\">"));
+    let data = xml_end + head.iter().position(|&b| b == b'_').unwrap() + 1 + offset;
+    let n = u64::from_le_bytes(bytes[data..data + 8].try_into().unwrap()) as usize;
+    assert_eq!(n % 8, 0);
+    bytes[data + 8..data + 8 + n]
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
         .collect()
+}
+
+fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
+    hay.windows(needle.len()).position(|w| w == needle)
 }
 
 #[test]
@@ -117,8 +144,10 @@ fn a_2d_run_writes_csv_vti_pvd_png_and_summary_with_consistent_values() {
         let csv_row = &last[i * ny + j];
         assert_eq!(vti[j * nx + i], csv_row[3], "point ({i}, {j})");
     }
-    let text = std::fs::read_to_string(res.join("snapshot_0002.vti")).unwrap();
+    let bytes = std::fs::read(res.join("snapshot_0002.vti")).unwrap();
+    let text = String::from_utf8_lossy(&bytes);
     assert!(text.contains("WholeExtent=\"0 40 0 36 0 0\"") && text.contains("Origin=\"-1e0 -1.25e0 0e0\""));
+    assert!(bytes.ends_with(b"</AppendedData>\n</VTKFile>\n"));
     // The series lists the three files at increasing times ending at t_end.
     let pvd = std::fs::read_to_string(res.join("snapshots.pvd")).unwrap();
     let times: Vec<f64> = pvd
@@ -131,6 +160,102 @@ fn a_2d_run_writes_csv_vti_pvd_png_and_summary_with_consistent_values() {
     assert!(
         times[1] >= 0.25 && times[1] < 0.5 && (times[2] - 0.5).abs() < 1e-12,
         "{times:?}"
+    );
+}
+
+const PROBLEM_3D: &str = r#"
+title = "output test, 3-D"
+dim = 3
+[pde]
+f = "0.5*rho_x - 0.25*rho_y + 0.125*rho_z"
+initial = "max(0, 1 - (x^2 + 2*y^2 + 3*z^2)/0.5)^4"
+exact = "max(0, 1 - ((x - 0.5*t)^2 + 2*(y + 0.25*t)^2 + 3*(z - 0.125*t)^2)/0.5)^4"
+[domain]
+lower = [-1.0, -0.75, -0.5]
+upper = [1.0, 0.75, 0.5]
+t_end = 0.125
+[discretisation]
+h = "2^-3"
+eps = "2^-1"
+[output]
+dir = "res"
+"#;
+
+/// Every array of every `.vti` snapshot is the same in the two encodings (bit for bit), and
+/// in 3-D the points are in VTK's order: x fastest, then y, then z (checked against the
+/// initial data computed here from its formula, on a box with three different lengths).
+#[test]
+fn binary_and_ascii_vti_hold_the_same_values_in_vtk_order() {
+    for (problem, shape) in [(PROBLEM_2D, vec![41, 37]), (PROBLEM_3D, vec![17, 13, 9])] {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("b.kpde"), problem).unwrap();
+        std::fs::write(
+            dir.path().join("a.kpde"),
+            problem.replace("dir = \"res\"", "dir = \"res-ascii\"\nvtk = \"ascii\""),
+        )
+        .unwrap();
+        for f in ["b.kpde", "a.kpde"] {
+            let (code, _, err) = run(dir.path(), &["run", f, "--quiet", "--no-estimate"]);
+            assert_eq!(code, 0, "{err}");
+        }
+        let (bin, asc) = (dir.path().join("res"), dir.path().join("res-ascii"));
+        let points: usize = shape.iter().product();
+        let mut compared = 0;
+        for k in 0..2 {
+            let name = format!("snapshot_{k:04}.vti");
+            assert!(std::fs::read_to_string(asc.join(&name))
+                .unwrap()
+                .contains("format=\"ascii\""));
+            for array in ["rho_rec", "rho_i", "exact", "error"] {
+                let (b, a) = (vti_array(&bin.join(&name), array), vti_array(&asc.join(&name), array));
+                assert_eq!(b.len(), points, "{name} {array}");
+                let same = b.iter().zip(&a).all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(same, "{name} {array}: binary and ASCII differ");
+                compared += 1;
+            }
+        }
+        assert_eq!(compared, 8);
+        if shape.len() == 3 {
+            let exact0 = vti_array(&bin.join("snapshot_0000.vti"), "exact");
+            let (lo, h) = ([-1.0, -0.75, -0.5], 0.125);
+            let mut idx = 0;
+            for k in 0..shape[2] {
+                for j in 0..shape[1] {
+                    for i in 0..shape[0] {
+                        let (x, y, z) = (lo[0] + i as f64 * h, lo[1] + j as f64 * h, lo[2] + k as f64 * h);
+                        let want = (1.0 - (x * x + 2.0 * y * y + 3.0 * z * z) / 0.5).max(0.0).powi(4);
+                        assert!((exact0[idx] - want).abs() < 1e-14, "({i}, {j}, {k})");
+                        idx += 1;
+                    }
+                }
+            }
+            // Binary: 8 bytes a value plus an 8-byte length per array, against ≈ 23 in text.
+            let (nb, na) = (
+                std::fs::metadata(bin.join("snapshot_0001.vti")).unwrap().len() as usize,
+                std::fs::metadata(asc.join("snapshot_0001.vti")).unwrap().len() as usize,
+            );
+            assert!(nb > 4 * 8 * points && nb < 4 * 8 * points + 2000, "{nb}");
+            assert!(na > 2 * nb, "{na} vs {nb}");
+        }
+    }
+}
+
+#[test]
+fn an_unknown_vtk_encoding_is_refused_with_its_key_and_the_choices() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("p.kpde"),
+        PROBLEM_2D.replace("every = 0.25", "every = 0.25\nvtk = \"base64\""),
+    )
+    .unwrap();
+    let (code, _, err) = run(dir.path(), &["run", "p.kpde", "--quiet"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("p.kpde")
+            && err.contains("output.vtk")
+            && err.contains("\"base64\"")
+            && err.contains("\"binary\" or \"ascii\""),
+        "{err}"
     );
 }
 
@@ -196,8 +321,8 @@ fn a_run_killed_while_writing_leaves_only_complete_files() {
             assert_eq!(rows.len(), 161 * 145, "{name} is incomplete");
             checked += 1;
         } else if name.ends_with(".vti") {
-            let t = std::fs::read_to_string(&p).unwrap();
-            assert!(t.trim_end().ends_with("</VTKFile>"), "{name} is incomplete");
+            let t = std::fs::read(&p).unwrap();
+            assert!(t.ends_with(b"</VTKFile>\n"), "{name} is incomplete");
             assert_eq!(vti_array(&p, "rho_rec").len(), 161 * 145, "{name}");
             checked += 1;
         } else if name.ends_with(".png") {

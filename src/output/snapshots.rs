@@ -3,6 +3,7 @@
 //! against time. Every file is written atomically.
 
 use super::write_atomic;
+pub use crate::files::VtkEncoding;
 use crate::grid::Grid;
 use crate::solve::Observer;
 use std::fmt::Write as _;
@@ -32,6 +33,8 @@ pub struct SnapshotWriter {
     title: String,
     /// Distributed runs: this process's piece of the grid.
     piece: Option<Piece>,
+    /// How `.vti` arrays are stored.
+    vtk: VtkEncoding,
 }
 
 /// A process's share of the snapshots of a distributed run.
@@ -57,7 +60,14 @@ impl SnapshotWriter {
             error: None,
             title: title.to_string(),
             piece: None,
+            vtk: VtkEncoding::default(),
         }
+    }
+
+    /// Store the `.vti` arrays as `encoding` (binary unless told otherwise).
+    pub fn vtk_encoding(mut self, encoding: VtkEncoding) -> Self {
+        self.vtk = encoding;
+        self
     }
 
     /// A writer for process `rank` of a distributed run on `global`, whose processes own
@@ -183,10 +193,10 @@ pub fn snapshot_csv(grid: &Grid, state: &[f64], recon: &[f64], exact: Option<&[f
     super::grid_csv(grid, &columns)
 }
 
-/// VTK XML image data (ASCII) of a snapshot in 2-D or 3-D. VTK orders points with x
-/// fastest; the grid is row-major with the last axis fastest, so points are reordered.
-pub fn snapshot_vti(grid: &Grid, arrays: &[(&str, &[f64])]) -> String {
-    piece_vti(grid, &vec![0; grid.dim()], grid.shape(), arrays)
+/// VTK XML image data of a snapshot in 2-D or 3-D. VTK orders points with x fastest; the
+/// grid is row-major with the last axis fastest, so points are reordered.
+pub fn snapshot_vti(grid: &Grid, arrays: &[(&str, &[f64])], encoding: VtkEncoding) -> Vec<u8> {
+    piece_vti(grid, &vec![0; grid.dim()], grid.shape(), arrays, encoding)
 }
 
 /// Pad a multi-index or shape to VTK's three axes.
@@ -194,43 +204,91 @@ fn three(v: &[usize], fill: usize) -> [usize; 3] {
     [v[0], *v.get(1).unwrap_or(&fill), *v.get(2).unwrap_or(&fill)]
 }
 
+/// Call `each` with the box's values in VTK's order (x fastest); `data` is in the box's
+/// row-major order (last axis fastest).
+fn vtk_order(dim: usize, n3: [usize; 3], data: &[f64], mut each: impl FnMut(f64)) {
+    for k in 0..n3[2] {
+        for j in 0..n3[1] {
+            for i in 0..n3[0] {
+                let idx = match dim {
+                    2 => i * n3[1] + j,
+                    3 => (i * n3[1] + j) * n3[2] + k,
+                    _ => i,
+                };
+                each(data[idx]);
+            }
+        }
+    }
+}
+
 /// VTK XML image data of the box `lo .. lo + shape` of `global` (one process's piece of a
 /// distributed run); extents are in global point indices, so pieces fit together under a
 /// `.pvti` master ([`pvti`]). `arrays` hold the box's values in its own row-major order.
-pub fn piece_vti(global: &Grid, lo: &[usize], shape: &[usize], arrays: &[(&str, &[f64])]) -> String {
+pub fn piece_vti(
+    global: &Grid,
+    lo: &[usize],
+    shape: &[usize],
+    arrays: &[(&str, &[f64])],
+    encoding: VtkEncoding,
+) -> Vec<u8> {
     let dim = global.dim();
     let n3 = three(shape, 1);
     let whole = whole_extent(global);
     let extent = extent(lo, shape);
     let (o, h) = (origin(global), global.h());
+    // Version 1.0 is the one whose readers honour header_type (64-bit array lengths).
     let mut out = format!(
-        "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"0.1\" byte_order=\"LittleEndian\">\n  <ImageData WholeExtent=\"{whole}\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{h:e} {h:e} {h:e}\">\n    <Piece Extent=\"{extent}\">\n      <PointData Scalars=\"{}\">\n",
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"ImageData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n  <ImageData WholeExtent=\"{whole}\" Origin=\"{:e} {:e} {:e}\" Spacing=\"{h:e} {h:e} {h:e}\">\n    <Piece Extent=\"{extent}\">\n      <PointData Scalars=\"{}\">\n",
         o[0], o[1], o[2], arrays[0].0
     );
-    for (name, data) in arrays {
-        let _ = writeln!(
-            out,
-            "        <DataArray type=\"Float64\" Name=\"{name}\" format=\"ascii\">"
-        );
-        for k in 0..n3[2] {
-            for j in 0..n3[1] {
-                out.push_str("         ");
-                for i in 0..n3[0] {
-                    // Row-major index of (i, j, k) with the last axis fastest.
-                    let idx = match dim {
-                        2 => i * n3[1] + j,
-                        3 => (i * n3[1] + j) * n3[2] + k,
-                        _ => i,
-                    };
-                    let _ = write!(out, " {:e}", data[idx]);
-                }
-                out.push('\n');
+    let points: usize = n3.iter().product();
+    match encoding {
+        VtkEncoding::Ascii => {
+            for (name, data) in arrays {
+                let _ = writeln!(
+                    out,
+                    "        <DataArray type=\"Float64\" Name=\"{name}\" format=\"ascii\">"
+                );
+                let mut col = 0;
+                vtk_order(dim, n3, data, |v| {
+                    if col == 0 {
+                        out.push_str("         ");
+                    }
+                    let _ = write!(out, " {v:e}");
+                    col += 1;
+                    if col == n3[0] {
+                        out.push('\n');
+                        col = 0;
+                    }
+                });
+                out.push_str("        </DataArray>\n");
             }
+            out.push_str("      </PointData>\n    </Piece>\n  </ImageData>\n</VTKFile>\n");
+            out.into_bytes()
         }
-        out.push_str("        </DataArray>\n");
+        VtkEncoding::Binary => {
+            // Each array's block is its byte count (UInt64) and then its values; the
+            // offsets count from the byte after the '_' that opens the appended data.
+            let block = 8 + 8 * points;
+            for (a, (name, _)) in arrays.iter().enumerate() {
+                let _ = writeln!(
+                    out,
+                    "        <DataArray type=\"Float64\" Name=\"{name}\" format=\"appended\" offset=\"{}\"/>",
+                    a * block
+                );
+            }
+            out.push_str("      </PointData>\n    </Piece>\n  </ImageData>\n  <AppendedData encoding=\"raw\">\n   _");
+            let tail = "\n  </AppendedData>\n</VTKFile>\n";
+            let mut bytes = out.into_bytes();
+            bytes.reserve(arrays.len() * block + tail.len());
+            for (_, data) in arrays {
+                bytes.extend_from_slice(&((8 * points) as u64).to_le_bytes());
+                vtk_order(dim, n3, data, |v| bytes.extend_from_slice(&v.to_le_bytes()));
+            }
+            bytes.extend_from_slice(tail.as_bytes());
+            bytes
+        }
     }
-    out.push_str("      </PointData>\n    </Piece>\n  </ImageData>\n</VTKFile>\n");
-    out
 }
 
 /// A VTK extent "i0 i1 j0 j1 k0 k1" of the box `lo .. lo + shape` (inclusive ends).
@@ -299,8 +357,8 @@ impl SnapshotWriter {
             arrays.push(("error", er));
         }
         let name = |r: usize| format!("snapshot_{k:04}_rank{r:04}.vti");
-        let text = piece_vti(&self.grid, &lo, &shape, &arrays);
-        self.put(&name(rank), text.as_bytes());
+        let bytes = piece_vti(&self.grid, &lo, &shape, &arrays, self.vtk);
+        self.put(&name(rank), &bytes);
         if rank == 0 {
             let pieces: Vec<(Vec<usize>, Vec<usize>, String)> = boxes
                 .iter()
@@ -352,8 +410,8 @@ impl Observer for SnapshotWriter {
                 arrays.push(("error", er));
             }
             let name = format!("snapshot_{k:04}.vti");
-            let text = snapshot_vti(&self.grid, &arrays);
-            self.put(&name, text.as_bytes());
+            let bytes = snapshot_vti(&self.grid, &arrays, self.vtk);
+            self.put(&name, &bytes);
             self.vti.push((t, name));
         }
         if self.pictures && self.error.is_none() {

@@ -9,6 +9,7 @@ use super::{Boundary, Field, Problem};
 use crate::expr::{
     self, names, slots_used, Allowed, CompileError, Definitions, Expr, Hoisted, LangError, Program, Slot, Timed,
 };
+use crate::files::VtkEncoding;
 use crate::grid::MAX_DIM;
 use crate::guards::{GuardAction, Guards};
 use crate::integrate::{Tableau, TimeStep};
@@ -101,6 +102,8 @@ pub struct OutputSettings {
     pub dir: PathBuf,
     /// Snapshot interval.
     pub every: Option<f64>,
+    /// How `.vti` snapshots store their arrays.
+    pub vtk: VtkEncoding,
 }
 
 /// The compiled flux and the symbolic information about it.
@@ -826,6 +829,15 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
     if let Some(every) = spec.output.every {
         positive("output.every", every, format!("every = {every}"))?;
     }
+    let vtk = match &spec.output.vtk {
+        None => VtkEncoding::default(),
+        Some(w) => VtkEncoding::by_name(w).ok_or_else(|| {
+            cx.err(
+                "output.vtk",
+                format!("\"{w}\" is not a VTK encoding; expected \"binary\" or \"ascii\""),
+            )
+        })?,
+    };
     let output = ov
         .out
         .clone()
@@ -833,6 +845,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         .map(|dir| OutputSettings {
             dir,
             every: spec.output.every,
+            vtk,
         });
 
     // Guards.

@@ -182,6 +182,8 @@ pub struct OutputSpec {
     pub dir: Option<String>,
     /// Snapshot interval in t.
     pub every: Option<f64>,
+    /// How `.vti` snapshots store their arrays: `"binary"` (default) or `"ascii"`.
+    pub vtk: Option<String>,
 }
 
 /// Read a problem file's text. The error message is toml's, which names the line, the

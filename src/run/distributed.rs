@@ -68,6 +68,7 @@ impl Run {
                 rank as usize,
                 boxes(&dec),
             )
+            .vtk_encoding(o.vtk)
         });
         let mut observer = RunObserver::new(writer, progress, cancel, self.resume.as_ref())?;
         let options = self.solve_options();
@@ -128,9 +129,10 @@ impl Run {
                 arrays.push(("error", err));
             }
             let name = |r: i32| format!("final_rank{r:04}.vti");
-            let text = piece_vti(&grid, &b.owned_lo, &b.owned_shape, &arrays);
+            let vtk = l.output.as_ref().map(|o| o.vtk).unwrap_or_default();
+            let bytes = piece_vti(&grid, &b.owned_lo, &b.owned_shape, &arrays, vtk);
             // The final coefficients of this rank's box, little-endian f64 (exact comparisons).
-            let written = write(&dir.join(name(rank)), text.as_bytes()).and_then(|()| {
+            let written = write(&dir.join(name(rank)), &bytes).and_then(|()| {
                 write(
                     &dir.join(format!("state_rank{rank:04}.bin")),
                     &super::state_bytes(state),

@@ -647,6 +647,7 @@ impl Run {
         })?;
         let writer = l.output.as_ref().map(|o| {
             crate::output::snapshots::SnapshotWriter::new(&o.dir, grid.clone(), o.every, true, &l.problem.title)
+                .vtk_encoding(o.vtk)
         });
         let mut observer = RunObserver::new(writer, progress, cancel, self.resume.as_ref())?;
         observer.keep_final = self.settings.estimate;
