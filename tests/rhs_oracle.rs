@@ -135,6 +135,13 @@ fn fft_engine_equals_naive_loop_in_1_2_3_d() {
         assert!(v2.iter().all(|&x| x == 7.0));
         assert!(g2[..(dim - 1) * n].iter().all(|&x| x == 7.0));
         assert_eq!(&g2[(dim - 1) * n..], &g[(dim - 1) * n..]);
+        // The engine's buffers hold the last call's transforms (and, pruned, stale lines
+        // outside the grid's box): a second state must not see any of them.
+        let rho3 = random_state(n, 97 + dim as u64);
+        let (nv3, ng3) = naive_convolution(&grid, &kernel, eps, &rho3);
+        eng.apply(&rho3, &Needs::all(dim), &mut v, &mut g);
+        assert!(max_rel_diff(&v, &nv3) < 1e-12, "dim {dim}: second state, values");
+        assert!(max_rel_diff(&g, &ng3) < 1e-12, "dim {dim}: second state, gradient");
     }
 }
 

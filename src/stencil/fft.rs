@@ -11,7 +11,12 @@
 //! (~1e-15 relative to max|ρ|·Σ|w|; the direct sums are not reproduced bitwise).
 //!
 //! n-D transforms: a real-to-complex transform (realfft) along the last axis, then complex
-//! transforms (rustfft) along the others, lines gathered into a buffer; rayon over lines.
+//! transforms (rustfft) along the others. Along those, a task gathers a group of adjacent
+//! lines into a contiguous buffer and transforms them in one call; tasks are (outer block,
+//! column group), so the outermost axis is parallel too. The padding is known to be zero,
+//! so the forward transform skips the rows and lines that start there, and the inverse
+//! skips those whose results fall outside the grid; each output's last-axis inverse
+//! writes straight into its grid rows.
 
 use super::{ConvolutionEngine, Needs, Stencil};
 use crate::grid::Grid;
@@ -48,8 +53,9 @@ pub struct FftEngine {
     lens: Vec<usize>,
     /// Complex array shape: lens with the last replaced by lens[last]/2 + 1.
     cshape: Vec<usize>,
-    real: Vec<f64>,
+    /// The transform of ρ.
     spec: Vec<C>,
+    /// A product spec × kernel, transformed back along all axes but the last.
     work: Vec<C>,
     /// Transforms of w, g_0, …, g_{n−1}, scaled by 1/ΠL.
     kernels: Vec<Vec<C>>,
@@ -68,12 +74,48 @@ impl std::fmt::Debug for FftEngine {
     }
 }
 
+/// Lines transformed together by one task of [`axis_transform`]: 16 complex numbers are
+/// four cache lines, so gathering a column group reads whole lines, and the group's
+/// buffer (16 × L × 16 bytes) stays in L2 for any L up to a few thousand.
+const GROUP: usize = 16;
+
+/// A pointer shared by the tasks of one parallel loop, each touching its own elements.
+#[derive(Clone, Copy)]
+struct Shared(*mut C);
+// SAFETY: the tasks of `axis_transform` read and write disjoint sets of elements (their own
+// columns of their own outer block), so no element is accessed by two threads.
+unsafe impl Send for Shared {}
+unsafe impl Sync for Shared {}
+impl Shared {
+    fn get(self) -> *mut C {
+        self.0
+    }
+}
+
 fn strides(shape: &[usize]) -> Vec<usize> {
     let mut s = vec![1usize; shape.len()];
     for d in (0..shape.len().saturating_sub(1)).rev() {
         s[d] = s[d + 1] * shape[d + 1];
     }
     s
+}
+
+/// Whether index `q` of an array of shape `lens[..k]` (row-major) lies in the box
+/// `shape[..k]`, and if so its row-major index in that box.
+fn inside(q: usize, lens: &[usize], shape: &[usize]) -> Option<usize> {
+    let mut rem = q;
+    let mut idx = 0;
+    let mut stride = 1;
+    for d in (0..lens.len()).rev() {
+        let i = rem % lens[d];
+        rem /= lens[d];
+        if i >= shape[d] {
+            return None;
+        }
+        idx += i * stride;
+        stride *= shape[d];
+    }
+    Some(idx)
 }
 
 impl FftEngine {
@@ -107,7 +149,6 @@ impl FftEngine {
             shape,
             lens,
             cshape,
-            real: vec![0.0; rlen],
             spec: vec![C::new(0.0, 0.0); clen],
             work: vec![C::new(0.0, 0.0); clen],
             kernels: Vec::new(),
@@ -116,13 +157,16 @@ impl FftEngine {
             fwd,
             inv,
         };
-        // Weight arrays on the periodic grid, transformed once.
+        // Weight arrays on the periodic grid, transformed once. Their negative offsets wrap
+        // to the far end of every axis, so nothing is pruned here.
         let rstr = strides(&e.lens);
         let scale = 1.0 / rlen as f64;
+        let last = e.lens[dim - 1];
+        let mut real = vec![0.0; rlen];
         for out in 0..=dim {
-            e.real.iter_mut().for_each(|v| *v = 0.0);
+            real.iter_mut().for_each(|v| *v = 0.0);
             if out == 0 {
-                e.real[0] = stencil.center();
+                real[0] = stencil.center();
             }
             for p in 0..stencil.pairs() {
                 let k = stencil.offset(p);
@@ -139,111 +183,155 @@ impl FftEngine {
                     plus += (k[d].rem_euclid(l)) as usize * rstr[d];
                     minus += ((-k[d]).rem_euclid(l)) as usize * rstr[d];
                 }
-                e.real[plus] += wk;
-                e.real[minus] += sign * wk;
+                real[plus] += wk;
+                real[minus] += sign * wk;
             }
-            e.forward();
+            e.forward(false, |q, row| {
+                row.copy_from_slice(&real[q * last..(q + 1) * last]);
+                true
+            });
             e.kernels.push(e.spec.iter().map(|c| c * scale).collect());
         }
         e
     }
 
-    /// real → spec (n-D forward transform).
-    fn forward(&mut self) {
+    /// `spec` = the n-D transform of the padded real array whose row `q` (all axes but the
+    /// last fixed, row-major over `lens`) `fill(q, row)` writes, returning false for a row
+    /// of zeros (left unwritten). With `prune`, the rows outside the grid's box are taken
+    /// to be zero, and so are the lines of the later transforms that start from them.
+    fn forward(&mut self, prune: bool, fill: impl Fn(usize, &mut [f64]) -> bool + Sync) {
         let last = self.lens[self.dim - 1];
         let clast = self.cshape[self.dim - 1];
         let r2c = &self.r2c;
-        self.real
-            .par_chunks_mut(last)
-            .zip(self.spec.par_chunks_mut(clast))
-            .for_each_init(
-                || r2c.make_scratch_vec(),
-                |scratch, (row, out)| {
+        self.spec.par_chunks_mut(clast).enumerate().for_each_init(
+            || (vec![0.0; last], r2c.make_scratch_vec()),
+            |(row, scratch), (q, out)| {
+                if fill(q, row) {
                     r2c.process_with_scratch(row, out, scratch)
                         .expect("sizes match the plan");
-                },
-            );
+                } else {
+                    out.iter_mut().for_each(|c| *c = C::new(0.0, 0.0));
+                }
+            },
+        );
+        let box_shape = if prune { Some(&self.shape[..]) } else { None };
         for a in (0..self.dim - 1).rev() {
-            axis_transform(&mut self.spec, &self.cshape, a, &self.fwd[a]);
+            axis_transform(&mut self.spec, &self.cshape, a, &self.fwd[a], box_shape);
         }
     }
 
-    /// work → real (n-D inverse transform, unscaled).
-    fn inverse(&mut self) {
-        for a in 0..self.dim - 1 {
-            axis_transform(&mut self.work, &self.cshape, a, &self.inv[a]);
-        }
-        let last = self.lens[self.dim - 1];
-        let clast = self.cshape[self.dim - 1];
-        let c2r = &self.c2r;
-        self.work
-            .par_chunks_mut(clast)
-            .zip(self.real.par_chunks_mut(last))
-            .for_each_init(
-                || c2r.make_scratch_vec(),
-                |scratch, (row, out)| {
-                    // The imaginary parts of the DC and Nyquist terms are rounding noise of a
-                    // real signal's transform; c2r insists they be zero.
-                    row[0].im = 0.0;
-                    if last.is_multiple_of(2) {
-                        row[clast - 1].im = 0.0;
+    /// `dst` = the grid's part of the inverse transform of spec × `kernel` (unscaled: the
+    /// kernels carry 1/ΠL). Along every axis but the first, only lines that reach the grid
+    /// are transformed. The product is a streaming pass of its own: formed inside the first
+    /// axis's strided gather instead, it made the 3-D engine a quarter slower (measured with
+    /// examples/fft_tuning).
+    fn inverse_into(&mut self, kernel: usize, dst: &mut [f64]) {
+        let dim = self.dim;
+        let last = self.lens[dim - 1];
+        let clast = self.cshape[dim - 1];
+        let n_last = self.shape[dim - 1];
+        let k = &self.kernels[kernel];
+        if dim > 1 {
+            self.work
+                .par_chunks_mut(4096)
+                .zip(self.spec.par_chunks(4096))
+                .zip(k.par_chunks(4096))
+                .for_each(|((w, s), k)| {
+                    for ((w, s), k) in w.iter_mut().zip(s).zip(k) {
+                        *w = s * k;
                     }
-                    c2r.process_with_scratch(row, out, scratch)
-                        .expect("sizes match the plan");
-                },
-            );
-    }
-
-    /// Start, in the padded array, of grid row `r` (all axes but the last fixed).
-    fn row_base(&self, r: usize, rstr: &[usize]) -> usize {
-        let mut rem = r;
-        let mut base = 0;
-        for d in (0..self.dim - 1).rev() {
-            base += (rem % self.shape[d]) * rstr[d];
-            rem /= self.shape[d];
+                });
+            for a in 0..dim - 1 {
+                axis_transform(&mut self.work, &self.cshape, a, &self.inv[a], Some(&self.shape));
+            }
         }
-        base
-    }
-
-    fn scatter_in(&mut self, rho: &[f64]) {
-        self.real.iter_mut().for_each(|v| *v = 0.0);
-        let rstr = strides(&self.lens);
-        let n_last = self.shape[self.dim - 1];
-        for r in 0..rho.len() / n_last {
-            let base = self.row_base(r, &rstr);
-            self.real[base..base + n_last].copy_from_slice(&rho[r * n_last..(r + 1) * n_last]);
-        }
-    }
-
-    fn gather_out(&self, out: &mut [f64]) {
-        let rstr = strides(&self.lens);
-        let n_last = self.shape[self.dim - 1];
-        for r in 0..out.len() / n_last {
-            let base = self.row_base(r, &rstr);
-            out[r * n_last..(r + 1) * n_last].copy_from_slice(&self.real[base..base + n_last]);
-        }
+        let (rows, row_lens, row_shape) = (
+            if dim > 1 { &self.work[..] } else { &self.spec[..] },
+            &self.cshape[..dim - 1],
+            &self.shape[..dim - 1],
+        );
+        let row_of = |r: usize| -> usize {
+            // Grid row r → row of the padded array (a grid row is always inside).
+            let mut rem = r;
+            let mut q = 0;
+            let mut stride = 1;
+            for d in (0..dim - 1).rev() {
+                q += (rem % row_shape[d]) * stride;
+                rem /= row_shape[d];
+                stride *= row_lens[d];
+            }
+            q
+        };
+        let c2r = &self.c2r;
+        dst.par_chunks_mut(n_last).enumerate().for_each_init(
+            || (vec![C::new(0.0, 0.0); clast], vec![0.0; last], c2r.make_scratch_vec()),
+            |(crow, rrow, scratch), (r, out)| {
+                let q = row_of(r);
+                let src = &rows[q * clast..(q + 1) * clast];
+                if dim > 1 {
+                    crow.copy_from_slice(src);
+                } else {
+                    for ((c, s), w) in crow.iter_mut().zip(src).zip(&k[..]) {
+                        *c = s * w;
+                    }
+                }
+                // The imaginary parts of the DC and Nyquist terms are rounding noise of a
+                // real signal's transform; c2r insists they be zero.
+                crow[0].im = 0.0;
+                if last.is_multiple_of(2) {
+                    crow[clast - 1].im = 0.0;
+                }
+                c2r.process_with_scratch(crow, rrow, scratch)
+                    .expect("sizes match the plan");
+                out.copy_from_slice(&rrow[..n_last]);
+            },
+        );
     }
 }
 
-/// Transform every line of a row-major complex array along axis `a`.
-fn axis_transform(data: &mut [C], shape: &[usize], a: usize, fft: &Arc<dyn Fft<f64>>) {
+/// Transform every line along axis `a` of the row-major complex array `data` of `shape`,
+/// in place. With `box_shape`, lines whose indices on the axes before `a` lie outside the
+/// box are left alone: they are zero (forward) or never read (inverse).
+///
+/// Tasks are (outer block, group of [`GROUP`] adjacent columns): a task gathers its lines
+/// into a contiguous buffer, transforms them with one call and scatters them back, so the
+/// strided reads take whole cache lines and the long axes are parallel too.
+fn axis_transform(data: &mut [C], shape: &[usize], a: usize, fft: &Arc<dyn Fft<f64>>, box_shape: Option<&[usize]>) {
     let la = shape[a];
     let inner: usize = shape[a + 1..].iter().product();
-    data.par_chunks_mut(la * inner).for_each_init(
+    let outer: usize = shape[..a].iter().product();
+    assert_eq!(data.len(), la * inner * outer);
+    let blocks: Vec<usize> = (0..outer)
+        .filter(|&o| box_shape.is_none_or(|b| inside(o, &shape[..a], &b[..a]).is_some()))
+        .collect();
+    let groups = inner.div_ceil(GROUP);
+    let ptr = Shared(data.as_mut_ptr());
+    (0..blocks.len() * groups).into_par_iter().for_each_init(
         || {
             (
-                vec![C::new(0.0, 0.0); la],
+                vec![C::new(0.0, 0.0); GROUP * la],
                 vec![C::new(0.0, 0.0); fft.get_inplace_scratch_len()],
             )
         },
-        |(line, scratch), block| {
-            for j in 0..inner {
-                for i in 0..la {
-                    line[i] = block[i * inner + j];
+        |(buf, scratch), task| {
+            let base = blocks[task / groups] * la * inner;
+            let j0 = (task % groups) * GROUP;
+            let width = GROUP.min(inner - j0);
+            let p = ptr.get();
+            // SAFETY: the task owns the elements base + i·inner + j0 + b (i < la, b < width):
+            // distinct tasks have distinct (block, column group), hence disjoint elements,
+            // all within data (base + (la − 1)·inner + inner ≤ outer·la·inner).
+            for i in 0..la {
+                let at = base + i * inner + j0;
+                for b in 0..width {
+                    buf[b * la + i] = unsafe { *p.add(at + b) };
                 }
-                fft.process_with_scratch(line, scratch);
-                for i in 0..la {
-                    block[i * inner + j] = line[i];
+            }
+            fft.process_with_scratch(&mut buf[..width * la], scratch);
+            for i in 0..la {
+                let at = base + i * inner + j0;
+                for b in 0..width {
+                    unsafe { *p.add(at + b) = buf[b * la + i] };
                 }
             }
         },
@@ -257,28 +345,26 @@ impl ConvolutionEngine for FftEngine {
         if needs.count() == 0 {
             return;
         }
-        self.scatter_in(rho);
-        self.forward();
-        for out in 0..=self.dim {
+        let dim = self.dim;
+        let n_last = self.shape[dim - 1];
+        let (row_lens, row_shape) = (self.lens[..dim - 1].to_vec(), self.shape[..dim - 1].to_vec());
+        self.forward(true, |q, row| match inside(q, &row_lens, &row_shape) {
+            Some(r) => {
+                row[..n_last].copy_from_slice(&rho[r * n_last..(r + 1) * n_last]);
+                row[n_last..].iter_mut().for_each(|v| *v = 0.0);
+                true
+            }
+            None => false,
+        });
+        for out in 0..=dim {
             let wanted = if out == 0 { needs.values } else { needs.grad[out - 1] };
             if !wanted {
                 continue;
             }
-            let k = &self.kernels[out];
-            self.work
-                .par_iter_mut()
-                .zip(self.spec.par_iter())
-                .zip(k.par_iter())
-                .for_each(|((w, s), k)| *w = s * k);
-            self.inverse();
             if out == 0 {
-                self.gather_out(values);
+                self.inverse_into(0, values);
             } else {
-                let d = out - 1;
-                let mut tmp = std::mem::take(&mut self.work);
-                // gather_out borrows self immutably; the output slice is separate.
-                self.gather_out(&mut grad[d * n..(d + 1) * n]);
-                std::mem::swap(&mut self.work, &mut tmp);
+                self.inverse_into(out, &mut grad[(out - 1) * n..out * n]);
             }
         }
     }
