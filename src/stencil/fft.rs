@@ -59,6 +59,10 @@ pub struct FftEngine {
     work: Vec<C>,
     /// Transforms of w, g_0, …, g_{n−1}, scaled by 1/ΠL.
     kernels: Vec<Vec<C>>,
+    /// In 1-D, the one padded row and the transforms' scratch, kept between calls: a row
+    /// there is the whole grid, too large to allocate per call.
+    line: Vec<f64>,
+    scratch: Vec<C>,
     r2c: Arc<dyn RealToComplex<f64>>,
     c2r: Arc<dyn ComplexToReal<f64>>,
     fwd: Vec<Arc<dyn Fft<f64>>>,
@@ -152,6 +156,8 @@ impl FftEngine {
             spec: vec![C::new(0.0, 0.0); clen],
             work: vec![C::new(0.0, 0.0); clen],
             kernels: Vec::new(),
+            line: Vec::new(),
+            scratch: Vec::new(),
             r2c,
             c2r,
             fwd,
@@ -203,6 +209,18 @@ impl FftEngine {
         let last = self.lens[self.dim - 1];
         let clast = self.cshape[self.dim - 1];
         let r2c = &self.r2c;
+        if self.dim == 1 {
+            self.line.resize(last, 0.0);
+            self.scratch
+                .resize(r2c.get_scratch_len().max(self.c2r.get_scratch_len()), C::new(0.0, 0.0));
+            if fill(0, &mut self.line) {
+                r2c.process_with_scratch(&mut self.line, &mut self.spec, &mut self.scratch)
+                    .expect("sizes match the plan");
+            } else {
+                self.spec.iter_mut().for_each(|c| *c = C::new(0.0, 0.0));
+            }
+            return;
+        }
         self.spec.par_chunks_mut(clast).enumerate().for_each_init(
             || (vec![0.0; last], r2c.make_scratch_vec()),
             |(row, scratch), (q, out)| {
@@ -231,25 +249,27 @@ impl FftEngine {
         let clast = self.cshape[dim - 1];
         let n_last = self.shape[dim - 1];
         let k = &self.kernels[kernel];
-        if dim > 1 {
-            self.work
-                .par_chunks_mut(4096)
-                .zip(self.spec.par_chunks(4096))
-                .zip(k.par_chunks(4096))
-                .for_each(|((w, s), k)| {
-                    for ((w, s), k) in w.iter_mut().zip(s).zip(k) {
-                        *w = s * k;
-                    }
-                });
-            for a in 0..dim - 1 {
-                axis_transform(&mut self.work, &self.cshape, a, &self.inv[a], Some(&self.shape));
-            }
+        self.work
+            .par_chunks_mut(4096)
+            .zip(self.spec.par_chunks(4096))
+            .zip(k.par_chunks(4096))
+            .for_each(|((w, s), k)| {
+                for ((w, s), k) in w.iter_mut().zip(s).zip(k) {
+                    *w = s * k;
+                }
+            });
+        if dim == 1 {
+            zero_edge_imaginary(&mut self.work, last);
+            self.c2r
+                .process_with_scratch(&mut self.work, &mut self.line, &mut self.scratch)
+                .expect("sizes match the plan");
+            dst.copy_from_slice(&self.line[..n_last]);
+            return;
         }
-        let (rows, row_lens, row_shape) = (
-            if dim > 1 { &self.work[..] } else { &self.spec[..] },
-            &self.cshape[..dim - 1],
-            &self.shape[..dim - 1],
-        );
+        for a in 0..dim - 1 {
+            axis_transform(&mut self.work, &self.cshape, a, &self.inv[a], Some(&self.shape));
+        }
+        let (rows, row_lens, row_shape) = (&self.work[..], &self.cshape[..dim - 1], &self.shape[..dim - 1]);
         let row_of = |r: usize| -> usize {
             // Grid row r → row of the padded array (a grid row is always inside).
             let mut rem = r;
@@ -267,25 +287,24 @@ impl FftEngine {
             || (vec![C::new(0.0, 0.0); clast], vec![0.0; last], c2r.make_scratch_vec()),
             |(crow, rrow, scratch), (r, out)| {
                 let q = row_of(r);
-                let src = &rows[q * clast..(q + 1) * clast];
-                if dim > 1 {
-                    crow.copy_from_slice(src);
-                } else {
-                    for ((c, s), w) in crow.iter_mut().zip(src).zip(&k[..]) {
-                        *c = s * w;
-                    }
-                }
-                // The imaginary parts of the DC and Nyquist terms are rounding noise of a
-                // real signal's transform; c2r insists they be zero.
-                crow[0].im = 0.0;
-                if last.is_multiple_of(2) {
-                    crow[clast - 1].im = 0.0;
-                }
+                crow.copy_from_slice(&rows[q * clast..(q + 1) * clast]);
+                zero_edge_imaginary(crow, last);
                 c2r.process_with_scratch(crow, rrow, scratch)
                     .expect("sizes match the plan");
                 out.copy_from_slice(&rrow[..n_last]);
             },
         );
+    }
+}
+
+/// The imaginary parts of the DC and (for an even length `last`) Nyquist terms of a row
+/// about to go through c2r: rounding noise of a real signal's transform, which c2r insists
+/// be zero.
+fn zero_edge_imaginary(row: &mut [C], last: usize) {
+    row[0].im = 0.0;
+    if last.is_multiple_of(2) {
+        let end = row.len() - 1;
+        row[end].im = 0.0;
     }
 }
 
