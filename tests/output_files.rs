@@ -369,3 +369,58 @@ fn plot_redraws_from_saved_snapshots_and_makes_a_gif() {
     let (code, _, err) = run(dir.path(), &["plot", "nowhere"]);
     assert_eq!(code, 2, "{err}");
 }
+
+/// Snapshot files are written in the background, one at a time: after `finish` every
+/// listed file is complete and in the order written, and a write that fails (here the
+/// target name is taken by a directory) becomes the writer's error, naming the file, and
+/// leaves the list, while the writes before it stand.
+#[test]
+fn background_snapshot_writes_complete_in_order_and_report_a_failure() {
+    use kpde::output::snapshots::SnapshotWriter;
+    use kpde::solve::Observer;
+    let grid = kpde::grid::Grid::new(&[-1.0, -1.0], &[1.0, 1.0], 0.0625).unwrap();
+    let n = grid.len();
+    let state: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
+    for fail in [false, true] {
+        let dir = tempfile::tempdir().unwrap();
+        if fail {
+            std::fs::create_dir(dir.path().join("snapshot_0001.vti")).unwrap();
+        }
+        let mut w = SnapshotWriter::new(dir.path(), grid.clone(), Some(0.5), false, "t");
+        for (k, t) in [0.0, 0.5, 1.0].into_iter().enumerate() {
+            w.step(t, k as u64, 0.5, Some(0.0));
+            w.snapshot(t, k as u64, &state, &state, None);
+        }
+        w.finish();
+        let names: Vec<String> = w
+            .files
+            .iter()
+            .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        for f in &w.files {
+            assert!(f.is_file(), "{} is listed but missing", f.display());
+        }
+        if fail {
+            let e = w.error.clone().expect("the failed write is reported");
+            assert!(e.contains("snapshot_0001.vti"), "{e}");
+            assert_eq!(
+                &names[..3],
+                ["snapshot_0000.csv", "snapshot_0000.vti", "snapshot_0001.csv"]
+            );
+            assert!(!names.contains(&"snapshot_0001.vti".to_string()), "{names:?}");
+        } else {
+            assert!(w.error.is_none(), "{:?}", w.error);
+            let want: Vec<String> = (0..3)
+                .flat_map(|k| [format!("snapshot_{k:04}.csv"), format!("snapshot_{k:04}.vti")])
+                .chain(["snapshots.pvd".to_string(), "errors.csv".to_string()])
+                .collect();
+            assert_eq!(names, want);
+            assert_eq!(vti_array(&dir.path().join("snapshot_0002.vti"), "rho_i").len(), n);
+        }
+        let leftovers = std::fs::read_dir(dir.path())
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().file_name().to_string_lossy().contains(".tmp-"))
+            .count();
+        assert_eq!(leftovers, 0, "no temporary may remain");
+    }
+}

@@ -35,6 +35,16 @@ pub struct SnapshotWriter {
     piece: Option<Piece>,
     /// How `.vti` arrays are stored.
     vtk: VtkEncoding,
+    /// The file being written in the background, if any: (its path, the writing thread).
+    pending: Option<(PathBuf, std::thread::JoinHandle<std::io::Result<()>>)>,
+}
+
+impl Drop for SnapshotWriter {
+    /// A file still in flight is completed (or fails) before the writer goes, so a run that
+    /// ends early leaves no half-written temporary behind a running thread.
+    fn drop(&mut self) {
+        self.settle();
+    }
 }
 
 /// A process's share of the snapshots of a distributed run.
@@ -61,6 +71,7 @@ impl SnapshotWriter {
             title: title.to_string(),
             piece: None,
             vtk: VtkEncoding::default(),
+            pending: None,
         }
     }
 
@@ -93,19 +104,45 @@ impl SnapshotWriter {
         self.piece.as_ref().is_none_or(|p| p.rank == 0)
     }
 
-    fn put(&mut self, name: &str, bytes: &[u8]) {
+    /// Write `bytes` to `name` in the background: the solve goes on while the disk takes
+    /// them (a 3-D snapshot is hundreds of MB). One file is in flight at a time: the
+    /// previous one is waited for first, so files complete in order and at most one
+    /// snapshot's bytes are held besides the one being made. The file is listed in
+    /// [`files`](Self::files) at once, in the order of the calls; a failed write is the
+    /// writer's [`error`](Self::error) once waited for (by the next write, a checkpoint's
+    /// [`export_state`](Self::export_state), [`finish`](Self::finish) or the drop).
+    fn put(&mut self, name: &str, bytes: Vec<u8>) {
+        self.settle();
         if self.error.is_some() {
             return;
         }
         let path = self.dir.join(name);
-        match write_atomic(&path, bytes) {
-            Ok(()) => self.files.push(path),
-            Err(e) => self.error = Some(format!("{}: {e}", path.display())),
+        let target = path.clone();
+        let handle = std::thread::spawn(move || write_atomic(&target, &bytes));
+        self.files.push(path.clone());
+        self.pending = Some((path, handle));
+    }
+
+    /// Wait for the file in flight, if any; a failure becomes the writer's error (and the
+    /// file leaves the list).
+    fn settle(&mut self) {
+        if let Some((path, handle)) = self.pending.take() {
+            let failed = match handle.join() {
+                Ok(Ok(())) => None,
+                Ok(Err(e)) => Some(e.to_string()),
+                Err(_) => Some("the writing thread panicked".to_string()),
+            };
+            if let Some(e) = failed {
+                self.files.retain(|f| f != &path);
+                self.error.get_or_insert(format!("{}: {e}", path.display()));
+            }
         }
     }
 
-    /// The writer's schedule and history, for a checkpoint.
-    pub fn export_state(&self) -> serde_json::Value {
+    /// The writer's schedule and history, for a checkpoint (after the file in flight is
+    /// complete, so the list of files is).
+    pub fn export_state(&mut self) -> serde_json::Value {
+        self.settle();
         serde_json::json!({
             "next": self.next.to_bits(),
             "index": self.index,
@@ -147,6 +184,7 @@ impl SnapshotWriter {
 
     /// Write the `.pvd` series and the error-against-time picture (after the run).
     pub fn finish(&mut self) {
+        self.settle();
         if !self.root() {
             return;
         }
@@ -158,7 +196,7 @@ impl SnapshotWriter {
                 let _ = writeln!(pvd, "    <DataSet timestep=\"{t:e}\" part=\"0\" file=\"{f}\"/>");
             }
             pvd.push_str("  </Collection>\n</VTKFile>\n");
-            self.put("snapshots.pvd", pvd.as_bytes());
+            self.put("snapshots.pvd", pvd.into_bytes());
         }
         if !self.error_history.is_empty() {
             let mut csv = csv::Writer::from_writer(Vec::new());
@@ -167,8 +205,9 @@ impl SnapshotWriter {
                 csv.write_record([format!("{t:e}"), format!("{e:e}")])
                     .expect("writing to memory");
             }
-            self.put("errors.csv", &csv.into_inner().expect("writing to memory"));
+            self.put("errors.csv", csv.into_inner().expect("writing to memory"));
         }
+        self.settle();
         if self.pictures && self.error.is_none() && self.error_history.len() > 1 {
             for name in ["error.png", "error.svg"] {
                 let path = self.dir.join(name);
@@ -358,7 +397,7 @@ impl SnapshotWriter {
         }
         let name = |r: usize| format!("snapshot_{k:04}_rank{r:04}.vti");
         let bytes = piece_vti(&self.grid, &lo, &shape, &arrays, self.vtk);
-        self.put(&name(rank), &bytes);
+        self.put(&name(rank), bytes);
         if rank == 0 {
             let pieces: Vec<(Vec<usize>, Vec<usize>, String)> = boxes
                 .iter()
@@ -368,7 +407,7 @@ impl SnapshotWriter {
             let names: Vec<&str> = arrays.iter().map(|a| a.0).collect();
             let master = format!("snapshot_{k:04}.pvti");
             let text = pvti(&self.grid, &pieces, &names);
-            self.put(&master, text.as_bytes());
+            self.put(&master, text.into_bytes());
             self.vti.push((t, master));
         }
     }
@@ -400,7 +439,7 @@ impl Observer for SnapshotWriter {
         let dim = self.grid.dim();
         if dim <= 2 {
             let csv = snapshot_csv(&self.grid, state, recon, exact);
-            self.put(&format!("snapshot_{k:04}.csv"), csv.as_bytes());
+            self.put(&format!("snapshot_{k:04}.csv"), csv.into_bytes());
         }
         if dim >= 2 {
             let err: Option<Vec<f64>> = exact.map(|e| recon.iter().zip(e).map(|(r, x)| r - x).collect());
@@ -411,7 +450,7 @@ impl Observer for SnapshotWriter {
             }
             let name = format!("snapshot_{k:04}.vti");
             let bytes = snapshot_vti(&self.grid, &arrays, self.vtk);
-            self.put(&name, &bytes);
+            self.put(&name, bytes);
             self.vti.push((t, name));
         }
         if self.pictures && self.error.is_none() {

@@ -77,7 +77,7 @@ impl Run {
             Err(SolveError::Interrupted { t, step, checkpoint }) => {
                 // Every rank stopped after the same step (the decision is global).
                 let dir = self.checkpoint_dir();
-                let mut info = ResumeInfo::of(self, &checkpoint, observer.writer.as_ref().map(|w| w.export_state()));
+                let mut info = ResumeInfo::of(self, &checkpoint, observer.writer.as_mut().map(|w| w.export_state()));
                 info.ranks = Some(size);
                 info.decomposition = Some(dec.block.dims.clone());
                 let mine = info.write(&dir, &checkpoint.state, Some(rank as usize));

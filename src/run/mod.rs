@@ -656,7 +656,7 @@ impl Run {
         let sol = match result {
             Ok(s) => s,
             Err(SolveError::Interrupted { t, step, checkpoint }) => {
-                let snapshots = observer.writer.as_ref().map(|w| w.export_state());
+                let snapshots = observer.writer.as_mut().map(|w| w.export_state());
                 let dir = self.checkpoint_dir();
                 let info = ResumeInfo::of(self, &checkpoint, snapshots);
                 let written = if self.settings.write_checkpoint {
