@@ -19,6 +19,7 @@ mod summary;
 pub use summary::{fnv1a64, Distribution, EngineCalibration, FoldSkipped, KernelSummary, Summary};
 
 use crate::calibrate::Calibration;
+use crate::files::VtkEncoding;
 use crate::grid::GridError;
 use crate::guards::GuardWarning;
 use crate::problem::load::{load_file, load_str, LoadError, Loaded, Overrides};
@@ -307,9 +308,10 @@ pub struct MemoryEstimate {
 /// The memory estimate of `loaded` on `ranks` processes, without allocating anything: the
 /// state, the stages and stage buffer of the integrator, the initial copy, \[ρ\] and ∇\[ρ\],
 /// the coordinates, the exact values when errors are tracked, the flux's precomputed and
-/// timed fields, the direct engine's padded array, and the FFT engine's arrays (the real and
+/// timed fields, the direct engine's padded array, the FFT engine's arrays (the real and
 /// two complex work arrays and n + 1 transformed kernels on the padded grid), counted
-/// whichever engine runs. With several processes each holds about its share.
+/// whichever engine runs, and with an output directory two snapshot files' bytes. With
+/// several processes each holds about its share.
 pub fn memory_estimate(loaded: &Loaded, ranks: usize) -> Result<MemoryEstimate, GridError> {
     memory_estimate_at(loaded, loaded.h, loaded.eps, ranks)
 }
@@ -331,9 +333,21 @@ pub fn memory_estimate_at(loaded: &Loaded, h: f64, eps: f64, ranks: usize) -> Re
     let vectors = (1 + stages + 3 + 2 * dim + usize::from(p.exact.is_some()) + flux_fields) as f64;
     let direct = 8.0 * (vectors * n + padded);
     let fft = padded * 8.0 + padded * 16.0 * (dim as f64 + 3.0) / 2.0;
+    // Snapshots: the largest file's bytes twice (one being written in the background while
+    // the next is made). CSV (1-D, 2-D): the coordinates and four columns, ≈ 24 bytes a
+    // number; .vti (2-D, 3-D): four arrays of 8 bytes, or ≈ 24 as text.
+    let snapshot_bytes = loaded.output.as_ref().map_or(0.0, |o| {
+        let csv = if dim <= 2 { (dim + 4) as f64 * 24.0 } else { 0.0 };
+        let vti = if dim >= 2 {
+            4.0 * if o.vtk == VtkEncoding::Ascii { 24.0 } else { 8.0 }
+        } else {
+            0.0
+        };
+        2.0 * csv.max(vti) * n
+    });
     let ranks = ranks.max(1);
     Ok(MemoryEstimate {
-        bytes: (direct + fft) / ranks as f64,
+        bytes: (direct + fft + snapshot_bytes) / ranks as f64,
         points: n,
         half_width: m,
         offsets: (2.0 * m as f64 + 1.0).powi(dim as i32),
