@@ -76,6 +76,14 @@ pub trait Flux: Send + Sync {
     /// Those fields at time `t` for the points `x` (whose precomputed fields are `pre`):
     /// field k into `outs[k]`. Folding as in [`FluxBlock::fold`].
     fn eval_timed(&self, _t: f64, _x: Fields<'_>, _pre: Fields<'_>, _outs: &mut [&mut [f64]], _fold: bool) {}
+    /// If every timed field is one constant over all the points `x` (with precomputed
+    /// fields `pre`) at time `t`, provably and bitwise as [`eval_timed`](Self::eval_timed)
+    /// would compute it, write the constants to `out` (one per field) and return true; false
+    /// (the default) says nothing. Lets the solver fill long stretches where a compactly
+    /// supported source vanishes without evaluating them.
+    fn timed_constant(&self, _t: f64, _x: Fields<'_>, _pre: Fields<'_>, _out: &mut [f64]) -> bool {
+        false
+    }
     /// True if f(t, x, 0, 0) = 0 for every t and x (symbolically): blocks whose \[ρ\] and
     /// ∇\[ρ\] are all zero then need no evaluation. False (the default) if unknown.
     fn vanishes_at_zero(&self) -> bool {
@@ -291,6 +299,10 @@ struct TimedCache {
     clock: u64,
     /// Points at which the fields were computed, summed over fields' evaluations.
     computed: std::sync::atomic::AtomicU64,
+    /// Points filled by [`TimedCache::prefill`] (constant stretches, not evaluated).
+    prefilled: u64,
+    /// Distinct times to skip prefilling after a prefill that found nothing constant.
+    prefill_pause: u32,
 }
 
 struct TimedSlot {
@@ -302,7 +314,14 @@ struct TimedSlot {
     data: Vec<f64>,
     /// At the first point p of each block computed: `epoch << 16 | block length`.
     stamp: Vec<u64>,
+    /// Per stretch of [`TimedCache::STRETCH`] points: the epoch in which the prefill filled
+    /// it (0: not filled).
+    stretch: Vec<u64>,
 }
+
+/// What a slot newly given to a time prefills from: the flux, the coordinates
+/// (axis-major), the precomputed fields and their number.
+type Prefill<'a> = (&'a dyn Flux, &'a [f64], &'a [f64], usize);
 
 /// Where a block finds a slot's fields (raw, for the engine's parallel pieces).
 #[derive(Clone, Copy)]
@@ -311,6 +330,7 @@ struct TimedView {
     epoch: u64,
     data: *mut f64,
     stamp: *mut u64,
+    stretch: *const u64,
 }
 // SAFETY: the pointers are used only inside one `rhs_part_into` call, for the disjoint
 // pieces the engine hands out (each block's stamp and values by the one thread holding it).
@@ -325,6 +345,7 @@ impl TimedCache {
             last_used: 0,
             data: vec![0.0; k * n],
             stamp: vec![0; n],
+            stretch: vec![0; n.div_ceil(Self::STRETCH)],
         };
         TimedCache {
             k,
@@ -332,12 +353,67 @@ impl TimedCache {
             epoch: 0,
             clock: 0,
             computed: Default::default(),
+            prefilled: 0,
+            prefill_pause: 0,
+        }
+    }
+
+    /// Points per stretch the prefill analyses at once.
+    const STRETCH: usize = 4096;
+    /// Distinct times without a prefill after one that found nothing constant.
+    const PAUSE: u32 = 7;
+
+    /// For a slot just given to time t (`view`'s index `i`): fill, without evaluating them,
+    /// the stretches of [`STRETCH`](Self::STRETCH) points where the flux proves every timed
+    /// field constant ([`Flux::timed_constant`]), and mark them with the slot's epoch. Where a prefill finds no
+    /// such stretch (a source supported everywhere), the next few times skip it, so a
+    /// problem without vanishing stretches pays one analysis per stretch every
+    /// [`PAUSE`](Self::PAUSE) + 1 distinct times.
+    fn prefill(&mut self, i: usize, t: f64, flux: &dyn Flux, coords: &[f64], pre: &[f64], n_pre: usize) {
+        use rayon::prelude::*;
+        if self.prefill_pause > 0 {
+            self.prefill_pause -= 1;
+            return;
+        }
+        let (k, n) = (self.k, self.slots[i].stamp.len());
+        let epoch = self.slots[i].epoch;
+        let data = OutPtr(self.slots[i].data.as_mut_ptr());
+        let filled: u64 = self.slots[i]
+            .stretch
+            .par_iter_mut()
+            .enumerate()
+            .map(|(c, mark)| {
+                let p = c * Self::STRETCH;
+                let len = Self::STRETCH.min(n - p);
+                let x = Fields::new(coords, n, p, len);
+                let mut fields: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
+                for (f, slot) in fields.iter_mut().enumerate().take(n_pre) {
+                    *slot = &pre[f * n + p..][..len];
+                }
+                let mut vals = vec![0.0; k];
+                if !flux.timed_constant(t, x, Fields::from_axes(&fields[..n_pre]), &mut vals) {
+                    return 0;
+                }
+                for (f, &v) in vals.iter().enumerate().take(k) {
+                    // SAFETY: stretch c owns the points p .. p + len of every field (the
+                    // chunks of the stamps are disjoint, and so are these ranges of data).
+                    unsafe { std::slice::from_raw_parts_mut(data.get().add(f * n + p), len) }.fill(v);
+                }
+                *mark = epoch;
+                len as u64
+            })
+            .sum();
+        self.prefilled += filled;
+        if filled == 0 {
+            self.prefill_pause = Self::PAUSE;
         }
     }
 
     /// The slot for time t: the one holding it, or else the least recently used one,
     /// emptied (a new epoch) and given to t.
-    fn view(&mut self, t: f64) -> TimedView {
+    /// `fill = Some((flux, coords, pre, n_pre))` prefills a slot that is given to t
+    /// ([`prefill`](Self::prefill)).
+    fn view(&mut self, t: f64, fill: Option<Prefill<'_>>) -> TimedView {
         self.clock += 1;
         let key = t.to_bits();
         let i = match self.slots.iter().position(|s| s.key == Some(key)) {
@@ -348,6 +424,9 @@ impl TimedCache {
                 let s = &mut self.slots[i];
                 s.key = Some(key);
                 s.epoch = self.epoch;
+                if let Some((flux, coords, pre, n_pre)) = fill {
+                    self.prefill(i, t, flux, coords, pre, n_pre);
+                }
                 i
             }
         };
@@ -358,6 +437,7 @@ impl TimedCache {
             epoch: s.epoch,
             data: s.data.as_mut_ptr(),
             stamp: s.stamp.as_mut_ptr(),
+            stretch: s.stretch.as_ptr(),
         }
     }
 }
@@ -446,6 +526,12 @@ impl SemiDiscrete {
         self.timed
             .as_ref()
             .map_or(0, |c| c.computed.load(std::sync::atomic::Ordering::Relaxed))
+    }
+
+    /// Points whose timed fields were filled as constants of a stretch without being
+    /// evaluated ([`Flux::timed_constant`]), so far.
+    pub fn timed_points_prefilled(&self) -> u64 {
+        self.timed.as_ref().map_or(0, |c| c.prefilled)
     }
 
     /// Let a compiled f skip, block by block, what is constant over the block (default);
@@ -554,7 +640,8 @@ impl SemiDiscrete {
         let fold = self.fold;
         let needs = &self.needs;
         let n_pre = self.precomputed_fields();
-        let timed = self.timed.as_mut().map(|c| c.view(t));
+        let fill = fold.then_some((flux, &coords[..], &pre[..], n_pre));
+        let timed = self.timed.as_mut().map(|c| c.view(t, fill));
         let computed = self.timed.as_ref().map(|c| &c.computed);
         let out_ptr = OutPtr(out.as_mut_ptr());
         let done = move |start: usize, vals: &[f64], grads: &[&[f64]]| {
@@ -593,7 +680,10 @@ impl SemiDiscrete {
                     unsafe {
                         let stamp = &mut *tv.stamp.add(p);
                         let tag = (tv.epoch << 16) | bl as u64;
-                        if *stamp != tag {
+                        // Computed for this block, or inside one stretch the prefill filled.
+                        let c = p / TimedCache::STRETCH;
+                        let filled = (p + bl - 1) / TimedCache::STRETCH == c && *tv.stretch.add(c) == tv.epoch;
+                        if *stamp != tag && !filled {
                             let mut outs: [&mut [f64]; MAX_DIM] = std::array::from_fn(|f| {
                                 if f < tv.k {
                                     std::slice::from_raw_parts_mut(tv.data.add(f * n + p), bl)

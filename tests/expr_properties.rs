@@ -455,6 +455,73 @@ fn timed_programs_equal_the_plain_program_bitwise() {
 }
 
 #[test]
+fn a_span_proven_constant_holds_that_value_at_every_point() {
+    // Program::constant_outputs (the timed-field prefill's analysis) over spans of the
+    // folding test's points: where it claims every output is one value, the evaluation at
+    // every point of the span gives exactly that value's bits.
+    let defs = definitions();
+    let pts = foldable_points(29);
+    let (n, t, xs, _, _) = columns(&pts);
+    let spans: Vec<(usize, usize)> = (0..n)
+        .step_by(256)
+        .map(|p| (p, 256.min(n - p)))
+        .chain([(0, n)])
+        .collect();
+    let (claims, programs) = (std::cell::Cell::new(0), std::cell::Cell::new(0));
+    let trees = (any_expr(), smooth_expr(), any::<bool>()).prop_map(|(a, s, y)| {
+        let r = Expr::Var(if y { "rho_y" } else { "rho" }.into());
+        Expr::Add(b(a), b(Expr::Mul(b(r), b(s))))
+    });
+    runner(600)
+        .run(&trees, |e| {
+            let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
+            let Some(h) = Program::compile_hoisted(std::slice::from_ref(&lowered), 2).unwrap() else {
+                return Ok(());
+            };
+            let Some(tm) = &h.timed else { return Ok(()) };
+            programs.set(programs.get() + 1);
+            let x = Fields::new(&xs, n, 0, n);
+            let pre = hoisted_fields(&h, x, n);
+            let k = tm.fields.outputs();
+            let mut vals = vec![0.0; k * n];
+            {
+                let mut outs: Vec<&mut [f64]> = vals.chunks_mut(n).collect();
+                tm.fields
+                    .eval_pre(t, x, Fields::new(&pre, n, 0, n), &[], Fields::empty(), &mut outs);
+            }
+            for &(p, len) in &spans {
+                let mut c = vec![0.0; k];
+                let xs_span = Fields::new(&xs, n, p, len);
+                if !tm
+                    .fields
+                    .constant_outputs(t, xs_span, Fields::new(&pre, n, p, len), &mut c)
+                {
+                    continue;
+                }
+                claims.set(claims.get() + 1);
+                for (f, &cf) in c.iter().enumerate() {
+                    for (i, v) in vals[f * n + p..][..len].iter().enumerate() {
+                        prop_assert!(
+                            v.to_bits() == cf.to_bits(),
+                            "{lowered}\nfield {f}, point {}: evaluated {v}, claimed {cf}",
+                            p + i
+                        );
+                    }
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+    // Not vacuous: the repeated-point and narrow blocks make many spans constant.
+    let (c, np) = (claims.get(), programs.get());
+    println!("{c} constant spans claimed over {np} timed programs");
+    assert!(
+        np > 100 && 2 * c > np,
+        "{c} constant spans claimed over {np} timed programs"
+    );
+}
+
+#[test]
 fn a_source_term_is_cached_but_a_flux_without_rho_is_not() {
     let timed = |f: &str| {
         let e = parse(f).unwrap();

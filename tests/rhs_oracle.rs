@@ -568,8 +568,9 @@ fn engines_wrap_around_periodic_axes_as_the_oracle_does() {
 
 /// RK4 steps of a problem text with the timed cache (hoisting on) and without it, both
 /// engines: the states must agree bitwise; returns the points the cache computed with the
-/// direct engine and with the FFT engine, and the grid points.
-fn timed_run(text: &str, h: f64, eps: f64, steps: u64) -> (u64, u64, u64) {
+/// direct engine and with the FFT engine, the points it prefilled as constants (direct,
+/// FFT), and the grid points.
+fn timed_run(text: &str, h: f64, eps: f64, steps: u64) -> (u64, u64, [u64; 2], u64) {
     use kpde::integrate::{Integrator, Tableau};
     use kpde::problem::load::{load_str, Overrides};
     use kpde::rhs::{Engine, Fields};
@@ -581,6 +582,7 @@ fn timed_run(text: &str, h: f64, eps: f64, steps: u64) -> (u64, u64, u64) {
     let mut y0 = vec![0.0; n];
     p.initial.eval_block(0.0, Fields::new(&coords, n, 0, n), &mut y0);
     let mut computed = [0; 2];
+    let mut prefilled = [0; 2];
     for (e, engine) in [Engine::Direct, Engine::Fft].into_iter().enumerate() {
         let make = |hoist: bool| {
             let mut s = SemiDiscrete::with_engine(grid.clone(), &loaded.kernel, eps, p.flux.clone(), engine);
@@ -607,8 +609,9 @@ fn timed_run(text: &str, h: f64, eps: f64, steps: u64) -> (u64, u64, u64) {
         }
         assert_eq!(b.timed_points_computed(), 0);
         computed[e] = a.timed_points_computed();
+        prefilled[e] = a.timed_points_prefilled();
     }
-    (computed[0], computed[1], n as u64)
+    (computed[0], computed[1], prefilled, n as u64)
 }
 
 #[test]
@@ -618,9 +621,32 @@ fn timed_fields_are_computed_once_per_distinct_t_and_change_nothing() {
     // (stage 3 repeats stage 2's t, and the next step starts at stage 4's).
     let text = std::fs::read_to_string("problems/burgers.kpde").unwrap();
     let steps = 12;
-    let (direct, fft, n) = timed_run(&text, 2f64.powi(-9), 2f64.powi(-5), steps);
+    let (direct, fft, prefilled, n) = timed_run(&text, 2f64.powi(-9), 2f64.powi(-5), steps);
+    // 1025 points: one stretch, which the source does not vanish on, so nothing prefilled.
+    assert_eq!(prefilled, [0, 0]);
     assert_eq!(direct, (1 + 2 * steps) * n, "not one evaluation per distinct t");
     assert_eq!(fft, (1 + 2 * steps) * n, "not one evaluation per distinct t");
+}
+
+#[test]
+fn timed_stretches_where_the_source_vanishes_are_filled_not_evaluated() {
+    // The same at h = 2^-14 (32 769 points, nine stretches of 4096): ψ(x + t) is supported
+    // on |x + t| < 1/2, so the stretches below x = −1/2 − t hold exact zeros of the source
+    // term, proven by the interval analysis; every other point is evaluated. The states
+    // agree bitwise with the uncached evaluation (inside timed_run), and each distinct t
+    // accounts for every point exactly once, evaluated or prefilled.
+    let text = std::fs::read_to_string("problems/burgers.kpde").unwrap();
+    let steps = 6;
+    let (direct, fft, prefilled, n) = timed_run(&text, 2f64.powi(-14), 2f64.powi(-9), steps);
+    let times = 1 + 2 * steps;
+    for (name, computed, pre) in [("direct", direct, prefilled[0]), ("fft", fft, prefilled[1])] {
+        assert!(pre >= times * 4096, "{name}: only {pre} points prefilled");
+        assert_eq!(
+            computed + pre,
+            times * n,
+            "{name}: {computed} computed + {pre} prefilled"
+        );
+    }
 }
 
 #[test]
@@ -650,7 +676,7 @@ scheme = "rk4"
 cfl = 0.5
 "#;
     let steps = 12;
-    let (computed, _, n) = timed_run(text, 2f64.powi(-9), 2f64.powi(-5), steps);
+    let (computed, _, _, n) = timed_run(text, 2f64.powi(-9), 2f64.powi(-5), steps);
     assert!(computed > 0);
     assert!(
         computed < (1 + 2 * steps) * n / 4,

@@ -834,26 +834,7 @@ impl Program {
             }
             let (regs, scalars) = scratch.split_at_mut(self.n_regs * BLOCK);
             let scalars = &mut scalars[..self.n_scalars];
-            scalars[0] = t;
-            scalars[1..=self.constants.len()].copy_from_slice(&self.constants);
-            for (op, dst) in &self.uniform {
-                let s = |x: Src| match x {
-                    Src::Sc(k) => scalars[k as usize],
-                    _ => unreachable!("uniform operations read scalars only"),
-                };
-                let v = match *op {
-                    Op::Un(u, a) => un(u, s(a)),
-                    Op::Bin(o, a, b) => bin(o, s(a), s(b)),
-                    Op::Select(c, a, b) => {
-                        if truth(s(c)) {
-                            s(a)
-                        } else {
-                            s(b)
-                        }
-                    }
-                };
-                scalars[*dst as usize] = v;
-            }
+            self.scalar_table(t, scalars);
             let scalars = &*scalars;
             fold::with_scratch(|fs| {
                 let io = BlockIo {
@@ -876,6 +857,31 @@ impl Program {
         if blocks > 0 {
             self.fold_counts[0].fetch_add(executed, Ordering::Relaxed);
             self.fold_counts[1].fetch_add(blocks * self.code.len() as u64, Ordering::Relaxed);
+        }
+    }
+
+    /// Fill `scalars` (length `n_scalars`) with the scalar table at time t: t, the
+    /// constants, then the uniform (t-only) results.
+    fn scalar_table(&self, t: f64, scalars: &mut [f64]) {
+        scalars[0] = t;
+        scalars[1..=self.constants.len()].copy_from_slice(&self.constants);
+        for (op, dst) in &self.uniform {
+            let s = |x: Src| match x {
+                Src::Sc(k) => scalars[k as usize],
+                _ => unreachable!("uniform operations read scalars only"),
+            };
+            let v = match *op {
+                Op::Un(u, a) => un(u, s(a)),
+                Op::Bin(o, a, b) => bin(o, s(a), s(b)),
+                Op::Select(c, a, b) => {
+                    if truth(s(c)) {
+                        s(a)
+                    } else {
+                        s(b)
+                    }
+                }
+            };
+            scalars[*dst as usize] = v;
         }
     }
 

@@ -287,6 +287,10 @@ impl Flux for CompiledFlux {
             tm.fields.eval_with(t, x, pre, &[], Fields::empty(), outs, fold);
         }
     }
+    fn timed_constant(&self, t: f64, x: Fields<'_>, pre: Fields<'_>, out: &mut [f64]) -> bool {
+        self.timed()
+            .is_some_and(|tm| tm.fields.constant_outputs(t, x, pre, out))
+    }
     fn fold_counts(&self) -> Option<(u64, u64)> {
         let (mut ex, mut all) = self.program.fold_counts();
         if let Some(h) = &self.hoisted {

@@ -24,7 +24,8 @@
 //! one — tested against it on random programs and data, and with the switch off.
 
 use super::{exec, run_bin, run_un, sign, Bin, Op, Program, Src, Un, BLOCK, V};
-use crate::expr::Cmp;
+use crate::expr::{Cmp, Slot};
+use crate::fields::Fields;
 use std::cell::RefCell;
 
 /// No producing instruction (the operand is an input, a scalar or a precomputed field).
@@ -406,6 +407,86 @@ pub(super) fn producers(code: &[super::Instr], outputs: &[Src], n_regs: usize) -
 }
 
 impl Program {
+    /// The range of every instruction's result (`range`) and the branch an `if` takes over
+    /// all points (`branch`: 1, 2, or 0 for both), given the ranges of the inputs and of
+    /// the precomputed fields.
+    fn forward_ranges(
+        &self,
+        scalars: &[f64],
+        input: &[Option<Iv>],
+        pre: &[Option<Iv>],
+        range: &mut [Option<Iv>],
+        branch: &mut [u8],
+    ) {
+        for (i, ins) in self.code.iter().enumerate() {
+            let prods = self.producers[i];
+            let operand = |src: Src, slot: usize| -> Option<Iv> {
+                match src {
+                    Src::Reg(_) => range[prods[slot] as usize],
+                    Src::In(k) => input[k as usize],
+                    Src::Sc(k) => Iv::point(scalars[k as usize]),
+                    Src::Pre(k) => pre[k as usize],
+                }
+            };
+            let (r, b) = match ins.op {
+                Op::Un(op, a) => (un_range(op, operand(a, 0)), 0),
+                Op::Bin(op, a, b) => (bin_range(op, operand(a, 0), operand(b, 1)), 0),
+                Op::Select(c, a, b) => match truth_of(operand(c, 0)) {
+                    Tri::True => (operand(a, 1), 1),
+                    Tri::False => (operand(b, 2), 2),
+                    Tri::Unknown => match (operand(a, 1), operand(b, 2)) {
+                        (Some(x), Some(y)) => (Some(x.hull(y)), 0),
+                        _ => (None, 0),
+                    },
+                },
+            };
+            range[i] = r;
+            branch[i] = b;
+        }
+    }
+
+    /// Whether every output is one and the same value at all the points of a span, decided
+    /// by the analysis a block gets (see the module's exactness argument), for a program
+    /// that reads t and coordinates only (and precomputed fields). If so, the values are
+    /// written to `out` (one per output) and are bitwise what the evaluation would give at
+    /// every point; `false` says nothing (the span must be evaluated). The span may be any
+    /// length: the analysis costs one pass over the coordinates and one over the program,
+    /// which over thousands of points is far less than evaluating them.
+    pub fn constant_outputs(&self, t: f64, x: Fields<'_>, pre: Fields<'_>, out: &mut [f64]) -> bool {
+        assert_eq!(out.len(), self.outputs.len(), "one value per output");
+        if self.inputs.iter().any(|s| !matches!(s, Slot::X(_))) || pre.dim() < self.n_pre {
+            return false;
+        }
+        let mut scalars = vec![0.0; self.n_scalars];
+        self.scalar_table(t, &mut scalars);
+        let input: Vec<Option<Iv>> = self
+            .inputs
+            .iter()
+            .map(|s| match *s {
+                Slot::X(d) => range_of(x.axis(d)),
+                _ => None,
+            })
+            .collect();
+        let pres: Vec<Option<Iv>> = (0..self.n_pre).map(|k| range_of(pre.axis(k))).collect();
+        let mut range = vec![None; self.code.len()];
+        let mut branch = vec![0u8; self.code.len()];
+        self.forward_ranges(&scalars, &input, &pres, &mut range, &mut branch);
+        for (k, (o, &p)) in self.outputs.iter().zip(&self.out_producers).enumerate() {
+            let r = match *o {
+                Src::Reg(_) if p != NONE => range[p as usize],
+                Src::Reg(_) => None,
+                Src::In(i) => input[i as usize],
+                Src::Sc(i) => Iv::point(scalars[i as usize]),
+                Src::Pre(i) => pres[i as usize],
+            };
+            match r.and_then(Iv::constant) {
+                Some(c) => out[k] = c,
+                None => return false,
+            }
+        }
+        true
+    }
+
     /// [`run_chunk`](Program::run_chunk) with the per-block analysis: same register
     /// contents for every output register, bitwise. Returns the number of instructions
     /// executed, or `None` without computing anything if that would be `most` or more (the
@@ -439,31 +520,7 @@ impl Program {
             s.pre.extend((0..self.n_pre as u32).map(|k| range_of(field(k))));
 
             // Forward: the range of every instruction over the block.
-            for (i, ins) in self.code.iter().enumerate() {
-                let prods = self.producers[i];
-                let operand = |src: Src, slot: usize| -> Option<Iv> {
-                    match src {
-                        Src::Reg(_) => s.range[prods[slot] as usize],
-                        Src::In(k) => s.input[k as usize],
-                        Src::Sc(k) => Iv::point(scalars[k as usize]),
-                        Src::Pre(k) => s.pre[k as usize],
-                    }
-                };
-                let (range, branch) = match ins.op {
-                    Op::Un(op, a) => (un_range(op, operand(a, 0)), 0),
-                    Op::Bin(op, a, b) => (bin_range(op, operand(a, 0), operand(b, 1)), 0),
-                    Op::Select(c, a, b) => match truth_of(operand(c, 0)) {
-                        Tri::True => (operand(a, 1), 1),
-                        Tri::False => (operand(b, 2), 2),
-                        Tri::Unknown => match (operand(a, 1), operand(b, 2)) {
-                            (Some(x), Some(y)) => (Some(x.hull(y)), 0),
-                            _ => (None, 0),
-                        },
-                    },
-                };
-                s.range[i] = range;
-                s.branch[i] = branch;
-            }
+            self.forward_ranges(scalars, &s.input, &s.pre, &mut s.range, &mut s.branch);
 
             // Backward: what the outputs need.
             for &p in &self.out_producers {
