@@ -31,25 +31,40 @@ fn num(v: f64) -> Value {
 /// quoting pass cost 23 % more instructions here (callgrind, a 385² snapshot), 5 % of a
 /// short run of transport_rotation_2d.
 pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
+    use rayon::prelude::*;
     let dim = grid.dim();
     let names: Vec<String> = (0..dim)
         .map(|d| crate::expr::names::coord_name(d, dim))
         .chain(columns.iter().map(|c| c.0.to_string()))
         .collect();
+    // Rows are formatted in parallel, a run of them per task, and joined in order (the
+    // formatting is most of the cost; the text is the same as row by row).
+    const ROWS: usize = 4096;
+    let parts: Vec<String> = (0..grid.len().div_ceil(ROWS))
+        .into_par_iter()
+        .map(|c| {
+            let mut out = String::new();
+            let mut x = vec![0.0; dim];
+            for i in c * ROWS..grid.len().min((c + 1) * ROWS) {
+                grid.point(i, &mut x);
+                let values = x.iter().copied().chain(columns.iter().map(|c| c.1[i]));
+                for (k, v) in values.enumerate() {
+                    if k > 0 {
+                        out.push(',');
+                    }
+                    if v.is_finite() {
+                        let _ = write!(out, "{v:e}");
+                    }
+                }
+                out.push('\n');
+            }
+            out
+        })
+        .collect();
     let mut out = names.join(",") + "\n";
-    let mut x = vec![0.0; dim];
-    for i in 0..grid.len() {
-        grid.point(i, &mut x);
-        let values = x.iter().copied().chain(columns.iter().map(|c| c.1[i]));
-        for (k, v) in values.enumerate() {
-            if k > 0 {
-                out.push(',');
-            }
-            if v.is_finite() {
-                let _ = write!(out, "{v:e}");
-            }
-        }
-        out.push('\n');
+    out.reserve(parts.iter().map(String::len).sum());
+    for p in &parts {
+        out.push_str(p);
     }
     out
 }
