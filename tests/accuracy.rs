@@ -302,13 +302,15 @@ fn bad_tolerances_are_refused_with_exit_2() {
 
 #[test]
 fn a_tolerance_beyond_the_memory_limit_is_refused_with_what_it_needs() {
+    // A limit the file's own run fits (≈ 379 KiB with its two snapshot buffers) and the
+    // plan for 1e-7 (≈ 10⁵ points) does not.
     let (code, _, stderr) = kpde(&[
         "check",
         &problem("transport_periodic_1d.kpde"),
         "--tol",
         "1e-7",
         "--max-memory",
-        "0.0002",
+        "0.0005",
     ]);
     assert_eq!(code, 2, "{stderr}");
     assert!(stderr.contains("--tol 1e-7 needs h ="), "{stderr}");
