@@ -58,6 +58,10 @@ def test_results_are_the_command_lines_bitwise(tmp_path):
                 # The same estimate from the same companions; their seconds differ.
                 for f in ("value", "vouched", "observed_exponent"):
                     assert r.summary[k].get(f) == v.get(f), f
+            elif k == "memory_estimate_bytes":
+                # The command line writes files here, and its estimate counts the snapshot
+                # buffers; the library solve writes none.
+                assert 0 < r.summary[k] < v, (r.summary[k], v)
             elif k not in ("wall_seconds", "total_seconds", "fold_skipped", "files"):
                 assert r.summary[k] == v, k
 
