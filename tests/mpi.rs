@@ -131,8 +131,12 @@ fn compare(file: &str, extra: &[&str], ranks: usize, bitwise: bool) {
     for r in 0..ranks {
         let piece = format!("final_rank{r:04}.vti");
         assert!(master.contains(&piece), "{master}");
-        let text = std::fs::read_to_string(dir2.path().join(&piece)).unwrap();
-        assert!(text.trim_end().ends_with("</VTKFile>"));
+        // Binary (appended raw) by default: the XML's closing tag ends the file.
+        let bytes = std::fs::read(dir2.path().join(&piece)).unwrap();
+        assert!(
+            bytes.ends_with(b"</AppendedData>\n</VTKFile>\n"),
+            "{piece} is incomplete"
+        );
     }
     // The pieces tile the grid (checked while assembling), and with the direct engine the
     // result is bitwise one process's: the same operations at every owned point, and the
