@@ -424,3 +424,29 @@ fn background_snapshot_writes_complete_in_order_and_report_a_failure() {
         assert_eq!(leftovers, 0, "no temporary may remain");
     }
 }
+
+/// The sweep's heat map of a single entry (or of entries with the same error): a colour
+/// scale of width zero must not break the picture (it panicked in the colour map before).
+#[test]
+fn a_heat_map_of_one_entry_or_equal_entries_is_drawn() {
+    let dir = tempfile::tempdir().unwrap();
+    let cases: [&[(f64, f64, Option<f64>)]; 2] = [
+        &[(2f64.powi(-18), 2f64.powi(-9), Some(1.8e-3))],
+        &[
+            (2f64.powi(-10), 2f64.powi(-6), Some(1e-4)),
+            (2f64.powi(-11), 2f64.powi(-6), Some(1e-4)),
+        ],
+    ];
+    for (k, cells) in cases.iter().enumerate() {
+        let path = dir.path().join(format!("heat{k}.png"));
+        kpde::output::heatmap_png(&path, cells, "one entry").unwrap();
+        assert_eq!(&std::fs::read(&path).unwrap()[1..4], b"PNG", "case {k}");
+    }
+    // Nothing to draw is an error, not a panic.
+    let none = kpde::output::heatmap_png(
+        &dir.path().join("none.png"),
+        &[(2f64.powi(-10), 2f64.powi(-6), None)],
+        "none",
+    );
+    assert!(none.unwrap_err().to_string().contains("finite error"));
+}

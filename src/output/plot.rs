@@ -91,6 +91,13 @@ pub fn heatmap_png(path: &Path, results: &[(f64, f64, Option<f64>)], title: &str
     let (vmin, vmax) = cells
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| (a.min(c.2), b.max(c.2)));
+    // One entry (or all equal): a scale of width zero would put every colour at 0/0 (the
+    // colour map panics on NaN); centre them on a scale one unit wide each way.
+    let (vmin, vmax) = if vmax > vmin {
+        (vmin, vmax)
+    } else {
+        (vmin - 1.0, vmax + 1.0)
+    };
     let text = font_available();
     let ncols = (emax - emin + 1) as u32;
     let nrows = (hmax - hmin + 1) as u32;
