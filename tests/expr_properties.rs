@@ -395,6 +395,16 @@ fn hoisted_programs_equal_the_plain_program_bitwise() {
     assert!(trees > 40, "only {trees} of 400 trees had something to hoist");
 }
 
+/// Trees with timed parts: random trees rarely mix t and x below a node reading ρ, so ρ
+/// times a smooth expression of t and x (which often is one), or ρ_y times it, is added to
+/// an arbitrary tree.
+fn trees_with_timed_parts() -> impl Strategy<Value = Expr> {
+    (any_expr(), smooth_expr(), any::<bool>()).prop_map(|(a, s, y)| {
+        let r = Expr::Var(if y { "rho_y" } else { "rho" }.into());
+        Expr::Add(b(a), b(Expr::Mul(b(r), b(s))))
+    })
+}
+
 #[test]
 fn timed_programs_equal_the_plain_program_bitwise() {
     // Sub-expressions of t and x (no ρ, no ∇ρ) computed by a second program at one t and
@@ -408,12 +418,7 @@ fn timed_programs_equal_the_plain_program_bitwise() {
     }
     let (n, _, xs, rho, grads) = columns(&pts);
     let timed_trees = std::cell::Cell::new(0);
-    // Random trees rarely mix t and x below a node reading ρ: add ρ times a smooth
-    // expression of t and x (which often is one), or ρ_y times it, to an arbitrary tree.
-    let trees = (any_expr(), smooth_expr(), any::<bool>()).prop_map(|(a, s, y)| {
-        let r = Expr::Var(if y { "rho_y" } else { "rho" }.into());
-        Expr::Add(b(a), b(Expr::Mul(b(r), b(s))))
-    });
+    let trees = trees_with_timed_parts();
     runner(400)
         .run(&trees, |e| {
             let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
@@ -468,10 +473,7 @@ fn a_span_proven_constant_holds_that_value_at_every_point() {
         .chain([(0, n)])
         .collect();
     let (claims, programs) = (std::cell::Cell::new(0), std::cell::Cell::new(0));
-    let trees = (any_expr(), smooth_expr(), any::<bool>()).prop_map(|(a, s, y)| {
-        let r = Expr::Var(if y { "rho_y" } else { "rho" }.into());
-        Expr::Add(b(a), b(Expr::Mul(b(r), b(s))))
-    });
+    let trees = trees_with_timed_parts();
     runner(600)
         .run(&trees, |e| {
             let lowered = defs.lower(&e, Allowed::FLUX).unwrap();
