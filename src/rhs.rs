@@ -12,9 +12,9 @@
 
 use crate::fields::MAX_DIM;
 use crate::grid::Grid;
-use crate::integrate::OdeSystem;
+use crate::integrate::{Combination, OdeSystem};
 use crate::kernel::Kernel;
-use crate::stencil::{cost, ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Stencil};
+use crate::stencil::{cost, ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Source, Stencil};
 use std::sync::Arc;
 
 pub use crate::fields::BLOCK;
@@ -631,6 +631,24 @@ impl SemiDiscrete {
     /// [`rhs_into`](Self::rhs_into) at the points of the selected output set, without
     /// counting an evaluation.
     pub fn rhs_part_into(&mut self, t: f64, rho: &[f64], out: &mut [f64]) {
+        self.rhs_of_input(t, Input::Stored(rho), out);
+    }
+
+    /// [`rhs_into`](Self::rhs_into) of a Runge–Kutta stage's state, computed where the
+    /// convolution engine copies its input ([`ConvolutionEngine::reads_sources`]) instead
+    /// of in a vector of its own first; with an engine that does not, `stage` receives
+    /// the state. The same values either way (the same operations on every point).
+    pub fn rhs_of_combination(&mut self, t: f64, c: &Combination<'_>, stage: &mut [f64], out: &mut [f64]) {
+        self.evaluations += 1;
+        if self.engine.reads_sources() {
+            self.rhs_of_input(t, Input::Combined(c), out);
+        } else {
+            c.write_all(stage);
+            self.rhs_of_input(t, Input::Stored(stage), out);
+        }
+    }
+
+    fn rhs_of_input(&mut self, t: f64, input: Input<'_, '_>, out: &mut [f64]) {
         assert_eq!(out.len(), self.grid.len());
         let n = self.grid.len();
         let flux = &*self.flux;
@@ -717,8 +735,35 @@ impl SemiDiscrete {
                 }
             }
         };
-        self.engine
-            .apply_then(rho, &self.needs, &mut self.values, &mut self.grad, &done);
+        match input {
+            Input::Stored(rho) => self
+                .engine
+                .apply_then(rho, &self.needs, &mut self.values, &mut self.grad, &done),
+            Input::Combined(c) => {
+                self.engine
+                    .apply_source_then(&Stage(c), &self.needs, &mut self.values, &mut self.grad, &done)
+            }
+        }
+    }
+}
+
+/// What a right-hand side is evaluated at.
+enum Input<'a, 'b> {
+    /// A state in memory.
+    Stored(&'a [f64]),
+    /// A Runge–Kutta stage's state, computed where the engine reads it.
+    Combined(&'a Combination<'b>),
+}
+
+/// A stage's state as the engines' [`Source`].
+struct Stage<'a, 'b>(&'a Combination<'b>);
+
+impl Source for Stage<'_, '_> {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn write_into(&self, at: usize, out: &mut [f64]) {
+        self.0.write_into(at, out);
     }
 }
 
@@ -785,5 +830,8 @@ impl OdeSystem for SemiDiscrete {
     }
     fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
         SemiDiscrete::rhs_into(self, t, y, dydt)
+    }
+    fn rhs_of(&mut self, t: f64, c: &Combination<'_>, stage: &mut [f64], dydt: &mut [f64]) {
+        self.rhs_of_combination(t, c, stage, dydt)
     }
 }

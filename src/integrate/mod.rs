@@ -106,6 +106,15 @@ pub trait OdeSystem {
     }
     /// `dydt = F(t, y)`.
     fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]);
+    /// `dydt = F(t, c)` for a stage state `c` not yet computed; `stage` (length
+    /// [`len`](Self::len)) is scratch. The default writes `c` into `stage` and calls
+    /// [`rhs_into`](Self::rhs_into); a system may instead compute `c` where it first reads
+    /// its input, leaving `stage` as it was. Either way the result must be bitwise that of
+    /// the default.
+    fn rhs_of(&mut self, t: f64, c: &Combination<'_>, stage: &mut [f64], dydt: &mut [f64]) {
+        c.write_all(stage);
+        self.rhs_into(t, stage, dydt);
+    }
 }
 
 /// Values per parallel task of the vector updates (long enough to amortise a task).
@@ -184,10 +193,15 @@ impl Integrator {
     fn stages<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
         self.prime(sys);
         for i in 1..self.tableau.stages() {
-            combine(&mut self.stage, &self.y, dt, &self.tableau.a[i], &self.k[..i]);
             let ti = self.t + self.tableau.c[i] * dt;
-            let (_, rest) = self.k.split_at_mut(i);
-            sys.rhs_into(ti, &self.stage, &mut rest[0]);
+            let (done, rest) = self.k.split_at_mut(i);
+            let c = Combination {
+                y: &self.y,
+                dt,
+                coef: &self.tableau.a[i],
+                k: done,
+            };
+            sys.rhs_of(ti, &c, &mut self.stage, &mut rest[0]);
         }
     }
 
@@ -280,28 +294,67 @@ fn combine_with_error(
 
 /// `out = y + dt Σ_j coef_j k_j` (terms with a zero coefficient skipped), in parallel.
 fn combine(out: &mut [f64], y: &[f64], dt: f64, coef: &[f64], k: &[Vec<f64>]) {
-    debug_assert_eq!(coef.len(), k.len());
-    // Per point: acc = 0, then acc += a_j k_j[i] over the non-zero a_j in order, then
-    // y[i] + dt·acc — computed a short run of points at a time, one term after another, so
-    // the loops vectorise (the operations on each point are the same, in the same order).
-    const RUN: usize = 256;
-    out.par_chunks_mut(PER_TASK).enumerate().for_each(|(c, chunk)| {
-        let start = c * PER_TASK;
+    Combination { y, dt, coef, k }.write_all(out);
+}
+
+/// A Runge–Kutta stage's state `y + dt Σ_j coef_j k_j`, not yet computed: a system that
+/// reads its input once (a copy into its own buffers) can compute it there
+/// ([`OdeSystem::rhs_of`]) instead of from a stage vector written just before.
+///
+/// Per point: acc = 0, then acc += coef_j·k_j\[i\] over the non-zero coef_j in order, then
+/// y\[i\] + dt·acc. Every way of evaluating it ([`write_into`](Self::write_into) on any
+/// piece, [`write_all`](Self::write_all)) performs exactly these operations, so the values
+/// are bitwise the same whichever is used.
+#[derive(Clone, Copy, Debug)]
+pub struct Combination<'a> {
+    /// The state the step starts from.
+    pub y: &'a [f64],
+    /// The step.
+    pub dt: f64,
+    /// One coefficient per slope.
+    pub coef: &'a [f64],
+    /// The slopes computed so far.
+    pub k: &'a [Vec<f64>],
+}
+
+impl Combination<'_> {
+    /// Number of unknowns.
+    pub fn len(&self) -> usize {
+        self.y.len()
+    }
+    /// True without unknowns.
+    pub fn is_empty(&self) -> bool {
+        self.y.is_empty()
+    }
+
+    /// The values at the points `at .. at + out.len()` into `out`.
+    pub fn write_into(&self, at: usize, out: &mut [f64]) {
+        debug_assert_eq!(self.coef.len(), self.k.len());
+        // A short run of points at a time, one term after another, so the loops vectorise.
+        const RUN: usize = 256;
         let mut acc = [0.0f64; RUN];
-        for (r, run) in chunk.chunks_mut(RUN).enumerate() {
-            let (at, len) = (start + r * RUN, run.len());
+        for (r, run) in out.chunks_mut(RUN).enumerate() {
+            let (at, len) = (at + r * RUN, run.len());
             let acc = &mut acc[..len];
             acc.fill(0.0);
-            for (&a, kj) in coef.iter().zip(k).filter(|(a, _)| **a != 0.0) {
+            for (&a, kj) in self.coef.iter().zip(self.k).filter(|(a, _)| **a != 0.0) {
                 for (s, &v) in acc.iter_mut().zip(&kj[at..at + len]) {
                     *s += a * v;
                 }
             }
-            for ((o, &yi), &s) in run.iter_mut().zip(&y[at..at + len]).zip(acc.iter()) {
-                *o = yi + dt * s;
+            for ((o, &yi), &s) in run.iter_mut().zip(&self.y[at..at + len]).zip(acc.iter()) {
+                *o = yi + self.dt * s;
             }
         }
-    });
+    }
+
+    /// All values into `out` (of length [`len`](Self::len)), in parallel.
+    pub fn write_all(&self, out: &mut [f64]) {
+        assert_eq!(out.len(), self.len());
+        out.par_chunks_mut(PER_TASK)
+            .enumerate()
+            .for_each(|(c, chunk)| self.write_into(c * PER_TASK, chunk));
+    }
 }
 
 #[cfg(test)]

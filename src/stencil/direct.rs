@@ -13,7 +13,7 @@
 //! Every output is computed by the same sequence of operations whatever the block and
 //! thread decomposition, so results are bitwise reproducible across thread counts.
 
-use super::{ConvolutionEngine, Done, Needs, OutPtr, Stencil};
+use super::{ConvolutionEngine, Done, Needs, OutPtr, Source, Stencil, Stored};
 use crate::grid::{Grid, GridBox, MAX_DIM};
 use rayon::prelude::*;
 
@@ -57,6 +57,12 @@ pub struct DirectEngine {
     row_strides: Vec<usize>,
     /// Padded row index of each grid line.
     line_rows: Vec<usize>,
+    /// Padded flat index of each grid line's first point.
+    line_bases: Vec<usize>,
+    /// Scratch of the input copy: max|v| of each piece (a line, or a piece of a long single
+    /// line), and each line's range before it goes to its row.
+    piece_max: Vec<f64>,
+    line_ranges: Vec<(u32, u32)>,
     /// Axes whose halo holds the other end's points.
     periodic: Vec<bool>,
     /// Output sets offered by `set_output_sets`: work items (line, first column, length).
@@ -110,7 +116,8 @@ impl DirectEngine {
                 r
             })
             .collect();
-        DirectEngine {
+        let pieces = lines.max(shape[dim - 1].div_ceil(FILL_CHUNK));
+        let mut engine = DirectEngine {
             dim,
             shape,
             len: grid.len(),
@@ -129,10 +136,15 @@ impl DirectEngine {
             row_nonzero: vec![(0, 0); rows],
             row_strides,
             line_rows,
+            line_bases: Vec::new(),
+            piece_max: vec![0.0; pieces],
+            line_ranges: vec![(0, 0); lines],
             periodic: (0..dim).map(|d| grid.periodic(d)).collect(),
             output_sets: Vec::new(),
             active: None,
-        }
+        };
+        engine.line_bases = (0..lines).map(|l| engine.line_base(l)).collect();
+        engine
     }
 
     /// Work items (line, first column, length) covering the outputs of `boxes`.
@@ -222,67 +234,101 @@ impl DirectEngine {
         self.segment = segment.max(1);
     }
 
-    fn fill_padded(&mut self, rho: &[f64]) {
+    fn fill_padded(&mut self, src: &dyn Source) {
+        assert_eq!(src.len(), self.len);
         let last = *self.shape.last().unwrap();
         let lines = self.len / last;
+        let m = self.m;
+        let bases = &self.line_bases;
+        let padded = OutPtr(self.padded.as_mut_ptr());
+        let plen = self.padded.len();
+        // The padded row of `line`'s points, columns m .. m + last.
+        let row = |line: usize| {
+            let b = bases[line];
+            assert!(b + last <= plen);
+            // SAFETY: lines occupy disjoint ranges [b, b + last) of the padded array
+            // (different rows), inside its length (asserted); in each pass below every line
+            // is taken by one work item, and the passes run one after the other.
+            unsafe { std::slice::from_raw_parts_mut(padded.get().add(b), last) }
+        };
+        // Pass 1: the source's values into the padded rows, and max|v| of each piece: a
+        // line, or for a long single line a piece of it, so no thread waits on a serial
+        // copy. The halo is always zero here.
+        let long = lines == 1 && last > 2 * FILL_CHUNK;
+        let piece_max = |d: &[f64]| d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let maxima = if long {
+            let maxima = &mut self.piece_max[..last.div_ceil(FILL_CHUNK)];
+            row(0)
+                .par_chunks_mut(FILL_CHUNK)
+                .zip(maxima.par_iter_mut())
+                .enumerate()
+                .for_each(|(k, (d, mx))| {
+                    src.write_into(k * FILL_CHUNK, d);
+                    *mx = piece_max(d);
+                });
+            &self.piece_max[..last.div_ceil(FILL_CHUNK)]
+        } else {
+            self.piece_max[..lines]
+                .par_iter_mut()
+                .with_min_len((FILL_CHUNK / last).max(1))
+                .enumerate()
+                .for_each(|(line, mx)| {
+                    let d = row(line);
+                    src.write_into(line * last, d);
+                    *mx = piece_max(d);
+                });
+            &self.piece_max[..lines]
+        };
         // Inputs below τ·max|ρ| count as zero for the skip: the scheme spreads its support by
         // one stencil radius per stage, leaving values that fall off super-exponentially
         // (1e-40 and less a few radii out); a skipped output then differs from the computed
         // one by at most τ·max|ρ|·Σ|w|.
-        let max = self.skip_scale.unwrap_or_else(|| {
-            rho.par_chunks(FILL_CHUNK)
-                .map(|c| c.iter().fold(0.0f64, |m, v| m.max(v.abs())))
-                .reduce(|| 0.0, f64::max)
-        });
+        let max = self
+            .skip_scale
+            .unwrap_or_else(|| maxima.iter().copied().fold(0.0, f64::max));
         let tiny = SKIP_THRESHOLD * max;
-        let m = self.m;
-        // Copy one line and find its non-zero range, in padded columns (the halo is always
-        // zero); long lines in parallel pieces, so no thread waits on a serial copy.
-        let fill = |src: &[f64], dst: &mut [f64]| -> (u32, u32) {
-            let part = |(k, (s, d)): (usize, (&[f64], &mut [f64]))| {
-                d.copy_from_slice(s);
-                let first = s.iter().position(|&v| v.abs() > tiny);
-                let last = s.iter().rposition(|&v| v.abs() > tiny);
-                (first.map(|f| f + k * FILL_CHUNK), last.map(|l| l + k * FILL_CHUNK))
-            };
-            let join =
-                |a: (Option<usize>, Option<usize>), b: (Option<usize>, Option<usize>)| (a.0.or(b.0), b.1.or(a.1));
-            let (first, last) = if src.len() > 2 * FILL_CHUNK {
-                src.par_chunks(FILL_CHUNK)
-                    .zip(dst.par_chunks_mut(FILL_CHUNK))
-                    .enumerate()
-                    .map(part)
-                    .reduce(|| (None, None), join)
-            } else {
-                part((0, (src, dst)))
-            };
-            match (first, last) {
-                (Some(f), Some(l)) => ((f + m) as u32, (l + 1 + m) as u32),
-                _ => (0, 0),
-            }
+        // Pass 2: each line's range of values above τ·max, in padded columns. A piece whose
+        // maximum is not above it has none; elsewhere the search stops at the first (last)
+        // such value, so it reads little of a line that is non-zero at its ends.
+        let above = |v: &f64| v.abs() > tiny;
+        let range = |first: Option<usize>, last: Option<usize>| match (first, last) {
+            (Some(f), Some(l)) => ((f + m) as u32, (l + 1 + m) as u32),
+            _ => (0, 0),
         };
-        if lines == 1 {
-            let base = self.line_base(0);
-            let range = fill(rho, &mut self.padded[base..base + last]);
-            self.row_nonzero[self.line_rows[0]] = range;
+        if long {
+            let line = row(0);
+            let first_at = maxima.iter().position(|&p| p > tiny).map(|k| {
+                let at = k * FILL_CHUNK;
+                at + line[at..]
+                    .iter()
+                    .position(above)
+                    .expect("the piece's maximum is above τ·max")
+            });
+            let last_at = maxima.iter().rposition(|&p| p > tiny).map(|k| {
+                let at = k * FILL_CHUNK;
+                let end = (at + FILL_CHUNK).min(line.len());
+                at + line[at..end]
+                    .iter()
+                    .rposition(above)
+                    .expect("the piece's maximum is above τ·max")
+            });
+            self.row_nonzero[self.line_rows[0]] = range(first_at, last_at);
         } else {
-            let bases: Vec<usize> = (0..lines).map(|l| self.line_base(l)).collect();
-            let padded = OutPtr(self.padded.as_mut_ptr());
-            let plen = self.padded.len();
-            let ranges: Vec<(u32, u32)> = (0..lines)
-                .into_par_iter()
+            self.line_ranges
+                .par_iter_mut()
                 .with_min_len((FILL_CHUNK / last).max(1))
-                .map(|line| {
-                    let b = bases[line];
-                    assert!(b + last <= plen);
-                    // SAFETY: lines occupy disjoint ranges [b, b + last) of the padded
-                    // array (different rows), inside its length (asserted).
-                    let dst = unsafe { std::slice::from_raw_parts_mut(padded.get().add(b), last) };
-                    fill(&rho[line * last..(line + 1) * last], dst)
-                })
-                .collect();
-            for (line, r) in ranges.into_iter().enumerate() {
-                self.row_nonzero[self.line_rows[line]] = r;
+                .zip(maxima.par_iter())
+                .enumerate()
+                .for_each(|(line, (r, &mx))| {
+                    *r = if mx > tiny {
+                        let d = row(line);
+                        range(d.iter().position(above), d.iter().rposition(above))
+                    } else {
+                        (0, 0)
+                    };
+                });
+            for (&row, &r) in self.line_rows.iter().zip(&self.line_ranges) {
+                self.row_nonzero[row] = r;
             }
         }
         if self.periodic.contains(&true) {
@@ -660,8 +706,15 @@ impl DirectEngine {
 }
 
 impl DirectEngine {
-    fn dispatch(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64], done: Option<&Done<'_>>) {
-        assert_eq!(rho.len(), self.len);
+    fn dispatch(
+        &mut self,
+        src: &dyn Source,
+        needs: &Needs,
+        values: &mut [f64],
+        grad: &mut [f64],
+        done: Option<&Done<'_>>,
+    ) {
+        assert_eq!(src.len(), self.len);
         assert_eq!(needs.grad.len(), self.dim);
         if needs.values || done.is_some() {
             assert_eq!(values.len(), self.len);
@@ -675,7 +728,7 @@ impl DirectEngine {
             }
             return;
         }
-        self.fill_padded(rho);
+        self.fill_padded(src);
         let vals = OutPtr(values.as_mut_ptr());
         let grads = OutPtr(grad.as_mut_ptr());
         // Blocks of B outputs (W with AVX-512).
@@ -695,11 +748,26 @@ impl DirectEngine {
 
 impl ConvolutionEngine for DirectEngine {
     fn apply(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64]) {
-        self.dispatch(rho, needs, values, grad, None);
+        self.dispatch(&Stored(rho), needs, values, grad, None);
     }
 
     fn apply_then(&mut self, rho: &[f64], needs: &Needs, values: &mut [f64], grad: &mut [f64], done: &Done<'_>) {
-        self.dispatch(rho, needs, values, grad, Some(done));
+        self.dispatch(&Stored(rho), needs, values, grad, Some(done));
+    }
+
+    fn reads_sources(&self) -> bool {
+        true
+    }
+
+    fn apply_source_then(
+        &mut self,
+        src: &dyn Source,
+        needs: &Needs,
+        values: &mut [f64],
+        grad: &mut [f64],
+        done: &Done<'_>,
+    ) {
+        self.dispatch(src, needs, values, grad, Some(done));
     }
 
     fn name(&self) -> &'static str {

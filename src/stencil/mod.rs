@@ -224,6 +224,55 @@ pub trait ConvolutionEngine: Send {
         self.apply(rho, needs, values, grad);
         pieces_then(needs.grad.len(), values, grad, done);
     }
+
+    /// Whether [`apply_source_then`](Self::apply_source_then) reads its source straight
+    /// into the engine's own buffers (default: no, it only gathers the source into a new
+    /// vector first, which saves nothing).
+    fn reads_sources(&self) -> bool {
+        false
+    }
+
+    /// [`apply_then`](Self::apply_then) of the input `src` produces piece by piece: for an
+    /// engine that copies its input anyway ([`reads_sources`](Self::reads_sources)), the
+    /// input need never be stored as a vector of its own. The default gathers it into one.
+    fn apply_source_then(
+        &mut self,
+        src: &dyn Source,
+        needs: &Needs,
+        values: &mut [f64],
+        grad: &mut [f64],
+        done: &Done<'_>,
+    ) {
+        let mut rho = vec![0.0; src.len()];
+        src.write_into(0, &mut rho);
+        self.apply_then(&rho, needs, values, grad, done);
+    }
+}
+
+/// An input of the convolutions given point by point: the values at grid points (flat
+/// index) `at .. at + out.len()` on request, on any thread, for pieces in any order. The
+/// same point must get the same value whatever piece it is asked in.
+pub trait Source: Sync {
+    /// Number of points.
+    fn len(&self) -> usize;
+    /// True without points.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The values at `at .. at + out.len()` into `out`.
+    fn write_into(&self, at: usize, out: &mut [f64]);
+}
+
+/// A state already in memory as a [`Source`].
+pub struct Stored<'a>(pub &'a [f64]);
+
+impl Source for Stored<'_> {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn write_into(&self, at: usize, out: &mut [f64]) {
+        out.copy_from_slice(&self.0[at..at + out.len()]);
+    }
 }
 
 /// A buffer written by parallel work items at disjoint indices (each user says why its
