@@ -684,3 +684,90 @@ cfl = 0.5
         (1 + 2 * steps) * n
     );
 }
+
+#[test]
+fn a_stage_state_read_by_the_engine_equals_the_stored_stage() {
+    // A Runge–Kutta stage's state y + dt Σ a_j k_j handed to the right-hand side unevaluated
+    // (the direct engine computes it while copying its input) must give the same bits as
+    // the state written to a vector first and evaluated from there, on both engines.
+    // Supports with empty parts (so the copy's non-zero ranges matter): a 1-D line longer
+    // than the copy's pieces, non-zero on a window and at one far point; a 2-D grid cut
+    // along both axes; a periodic 2-D grid whose support straddles the seam.
+    use kpde::integrate::{Combination, OdeSystem};
+    use kpde::rhs::Engine;
+    let cases: Vec<(Grid, Kernel, f64, fn(&[f64]) -> bool)> = vec![
+        (
+            Grid::new(&[-1.0], &[1.0], 5e-5).unwrap(),
+            Kernel::wendland(1, 2, 4).unwrap(),
+            0.002,
+            |x| (-0.3..0.2).contains(&x[0]) || x[0] > 0.99985,
+        ),
+        (
+            Grid::new(&[-1.0, -0.6], &[1.0, 0.8], 0.05).unwrap(),
+            Kernel::wendland(2, 2, 6).unwrap(),
+            0.31,
+            |x| x[0] <= -0.1 && x[1] > 0.2,
+        ),
+        (
+            periodic_setups()[3].0.clone(),
+            Kernel::wendland(2, 2, 6).unwrap(),
+            0.31,
+            |x| x[0].abs() > 0.7,
+        ),
+    ];
+    for (case, (grid, kernel, eps, support)) in cases.into_iter().enumerate() {
+        let n = grid.len();
+        let dim = grid.dim();
+        let mut x = vec![0.0; dim];
+        let mut masked = |seed: u64| {
+            let mut v = random_state(n, seed);
+            for (i, v) in v.iter_mut().enumerate() {
+                grid.point(i, &mut x);
+                if !support(&x) {
+                    *v = 0.0;
+                }
+            }
+            v
+        };
+        let y = masked(3);
+        let k: Vec<Vec<f64>> = (0..3).map(|j| masked(10 + j)).collect();
+        // RK4's last stage (a zero coefficient among them) and a general one.
+        for coef in [[0.0, 0.0, 1.0], [0.25, -0.5, 0.125]] {
+            let c = Combination {
+                y: &y,
+                dt: 0.01,
+                coef: &coef,
+                k: &k,
+            };
+            let mut results = Vec::new();
+            for engine in [Engine::Direct, Engine::Fft] {
+                let mut semi = SemiDiscrete::with_engine(grid.clone(), &kernel, eps, test_flux(dim), engine);
+                let mut stored = vec![0.0; n];
+                c.write_all(&mut stored);
+                let mut want = vec![0.0; n];
+                semi.rhs_into(0.3, &stored, &mut want);
+                let mut stage = vec![f64::NAN; n];
+                let mut got = vec![0.0; n];
+                OdeSystem::rhs_of(&mut semi, 0.3, &c, &mut stage, &mut got);
+                let same = got.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(
+                    same,
+                    "case {case}, {engine:?}, coefficients {coef:?}: not bitwise equal"
+                );
+                // The direct engine never needed the stage vector; the FFT engine filled it.
+                match engine {
+                    Engine::Direct => assert!(stage.iter().all(|v| v.is_nan())),
+                    _ => assert!(stage.iter().zip(&stored).all(|(a, b)| a.to_bits() == b.to_bits())),
+                }
+                results.push(got);
+            }
+            // And the direct engine's reading of the stage, with its skip of empty windows,
+            // agrees with the FFT engine's (which skips nothing) to rounding.
+            let d = max_rel_diff(&results[0], &results[1]);
+            assert!(
+                d < 1e-12,
+                "case {case}, coefficients {coef:?}: direct against FFT {d:e}"
+            );
+        }
+    }
+}
