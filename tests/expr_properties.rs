@@ -797,3 +797,38 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
         assert_eq!(native_count.get(), 1500, "programs without native code");
     }
 }
+
+#[test]
+fn long_spans_of_an_exact_solution_outside_its_support_are_filled_with_the_same_bits() {
+    // Series A's exact solution ψ(x + t) vanishes on about half the box. Evaluated with
+    // folding over spans as long as the solver's error tracking uses, the spans proven
+    // constant are filled instead of evaluated (Program::constant_span): the values must be
+    // the plain evaluation's bits, and the fold counts must show the skipped work.
+    let file = kpde::problem::load::load_file(
+        "problems/burgers.kpde".as_ref(),
+        &kpde::problem::load::Overrides::default(),
+    )
+    .unwrap();
+    let exact = file.problem.exact.clone().unwrap();
+    let grid = file.problem.grid(2f64.powi(-14)).unwrap();
+    let n = grid.len();
+    let xs: Vec<f64> = (0..n).map(|i| grid.coord(0, i)).collect();
+    for t in [0.0, 0.123, 0.5] {
+        let (mut plain, mut folded) = (vec![0.0; n], vec![f64::NAN; n]);
+        exact.eval_block_with(t, Fields::new(&xs, n, 0, n), &mut plain, false);
+        for p in (0..n).step_by(2048) {
+            let len = 2048.min(n - p);
+            exact.eval_block_with(t, Fields::new(&xs, n, p, len), &mut folded[p..p + len], true);
+        }
+        let same = plain.iter().zip(&folded).all(|(a, b)| a.to_bits() == b.to_bits());
+        assert!(same, "t = {t}: filled spans differ from the evaluation");
+        assert!(plain.iter().filter(|&&v| v == 0.0).count() > n / 3);
+    }
+    let (executed, full) = exact.fold_counts().unwrap();
+    let skipped = 1.0 - executed as f64 / full as f64;
+    assert!(
+        skipped > 0.3,
+        "only {:.0} % of the instructions skipped",
+        100.0 * skipped
+    );
+}

@@ -248,6 +248,9 @@ const MAX_NATIVE_PTRS: usize = 32;
 /// 1.8× faster than the baseline one (BENCHMARKS.md, issue 18).
 const FOLD_SHARE_AVX512: (usize, usize) = (4, 5);
 const FOLD_SHARE_BASELINE: (usize, usize) = (1, 2);
+/// Points from which a call of a program of t and the coordinates is first analysed as a
+/// whole span ([`Program::constant_span`]).
+const CONSTANT_SPAN: usize = 1024;
 
 /// The instruction set a [`Program`]'s block loops are compiled for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -826,6 +829,10 @@ impl Program {
         );
         let len = outs.first().map_or(0, |o| o.len());
         assert!(outs.iter().all(|o| o.len() == len));
+        if fold && len >= CONSTANT_SPAN && self.constant_span(t, x, pre, outs) {
+            self.fold_counts[1].fetch_add((len.div_ceil(BLOCK) * self.code.len()) as u64, Ordering::Relaxed);
+            return;
+        }
         let (executed, blocks) = SCRATCH.with(|cell| {
             let mut scratch = cell.borrow_mut();
             let need = self.n_regs * BLOCK + self.n_scalars;
@@ -858,6 +865,34 @@ impl Program {
             self.fold_counts[0].fetch_add(executed, Ordering::Relaxed);
             self.fold_counts[1].fetch_add(blocks * self.code.len() as u64, Ordering::Relaxed);
         }
+    }
+
+    /// For a long span of a program of t and the coordinates: if the analysis of the whole
+    /// span ([`constant_outputs`](Self::constant_outputs)) proves every output one value,
+    /// fill `outs` with those values (bitwise what the evaluation gives) and return true.
+    /// A bump's exact solution is zero on the part of the box outside its support, where
+    /// this replaces the evaluation of thousands of points by one pass over their
+    /// coordinates; native code has no per-block folding of call-free programs to find it.
+    /// Where spans keep being fruitless, the folding gate makes most of them skip the
+    /// analysis (as it does for blocks).
+    fn constant_span(&self, t: f64, x: Fields<'_>, pre: Fields<'_>, outs: &mut [&mut [f64]]) -> bool {
+        if !self.inputs.iter().all(|s| matches!(s, Slot::X(_))) {
+            return false;
+        }
+        // Its own gate entry (the block folding's is the id itself; Arc addresses are even).
+        let id = self.fold_id() | 1;
+        if !fold::gate(id, None) {
+            return false;
+        }
+        let mut vals = [0.0; MAX_NATIVE_PTRS];
+        let hit = outs.len() <= vals.len() && self.constant_outputs(t, x, pre, &mut vals[..outs.len()]);
+        fold::gate(id, Some(hit));
+        if hit {
+            for (o, &v) in outs.iter_mut().zip(&vals) {
+                o.fill(v);
+            }
+        }
+        hit
     }
 
     /// Fill `scalars` (length `n_scalars`) with the scalar table at time t: t, the
