@@ -695,7 +695,8 @@ fn a_stage_state_read_by_the_engine_equals_the_stored_stage() {
     // along both axes; a periodic 2-D grid whose support straddles the seam.
     use kpde::integrate::{Combination, OdeSystem};
     use kpde::rhs::Engine;
-    let cases: Vec<(Grid, Kernel, f64, fn(&[f64]) -> bool)> = vec![
+    type Support = fn(&[f64]) -> bool;
+    let cases: Vec<(Grid, Kernel, f64, Support)> = vec![
         (
             Grid::new(&[-1.0], &[1.0], 5e-5).unwrap(),
             Kernel::wendland(1, 2, 4).unwrap(),
