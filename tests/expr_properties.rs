@@ -739,38 +739,53 @@ fn edge_points() -> Vec<[f64; 6]> {
 
 #[test]
 fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
-    // The three ways a program's blocks run — native code (Cranelift), the interpreter
+    // The four ways a program's blocks run — native code from Cranelift, native AVX-512
+    // code (for programs without library calls, on a CPU that has it), the interpreter
     // compiled for AVX-512, the interpreter of the baseline build — must give the same
     // bits (NaN for NaN), with folding off and on, for plain and hoisted programs.
-    use kpde::expr::Simd;
+    use kpde::expr::{Backend, Simd};
     let defs = definitions();
     let pts = edge_points();
     let (n, t, xs, rho, grads) = columns(&pts);
     let x = Fields::new(&xs, n, 0, n);
     let g = Fields::new(&grads, n, 0, n);
     let native_count = std::cell::Cell::new(0);
-    let run = |p: &Program, native: bool, simd: Simd, fold: bool, pre: Fields<'_>| -> Vec<f64> {
+    let avx512_count = std::cell::Cell::new(0);
+    let run = |p: &Program, native: Option<Backend>, simd: Simd, fold: bool, pre: Fields<'_>| -> Option<Vec<f64>> {
         let mut p = p.clone();
-        p.set_native(native);
+        if let Some(b) = native {
+            if !p.set_backend(b) {
+                return None;
+            }
+        }
+        p.set_native(native.is_some());
         p.set_simd(simd);
         let mut out = vec![0.0; n];
         p.eval_with(t, x, pre, &rho, g, &mut [&mut out], fold);
-        out
+        Some(out)
     };
     let check = |p: &Program, pre: Fields<'_>, e: &Expr| -> Result<(), TestCaseError> {
-        let want = run(p, false, Simd::Baseline, false, pre);
+        let want = run(p, None, Simd::Baseline, false, pre).unwrap();
+        let (cl, zmm) = (Some(Backend::Cranelift), Some(Backend::Avx512));
         for (native, simd, fold) in [
-            (true, Simd::Baseline, false),
-            (true, Simd::Baseline, true),
-            (false, Simd::Avx512, false),
-            (false, Simd::Avx512, true),
-            (true, Simd::Avx512, true),
+            (cl, Simd::Baseline, false),
+            (cl, Simd::Baseline, true),
+            (None, Simd::Avx512, false),
+            (None, Simd::Avx512, true),
+            (cl, Simd::Avx512, true),
+            (zmm, Simd::Avx512, false),
+            (zmm, Simd::Avx512, true),
         ] {
-            let got = run(p, native, simd, fold, pre);
+            let Some(got) = run(p, native, simd, fold, pre) else {
+                continue; // this back end does not cover the program here
+            };
+            if native == zmm && !fold {
+                avx512_count.set(avx512_count.get() + 1);
+            }
             for (i, (u, v)) in got.iter().zip(&want).enumerate() {
                 prop_assert!(
                     u.to_bits() == v.to_bits() || (u.is_nan() && v.is_nan()),
-                    "{e}\nnative {native}, {simd:?}, fold {fold}: at point {i} {:?}: {u}, baseline interpreter {v}",
+                    "{e}\nnative {native:?}, {simd:?}, fold {fold}: at point {i} {:?}: {u}, baseline interpreter {v}",
                     pts[i]
                 );
             }
@@ -792,9 +807,22 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
             Ok(())
         })
         .unwrap();
-    // Not vacuous: on x86-64 and aarch64 every program is compiled to native code.
+    // Not vacuous: on x86-64 and aarch64 every program is compiled to native code, and
+    // on a CPU with AVX-512 many (those without library calls) to AVX-512 code.
     if cfg!(any(target_arch = "x86_64", target_arch = "aarch64")) {
         assert_eq!(native_count.get(), 1500, "programs without native code");
+    }
+    let avx512 = cfg!(target_arch = "x86_64")
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512dq")
+        && std::arch::is_x86_feature_detected!("bmi2");
+    if avx512 {
+        println!("{} programs checked as AVX-512 code", avx512_count.get());
+        assert!(
+            avx512_count.get() > 300,
+            "only {} programs as AVX-512 code",
+            avx512_count.get()
+        );
     }
 }
 

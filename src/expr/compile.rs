@@ -43,6 +43,7 @@ pub enum CompileError {
 
 mod fold;
 mod jit;
+mod zmm;
 
 pub use crate::fields::BLOCK;
 
@@ -224,6 +225,8 @@ pub struct Program {
     simd: Simd,
     /// The program as native code (`None` where it could not be compiled), shared by clones.
     native: Option<Arc<jit::Native>>,
+    /// The code generator of `native`.
+    backend: Option<Backend>,
     /// Whether blocks run the native code (where it exists) rather than the interpreter.
     use_native: bool,
     /// Whether the per-block folding analysis runs before native code ([`NATIVE_FOLD_CALLS`]).
@@ -251,6 +254,16 @@ const FOLD_SHARE_BASELINE: (usize, usize) = (1, 2);
 /// Points from which a call of a program of t and the coordinates is first analysed as a
 /// whole span ([`Program::constant_span`]).
 const CONSTANT_SPAN: usize = 1024;
+
+/// Which code generator made a [`Program`]'s native code.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// Cranelift (the `jit` module): any program, two points at a time.
+    Cranelift,
+    /// Assembled AVX-512 code (the `zmm` module): programs without library calls on a CPU
+    /// with AVX-512 F/DQ and BMI2, eight points at a time.
+    Avx512,
+}
 
 /// The instruction set a [`Program`]'s block loops are compiled for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -700,14 +713,10 @@ impl Program {
         let (producers, out_producers) = fold::producers(&code, &outputs, n_regs as usize);
         let calls = code.iter().filter(|i| jit::is_call(&i.op)).count();
         let native_fold = calls * NATIVE_FOLD_CALLS >= code.len();
-        let native = if [inputs.len(), pre.len(), outputs.len()]
-            .iter()
-            .all(|&k| k <= MAX_NATIVE_PTRS)
-        {
-            jit::compile(&code, &outputs, inputs.len(), pre.len(), n_regs as usize).map(Arc::new)
-        } else {
-            None
-        };
+        let (native, backend) = [Backend::Avx512, Backend::Cranelift]
+            .into_iter()
+            .find_map(|b| native_code(b, &code, &outputs, inputs.len(), pre.len(), n_regs as usize).map(|n| (n, b)))
+            .unzip();
         Program {
             dim,
             inputs,
@@ -725,6 +734,7 @@ impl Program {
             simd: Simd::detect(),
             use_native: native.is_some(),
             native,
+            backend,
             native_fold,
         }
     }
@@ -947,6 +957,29 @@ impl Program {
     pub fn set_native(&mut self, on: bool) -> bool {
         self.use_native = on && self.native.is_some();
         self.use_native
+    }
+
+    /// The code generator of the program's native code (`None`: it has none).
+    pub fn backend(&self) -> Option<Backend> {
+        self.backend
+    }
+
+    /// Compile the native code with `backend` instead (if it covers the program and this
+    /// machine: returns whether the program now has native code of that back end). Values
+    /// are bitwise the same; for tests and benchmarks.
+    pub fn set_backend(&mut self, backend: Backend) -> bool {
+        if self.backend != Some(backend) {
+            let n_inputs = self.inputs.len();
+            match native_code(backend, &self.code, &self.outputs, n_inputs, self.n_pre, self.n_regs) {
+                Some(n) => {
+                    self.native = Some(n);
+                    self.backend = Some(backend);
+                    self.use_native = true;
+                }
+                None => return false,
+            }
+        }
+        true
     }
 
     /// [`blocks`](Self::blocks) compiled for AVX-512.
@@ -1292,6 +1325,25 @@ fn run_bin(op: Bin, a: V<'_>, b: V<'_>, out: &mut [f64]) {
         Bin::Or => map2!(a, b, out, |x, y| (truth(x) | truth(y)) as u8 as f64),
         _ => map2!(a, b, out, |x, y| bin(op, x, y)),
     }
+}
+
+/// A program's native code by `backend`, if that back end covers it here.
+fn native_code(
+    backend: Backend,
+    code: &[Instr],
+    outputs: &[Src],
+    n_inputs: usize,
+    n_pre: usize,
+    n_regs: usize,
+) -> Option<Arc<jit::Native>> {
+    if [n_inputs, n_pre, outputs.len()].iter().any(|&k| k > MAX_NATIVE_PTRS) {
+        return None;
+    }
+    match backend {
+        Backend::Avx512 => zmm::compile(code, outputs, n_inputs, n_pre, n_regs),
+        Backend::Cranelift => jit::compile(code, outputs, n_inputs, n_pre, n_regs),
+    }
+    .map(Arc::new)
 }
 
 #[cfg(test)]

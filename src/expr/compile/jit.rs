@@ -25,10 +25,28 @@ use std::collections::HashMap;
 /// of base pointers (already offset to the block's first point), `n` points.
 type Entry = unsafe extern "C" fn(u64, *const *const f64, *const *const f64, *const f64, *const *mut f64);
 
-/// A program's native code, and the module that owns its memory.
+/// A program's native code, and what owns its memory: Cranelift's module, or (for the
+/// AVX-512 code of the `zmm` module) a mapping of our own and the constants it reads.
 pub(super) struct Native {
     entry: Entry,
     module: Option<JITModule>,
+    _region: Option<Region>,
+}
+
+/// Executable memory holding assembled machine code, unmapped on drop.
+struct Region {
+    ptr: *mut libc::c_void,
+    len: usize,
+    /// The constant pool the code reads by absolute address.
+    _pool: Box<[u64; 8]>,
+}
+
+impl Drop for Region {
+    fn drop(&mut self) {
+        // SAFETY: `ptr` and `len` are exactly what mmap returned and was asked for; the
+        // entry point into it is dropped with it (it is never handed out).
+        unsafe { libc::munmap(self.ptr, self.len) };
+    }
 }
 
 // SAFETY: the module is only kept to own the code's memory (freed on drop); after
@@ -54,6 +72,48 @@ impl Drop for Native {
 }
 
 impl Native {
+    /// Native code from an assembler holding a function with the signature of [`Entry`]:
+    /// mapped writable, assembled at its address, then made executable (never both).
+    /// `None` if the assembler or the system refuses.
+    pub(super) fn from_machine_code(mut a: iced_x86::code_asm::CodeAssembler, pool: Box<[u64; 8]>) -> Option<Native> {
+        let len = a.assemble(0).ok()?.len();
+        // SAFETY: a fresh private anonymous mapping (no file, no address hint); checked below.
+        let ptr = unsafe {
+            libc::mmap(
+                std::ptr::null_mut(),
+                len,
+                libc::PROT_READ | libc::PROT_WRITE,
+                libc::MAP_PRIVATE | libc::MAP_ANONYMOUS,
+                -1,
+                0,
+            )
+        };
+        if ptr == libc::MAP_FAILED {
+            return None;
+        }
+        let region = Region { ptr, len, _pool: pool };
+        let bytes = a.assemble(ptr as u64).ok()?;
+        if bytes.len() != len {
+            return None;
+        }
+        // SAFETY: the mapping is `len` bytes, writable, and nothing else refers to it yet;
+        // afterwards it becomes read-only and executable.
+        unsafe {
+            std::ptr::copy_nonoverlapping(bytes.as_ptr(), ptr as *mut u8, len);
+            if libc::mprotect(ptr, len, libc::PROT_READ | libc::PROT_EXEC) != 0 {
+                return None;
+            }
+        }
+        // SAFETY: the code is a complete function with the signature of `Entry` (the
+        // assembler's caller builds it so), now executable at `ptr`.
+        let entry: Entry = unsafe { std::mem::transmute::<*mut libc::c_void, Entry>(ptr) };
+        Some(Native {
+            entry,
+            module: None,
+            _region: Some(region),
+        })
+    }
+
     /// Run the compiled loop over `n` points.
     ///
     /// # Safety
@@ -183,6 +243,7 @@ pub(super) fn compile(code: &[Instr], outputs: &[Src], n_inputs: usize, n_pre: u
     Some(Native {
         entry,
         module: Some(module),
+        _region: None,
     })
 }
 
