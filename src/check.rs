@@ -164,6 +164,20 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
             ),
         );
     }
+    let native: Vec<String> = l
+        .flux
+        .native
+        .iter()
+        .map(|(what, b)| {
+            let how = match b {
+                Some(crate::expr::Backend::Avx512) => "AVX-512, 8 points at a time",
+                Some(crate::expr::Backend::Cranelift) => "Cranelift, 2 points at a time",
+                None => "interpreted",
+            };
+            format!("{what}: {how}")
+        })
+        .collect();
+    put("native code", native.join("; "));
     let reads: Vec<String> = l.flux.slots.iter().map(|s| slot_name(*s, dim)).collect();
     put(
         "f reads",

@@ -751,6 +751,10 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
     let g = Fields::new(&grads, n, 0, n);
     let native_count = std::cell::Cell::new(0);
     let avx512_count = std::cell::Cell::new(0);
+    let avx512 = cfg!(target_arch = "x86_64")
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512dq")
+        && std::arch::is_x86_feature_detected!("bmi2");
     let run = |p: &Program, native: Option<Backend>, simd: Simd, fold: bool, pre: Fields<'_>| -> Option<Vec<f64>> {
         let mut p = p.clone();
         if let Some(b) = native {
@@ -777,6 +781,13 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
             (zmm, Simd::Avx512, true),
         ] {
             let Some(got) = run(p, native, simd, fold, pre) else {
+                // Where the AVX-512 back end covers a program, a CPU with AVX-512 must get
+                // its code (an instruction it fails to assemble would otherwise fall back
+                // to Cranelift unnoticed).
+                prop_assert!(
+                    !(native == zmm && avx512 && p.avx512_covers()),
+                    "{e}\nno AVX-512 code for a program it covers"
+                );
                 continue; // this back end does not cover the program here
             };
             if native == zmm && !fold {
@@ -812,10 +823,6 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
     if cfg!(any(target_arch = "x86_64", target_arch = "aarch64")) {
         assert_eq!(native_count.get(), 1500, "programs without native code");
     }
-    let avx512 = cfg!(target_arch = "x86_64")
-        && std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512dq")
-        && std::arch::is_x86_feature_detected!("bmi2");
     if avx512 {
         println!("{} programs checked as AVX-512 code", avx512_count.get());
         assert!(

@@ -52,6 +52,16 @@ pub struct Companion {
     pub max_difference: f64,
     /// Seconds of its solve.
     pub wall_seconds: f64,
+    /// Its work ([`work_of`]).
+    pub work: f64,
+}
+
+/// A solve's work in stencil multiply-adds, points × right-hand sides × taps: the
+/// convolutions' count, which dominates a solve and scales as its other parts do. Unlike
+/// seconds it does not depend on the machine or its load, nor on fixed costs such as
+/// compiling f.
+pub fn work_of(sol: &Solution) -> f64 {
+    sol.points as f64 * sol.rhs_evaluations as f64 * sol.taps as f64
 }
 
 /// An estimate of a run's `linf_error_final`, or why there is none.
@@ -83,6 +93,9 @@ pub struct ErrorEstimate {
     pub seconds: f64,
     /// Those seconds over the run's time loop.
     pub share_of_run: f64,
+    /// The companions' work over the run's ([`work_of`]): the share in a measure that
+    /// does not depend on the machine.
+    pub work_share: f64,
 }
 
 impl ErrorEstimate {
@@ -100,6 +113,7 @@ impl ErrorEstimate {
             companions: Vec::new(),
             seconds: 0.0,
             share_of_run: 0.0,
+            work_share: 0.0,
         }
     }
 }
@@ -261,6 +275,8 @@ pub struct RunResult<'a> {
     pub recon: &'a [f64],
     /// Seconds of the run's time loop.
     pub wall_seconds: f64,
+    /// The run's work ([`work_of`]).
+    pub work: f64,
 }
 
 /// Estimate the run's `linf_error_final` from two companion solves (module docs).
@@ -300,7 +316,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
             ));
         }
         let t0 = std::time::Instant::now();
-        let (_, recon) = match solve_at(p, run.disc, run.options, hc, ec, false) {
+        let (csol, recon) = match solve_at(p, run.disc, run.options, hc, ec, false) {
             Ok(r) => r,
             Err(e) => {
                 return ErrorEstimate::unavailable(format!("the companion solve at h = {hc}, eps = {ec} failed: {e}"))
@@ -314,6 +330,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
             eps: ec,
             max_difference: d,
             wall_seconds: t0.elapsed().as_secs_f64(),
+            work: work_of(&csol),
         });
     }
     let (d1, d2) = (companions[0].max_difference, companions[1].max_difference);
@@ -343,6 +360,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         Some(_) => None,
     };
     let seconds = started.elapsed().as_secs_f64();
+    let companion_work: f64 = companions.iter().map(|c| c.work).sum();
     ErrorEstimate {
         value: Some(value),
         method: METHOD.into(),
@@ -359,6 +377,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         } else {
             0.0
         },
+        work_share: if run.work > 0.0 { companion_work / run.work } else { 0.0 },
     }
 }
 

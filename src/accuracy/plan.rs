@@ -216,6 +216,7 @@ fn pilot(req: &PlanRequest, h: f64, eps: f64) -> Option<(Pilot, f64)> {
             order: req.order,
             recon: &recon,
             wall_seconds: sol.wall_seconds,
+            work: super::work_of(&sol),
         });
         (e.value?, "estimated")
     };

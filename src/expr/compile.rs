@@ -959,6 +959,12 @@ impl Program {
         self.use_native
     }
 
+    /// Whether the AVX-512 back end covers this program ([`Backend::Avx512`]: no library
+    /// calls, and the registers fit), whether or not this CPU runs it.
+    pub fn avx512_covers(&self) -> bool {
+        zmm::covers(&self.code, self.inputs.len(), self.n_pre, self.n_regs)
+    }
+
     /// The code generator of the program's native code (`None`: it has none).
     pub fn backend(&self) -> Option<Backend> {
         self.backend

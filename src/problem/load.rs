@@ -7,7 +7,8 @@
 use super::spec::{self, BoundarySpec, NumberOrExpr, Spec};
 use super::{Boundary, Field, Problem};
 use crate::expr::{
-    self, names, slots_used, Allowed, CompileError, Definitions, Expr, Hoisted, LangError, Program, Slot, Timed,
+    self, names, slots_used, Allowed, Backend, CompileError, Definitions, Expr, Hoisted, LangError, Program, Slot,
+    Timed,
 };
 use crate::files::VtkEncoding;
 use crate::grid::MAX_DIM;
@@ -126,6 +127,9 @@ pub struct FluxInfo {
     /// With hoisting: (timed fields, vector instructions left per block), if the parts of f
     /// that read ρ or ∇ρ use sub-expressions of t and x alone worth caching per distinct t.
     pub timed: Option<(usize, usize)>,
+    /// How the programs that evaluate f run (with hoisting: f's part per stage, then the
+    /// parts cached per t and per point): the name of each and its native code's back end.
+    pub native: Vec<(&'static str, Option<Backend>)>,
 }
 
 /// A problem file, loaded and checked.
@@ -570,6 +574,19 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         .filter(|h| h.pre.outputs() > 0)
         .map(|h| (h.pre.outputs(), h.main.instructions()));
     let timed = flux.timed().map(|t| (t.fields.outputs(), t.main.instructions()));
+    let native = match flux.hoisted() {
+        None => vec![("f", flux.program().backend())],
+        Some(h) => {
+            let mut v = match &h.timed {
+                Some(t) => vec![("f", t.main.backend()), ("cached per t", t.fields.backend())],
+                None => vec![("f", h.main.backend())],
+            };
+            if h.pre.outputs() > 0 {
+                v.push(("hoisted", h.pre.backend()));
+            }
+            v
+        }
+    };
     let initial = CompiledField::new(&initial_expr, dim).map_err(|m| compile_err("pde.initial", m))?;
     let exact = match &exact_expr {
         Some(e) => {
@@ -914,6 +931,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             hoisted,
             timed,
             registers,
+            native,
         },
         initial_expr,
         exact_expr,

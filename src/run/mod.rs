@@ -693,6 +693,7 @@ impl Run {
             }
             Err(e) => return Err(self.failure(e, &observer.warnings)),
         };
+        let work = crate::accuracy::work_of(&sol);
         let mut summary = self.summary(sol);
         if let Some(recon) = observer.final_recon.take() {
             summary.error_estimate = Some(crate::accuracy::estimate(&crate::accuracy::RunResult {
@@ -702,6 +703,7 @@ impl Run {
                 order: l.kernel_settings.order,
                 recon: &recon,
                 wall_seconds: summary.wall_seconds,
+                work,
             }));
             summary.total_seconds += summary.error_estimate.as_ref().map_or(0.0, |e| e.seconds);
         }

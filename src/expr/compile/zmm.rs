@@ -85,11 +85,8 @@ mod pred {
 /// Compile `code` with its `outputs` to AVX-512 code, or `None` (not this CPU, a library
 /// call, too many registers, or the assembler refused).
 pub(super) fn compile(code: &[Instr], outputs: &[Src], n_inputs: usize, n_pre: usize, n_regs: usize) -> Option<Native> {
-    if !available() || !code.iter().all(|i| supported(&i.op)) {
-        return None;
-    }
     // Every input and field read gets a register of its own after the program's.
-    if n_regs + n_inputs + n_pre > FREE {
+    if !available() || !covers(code, n_inputs, n_pre, n_regs) {
         return None;
     }
     let pool = pool();
@@ -102,6 +99,12 @@ pub(super) fn compile(code: &[Instr], outputs: &[Src], n_inputs: usize, n_pre: u
     };
     g.body(code, outputs).ok()?;
     Native::from_machine_code(g.a, pool)
+}
+
+/// Whether the code here would cover a program (on a CPU that has the instructions): no
+/// library calls, and its registers, inputs and fields fit.
+pub(super) fn covers(code: &[Instr], n_inputs: usize, n_pre: usize, n_regs: usize) -> bool {
+    code.iter().all(|i| supported(&i.op)) && n_regs + n_inputs + n_pre <= FREE
 }
 
 /// Whether the code here computes `op` (everything but library calls).
@@ -189,8 +192,14 @@ impl Gen {
         })
     }
 
+    /// Constant `which` of the pool as a broadcast operand of an arithmetic instruction.
     fn constant(&self, which: usize) -> AsmMemoryOperand {
         qword_bcst(r11 + 8 * which as i32)
+    }
+
+    /// Constant `which` as the plain 64-bit source of `vbroadcastsd`.
+    fn scalar(&self, which: usize) -> AsmMemoryOperand {
+        qword_ptr(r11 + 8 * which as i32)
     }
 
     fn cmp(&mut self, k: AsmRegisterK, x: usize, y: usize, p: i32) -> R {
@@ -205,7 +214,7 @@ impl Gen {
 
     /// d = 1.0 where k, else 0.0.
     fn boolean(&mut self, d: usize, k: u8) -> R {
-        let one = self.constant(ONE);
+        let one = self.scalar(ONE);
         self.a.vbroadcastsd(masked(ZMM[d], k).z(), one)
     }
 
@@ -290,20 +299,20 @@ impl Gen {
                         self.a.vcmppd(k3, zx, zero, pred::GT)?;
                         let zero = self.constant(ZERO);
                         self.a.vmulpd(dz, zx, zero)?;
-                        let m1 = self.constant(MINUS_ONE);
+                        let m1 = self.scalar(MINUS_ONE);
                         self.a.vbroadcastsd(dz.k2(), m1)?;
-                        let one = self.constant(ONE);
+                        let one = self.scalar(ONE);
                         self.a.vbroadcastsd(dz.k3(), one)?;
                     }
                     // The products of the interpreter's expansion of small powers.
                     Un::PowI(-1) => {
-                        let one = self.constant(ONE);
+                        let one = self.scalar(ONE);
                         self.a.vbroadcastsd(t0, one)?;
                         self.a.vdivpd(dz, t0, zx)?;
                     }
                     Un::PowI(-2) => {
                         self.a.vmulpd(t1, zx, zx)?;
-                        let one = self.constant(ONE);
+                        let one = self.scalar(ONE);
                         self.a.vbroadcastsd(t0, one)?;
                         self.a.vdivpd(dz, t0, t1)?;
                     }
