@@ -176,18 +176,27 @@ fn fold(c: &mut Criterion) {
             b.iter(|| smooth.eval_with(t, x, Fields::empty(), black_box(&rho), gr, &mut [&mut out], on))
         });
     }
-    // The three ways to run a program's blocks (same values, bitwise): native code
-    // (Cranelift), the interpreter compiled for AVX-512, the interpreter of the baseline build.
+    // The four ways to run a program's blocks (same values, bitwise): native AVX-512 code
+    // (for programs without library calls: series A's f, not `smooth_f`), native code from
+    // Cranelift, the interpreter compiled for AVX-512, the interpreter of the baseline build.
+    use kpde::expr::Backend;
     for (tag, native, simd) in [
-        ("native", true, Simd::detect()),
-        ("interp-avx512", false, Simd::Avx512),
-        ("interp-baseline", false, Simd::Baseline),
+        ("native-avx512", Some(Backend::Avx512), Simd::detect()),
+        ("native-cranelift", Some(Backend::Cranelift), Simd::detect()),
+        ("interp-avx512", None, Simd::Avx512),
+        ("interp-baseline", None, Simd::Baseline),
     ] {
         let (mut f, mut smooth) = (f.clone(), smooth.clone());
-        if f.set_native(native) != native || f.set_simd(simd) != simd {
+        if native.is_some_and(|b| !f.set_backend(b))
+            || f.set_native(native.is_some()) != native.is_some()
+            || f.set_simd(simd) != simd
+        {
             continue; // not on this machine
         }
-        smooth.set_native(native);
+        if let Some(b) = native {
+            smooth.set_backend(b);
+        }
+        smooth.set_native(native.is_some());
         smooth.set_simd(simd);
         for on in [true, false] {
             let tag = format!("{tag}/{}", if on { "fold" } else { "nofold" });
