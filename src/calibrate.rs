@@ -139,6 +139,10 @@ pub struct Measurement {
     pub direct_seconds: f64,
     /// Seconds per evaluation (fastest of 9), FFT engine.
     pub fft_seconds: f64,
+    /// Model units of the direct engine ([`direct_units`]) for this grid and stencil.
+    pub direct_units: f64,
+    /// Model units of the FFT engine ([`fft_units`]).
+    pub fft_units: f64,
     /// (direct seconds per unit) / (FFT seconds per unit).
     pub ratio: f64,
 }
@@ -185,7 +189,17 @@ fn min_seconds(reps: usize, mut f: impl FnMut()) -> f64 {
 /// gradient) at stencil half-widths 32 and 256, and return the measurements and their
 /// geometric-mean ratio. Well under a second; best run on an otherwise idle machine.
 pub fn measure() -> (Vec<Measurement>, f64) {
-    let h = 2f64.powi(-15);
+    let out = measure_grid(2f64.powi(-15), &[32, 256], 9);
+    let mean = (out.iter().map(|m| m.ratio.ln()).sum::<f64>() / out.len() as f64).exp();
+    (out, mean)
+}
+
+/// Time both engines on the 1-D grid of spacing `h` over [−1/2, 1/2], on a state that is
+/// non-zero everywhere (so the direct engine's empty-window skip finds nothing), values and
+/// gradient with the series-A kernel, at each stencil half-width of `ms`: the fastest of
+/// `reps` calls each. [`measure`] uses it at one size; `examples/engine_crossover` over
+/// several.
+pub fn measure_grid(h: f64, ms: &[usize], reps: usize) -> Vec<Measurement> {
     let grid = Grid::new(&[-0.5], &[0.5], h).expect("a valid grid");
     let n = grid.len();
     let kernel = Kernel::wendland(1, 2, 4).expect("a valid kernel");
@@ -197,25 +211,26 @@ pub fn measure() -> (Vec<Measurement>, f64) {
         .collect();
     let needs = Needs::all(1);
     let (mut v, mut g) = (vec![0.0; n], vec![0.0; n]);
-    let mut out = Vec::new();
-    for m in [32usize, 256] {
-        let st = Stencil::new(&kernel, h, (m as f64 + 0.5) * h);
-        let mut d = DirectEngine::new(&grid, &st);
-        let mut f = FftEngine::new(&grid, &st);
-        let td = min_seconds(9, || d.apply(&rho, &needs, &mut v, &mut g));
-        let tf = min_seconds(9, || f.apply(&rho, &needs, &mut v, &mut g));
-        let l = fast_size(n + 2 * st.half_width()) as f64;
-        let ratio = (td / direct_units(n, st.pairs(), 1)) / (tf / fft_units(l, needs.count()));
-        out.push(Measurement {
-            m,
-            points: n,
-            direct_seconds: td,
-            fft_seconds: tf,
-            ratio,
-        });
-    }
-    let mean = (out.iter().map(|m| m.ratio.ln()).sum::<f64>() / out.len() as f64).exp();
-    (out, mean)
+    ms.iter()
+        .map(|&m| {
+            let st = Stencil::new(&kernel, h, (m as f64 + 0.5) * h);
+            let mut d = DirectEngine::new(&grid, &st);
+            let mut f = FftEngine::new(&grid, &st);
+            let td = min_seconds(reps, || d.apply(&rho, &needs, &mut v, &mut g));
+            let tf = min_seconds(reps, || f.apply(&rho, &needs, &mut v, &mut g));
+            let l = fast_size(n + 2 * st.half_width()) as f64;
+            let (du, fu) = (direct_units(n, st.pairs(), 1), fft_units(l, needs.count()));
+            Measurement {
+                m,
+                points: n,
+                direct_seconds: td,
+                fft_seconds: tf,
+                direct_units: du,
+                fft_units: fu,
+                ratio: (td / du) / (tf / fu),
+            }
+        })
+        .collect()
 }
 
 /// Write the ratio to the calibration file `path` (atomically).
