@@ -461,10 +461,13 @@ impl SemiDiscrete {
     pub fn with_stencil(grid: Grid, stencil: Stencil, flux: Arc<dyn Flux>, engine: Engine) -> Self {
         assert_eq!(grid.dim(), flux.dim(), "flux and grid dimensions differ");
         assert_eq!(grid.h(), stencil.h(), "stencil and grid spacings differ");
-        let engine: Box<dyn ConvolutionEngine> = match engine.resolve(&grid, &stencil, &flux.needs(), cost::BUILT_IN) {
-            Engine::Fft => Box::new(FftEngine::new(&grid, &stencil)),
-            _ => Box::new(DirectEngine::new(&grid, &stencil)),
-        };
+        let mut engine: Box<dyn ConvolutionEngine> =
+            match engine.resolve(&grid, &stencil, &flux.needs(), cost::BUILT_IN) {
+                Engine::Fft => Box::new(FftEngine::new(&grid, &stencil)),
+                _ => Box::new(DirectEngine::new(&grid, &stencil)),
+            };
+        // `values` and `grad` below are written by the engine alone, always these two.
+        engine.keep_outputs();
         let n = grid.len();
         let dim = grid.dim();
         let coords = grid.coordinates_axis_major();
@@ -662,7 +665,7 @@ impl SemiDiscrete {
         let timed = self.timed.as_mut().map(|c| c.view(t, fill));
         let computed = self.timed.as_ref().map(|c| &c.computed);
         let out_ptr = OutPtr(out.as_mut_ptr());
-        let done = move |start: usize, vals: &[f64], grads: &[&[f64]]| {
+        let done = move |start: usize, vals: &[f64], grads: &[&[f64]], live: std::ops::Range<usize>| {
             let len = vals.len();
             assert!(start + len <= n);
             // SAFETY: the engine hands out disjoint pieces of 0..n, each once, and `out`
@@ -678,9 +681,12 @@ impl SemiDiscrete {
                 let grad = Fields::from_axes(&gs[..grads.len()]);
                 let o = &mut chunk[b..b + bl];
                 // f vanishes where all its inputs do: nothing to evaluate on such a block.
+                // Outside the engine's live range they are zero without looking.
+                let known_zero = b + bl <= live.start || b >= live.end;
                 if skip_zero
-                    && (!needs.values || rho.iter().all(|&v| v == 0.0))
-                    && (0..grads.len()).all(|d| !needs.grad[d] || grad.axis(d).iter().all(|&v| v == 0.0))
+                    && (known_zero
+                        || (!needs.values || rho.iter().all(|&v| v == 0.0))
+                            && (0..grads.len()).all(|d| !needs.grad[d] || grad.axis(d).iter().all(|&v| v == 0.0)))
                 {
                     o.fill(0.0);
                     continue;

@@ -105,6 +105,103 @@ fn skipping_empty_windows_changes_nothing() {
 }
 
 #[test]
+fn kept_output_buffers_give_what_fresh_ones_do() {
+    // An engine told that its caller keeps the output buffers leaves outputs that were zero
+    // and stay zero unwritten. Over states whose supports move, shrink, grow and vanish, with
+    // the needs changing once, every output must be bitwise what a fresh engine writes into
+    // NaN-filled buffers; and `done`'s live range must only ever exclude exact zeros.
+    for dim in 1..=3 {
+        let (grid, kernel, eps) = setup(dim);
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        let n = grid.len();
+        let full = random_state(n, 91 + dim as u64);
+        let mut x = vec![0.0; dim];
+        // Supports: an interval of the last coordinate, then of the first, centred at c.
+        let state = |c: f64, axis: usize, w: f64| -> Vec<f64> {
+            let mut x = vec![0.0; dim];
+            (0..n)
+                .map(|i| {
+                    grid.point(i, &mut x);
+                    if (x[axis] - c).abs() < w {
+                        full[i]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        };
+        let last = dim - 1;
+        let states = [
+            state(-0.2, last, 0.3),
+            state(0.1, last, 0.3),  // moved
+            state(0.1, last, 0.1),  // shrunk
+            state(0.0, 0, 0.2),     // other axis
+            vec![0.0; n],           // nothing
+            state(0.0, 0, 0.2),     // back
+            full.clone(),           // everywhere
+            state(0.3, last, 0.15), // small again
+        ];
+        let all = Needs::all(dim);
+        let grad_only = Needs {
+            values: false,
+            grad: vec![true; dim],
+        };
+        let mut kept = DirectEngine::new(&grid, &st);
+        kept.keep_outputs();
+        let (mut kv, mut kg) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
+        let mut excluded = 0usize;
+        for (k, rho) in states.iter().enumerate() {
+            let needs = if k == 2 { &grad_only } else { &all };
+            let bad = std::sync::atomic::AtomicUsize::new(0);
+            let out = std::sync::atomic::AtomicUsize::new(0);
+            let done = |start: usize, vals: &[f64], grads: &[&[f64]], live: std::ops::Range<usize>| {
+                for j in (0..vals.len()).filter(|j| !live.contains(j)) {
+                    out.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let zero = (!needs.values || vals[j] == 0.0) && grads.iter().all(|g| g[j] == 0.0);
+                    if !zero {
+                        bad.fetch_add(start + j + 1, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            };
+            kept.apply_then(rho, needs, &mut kv, &mut kg, &done);
+            assert_eq!(
+                bad.into_inner(),
+                0,
+                "dim {dim} state {k}: a non-zero output outside the live range"
+            );
+            excluded += out.into_inner();
+            let mut fresh = DirectEngine::new(&grid, &st);
+            let (mut fv, mut fg) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
+            fresh.apply(rho, needs, &mut fv, &mut fg);
+            if needs.values {
+                assert!(
+                    kv.iter().zip(&fv).all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "dim {dim} state {k}: values differ"
+                );
+            }
+            assert!(
+                kg.iter().zip(&fg).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "dim {dim} state {k}: gradients differ"
+            );
+        }
+        assert!(
+            excluded > n,
+            "dim {dim}: the live ranges excluded only {excluded} outputs"
+        );
+
+        // The record is used (so the comparison above is not vacuous): break the promise by
+        // writing into an output that is zero and stays zero, and the engine leaves it.
+        let zero_state = state(0.3, last, 0.15);
+        kept.apply(&zero_state, &all, &mut kv, &mut kg);
+        let i = kv.iter().position(|&v| v == 0.0).expect("a zero output");
+        grid.point(i, &mut x);
+        kv[i] = 7.0;
+        kept.apply(&zero_state, &all, &mut kv, &mut kg);
+        assert_eq!(kv[i], 7.0, "dim {dim}: the kept engine rewrote a known zero at {x:?}");
+    }
+}
+
+#[test]
 fn fft_engine_equals_naive_loop_in_1_2_3_d() {
     for dim in 1..=3 {
         let (grid, kernel, eps) = setup(dim);
@@ -316,7 +413,7 @@ fn output_sets_compute_exactly_their_boxes() {
             eng.select_output_set(Some(k));
             let (mut v, mut g) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
             let seen: Vec<std::sync::atomic::AtomicUsize> = (0..n).map(|_| Default::default()).collect();
-            let done = |start: usize, vals: &[f64], _: &[&[f64]]| {
+            let done = |start: usize, vals: &[f64], _: &[&[f64]], _: std::ops::Range<usize>| {
                 for c in &seen[start..start + vals.len()] {
                     c.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 }

@@ -16,6 +16,7 @@
 use super::{ConvolutionEngine, Done, Needs, OutPtr, Source, Stencil, Stored};
 use crate::grid::{Grid, GridBox, MAX_DIM};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Relative size below which inputs count as zero for the empty-window skip (2⁻⁶⁰ ≈ 8.7e-19).
 pub const SKIP_THRESHOLD: f64 = 8.673617379884035e-19;
@@ -69,6 +70,26 @@ pub struct DirectEngine {
     output_sets: Vec<Vec<(usize, usize, usize)>>,
     /// The selected set (`None`: every output).
     active: Option<usize>,
+    /// Whether the caller keeps its output buffers ([`ConvolutionEngine::keep_outputs`]).
+    keeps_outputs: bool,
+    /// With kept outputs: per work item (line × segment), the columns [a, b) it computed at
+    /// the last call, packed as `a | b << 32`; the item's other outputs hold zeros in the
+    /// buffers. [`UNKNOWN`] where nothing is known.
+    written: Vec<AtomicU64>,
+    /// The output buffers and needs `written` describes (`None`: no record).
+    written_for: Option<OutputKey>,
+}
+
+/// A record entry claiming nothing: every column may hold anything.
+const UNKNOWN: u64 = (u32::MAX as u64) << 32;
+
+/// What the record of written outputs is about: the values and gradient buffers (their
+/// addresses and lengths) and which of them were needed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct OutputKey {
+    values: (usize, usize),
+    grad: (usize, usize),
+    needs: u32,
 }
 
 impl DirectEngine {
@@ -142,6 +163,9 @@ impl DirectEngine {
             periodic: (0..dim).map(|d| grid.periodic(d)).collect(),
             output_sets: Vec::new(),
             active: None,
+            keeps_outputs: false,
+            written: Vec::new(),
+            written_for: None,
         };
         engine.line_bases = (0..lines).map(|l| engine.line_base(l)).collect();
         engine
@@ -232,6 +256,7 @@ impl DirectEngine {
     /// sets offered before keep their items.
     pub fn set_segment(&mut self, segment: usize) {
         self.segment = segment.max(1);
+        self.written_for = None;
     }
 
     fn fill_padded(&mut self, src: &dyn Source) {
@@ -604,9 +629,11 @@ impl DirectEngine {
         let nseg = last.div_ceil(seg);
         let items = lines * nseg;
         let isa = self.isa;
-        let work = |line: usize, j0: usize, len: usize| {
+        // The record of written outputs applies to the full item list only (`dispatch`).
+        let record = self.written_for.is_some().then_some(&self.written[..]);
+        let work = |line: usize, j0: usize, len: usize, item: Option<&AtomicU64>| {
             let out0 = line * last + j0;
-            self.compute_segment::<D, B, W>(needs, vals, grads, line, j0, len, isa);
+            let (a, b) = self.compute_segment::<D, B, W>(needs, vals, grads, line, j0, len, isa, item);
             if let Some(done) = done {
                 // SAFETY: this item has just written outputs out0 .. out0 + len (of every
                 // component) and no other item touches them; the buffers have length n and
@@ -617,7 +644,7 @@ impl DirectEngine {
                     for (d, g) in gs.iter_mut().enumerate().take(D) {
                         *g = std::slice::from_raw_parts(grads.0.add(d * self.len + out0), len);
                     }
-                    done(out0, v, &gs[..D]);
+                    done(out0, v, &gs[..D], a.min(b) - j0..b - j0);
                 }
             }
         };
@@ -626,17 +653,19 @@ impl DirectEngine {
         match self.active {
             None => (0..items).into_par_iter().with_min_len(min_len).for_each(|s| {
                 let j0 = (s % nseg) * seg;
-                work(s / nseg, j0, seg.min(last - j0))
+                work(s / nseg, j0, seg.min(last - j0), record.map(|r| &r[s]))
             }),
             Some(k) => self.output_sets[k]
                 .par_iter()
                 .with_min_len(min_len)
-                .for_each(|&(line, j0, len)| work(line, j0, len)),
+                .for_each(|&(line, j0, len)| work(line, j0, len, None)),
         }
     }
 
     /// Compute (or, with the skip, zero where the window is empty) the outputs `j0 .. j0 +
-    /// len` of `line`.
+    /// len` of `line`. With `written`, this item's entry of the record of kept outputs:
+    /// outputs it says are zero already and stay zero are not written again, and it is
+    /// updated to this call's computed range.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn compute_segment<const D: usize, const B: usize, const W: usize>(
@@ -648,7 +677,8 @@ impl DirectEngine {
         j0: usize,
         len: usize,
         isa: DirectIsa,
-    ) {
+        written: Option<&AtomicU64>,
+    ) -> (usize, usize) {
         let last = *self.shape.last().unwrap();
         {
             let base = self.line_base(line) + j0;
@@ -660,7 +690,21 @@ impl DirectEngine {
             } else {
                 (j0, j0 + len)
             };
+            // Of the outputs to zero, those the last call computed (the others are zero in
+            // the buffers already when the record says so).
+            let (was_a, was_b) = match written {
+                Some(w) => {
+                    let v = w.load(Ordering::Relaxed);
+                    (v as u32 as usize, (v >> 32) as usize)
+                }
+                None => (0, usize::MAX),
+            };
+            if let Some(w) = written {
+                let (na, nb) = if a < b { (a, b) } else { (j0, j0) };
+                w.store(na as u64 | (nb as u64) << 32, Ordering::Relaxed);
+            }
             let zero = |from: usize, to: usize| {
+                let (from, to) = (from.max(was_a), to.min(was_b));
                 if from >= to {
                     return;
                 }
@@ -679,33 +723,62 @@ impl DirectEngine {
             };
             if a >= b {
                 zero(j0, j0 + len);
-                return;
+                return (j0, j0);
             }
             zero(j0, a);
             zero(b, j0 + len);
-            let (base, len, out0) = (base + (a - j0), b - a, out0 + (a - j0));
+            let (base, n, out0) = (base + (a - j0), b - a, out0 + (a - j0));
             #[cfg(target_arch = "x86_64")]
             match isa {
                 // SAFETY: `isa` is Avx512 (Avx2) only when those features were detected at
                 // run time (`DirectIsa::detect`). The AVX-512 blocks (W) are twice as long (as
                 // many vector accumulators); every output's operations are the same.
                 DirectIsa::Avx512 => {
-                    unsafe { segment_avx512::<D, W>(self, base, len, out0, vals, grads, needs.values, &needs.grad) };
-                    return;
+                    unsafe { segment_avx512::<D, W>(self, base, n, out0, vals, grads, needs.values, &needs.grad) };
+                    return (a, b);
                 }
                 DirectIsa::Avx2 => {
-                    unsafe { segment_avx2::<D, B>(self, base, len, out0, vals, grads, needs.values, &needs.grad) };
-                    return;
+                    unsafe { segment_avx2::<D, B>(self, base, n, out0, vals, grads, needs.values, &needs.grad) };
+                    return (a, b);
                 }
                 DirectIsa::Scalar => {}
             }
             let _ = isa;
-            segment::<D, B, false>(self, base, len, out0, vals, grads, needs.values, &needs.grad);
+            segment::<D, B, false>(self, base, n, out0, vals, grads, needs.values, &needs.grad);
+            (a, b)
         }
     }
 }
 
 impl DirectEngine {
+    /// Keep the record of written outputs if this call writes the same buffers with the same
+    /// needs as the last one, over every item, and the caller keeps its buffers; start a new
+    /// one (nothing known) when only the first two fail; drop it otherwise.
+    fn check_record(&mut self, needs: &Needs, values: &[f64], grad: &[f64]) {
+        if !self.keeps_outputs || self.active.is_some() {
+            self.written_for = None;
+            return;
+        }
+        let mask = needs
+            .grad
+            .iter()
+            .enumerate()
+            .fold(needs.values as u32, |m, (d, &g)| m | (g as u32) << (d + 1));
+        let key = OutputKey {
+            values: (values.as_ptr() as usize, values.len()),
+            grad: (grad.as_ptr() as usize, grad.len()),
+            needs: mask,
+        };
+        if self.written_for == Some(key) {
+            return;
+        }
+        let last = *self.shape.last().unwrap();
+        let items = self.len / last * last.div_ceil(self.segment);
+        self.written.clear();
+        self.written.resize_with(items, || AtomicU64::new(UNKNOWN));
+        self.written_for = Some(key);
+    }
+
     fn dispatch(
         &mut self,
         src: &dyn Source,
@@ -729,6 +802,7 @@ impl DirectEngine {
             return;
         }
         self.fill_padded(src);
+        self.check_record(needs, values, grad);
         let vals = OutPtr(values.as_mut_ptr());
         let grads = OutPtr(grad.as_mut_ptr());
         // Blocks of B outputs (W with AVX-512).
@@ -786,6 +860,10 @@ impl ConvolutionEngine for DirectEngine {
         self.output_sets = sets.iter().map(|b| self.items_of(b)).collect();
         self.active = None;
         true
+    }
+
+    fn keep_outputs(&mut self) {
+        self.keeps_outputs = true;
     }
 
     fn select_output_set(&mut self, set: Option<usize>) {

@@ -209,6 +209,11 @@ pub trait ConvolutionEngine: Send {
     /// [`set_output_sets`](Self::set_output_sets)) from now on; `None`: all. Outputs outside
     /// the set are left as they are, and `done` is called on the set's pieces only.
     fn select_output_set(&mut self, _set: Option<usize>) {}
+    /// The caller's promise that every later call passes the same output buffers and that
+    /// nothing else writes them between calls. An engine may then leave outputs it knows
+    /// to be zero already, and zero again, unwritten (the direct engine does for its skipped
+    /// windows); the outputs are the same either way.
+    fn keep_outputs(&mut self) {}
 
     /// [`apply`](Self::apply), then `done(start, values, grad)` for consecutive pieces of
     /// the outputs covering the whole grid: `values` is \[ρ\] at the points
@@ -290,8 +295,10 @@ impl OutPtr {
 }
 
 /// The callback of [`ConvolutionEngine::apply_then`]: first output index, \[ρ\] and one
-/// slice per gradient component over the piece.
-pub type Done<'a> = dyn Fn(usize, &[f64], &[&[f64]]) + Sync + 'a;
+/// slice per gradient component over the piece, and the offsets into the piece outside of
+/// which every needed output is exactly zero (the engine skipped their empty windows; the
+/// whole piece where it knows nothing of the kind).
+pub type Done<'a> = dyn Fn(usize, &[f64], &[&[f64]], std::ops::Range<usize>) + Sync + 'a;
 
 /// Points per piece handed to [`Done`] by engines without their own decomposition.
 const PIECE: usize = 4096;
@@ -308,7 +315,7 @@ pub(crate) fn pieces_then(dim: usize, values: &[f64], grad: &[f64], done: &Done<
         for (d, g) in gs.iter_mut().enumerate().take(dim) {
             *g = &grad[d * n + start..][..len];
         }
-        done(start, &values[start..start + len], &gs[..dim]);
+        done(start, &values[start..start + len], &gs[..dim], 0..len);
     });
 }
 
