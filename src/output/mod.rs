@@ -44,6 +44,7 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
         .into_par_iter()
         .map(|c| {
             let mut out = String::new();
+            let mut buf = zmij::Buffer::new();
             let mut x = vec![0.0; dim];
             for i in c * ROWS..grid.len().min((c + 1) * ROWS) {
                 grid.point(i, &mut x);
@@ -53,7 +54,7 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
                         out.push(',');
                     }
                     if v.is_finite() {
-                        let _ = write!(out, "{v:e}");
+                        push_exp(&mut out, &mut buf, v);
                     }
                 }
                 out.push('\n');
@@ -67,6 +68,62 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
         out.push_str(p);
     }
     out
+}
+
+/// Append the finite `v` in the layout of `write!(out, "{v:e}")`: the shortest digits that
+/// read back as `v`, one before the point, then `e` and the decimal exponent (`1.25e-3`,
+/// `-2e0`, `0e0`). The digits come from zmij, several times faster than the standard
+/// library's formatting, which was most of the cost of a large snapshot; only their layout
+/// is done here. Tested against `{:e}` on random and special values: the text is the same
+/// except where two shortest strings are equally near `v` (an exact tie, at 16 or 17
+/// digits): zmij takes the even last digit (as Python's `repr` does), the standard library
+/// the one away from zero. Both read back as `v`. Grid coordinates lower + i·h are such ties
+/// at fine h (e.g. −1.24997711181640625 is now written −1.2499771118164062e0, before
+/// −1.2499771118164063e0).
+pub(crate) fn push_exp(out: &mut String, buf: &mut zmij::Buffer, v: f64) {
+    debug_assert!(v.is_finite());
+    let s = buf.format_finite(v);
+    let (neg, s) = match s.strip_prefix('-') {
+        Some(rest) => (true, rest),
+        None => (false, s),
+    };
+    let (mant, exp) = match s.find(['e', 'E']) {
+        Some(k) => match s[k + 1..].parse::<i32>() {
+            Ok(e) => (&s[..k], e),
+            Err(_) => return fallback(out, v),
+        },
+        None => (s, 0),
+    };
+    // The mantissa's digits without the point, and how many stand before it.
+    let point = mant.find('.').unwrap_or(mant.len()) as i32;
+    let mut digits = [0u8; 40];
+    let mut n = 0;
+    for b in mant.bytes().filter(|&b| b != b'.') {
+        if n == digits.len() || !b.is_ascii_digit() {
+            return fallback(out, v);
+        }
+        digits[n] = b;
+        n += 1;
+    }
+    if neg {
+        out.push('-');
+    }
+    let Some(first) = digits[..n].iter().position(|&d| d != b'0') else {
+        out.push_str("0e0");
+        return;
+    };
+    let last = digits[..n].iter().rposition(|&d| d != b'0').unwrap_or(first);
+    out.push(digits[first] as char);
+    if last > first {
+        out.push('.');
+        // ASCII digits, checked above.
+        out.push_str(std::str::from_utf8(&digits[first + 1..=last]).unwrap_or_default());
+    }
+    let _ = write!(out, "e{}", exp + point - 1 - first as i32);
+
+    fn fallback(out: &mut String, v: f64) {
+        let _ = write!(out, "{v:e}");
+    }
 }
 
 /// The coefficients as CSV text: the coordinates then ρ_i ([`grid_csv`]).
@@ -130,4 +187,96 @@ pub fn work_precision_png(
 /// The kernel picture of `kpde kernels --plot` (η and η'), written atomically.
 pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), PlotError> {
     plot::kernel_png(path, kernel)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::push_exp;
+
+    /// `push_exp` against the standard library's `{:e}` (the oracle).
+    fn check(v: f64) {
+        if !v.is_finite() {
+            return;
+        }
+        let mut out = String::new();
+        push_exp(&mut out, &mut zmij::Buffer::new(), v);
+        let std = format!("{v:e}");
+        if out == std {
+            return;
+        }
+        // Only a tie between two shortest strings may differ: as many digits, the last one
+        // off by one, and both read back as v.
+        let digits = |s: &str| s.split('e').next().unwrap().bytes().filter(u8::is_ascii_digit).count();
+        let (a, b) = (out.split('e').next().unwrap(), std.split('e').next().unwrap());
+        let last = |s: &str| s.bytes().last().unwrap() as i32;
+        assert!(
+            digits(&out) == digits(&std)
+                && digits(&out) >= 16
+                && out.split('e').nth(1) == std.split('e').nth(1)
+                && a[..a.len() - 1] == b[..b.len() - 1]
+                && (last(a) - last(b)).abs() == 1
+                && out.parse::<f64>().unwrap().to_bits() == v.to_bits()
+                && std.parse::<f64>().unwrap().to_bits() == v.to_bits(),
+            "bits {:#x}: {out} against {std}",
+            v.to_bits()
+        );
+        TIES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    static TIES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+    #[test]
+    fn exponent_form_is_that_of_the_standard_library() {
+        let special = [
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            0.1,
+            1e-7,
+            1e-5,
+            1e15,
+            1e16,
+            1e17,
+            123450.0,
+            544431068535091.6,
+            6.62607015e-34,
+            f64::MIN_POSITIVE,
+            f64::MIN_POSITIVE / 3.0,
+            5e-324,
+            f64::MAX,
+            f64::MIN,
+            f64::EPSILON,
+            2f64.powi(-1074),
+            9007199254740993.0,
+        ];
+        for v in special {
+            check(v);
+        }
+        for k in -330..=310 {
+            check(10f64.powi(k));
+            check(-1.5 * 10f64.powi(k));
+        }
+        for i in 0..=4096 {
+            check(i as f64);
+            check(i as f64 / 1024.0);
+        }
+        // Random bit patterns (every finite one is a case), then random values of a
+        // snapshot's typical sizes.
+        let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for _ in 0..200_000 {
+            check(f64::from_bits(next()));
+            let u = (next() >> 11) as f64 / (1u64 << 53) as f64;
+            check((u - 0.5) * 10f64.powi((next() % 40) as i32 - 30));
+        }
+        // Ties are rare: a handful in 400 000 random values at most.
+        let ties = TIES.load(std::sync::atomic::Ordering::Relaxed);
+        assert!(ties < 100, "{ties} values formatted differently");
+    }
 }
