@@ -176,12 +176,14 @@ fn fold(c: &mut Criterion) {
             b.iter(|| smooth.eval_with(t, x, Fields::empty(), black_box(&rho), gr, &mut [&mut out], on))
         });
     }
-    // The four ways to run a program's blocks (same values, bitwise): native AVX-512 code
-    // (for programs without library calls: series A's f, not `smooth_f`), native code from
-    // Cranelift, the interpreter compiled for AVX-512, the interpreter of the baseline build.
+    // The five ways to run a program's blocks (same values, bitwise): native AVX-512 or AVX2
+    // code (for programs without library calls: series A's f, not `smooth_f`; each where the
+    // CPU has it), native code from Cranelift, the interpreter compiled for AVX-512, the
+    // interpreter of the baseline build.
     use kpde::expr::Backend;
     for (tag, native, simd) in [
         ("native-avx512", Some(Backend::Avx512), Simd::detect()),
+        ("native-avx2", Some(Backend::Avx2), Simd::detect()),
         ("native-cranelift", Some(Backend::Cranelift), Simd::detect()),
         ("interp-avx512", None, Simd::Avx512),
         ("interp-baseline", None, Simd::Baseline),

@@ -171,6 +171,7 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         .map(|(what, b)| {
             let how = match b {
                 Some(crate::expr::Backend::Avx512) => "AVX-512, 8 points at a time",
+                Some(crate::expr::Backend::Avx2) => "AVX2, 4 points at a time",
                 Some(crate::expr::Backend::Cranelift) => "Cranelift, 2 points at a time",
                 None => "interpreted",
             };

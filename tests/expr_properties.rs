@@ -739,10 +739,10 @@ fn edge_points() -> Vec<[f64; 6]> {
 
 #[test]
 fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
-    // The four ways a program's blocks run — native code from Cranelift, native AVX-512
-    // code (for programs without library calls, on a CPU that has it), the interpreter
-    // compiled for AVX-512, the interpreter of the baseline build — must give the same
-    // bits (NaN for NaN), with folding off and on, for plain and hoisted programs.
+    // The five ways a program's blocks run — native code from Cranelift, native AVX-512
+    // or AVX2 code (for programs without library calls, on a CPU that has it), the
+    // interpreter compiled for AVX-512, the interpreter of the baseline build — must give
+    // the same bits (NaN for NaN), with folding off and on, for plain and hoisted programs.
     use kpde::expr::{Backend, Simd};
     let defs = definitions();
     let pts = edge_points();
@@ -751,6 +751,8 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
     let g = Fields::new(&grads, n, 0, n);
     let native_count = std::cell::Cell::new(0);
     let avx512_count = std::cell::Cell::new(0);
+    let avx2_count = std::cell::Cell::new(0);
+    let avx2 = cfg!(target_arch = "x86_64") && std::arch::is_x86_feature_detected!("avx2");
     let avx512 = cfg!(target_arch = "x86_64")
         && std::arch::is_x86_feature_detected!("avx512f")
         && std::arch::is_x86_feature_detected!("avx512dq")
@@ -770,7 +772,7 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
     };
     let check = |p: &Program, pre: Fields<'_>, e: &Expr| -> Result<(), TestCaseError> {
         let want = run(p, None, Simd::Baseline, false, pre).unwrap();
-        let (cl, zmm) = (Some(Backend::Cranelift), Some(Backend::Avx512));
+        let (cl, zmm, ymm) = (Some(Backend::Cranelift), Some(Backend::Avx512), Some(Backend::Avx2));
         for (native, simd, fold) in [
             (cl, Simd::Baseline, false),
             (cl, Simd::Baseline, true),
@@ -779,6 +781,8 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
             (cl, Simd::Avx512, true),
             (zmm, Simd::Avx512, false),
             (zmm, Simd::Avx512, true),
+            (ymm, Simd::Baseline, false),
+            (ymm, Simd::Baseline, true),
         ] {
             let Some(got) = run(p, native, simd, fold, pre) else {
                 // Where the AVX-512 back end covers a program, a CPU with AVX-512 must get
@@ -788,10 +792,17 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
                     !(native == zmm && avx512 && p.avx512_covers()),
                     "{e}\nno AVX-512 code for a program it covers"
                 );
+                prop_assert!(
+                    !(native == ymm && avx2 && p.avx2_covers()),
+                    "{e}\nno AVX2 code for a program it covers"
+                );
                 continue; // this back end does not cover the program here
             };
             if native == zmm && !fold {
                 avx512_count.set(avx512_count.get() + 1);
+            }
+            if native == ymm && !fold {
+                avx2_count.set(avx2_count.get() + 1);
             }
             for (i, (u, v)) in got.iter().zip(&want).enumerate() {
                 prop_assert!(
@@ -831,6 +842,86 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
             avx512_count.get()
         );
     }
+    if avx2 {
+        println!("{} programs checked as AVX2 code", avx2_count.get());
+        assert!(
+            avx2_count.get() > 300,
+            "only {} programs as AVX2 code",
+            avx2_count.get()
+        );
+    }
+}
+
+#[test]
+fn programs_with_more_values_than_avx2_registers_keep_their_bits() {
+    // The AVX2 back end keeps ten values in registers and the rest in stack slots. The random
+    // programs above are small enough never to spill, so here sums of many distinct terms,
+    // all alive until a second sum reads them again, force values onto the stack, through
+    // every kind of operation. Each must give the baseline interpreter's bits (NaN for NaN)
+    // on the edge points (NaN, ±∞, ±0, huge and tiny values), including the last group of one
+    // to three points.
+    let avx2 = cfg!(target_arch = "x86_64") && std::arch::is_x86_feature_detected!("avx2");
+    if !avx2 {
+        println!("no AVX2 here: nothing to check");
+        return;
+    }
+    use kpde::expr::{Backend, Simd};
+    let terms = [
+        "(x + K)*(rho - K/3)",
+        "min(y*K, rho_x - K)",
+        "max(rho*rho_y, x/K)",
+        "if(x > K/10, rho, -y)",
+        "abs(rho_x - K)*sign(y - K/7)",
+        "sqrt(abs(x*K + rho))",
+        "(rho + K)^3/(1 + y^2)",
+        "if(rho <= rho_y && x != K, (y - K)^2, (x + K)^-1)",
+        "(rho_x*K - y)^5 - (x - K)^-2",
+    ];
+    let defs = definitions();
+    let pts = edge_points();
+    let defs = &defs;
+    let mut spilled = 0;
+    for n_terms in [11, 14, 20, 29] {
+        for shift in 0..terms.len() {
+            let a: Vec<String> = (0..n_terms)
+                .map(|k| terms[(k + shift) % terms.len()].replace('K', &format!("{}", k as f64 * 0.37 + 1.0)))
+                .collect();
+            let sum = a.iter().map(|t| format!("({t})")).collect::<Vec<_>>().join(" + ");
+            let cross = (0..n_terms)
+                .map(|k| format!("({})*({})", a[k], a[n_terms - 1 - k]))
+                .collect::<Vec<_>>()
+                .join(" - ");
+            let text = format!("({sum})*({cross})/(1 + ({})^2)", a[0]);
+            let e = defs.lower(&parse(&text).unwrap(), Allowed::FLUX).unwrap();
+            for len in [pts.len(), pts.len() - 1, pts.len() - 2, pts.len() - 3, 3, 1] {
+                let pts = &pts[..len];
+                let (n, t, xs, rho, grads) = columns(pts);
+                let (x, g) = (Fields::new(&xs, n, 0, n), Fields::new(&grads, n, 0, n));
+                let mut p = Program::compile(std::slice::from_ref(&e), 2).unwrap();
+                assert!(p.avx2_covers(), "{text}");
+                let mut want = vec![0.0; n];
+                p.set_native(false);
+                p.set_simd(Simd::Baseline);
+                p.eval_with(t, x, Fields::empty(), &rho, g, &mut [&mut want], false);
+                assert!(p.set_backend(Backend::Avx2), "no AVX2 code for {text}");
+                assert!(p.set_native(true));
+                let mut got = vec![0.0; n];
+                p.eval_with(t, x, Fields::empty(), &rho, g, &mut [&mut got], false);
+                for (i, (u, v)) in got.iter().zip(&want).enumerate() {
+                    assert!(
+                        u.to_bits() == v.to_bits() || (u.is_nan() && v.is_nan()),
+                        "{text}\n{n} points, at point {i} {:?}: AVX2 {u}, interpreter {v}",
+                        pts[i]
+                    );
+                }
+                if p.registers() + p.inputs().len() > 10 {
+                    spilled += 1;
+                }
+            }
+        }
+    }
+    // Not vacuous: nearly all of them have more values than registers.
+    assert!(spilled > 150, "only {spilled} programs spill");
 }
 
 #[test]

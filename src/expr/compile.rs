@@ -43,6 +43,7 @@ pub enum CompileError {
 
 mod fold;
 mod jit;
+mod ymm;
 mod zmm;
 
 pub use crate::fields::BLOCK;
@@ -263,6 +264,9 @@ pub enum Backend {
     /// Assembled AVX-512 code (the `zmm` module): programs without library calls on a CPU
     /// with AVX-512 F/DQ and BMI2, eight points at a time.
     Avx512,
+    /// Assembled AVX2 code (the `ymm` module): the same programs on a CPU with AVX2 but
+    /// without AVX-512, four points at a time.
+    Avx2,
 }
 
 /// The instruction set a [`Program`]'s block loops are compiled for.
@@ -713,7 +717,7 @@ impl Program {
         let (producers, out_producers) = fold::producers(&code, &outputs, n_regs as usize);
         let calls = code.iter().filter(|i| jit::is_call(&i.op)).count();
         let native_fold = calls * NATIVE_FOLD_CALLS >= code.len();
-        let (native, backend) = [Backend::Avx512, Backend::Cranelift]
+        let (native, backend) = [Backend::Avx512, Backend::Avx2, Backend::Cranelift]
             .into_iter()
             .find_map(|b| native_code(b, &code, &outputs, inputs.len(), pre.len(), n_regs as usize).map(|n| (n, b)))
             .unzip();
@@ -963,6 +967,12 @@ impl Program {
     /// calls, and the registers fit), whether or not this CPU runs it.
     pub fn avx512_covers(&self) -> bool {
         zmm::covers(&self.code, self.inputs.len(), self.n_pre, self.n_regs)
+    }
+
+    /// Whether the AVX2 back end covers this program ([`Backend::Avx2`]: no library calls,
+    /// and not too many values), whether or not this CPU runs it.
+    pub fn avx2_covers(&self) -> bool {
+        ymm::covers(&self.code, self.inputs.len(), self.n_pre, self.n_regs)
     }
 
     /// The code generator of the program's native code (`None`: it has none).
@@ -1347,6 +1357,7 @@ fn native_code(
     }
     match backend {
         Backend::Avx512 => zmm::compile(code, outputs, n_inputs, n_pre, n_regs),
+        Backend::Avx2 => ymm::compile(code, outputs, n_inputs, n_pre, n_regs),
         Backend::Cranelift => jit::compile(code, outputs, n_inputs, n_pre, n_regs),
     }
     .map(Arc::new)

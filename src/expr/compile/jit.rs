@@ -38,7 +38,7 @@ struct Region {
     ptr: *mut libc::c_void,
     len: usize,
     /// The constant pool the code reads by absolute address.
-    _pool: Box<[u64; 8]>,
+    _pool: Box<[u64]>,
 }
 
 impl Drop for Region {
@@ -75,7 +75,7 @@ impl Native {
     /// Native code from an assembler holding a function with the signature of [`Entry`]:
     /// mapped writable, assembled at its address, then made executable (never both).
     /// `None` if the assembler or the system refuses.
-    pub(super) fn from_machine_code(mut a: iced_x86::code_asm::CodeAssembler, pool: Box<[u64; 8]>) -> Option<Native> {
+    pub(super) fn from_machine_code(mut a: iced_x86::code_asm::CodeAssembler, pool: Box<[u64]>) -> Option<Native> {
         let len = a.assemble(0).ok()?.len();
         // SAFETY: a fresh private anonymous mapping (no file, no address hint); checked below.
         let ptr = unsafe {

@@ -43,7 +43,7 @@ const SIGN_BIT: usize = 3;
 const ABS_MASK: usize = 4;
 
 /// The pool itself (bit patterns), kept alive by the [`Native`] that reads it.
-pub(super) fn pool() -> Box<[u64; 8]> {
+pub(super) fn pool() -> Box<[u64]> {
     Box::new([
         0.0f64.to_bits(),
         1.0f64.to_bits(),
@@ -53,7 +53,7 @@ pub(super) fn pool() -> Box<[u64; 8]> {
         0,
         0,
         0,
-    ])
+    ]) as Box<[u64]>
 }
 
 /// zmm registers reserved as scratch: one per operand of an instruction (S) and two for
@@ -108,7 +108,7 @@ pub(super) fn covers(code: &[Instr], n_inputs: usize, n_pre: usize, n_regs: usiz
 }
 
 /// Whether the code here computes `op` (everything but library calls).
-fn supported(op: &Op) -> bool {
+pub(super) fn supported(op: &Op) -> bool {
     match *op {
         Op::Un(Un::PowI(k), _) => matches!(k, -2 | -1 | 2..=8),
         Op::Un(u, _) => matches!(u, Un::Neg | Un::Not | Un::Sqrt | Un::Abs | Un::Sign),
