@@ -12,9 +12,10 @@
 
 use crate::fields::MAX_DIM;
 use crate::grid::Grid;
-use crate::integrate::{Combination, OdeSystem};
+use crate::integrate::{Combination, OdeSystem, ZERO_BLOCK};
 use crate::kernel::Kernel;
 use crate::stencil::{cost, ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Source, Stencil};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 pub use crate::fields::BLOCK;
@@ -269,6 +270,11 @@ pub struct SemiDiscrete {
     values: Vec<f64>,
     grad: Vec<f64>,
     evaluations: u64,
+    /// Per block of [`ZERO_BLOCK`] points of a marked evaluation's output: whether some
+    /// value in it is not zero.
+    nonzero: Vec<AtomicBool>,
+    /// An output set is selected (evaluations then write part of the output only).
+    output_set: bool,
     /// The flux's precomputed fields on the grid (axis-major), empty when not used.
     pre: Vec<f64>,
     /// f(t, x, 0, 0) = 0 (the flux says so and it holds at t = 0 on this grid).
@@ -489,6 +495,8 @@ impl SemiDiscrete {
             engine,
             flux,
             evaluations: 0,
+            nonzero: (0..n.div_ceil(ZERO_BLOCK)).map(|_| AtomicBool::new(false)).collect(),
+            output_set: false,
         }
     }
 
@@ -569,6 +577,7 @@ impl SemiDiscrete {
     /// \[ρ\], ∇\[ρ\]) only at the points of set `k`.
     pub fn select_output_set(&mut self, set: Option<usize>) {
         self.engine.select_output_set(set);
+        self.output_set = set.is_some();
     }
 
     /// Count one evaluation done in parts by [`rhs_part_into`](Self::rhs_part_into).
@@ -634,7 +643,7 @@ impl SemiDiscrete {
     /// [`rhs_into`](Self::rhs_into) at the points of the selected output set, without
     /// counting an evaluation.
     pub fn rhs_part_into(&mut self, t: f64, rho: &[f64], out: &mut [f64]) {
-        self.rhs_of_input(t, Input::Stored(rho), out);
+        self.rhs_of_input(t, Input::Stored(rho), out, None);
     }
 
     /// [`rhs_into`](Self::rhs_into) of a Runge–Kutta stage's state, computed where the
@@ -642,16 +651,43 @@ impl SemiDiscrete {
     /// of in a vector of its own first; with an engine that does not, `stage` receives
     /// the state. The same values either way (the same operations on every point).
     pub fn rhs_of_combination(&mut self, t: f64, c: &Combination<'_>, stage: &mut [f64], out: &mut [f64]) {
+        self.rhs_of_combination_marking(t, c, stage, out, None);
+    }
+
+    /// Whether evaluations can mark the blocks of their output that are zero
+    /// ([`OdeSystem::rhs_into_marked`]): when they write the whole output.
+    fn marks_zero_blocks(&self) -> bool {
+        !self.output_set
+    }
+
+    fn rhs_of_combination_marking(
+        &mut self,
+        t: f64,
+        c: &Combination<'_>,
+        stage: &mut [f64],
+        out: &mut [f64],
+        zero: Option<&mut [bool]>,
+    ) {
         self.evaluations += 1;
         if self.engine.reads_sources() {
-            self.rhs_of_input(t, Input::Combined(c), out);
+            self.rhs_of_input(t, Input::Combined(c), out, zero);
         } else {
             c.write_all(stage);
-            self.rhs_of_input(t, Input::Stored(stage), out);
+            self.rhs_of_input(t, Input::Stored(stage), out, zero);
         }
     }
 
-    fn rhs_of_input(&mut self, t: f64, input: Input<'_, '_>, out: &mut [f64]) {
+    /// With `zero`: also set `zero[b]` to whether block b of [`ZERO_BLOCK`] points of `out`
+    /// is all zero (±0): the blocks skipped on zero inputs are, and an evaluated block is
+    /// looked at while it is in cache. Only where
+    /// [`marks_zero_blocks`](Self::marks_zero_blocks).
+    fn rhs_of_input(&mut self, t: f64, input: Input<'_, '_>, out: &mut [f64], zero: Option<&mut [bool]>) {
+        debug_assert!(zero.is_none() || self.marks_zero_blocks());
+        let marking = zero.is_some();
+        if marking {
+            self.nonzero.iter().for_each(|e| e.store(false, Ordering::Relaxed));
+        }
+        let nonzero = &self.nonzero;
         assert_eq!(out.len(), self.grid.len());
         let n = self.grid.len();
         let flux = &*self.flux;
@@ -739,6 +775,17 @@ impl SemiDiscrete {
                 for v in o.iter_mut() {
                     *v = -*v;
                 }
+                if marking {
+                    // The parts of this block in each zero-map block, from p on.
+                    let mut q = p;
+                    while q < p + bl {
+                        let end = ((q / ZERO_BLOCK + 1) * ZERO_BLOCK).min(p + bl);
+                        if o[q - p..end - p].iter().any(|&v| v != 0.0) {
+                            nonzero[q / ZERO_BLOCK].store(true, Ordering::Relaxed);
+                        }
+                        q = end;
+                    }
+                }
             }
         };
         match input {
@@ -748,6 +795,11 @@ impl SemiDiscrete {
             Input::Combined(c) => {
                 self.engine
                     .apply_source_then(&Stage(c), &self.needs, &mut self.values, &mut self.grad, &done)
+            }
+        }
+        if let Some(zero) = zero {
+            for (z, e) in zero.iter_mut().zip(&self.nonzero) {
+                *z = !e.load(Ordering::Relaxed);
             }
         }
     }
@@ -839,5 +891,29 @@ impl OdeSystem for SemiDiscrete {
     }
     fn rhs_of(&mut self, t: f64, c: &Combination<'_>, stage: &mut [f64], dydt: &mut [f64]) {
         self.rhs_of_combination(t, c, stage, dydt)
+    }
+    fn rhs_into_marked(&mut self, t: f64, y: &[f64], dydt: &mut [f64], zero: &mut [bool]) -> bool {
+        if !self.marks_zero_blocks() {
+            self.rhs_into(t, y, dydt);
+            return false;
+        }
+        self.evaluations += 1;
+        self.rhs_of_input(t, Input::Stored(y), dydt, Some(zero));
+        true
+    }
+    fn rhs_of_marked(
+        &mut self,
+        t: f64,
+        c: &Combination<'_>,
+        stage: &mut [f64],
+        dydt: &mut [f64],
+        zero: &mut [bool],
+    ) -> bool {
+        if !self.marks_zero_blocks() {
+            self.rhs_of_combination(t, c, stage, dydt);
+            return false;
+        }
+        self.rhs_of_combination_marking(t, c, stage, dydt, Some(zero));
+        true
     }
 }

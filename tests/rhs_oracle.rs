@@ -836,6 +836,7 @@ fn a_stage_state_read_by_the_engine_equals_the_stored_stage() {
                 dt: 0.01,
                 coef: &coef,
                 k: &k,
+                zero: None,
             };
             let mut results = Vec::new();
             for engine in [Engine::Direct, Engine::Fft] {
@@ -866,6 +867,150 @@ fn a_stage_state_read_by_the_engine_equals_the_stored_stage() {
                 d < 1e-12,
                 "case {case}, coefficients {coef:?}: direct against FFT {d:e}"
             );
+        }
+    }
+}
+
+/// The system without its zero marks: the integrator's combinations then read every value.
+struct Unmarked<'a>(&'a mut SemiDiscrete);
+
+impl kpde::integrate::OdeSystem for Unmarked<'_> {
+    fn len(&self) -> usize {
+        kpde::integrate::OdeSystem::len(self.0)
+    }
+    fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
+        kpde::integrate::OdeSystem::rhs_into(self.0, t, y, dydt)
+    }
+    fn rhs_of(&mut self, t: f64, c: &kpde::integrate::Combination<'_>, stage: &mut [f64], dydt: &mut [f64]) {
+        kpde::integrate::OdeSystem::rhs_of(self.0, t, c, stage, dydt)
+    }
+}
+
+/// The system with its marks, counting the blocks it marks zero, and checking each mark
+/// against the values it claims.
+struct Counting<'a>(&'a mut SemiDiscrete, usize);
+
+impl Counting<'_> {
+    fn check(&mut self, marked: bool, dydt: &[f64], zero: &[bool]) {
+        assert!(marked, "a full-grid evaluation marks its zero blocks");
+        for (b, &z) in zero.iter().enumerate() {
+            let block = &dydt[b * kpde::integrate::ZERO_BLOCK..]
+                [..kpde::integrate::ZERO_BLOCK.min(dydt.len() - b * kpde::integrate::ZERO_BLOCK)];
+            assert_eq!(z, block.iter().all(|&v| v == 0.0), "block {b} marked {z}");
+            self.1 += z as usize;
+        }
+    }
+}
+
+impl kpde::integrate::OdeSystem for Counting<'_> {
+    fn len(&self) -> usize {
+        kpde::integrate::OdeSystem::len(self.0)
+    }
+    fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
+        kpde::integrate::OdeSystem::rhs_into(self.0, t, y, dydt)
+    }
+    fn rhs_into_marked(&mut self, t: f64, y: &[f64], dydt: &mut [f64], zero: &mut [bool]) -> bool {
+        let m = kpde::integrate::OdeSystem::rhs_into_marked(self.0, t, y, dydt, zero);
+        self.check(m, dydt, zero);
+        m
+    }
+    fn rhs_of_marked(
+        &mut self,
+        t: f64,
+        c: &kpde::integrate::Combination<'_>,
+        stage: &mut [f64],
+        dydt: &mut [f64],
+        zero: &mut [bool],
+    ) -> bool {
+        let m = kpde::integrate::OdeSystem::rhs_of_marked(self.0, t, c, stage, dydt, zero);
+        self.check(m, dydt, zero);
+        m
+    }
+}
+
+#[test]
+fn zero_blocks_skipped_by_the_integrator_change_no_bit() {
+    // A bump transported and steepened (f vanishes where ρ and ∇ρ do), so much of the grid
+    // stays exactly zero: the marked run's combinations skip those blocks without reading
+    // them. Its states must be bitwise those of a run whose combinations read everything,
+    // with a fixed-step scheme and with an adaptive FSAL one; and the marks must be exact.
+    use kpde::integrate::{Integrator, PiController, Tableau, Tolerance};
+    for dim in 1..=2 {
+        // Grids of many zero-map blocks (4001 and 201² points).
+        let (_, kernel, _) = setup(dim);
+        let (grid, eps) = match dim {
+            1 => (Grid::new(&[-1.0], &[1.0], 0.0005).unwrap(), 0.02),
+            _ => (Grid::new(&[-1.0, -1.0], &[1.0, 1.0], 0.01).unwrap(), 0.06),
+        };
+        let n = grid.len();
+        let flux: Arc<dyn Flux> = Arc::new(PointFlux::new(dim, |_t: f64, x: &[f64], rho: f64, g: &[f64]| {
+            (1.0 + x[0]) * g[0] + rho * rho - 0.5 * g[g.len() - 1]
+        }));
+        let mut x = vec![0.0; dim];
+        let y0: Vec<f64> = (0..n)
+            .map(|i| {
+                grid.point(i, &mut x);
+                let r2: f64 = x.iter().map(|v| (v - 0.1) * (v - 0.1)).sum();
+                // A smooth bump of radius 0.35, with an exact zero outside; −0 on part of it.
+                if r2 < 0.35 * 0.35 {
+                    (1.0 - r2 / (0.35 * 0.35)).powi(4)
+                } else if x[0] < -0.5 {
+                    -0.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        for tableau in [Tableau::rk4(), Tableau::bs32()] {
+            let adaptive = tableau.b_hat.is_some();
+            let mut runs = Vec::new();
+            for marked in [true, false] {
+                let mut semi = SemiDiscrete::new(grid.clone(), &kernel, eps, flux.clone());
+                let mut it = Integrator::new(tableau.clone(), 0.0, y0.clone());
+                let mut zeros = 0;
+                let mut ctl = PiController::new(2);
+                let mut dt = 0.2 * eps;
+                for _ in 0..12 {
+                    if marked {
+                        let mut sys = Counting(&mut semi, 0);
+                        if adaptive {
+                            let err = it.try_step(&mut sys, dt, Tolerance { rtol: 1e-4, atol: 1e-6 });
+                            if err <= 1.0 {
+                                it.accept(&mut sys, dt);
+                                dt = ctl.accepted(dt, err);
+                            } else {
+                                dt = ctl.rejected(dt, err);
+                            }
+                        } else {
+                            it.step(&mut sys, dt);
+                        }
+                        zeros += sys.1;
+                    } else {
+                        let mut sys = Unmarked(&mut semi);
+                        if adaptive {
+                            let err = it.try_step(&mut sys, dt, Tolerance { rtol: 1e-4, atol: 1e-6 });
+                            if err <= 1.0 {
+                                it.accept(&mut sys, dt);
+                                dt = ctl.accepted(dt, err);
+                            } else {
+                                dt = ctl.rejected(dt, err);
+                            }
+                        } else {
+                            it.step(&mut sys, dt);
+                        }
+                    }
+                }
+                runs.push((it.state().to_vec(), it.t(), zeros));
+            }
+            let (a, b) = (&runs[0], &runs[1]);
+            assert_eq!(a.1.to_bits(), b.1.to_bits(), "dim {dim}: the step sizes differ");
+            assert!(
+                a.0.iter().zip(&b.0).all(|(u, v)| u.to_bits() == v.to_bits()),
+                "dim {dim}, adaptive {adaptive}: the states differ"
+            );
+            // Not vacuous: many blocks were marked zero.
+            let blocks = n.div_ceil(kpde::integrate::ZERO_BLOCK);
+            assert!(a.2 > blocks, "dim {dim}: only {} zero blocks marked", a.2);
         }
     }
 }

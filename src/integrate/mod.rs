@@ -115,6 +115,61 @@ pub trait OdeSystem {
         c.write_all(stage);
         self.rhs_into(t, stage, dydt);
     }
+    /// [`rhs_into`](Self::rhs_into), also setting `zero[b]` (one flag per block of
+    /// [`ZERO_BLOCK`] points) to whether block b of `dydt` is zero (±0) at every point.
+    /// Returns whether it did: the default marks nothing and returns false, and the flags
+    /// then mean nothing. A system that knows where its right-hand side vanishes lets the
+    /// integrator's combinations skip reading those blocks.
+    fn rhs_into_marked(&mut self, t: f64, y: &[f64], dydt: &mut [f64], zero: &mut [bool]) -> bool {
+        let _ = zero;
+        self.rhs_into(t, y, dydt);
+        false
+    }
+    /// [`rhs_of`](Self::rhs_of) marking the zero blocks of `dydt` as
+    /// [`rhs_into_marked`](Self::rhs_into_marked) does.
+    fn rhs_of_marked(
+        &mut self,
+        t: f64,
+        c: &Combination<'_>,
+        stage: &mut [f64],
+        dydt: &mut [f64],
+        zero: &mut [bool],
+    ) -> bool {
+        let _ = zero;
+        self.rhs_of(t, c, stage, dydt);
+        false
+    }
+}
+
+/// Points per block of the zero maps ([`OdeSystem::rhs_into_marked`], [`ZeroMaps`]).
+pub const ZERO_BLOCK: usize = 256;
+
+/// Which blocks of [`ZERO_BLOCK`] points of a combination's y and slopes k_j are known to be
+/// exactly zero: a run of points where all of them are (those with a non-zero coefficient)
+/// is +0 in the combination whatever the coefficients, for dt > 0, and is written as such
+/// without reading them.
+#[derive(Clone, Copy, Debug)]
+pub struct ZeroMaps<'a> {
+    /// Per block of y: every value is ±0.
+    pub y: &'a [bool],
+    /// Per k_j, per block: every value is ±0 (meaningful where `known[j]`).
+    pub k: &'a [Vec<bool>],
+    /// Whether `k[j]` was marked by the system.
+    pub known: &'a [bool],
+}
+
+impl ZeroMaps<'_> {
+    /// Whether the points at .. at + len are zero in y and in every k_j with coefficient
+    /// `coef[j] != 0`.
+    fn zero(&self, at: usize, len: usize, coef: &[f64]) -> bool {
+        let blocks = at / ZERO_BLOCK..=(at + len - 1) / ZERO_BLOCK;
+        self.y[blocks.clone()].iter().all(|&z| z)
+            && coef
+                .iter()
+                .zip(self.k.iter().zip(self.known))
+                .filter(|(a, _)| **a != 0.0)
+                .all(|(_, (k, &known))| known && k[blocks.clone()].iter().all(|&z| z))
+    }
 }
 
 /// Values per parallel task of the vector updates (long enough to amortise a task).
@@ -132,6 +187,13 @@ pub struct Integrator {
     y: Vec<f64>,
     k: Vec<Vec<f64>>,
     stage: Vec<f64>,
+    /// Zero maps ([`ZeroMaps`]): of y (valid when `y_known`), of the stage buffer as the
+    /// last full combination wrote it, and of each k_j (valid where `k_known`).
+    y_zero: Vec<bool>,
+    y_known: bool,
+    stage_zero: Vec<bool>,
+    k_zero: Vec<Vec<bool>>,
+    k_known: Vec<bool>,
     k1_valid: bool,
     steps: u64,
     /// b − b̂ of an embedded pair.
@@ -154,6 +216,11 @@ impl Integrator {
             y: y0,
             k: (0..s).map(|_| vec![0.0; n]).collect(),
             stage: vec![0.0; n],
+            y_zero: vec![false; n.div_ceil(ZERO_BLOCK)],
+            y_known: false,
+            stage_zero: vec![false; n.div_ceil(ZERO_BLOCK)],
+            k_zero: (0..s).map(|_| vec![false; n.div_ceil(ZERO_BLOCK)]).collect(),
+            k_known: vec![false; s],
             k1_valid: false,
             steps: 0,
         }
@@ -184,7 +251,7 @@ impl Integrator {
     /// Evaluate F at the current (t, y) if that has not been done yet.
     pub fn prime<S: OdeSystem + ?Sized>(&mut self, sys: &mut S) {
         if !self.k1_valid {
-            sys.rhs_into(self.t, &self.y, &mut self.k[0]);
+            self.k_known[0] = sys.rhs_into_marked(self.t, &self.y, &mut self.k[0], &mut self.k_zero[0]);
             self.k1_valid = true;
         }
     }
@@ -195,24 +262,43 @@ impl Integrator {
         for i in 1..self.tableau.stages() {
             let ti = self.t + self.tableau.c[i] * dt;
             let (done, rest) = self.k.split_at_mut(i);
+            let (zdone, zrest) = self.k_zero.split_at_mut(i);
             let c = Combination {
                 y: &self.y,
                 dt,
                 coef: &self.tableau.a[i],
                 k: done,
+                zero: self.y_known.then_some(ZeroMaps {
+                    y: &self.y_zero,
+                    k: zdone,
+                    known: &self.k_known[..i],
+                }),
             };
-            sys.rhs_of(ti, &c, &mut self.stage, &mut rest[0]);
+            self.k_known[i] = sys.rhs_of_marked(ti, &c, &mut self.stage, &mut rest[0], &mut zrest[0]);
         }
     }
 
     /// Advance by `dt`, then evaluate F at the new point (first stage of the next step).
     pub fn step<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
         self.stages(sys, dt);
-        combine(&mut self.stage, &self.y, dt, &self.tableau.b, &self.k);
+        let c = Combination {
+            y: &self.y,
+            dt,
+            coef: &self.tableau.b,
+            k: &self.k,
+            zero: self.y_known.then_some(ZeroMaps {
+                y: &self.y_zero,
+                k: &self.k_zero,
+                known: &self.k_known,
+            }),
+        };
+        c.write_all_marking(&mut self.stage, &mut self.stage_zero);
         std::mem::swap(&mut self.y, &mut self.stage);
+        std::mem::swap(&mut self.y_zero, &mut self.stage_zero);
+        self.y_known = true;
         self.t += dt;
         self.steps += 1;
-        sys.rhs_into(self.t, &self.y, &mut self.k[0]);
+        self.k_known[0] = sys.rhs_into_marked(self.t, &self.y, &mut self.k[0], &mut self.k_zero[0]);
         self.k1_valid = true;
     }
 }
@@ -246,13 +332,17 @@ impl Integrator {
     /// there (for a first-same-as-last pair that evaluation is the last stage, already done).
     pub fn accept<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
         std::mem::swap(&mut self.y, &mut self.stage);
+        // The embedded pair's combination does not mark the new state's zero blocks.
+        self.y_known = false;
         self.t += dt;
         self.steps += 1;
         if self.tableau.fsal() {
             let s = self.tableau.stages();
             self.k.swap(0, s - 1);
+            self.k_zero.swap(0, s - 1);
+            self.k_known.swap(0, s - 1);
         } else {
-            sys.rhs_into(self.t, &self.y, &mut self.k[0]);
+            self.k_known[0] = sys.rhs_into_marked(self.t, &self.y, &mut self.k[0], &mut self.k_zero[0]);
         }
         self.k1_valid = true;
     }
@@ -292,11 +382,6 @@ fn combine_with_error(
         .reduce(|| 0.0, |a, b| if !(b <= a) { b } else { a })
 }
 
-/// `out = y + dt Σ_j coef_j k_j` (terms with a zero coefficient skipped), in parallel.
-fn combine(out: &mut [f64], y: &[f64], dt: f64, coef: &[f64], k: &[Vec<f64>]) {
-    Combination { y, dt, coef, k }.write_all(out);
-}
-
 /// A Runge–Kutta stage's state `y + dt Σ_j coef_j k_j`, not yet computed: a system that
 /// reads its input once (a copy into its own buffers) can compute it there
 /// ([`OdeSystem::rhs_of`]) instead of from a stage vector written just before.
@@ -304,7 +389,8 @@ fn combine(out: &mut [f64], y: &[f64], dt: f64, coef: &[f64], k: &[Vec<f64>]) {
 /// Per point: acc = 0, then acc += coef_j·k_j\[i\] over the non-zero coef_j in order, then
 /// y\[i\] + dt·acc. Every way of evaluating it ([`write_into`](Self::write_into) on any
 /// piece, [`write_all`](Self::write_all)) performs exactly these operations, so the values
-/// are bitwise the same whichever is used.
+/// are bitwise the same whichever is used. With [`zero`](Self::zero) maps, runs of points
+/// where every input is zero are written as +0 without being read: the same value.
 #[derive(Clone, Copy, Debug)]
 pub struct Combination<'a> {
     /// The state the step starts from.
@@ -315,6 +401,8 @@ pub struct Combination<'a> {
     pub coef: &'a [f64],
     /// The slopes computed so far.
     pub k: &'a [Vec<f64>],
+    /// Where y and the slopes are known to be zero (`None`: nowhere).
+    pub zero: Option<ZeroMaps<'a>>,
 }
 
 impl Combination<'_> {
@@ -335,6 +423,12 @@ impl Combination<'_> {
         let mut acc = [0.0f64; RUN];
         for (r, run) in out.chunks_mut(RUN).enumerate() {
             let (at, len) = (at + r * RUN, run.len());
+            // All inputs zero (±0): the sum below is +0 (+0 + a·(±0) is +0), dt·(+0) is +0
+            // for dt > 0, and y + (+0) is +0 for y = ±0.
+            if self.dt > 0.0 && self.zero.is_some_and(|z| z.zero(at, len, self.coef)) {
+                run.fill(0.0);
+                continue;
+            }
             let acc = &mut acc[..len];
             acc.fill(0.0);
             for (&a, kj) in self.coef.iter().zip(self.k).filter(|(a, _)| **a != 0.0) {
@@ -346,6 +440,23 @@ impl Combination<'_> {
                 *o = yi + self.dt * s;
             }
         }
+    }
+
+    /// [`write_all`](Self::write_all), and `zero[b]` set to whether block b of
+    /// [`ZERO_BLOCK`] points of `out` is all zero (±0) afterwards.
+    pub fn write_all_marking(&self, out: &mut [f64], zero: &mut [bool]) {
+        assert_eq!(out.len(), self.len());
+        assert_eq!(zero.len(), out.len().div_ceil(ZERO_BLOCK));
+        const _: () = assert!(PER_TASK.is_multiple_of(ZERO_BLOCK));
+        out.par_chunks_mut(PER_TASK)
+            .zip(zero.par_chunks_mut(PER_TASK / ZERO_BLOCK))
+            .enumerate()
+            .for_each(|(c, (chunk, z))| {
+                self.write_into(c * PER_TASK, chunk);
+                for (b, z) in chunk.chunks(ZERO_BLOCK).zip(z) {
+                    *z = b.iter().all(|&v| v == 0.0);
+                }
+            });
     }
 
     /// All values into `out` (of length [`len`](Self::len)), in parallel.
