@@ -10,6 +10,7 @@
 //! evaluated over blocks of points (structure of arrays), so a compiled expression can walk
 //! its code once per block.
 
+use crate::expr::SpanBounds;
 use crate::fields::MAX_DIM;
 use crate::grid::Grid;
 use crate::integrate::{Combination, OdeSystem, ZERO_BLOCK};
@@ -84,6 +85,13 @@ pub trait Flux: Send + Sync {
     /// supported source vanishes without evaluating them.
     fn timed_constant(&self, _t: f64, _x: Fields<'_>, _pre: Fields<'_>, _out: &mut [f64]) -> bool {
         false
+    }
+    /// [`timed_constant`](Self::timed_constant) for points whose coordinate and
+    /// precomputed-field ranges are `bounds` ([`SpanBounds::of`] those points), without
+    /// reading them: `Some` of the same answer, or `None` (the default) if the flux cannot
+    /// answer from the ranges (the caller then asks `timed_constant`).
+    fn timed_constant_within(&self, _t: f64, _bounds: &SpanBounds, _out: &mut [f64]) -> Option<bool> {
+        None
     }
     /// True if f(t, x, 0, 0) = 0 for every t and x (symbolically): blocks whose \[ρ\] and
     /// ∇\[ρ\] are all zero then need no evaluation. False (the default) if unknown.
@@ -309,6 +317,9 @@ struct TimedCache {
     prefilled: u64,
     /// Distinct times to skip prefilling after a prefill that found nothing constant.
     prefill_pause: u32,
+    /// The ranges of each stretch's coordinates and precomputed fields, computed at the
+    /// first prefill (they do not change).
+    bounds: Vec<SpanBounds>,
 }
 
 struct TimedSlot {
@@ -361,6 +372,7 @@ impl TimedCache {
             computed: Default::default(),
             prefilled: 0,
             prefill_pause: 0,
+            bounds: Vec::new(),
         }
     }
 
@@ -382,6 +394,26 @@ impl TimedCache {
             return;
         }
         let (k, n) = (self.k, self.slots[i].stamp.len());
+        let stretches = n.div_ceil(Self::STRETCH);
+        let fields_of = |p: usize, len: usize| {
+            let mut fields: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
+            for (f, slot) in fields.iter_mut().enumerate().take(n_pre) {
+                *slot = &pre[f * n + p..][..len];
+            }
+            fields
+        };
+        if self.bounds.len() != stretches {
+            self.bounds = (0..stretches)
+                .into_par_iter()
+                .map(|c| {
+                    let p = c * Self::STRETCH;
+                    let len = Self::STRETCH.min(n - p);
+                    let fields = fields_of(p, len);
+                    SpanBounds::of(Fields::new(coords, n, p, len), Fields::from_axes(&fields[..n_pre]))
+                })
+                .collect();
+        }
+        let bounds = &self.bounds;
         let epoch = self.slots[i].epoch;
         let data = OutPtr(self.slots[i].data.as_mut_ptr());
         let filled: u64 = self.slots[i]
@@ -391,13 +423,13 @@ impl TimedCache {
             .map(|(c, mark)| {
                 let p = c * Self::STRETCH;
                 let len = Self::STRETCH.min(n - p);
-                let x = Fields::new(coords, n, p, len);
-                let mut fields: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
-                for (f, slot) in fields.iter_mut().enumerate().take(n_pre) {
-                    *slot = &pre[f * n + p..][..len];
-                }
                 let mut vals = vec![0.0; k];
-                if !flux.timed_constant(t, x, Fields::from_axes(&fields[..n_pre]), &mut vals) {
+                let constant = flux.timed_constant_within(t, &bounds[c], &mut vals).unwrap_or_else(|| {
+                    let fields = fields_of(p, len);
+                    let x = Fields::new(coords, n, p, len);
+                    flux.timed_constant(t, x, Fields::from_axes(&fields[..n_pre]), &mut vals)
+                });
+                if !constant {
                     return 0;
                 }
                 for (f, &v) in vals.iter().enumerate().take(k) {

@@ -463,7 +463,8 @@ fn timed_programs_equal_the_plain_program_bitwise() {
 fn a_span_proven_constant_holds_that_value_at_every_point() {
     // Program::constant_outputs (the timed-field prefill's analysis) over spans of the
     // folding test's points: where it claims every output is one value, the evaluation at
-    // every point of the span gives exactly that value's bits.
+    // every point of the span gives exactly that value's bits; and the analysis from the
+    // span's ranges computed beforehand (constant_outputs_within) answers the same.
     let defs = definitions();
     let pts = foldable_points(29);
     let (n, t, xs, _, _) = columns(&pts);
@@ -494,10 +495,23 @@ fn a_span_proven_constant_holds_that_value_at_every_point() {
             for &(p, len) in &spans {
                 let mut c = vec![0.0; k];
                 let xs_span = Fields::new(&xs, n, p, len);
-                if !tm
+                let claim = tm
                     .fields
-                    .constant_outputs(t, xs_span, Fields::new(&pre, n, p, len), &mut c)
-                {
+                    .constant_outputs(t, xs_span, Fields::new(&pre, n, p, len), &mut c);
+                // The same answer, bit for bit, from the span's ranges computed beforehand
+                // (as the prefill keeps them per stretch).
+                let bounds = kpde::expr::SpanBounds::of(xs_span, Fields::new(&pre, n, p, len));
+                let mut c2 = vec![f64::NAN; k];
+                let claim2 = tm.fields.constant_outputs_within(t, &bounds, &mut c2);
+                prop_assert_eq!(claim, claim2, "{}", lowered);
+                if claim {
+                    prop_assert!(
+                        c.iter().zip(&c2).all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "{}",
+                        lowered
+                    );
+                }
+                if !claim {
                     continue;
                 }
                 claims.set(claims.get() + 1);

@@ -42,6 +42,7 @@ pub enum CompileError {
 }
 
 mod fold;
+pub use fold::SpanBounds;
 mod jit;
 mod ymm;
 mod zmm;

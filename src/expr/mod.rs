@@ -22,7 +22,7 @@ pub mod names;
 mod parse;
 mod simplify;
 
-pub use compile::{Backend, CompileError, Hoisted, Program, Simd, Timed, BLOCK};
+pub use compile::{Backend, CompileError, Hoisted, Program, Simd, SpanBounds, Timed, BLOCK};
 pub use diff::{depends_on, diff};
 pub use eval::{apply_builtin, eval, sign, Arity, EvalError, BUILTINS};
 pub use lower::{slots_used, substitute, Allowed, Definitions, ErrorKind, Helper, LangError, MAX_NODES};

@@ -295,6 +295,12 @@ impl Flux for CompiledFlux {
         self.timed()
             .is_some_and(|tm| tm.fields.constant_outputs(t, x, pre, out))
     }
+    fn timed_constant_within(&self, t: f64, bounds: &crate::expr::SpanBounds, out: &mut [f64]) -> Option<bool> {
+        Some(
+            self.timed()
+                .is_some_and(|tm| tm.fields.constant_outputs_within(t, bounds, out)),
+        )
+    }
     fn fold_counts(&self) -> Option<(u64, u64)> {
         let (mut ex, mut all) = self.program.fold_counts();
         if let Some(h) = &self.hoisted {

@@ -167,6 +167,25 @@ impl Iv {
     }
 }
 
+/// The ranges of a set of points' coordinates and precomputed fields, for
+/// [`Program::constant_outputs_within`]: for points whose values do not change (a grid's
+/// stretch), computed once and used at every t.
+#[derive(Clone, Debug)]
+pub struct SpanBounds {
+    x: Vec<Option<Iv>>,
+    pre: Vec<Option<Iv>>,
+}
+
+impl SpanBounds {
+    /// The ranges of every axis of `x` and every field of `pre`.
+    pub fn of(x: Fields<'_>, pre: Fields<'_>) -> SpanBounds {
+        SpanBounds {
+            x: (0..x.dim()).map(|d| range_of(x.axis(d))).collect(),
+            pre: (0..pre.dim()).map(|k| range_of(pre.axis(k))).collect(),
+        }
+    }
+}
+
 /// The range of a slice; `None` if it is empty or holds a NaN or an infinity (NaNs sort
 /// beyond the infinities in total order, so they show up at an end).
 #[inline(always)]
@@ -457,8 +476,6 @@ impl Program {
         if self.inputs.iter().any(|s| !matches!(s, Slot::X(_))) || pre.dim() < self.n_pre {
             return false;
         }
-        let mut scalars = vec![0.0; self.n_scalars];
-        self.scalar_table(t, &mut scalars);
         let input: Vec<Option<Iv>> = self
             .inputs
             .iter()
@@ -468,9 +485,34 @@ impl Program {
             })
             .collect();
         let pres: Vec<Option<Iv>> = (0..self.n_pre).map(|k| range_of(pre.axis(k))).collect();
+        self.constant_outputs_of(t, &input, &pres, out)
+    }
+
+    /// [`constant_outputs`](Self::constant_outputs) for points whose coordinates and
+    /// precomputed fields have the ranges `bounds` ([`SpanBounds::of`] those points): the
+    /// same answer, without reading the points again.
+    pub fn constant_outputs_within(&self, t: f64, bounds: &SpanBounds, out: &mut [f64]) -> bool {
+        assert_eq!(out.len(), self.outputs.len(), "one value per output");
+        if self.inputs.iter().any(|s| !matches!(s, Slot::X(_))) || bounds.pre.len() < self.n_pre {
+            return false;
+        }
+        let input: Vec<Option<Iv>> = self
+            .inputs
+            .iter()
+            .map(|s| match *s {
+                Slot::X(d) => bounds.x.get(d).copied().flatten(),
+                _ => None,
+            })
+            .collect();
+        self.constant_outputs_of(t, &input, &bounds.pre[..self.n_pre], out)
+    }
+
+    fn constant_outputs_of(&self, t: f64, input: &[Option<Iv>], pres: &[Option<Iv>], out: &mut [f64]) -> bool {
+        let mut scalars = vec![0.0; self.n_scalars];
+        self.scalar_table(t, &mut scalars);
         let mut range = vec![None; self.code.len()];
         let mut branch = vec![0u8; self.code.len()];
-        self.forward_ranges(&scalars, &input, &pres, &mut range, &mut branch);
+        self.forward_ranges(&scalars, input, pres, &mut range, &mut branch);
         for (k, (o, &p)) in self.outputs.iter().zip(&self.out_producers).enumerate() {
             let r = match *o {
                 Src::Reg(_) if p != NONE => range[p as usize],
