@@ -3,6 +3,7 @@
 // `!(a <= b)` is deliberate: it is true for NaN, so a NaN is never taken for a small value.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use crate::expr::SpanBounds;
 use crate::grid::{Grid, GridError, MAX_DIM};
 use crate::guards::{GuardAction, GuardKind, GuardState, GuardWarning, Guards};
 use crate::integrate::{Integrator, OdeSystem, PiController, Tableau, Tolerance};
@@ -13,6 +14,7 @@ use crate::stability::{StabilityEstimator, StableStep};
 use crate::stencil::Stencil;
 use rayon::prelude::*;
 use std::borrow::Cow;
+use std::sync::Arc;
 use std::time::Instant;
 
 pub use crate::integrate::TimeStep;
@@ -838,9 +840,19 @@ pub fn solve_on<C: Comm, R>(
         _ => None,
     };
     let mut cap = stable_cap(stable_dt)?;
+    // The exact solution is evaluated on the same pieces at every step: their coordinate
+    // ranges (for the analysis of spans where it is constant) are kept, per piece.
+    let exact_bounds: std::sync::Mutex<std::collections::HashMap<(usize, usize), Arc<SpanBounds>>> = Default::default();
     let exact_at = |t: f64, off: usize, out: &mut [f64]| {
         let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
-        exact.eval_block_with(t, Fields::new(&coords, ne, off, out.len()), out, options.fold);
+        let x = Fields::new(&coords, ne, off, out.len());
+        let bounds = {
+            let mut map = exact_bounds.lock().unwrap_or_else(|e| e.into_inner());
+            map.entry((off, out.len()))
+                .or_insert_with(|| Arc::new(SpanBounds::of(x, Fields::empty())))
+                .clone()
+        };
+        exact.eval_block_within(t, x, &bounds, out, options.fold);
     };
     if resume.is_none() && observer.wants_snapshot(0.0, false) {
         let exact0 = problem.exact.as_ref().map(|_| {

@@ -962,6 +962,19 @@ fn long_spans_of_an_exact_solution_outside_its_support_are_filled_with_the_same_
         }
         let same = plain.iter().zip(&folded).all(|(a, b)| a.to_bits() == b.to_bits());
         assert!(same, "t = {t}: filled spans differ from the evaluation");
+        // The same with each span's coordinate ranges given (as the solver keeps them).
+        let mut within = vec![f64::NAN; n];
+        for p in (0..n).step_by(2048) {
+            let len = 2048.min(n - p);
+            let x = Fields::new(&xs, n, p, len);
+            let bounds = kpde::expr::SpanBounds::of(x, Fields::empty());
+            exact.eval_block_within(t, x, &bounds, &mut within[p..p + len], true);
+        }
+        let same = plain.iter().zip(&within).all(|(a, b)| a.to_bits() == b.to_bits());
+        assert!(
+            same,
+            "t = {t}: spans filled from kept ranges differ from the evaluation"
+        );
         assert!(plain.iter().filter(|&&v| v == 0.0).count() > n / 3);
     }
     let (executed, full) = exact.fold_counts().unwrap();

@@ -830,6 +830,25 @@ impl Program {
         outs: &mut [&mut [f64]],
         fold: bool,
     ) {
+        self.eval_with_bounds(t, x, pre, rho, grad, outs, fold, None);
+    }
+
+    /// [`eval_with`](Self::eval_with) given, optionally, the ranges of `x` and `pre`
+    /// ([`SpanBounds::of`] them, kept by a caller that evaluates the same points at many t),
+    /// so that the analysis of a long span for one constant value need not read them
+    /// again. The values are the same.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_with_bounds(
+        &self,
+        t: f64,
+        x: Fields<'_>,
+        pre: Fields<'_>,
+        rho: &[f64],
+        grad: Fields<'_>,
+        outs: &mut [&mut [f64]],
+        fold: bool,
+        bounds: Option<&SpanBounds>,
+    ) {
         let fold = fold && self.code.len() >= fold::MIN_INSTRUCTIONS;
         assert!(
             pre.dim() >= self.n_pre,
@@ -844,7 +863,7 @@ impl Program {
         );
         let len = outs.first().map_or(0, |o| o.len());
         assert!(outs.iter().all(|o| o.len() == len));
-        if fold && len >= CONSTANT_SPAN && self.constant_span(t, x, pre, outs) {
+        if fold && len >= CONSTANT_SPAN && self.constant_span(t, x, pre, bounds, outs) {
             self.fold_counts[1].fetch_add((len.div_ceil(BLOCK) * self.code.len()) as u64, Ordering::Relaxed);
             return;
         }
@@ -890,7 +909,14 @@ impl Program {
     /// coordinates; native code has no per-block folding of call-free programs to find it.
     /// Where spans keep being fruitless, the folding gate makes most of them skip the
     /// analysis (as it does for blocks).
-    fn constant_span(&self, t: f64, x: Fields<'_>, pre: Fields<'_>, outs: &mut [&mut [f64]]) -> bool {
+    fn constant_span(
+        &self,
+        t: f64,
+        x: Fields<'_>,
+        pre: Fields<'_>,
+        bounds: Option<&SpanBounds>,
+        outs: &mut [&mut [f64]],
+    ) -> bool {
         if !self.inputs.iter().all(|s| matches!(s, Slot::X(_))) {
             return false;
         }
@@ -900,7 +926,11 @@ impl Program {
             return false;
         }
         let mut vals = [0.0; MAX_NATIVE_PTRS];
-        let hit = outs.len() <= vals.len() && self.constant_outputs(t, x, pre, &mut vals[..outs.len()]);
+        let hit = outs.len() <= vals.len()
+            && match bounds {
+                Some(b) => self.constant_outputs_within(t, b, &mut vals[..outs.len()]),
+                None => self.constant_outputs(t, x, pre, &mut vals[..outs.len()]),
+            };
         fold::gate(id, Some(hit));
         if hit {
             for (o, &v) in outs.iter_mut().zip(&vals) {

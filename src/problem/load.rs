@@ -346,6 +346,18 @@ impl Field for CompiledField {
         self.program
             .eval_with(t, x, Fields::empty(), &[], Fields::empty(), &mut [out], fold);
     }
+    fn eval_block_within(&self, t: f64, x: Fields<'_>, bounds: &crate::expr::SpanBounds, out: &mut [f64], fold: bool) {
+        self.program.eval_with_bounds(
+            t,
+            x,
+            Fields::empty(),
+            &[],
+            Fields::empty(),
+            &mut [out],
+            fold,
+            Some(bounds),
+        );
+    }
     fn fold_counts(&self) -> Option<(u64, u64)> {
         Some(self.program.fold_counts())
     }

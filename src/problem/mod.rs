@@ -25,6 +25,14 @@ pub trait Field: Send + Sync {
         self.eval_block(t, x, out);
     }
 
+    /// [`eval_block_with`](Self::eval_block_with) given the ranges of the coordinates
+    /// ([`SpanBounds::of`](crate::expr::SpanBounds::of) `x`), which a caller evaluating the
+    /// same points at many t keeps; the values are the same.
+    fn eval_block_within(&self, t: f64, x: Fields<'_>, bounds: &crate::expr::SpanBounds, out: &mut [f64], fold: bool) {
+        let _ = bounds;
+        self.eval_block_with(t, x, out, fold);
+    }
+
     /// For a compiled expression: (instructions executed, instructions of a plain
     /// evaluation) summed over the blocks evaluated so far with folding on.
     fn fold_counts(&self) -> Option<(u64, u64)> {
