@@ -567,15 +567,42 @@ fn segment<const D: usize, const B: usize, const FMA: bool>(
         }
         // SAFETY: indices out0 + j .. out0 + j + width belong to this segment only, and
         // segments are disjoint; buffers have length n and dim·n (checked in `apply`).
+        // In 1-D, copies of a fixed length in each branch, so that they compile to vector
+        // stores rather than calls to memcpy (1.4x the speed at m = 31 on an AVX2 host); in
+        // 2-D and 3-D that made the block loop itself twice as slow, so there the copies are
+        // of the block's width.
+        if D > 1 {
+            unsafe {
+                if want_v {
+                    let dst = std::slice::from_raw_parts_mut(vals.0.add(out0 + j), width);
+                    dst.copy_from_slice(if full { &bv[..] } else { &sv[..] });
+                }
+                for d in 0..D {
+                    if want_g[d] {
+                        let dst = std::slice::from_raw_parts_mut(grads.0.add(d * n + out0 + j), width);
+                        dst.copy_from_slice(if full { &bg[d][..] } else { &sg[d][..] });
+                    }
+                }
+            }
+            j += width;
+            continue;
+        }
         unsafe {
             if want_v {
-                let dst = std::slice::from_raw_parts_mut(vals.0.add(out0 + j), width);
-                dst.copy_from_slice(if full { &bv[..] } else { &sv[..] });
+                if full {
+                    std::slice::from_raw_parts_mut(vals.0.add(out0 + j), B).copy_from_slice(&bv);
+                } else {
+                    *vals.0.add(out0 + j) = sv[0];
+                }
             }
             for d in 0..D {
                 if want_g[d] {
-                    let dst = std::slice::from_raw_parts_mut(grads.0.add(d * n + out0 + j), width);
-                    dst.copy_from_slice(if full { &bg[d][..] } else { &sg[d][..] });
+                    let at = grads.0.add(d * n + out0 + j);
+                    if full {
+                        std::slice::from_raw_parts_mut(at, B).copy_from_slice(&bg[d]);
+                    } else {
+                        *at = sg[d][0];
+                    }
                 }
             }
         }
@@ -807,7 +834,7 @@ impl DirectEngine {
         let grads = OutPtr(grad.as_mut_ptr());
         // Blocks of B outputs (W with AVX-512).
         match self.dim {
-            1 => self.run::<1, 16, 32>(needs, vals, grads, done),
+            1 => self.run::<1, 12, 32>(needs, vals, grads, done),
             2 => self.run::<2, 8, 16>(needs, vals, grads, done),
             3 => self.run::<3, 8, 16>(needs, vals, grads, done),
             4 => self.run::<4, 4, 8>(needs, vals, grads, done),
