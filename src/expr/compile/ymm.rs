@@ -18,6 +18,7 @@
 //! ends on random programs and on every problem file).
 
 use super::jit::Native;
+use super::zmm::{power_products, pred, Pw};
 use super::{Bin, Cmp, Instr, Op, Src, Un};
 use iced_x86::code_asm::*;
 
@@ -69,19 +70,6 @@ const MAX_VALUES: usize = 64;
 const YMM: [AsmRegisterYmm; 16] = [
     ymm0, ymm1, ymm2, ymm3, ymm4, ymm5, ymm6, ymm7, ymm8, ymm9, ymm10, ymm11, ymm12, ymm13, ymm14, ymm15,
 ];
-
-/// `vcmppd` predicates, as in the `zmm` module.
-mod pred {
-    pub const EQ: i32 = 0x00;
-    pub const LT: i32 = 0x01;
-    pub const LE: i32 = 0x02;
-    pub const UNORD: i32 = 0x03;
-    pub const NEQ_U: i32 = 0x04;
-    pub const EQ_U: i32 = 0x08;
-    pub const NEQ_O: i32 = 0x0c;
-    pub const GE: i32 = 0x0d;
-    pub const GT: i32 = 0x0e;
-}
 
 /// Where a value lives during an iteration.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -428,35 +416,16 @@ impl Gen {
                         self.a.vmovupd(t0, one)?;
                         self.a.vdivpd(dz, t0, t1)?;
                     }
-                    Un::PowI(2) => self.a.vmulpd(dz, zx, zx)?,
-                    Un::PowI(3) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(dz, t0, zx)?;
-                    }
-                    Un::PowI(4) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(dz, t0, t0)?;
-                    }
-                    Un::PowI(5) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(t1, t0, t0)?;
-                        self.a.vmulpd(dz, zx, t1)?;
-                    }
-                    Un::PowI(6) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(t1, t0, t0)?;
-                        self.a.vmulpd(dz, t0, t1)?;
-                    }
-                    Un::PowI(7) => {
-                        self.a.vmulpd(t0, zx, zx)?; // x²
-                        self.a.vmulpd(t1, zx, t0)?; // x³
-                        self.a.vmulpd(t0, t0, t0)?; // x⁴
-                        self.a.vmulpd(dz, t1, t0)?;
-                    }
-                    Un::PowI(8) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(t1, t0, t0)?;
-                        self.a.vmulpd(dz, t1, t1)?;
+                    Un::PowI(k @ 2..=8) => {
+                        let r = |p: Pw| match p {
+                            Pw::X => zx,
+                            Pw::T0 => t0,
+                            Pw::T1 => t1,
+                            Pw::D => dz,
+                        };
+                        for &(d, a, b) in power_products(k) {
+                            self.a.vmulpd(r(d), r(a), r(b))?;
+                        }
                     }
                     _ => unreachable!("library calls are not compiled here"),
                 }

@@ -69,8 +69,8 @@ const ZMM: [AsmRegisterZmm; 32] = [
 ];
 
 /// `vcmppd` predicates (the quiet/signalling distinction only concerns exception flags,
-/// which are masked).
-mod pred {
+/// which are masked); the `ymm` module's too.
+pub(super) mod pred {
     pub const EQ: i32 = 0x00; // ordered ==
     pub const LT: i32 = 0x01; // ordered <
     pub const LE: i32 = 0x02; // ordered <=
@@ -316,41 +316,48 @@ impl Gen {
                         self.a.vbroadcastsd(t0, one)?;
                         self.a.vdivpd(dz, t0, t1)?;
                     }
-                    Un::PowI(2) => self.a.vmulpd(dz, zx, zx)?,
-                    Un::PowI(3) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(dz, t0, zx)?;
-                    }
-                    Un::PowI(4) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(dz, t0, t0)?;
-                    }
-                    Un::PowI(5) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(t1, t0, t0)?;
-                        self.a.vmulpd(dz, zx, t1)?;
-                    }
-                    Un::PowI(6) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(t1, t0, t0)?;
-                        self.a.vmulpd(dz, t0, t1)?;
-                    }
-                    Un::PowI(7) => {
-                        self.a.vmulpd(t0, zx, zx)?; // x²
-                        self.a.vmulpd(t1, zx, t0)?; // x³
-                        self.a.vmulpd(t0, t0, t0)?; // x⁴
-                        self.a.vmulpd(dz, t1, t0)?;
-                    }
-                    Un::PowI(8) => {
-                        self.a.vmulpd(t0, zx, zx)?;
-                        self.a.vmulpd(t1, t0, t0)?;
-                        self.a.vmulpd(dz, t1, t1)?;
+                    Un::PowI(k @ 2..=8) => {
+                        let r = |p: Pw| match p {
+                            Pw::X => zx,
+                            Pw::T0 => t0,
+                            Pw::T1 => t1,
+                            Pw::D => dz,
+                        };
+                        for &(d, a, b) in power_products(k) {
+                            self.a.vmulpd(r(d), r(a), r(b))?;
+                        }
                     }
                     _ => unreachable!("library calls are not compiled here"),
                 }
             }
         }
         Ok(())
+    }
+}
+
+/// An operand of a step of [`power_products`]: the base x, two temporaries, the result.
+#[derive(Clone, Copy)]
+pub(super) enum Pw {
+    X,
+    T0,
+    T1,
+    D,
+}
+
+/// The interpreter's expansion of x^k for k = 2 … 8 as products `d = a · b`, in its order
+/// (the same roundings), for the back ends that emit them one multiplication each.
+pub(super) fn power_products(k: i32) -> &'static [(Pw, Pw, Pw)] {
+    use Pw::*;
+    match k {
+        2 => &[(D, X, X)],
+        3 => &[(T0, X, X), (D, T0, X)],
+        4 => &[(T0, X, X), (D, T0, T0)],
+        5 => &[(T0, X, X), (T1, T0, T0), (D, X, T1)],
+        6 => &[(T0, X, X), (T1, T0, T0), (D, T0, T1)],
+        // x², x³, x⁴, then x³·x⁴.
+        7 => &[(T0, X, X), (T1, X, T0), (T0, T0, T0), (D, T1, T0)],
+        8 => &[(T0, X, X), (T1, T0, T0), (D, T1, T1)],
+        _ => &[],
     }
 }
 
