@@ -970,34 +970,32 @@ fn zero_blocks_skipped_by_the_integrator_change_no_bit() {
                 let mut zeros = 0;
                 let mut ctl = PiController::new(2);
                 let mut dt = 0.2 * eps;
+                // One step (or attempt) of either scheme.
+                fn advance(
+                    it: &mut Integrator,
+                    sys: &mut dyn kpde::integrate::OdeSystem,
+                    dt: &mut f64,
+                    ctl: &mut PiController,
+                    adaptive: bool,
+                ) {
+                    if !adaptive {
+                        return it.step(sys, *dt);
+                    }
+                    let err = it.try_step(sys, *dt, Tolerance { rtol: 1e-4, atol: 1e-6 });
+                    if err <= 1.0 {
+                        it.accept(sys, *dt);
+                        *dt = ctl.accepted(*dt, err);
+                    } else {
+                        *dt = ctl.rejected(*dt, err);
+                    }
+                }
                 for _ in 0..12 {
                     if marked {
                         let mut sys = Counting(&mut semi, 0);
-                        if adaptive {
-                            let err = it.try_step(&mut sys, dt, Tolerance { rtol: 1e-4, atol: 1e-6 });
-                            if err <= 1.0 {
-                                it.accept(&mut sys, dt);
-                                dt = ctl.accepted(dt, err);
-                            } else {
-                                dt = ctl.rejected(dt, err);
-                            }
-                        } else {
-                            it.step(&mut sys, dt);
-                        }
+                        advance(&mut it, &mut sys, &mut dt, &mut ctl, adaptive);
                         zeros += sys.1;
                     } else {
-                        let mut sys = Unmarked(&mut semi);
-                        if adaptive {
-                            let err = it.try_step(&mut sys, dt, Tolerance { rtol: 1e-4, atol: 1e-6 });
-                            if err <= 1.0 {
-                                it.accept(&mut sys, dt);
-                                dt = ctl.accepted(dt, err);
-                            } else {
-                                dt = ctl.rejected(dt, err);
-                            }
-                        } else {
-                            it.step(&mut sys, dt);
-                        }
+                        advance(&mut it, &mut Unmarked(&mut semi), &mut dt, &mut ctl, adaptive);
                     }
                 }
                 runs.push((it.state().to_vec(), it.t(), zeros));
