@@ -925,13 +925,10 @@ impl OdeSystem for SemiDiscrete {
         self.rhs_of_combination(t, c, stage, dydt)
     }
     fn rhs_into_marked(&mut self, t: f64, y: &[f64], dydt: &mut [f64], zero: &mut [bool]) -> bool {
-        if !self.marks_zero_blocks() {
-            self.rhs_into(t, y, dydt);
-            return false;
-        }
+        let marking = self.marks_zero_blocks();
         self.evaluations += 1;
-        self.rhs_of_input(t, Input::Stored(y), dydt, Some(zero));
-        true
+        self.rhs_of_input(t, Input::Stored(y), dydt, marking.then_some(zero));
+        marking
     }
     fn rhs_of_marked(
         &mut self,
@@ -941,11 +938,8 @@ impl OdeSystem for SemiDiscrete {
         dydt: &mut [f64],
         zero: &mut [bool],
     ) -> bool {
-        if !self.marks_zero_blocks() {
-            self.rhs_of_combination(t, c, stage, dydt);
-            return false;
-        }
-        self.rhs_of_combination_marking(t, c, stage, dydt, Some(zero));
-        true
+        let marking = self.marks_zero_blocks();
+        self.rhs_of_combination_marking(t, c, stage, dydt, marking.then_some(zero));
+        marking
     }
 }

@@ -846,13 +846,26 @@ pub fn solve_on<C: Comm, R>(
     let exact_at = |t: f64, off: usize, out: &mut [f64]| {
         let exact = problem.exact.as_ref().expect("tracking implies an exact solution");
         let x = Fields::new(&coords, ne, off, out.len());
-        let bounds = {
-            let mut map = exact_bounds.lock().unwrap_or_else(|e| e.into_inner());
-            map.entry((off, out.len()))
-                .or_insert_with(|| Arc::new(SpanBounds::of(x, Fields::empty())))
-                .clone()
-        };
-        exact.eval_block_within(t, x, &bounds, out, options.fold);
+        if !options.fold {
+            // The ranges serve only the folding's analysis.
+            return exact.eval_block_with(t, x, out, false);
+        }
+        let key = (off, out.len());
+        let known = exact_bounds
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&key)
+            .cloned();
+        // A piece's ranges are computed once, outside the lock (pieces run in parallel).
+        let bounds = known.unwrap_or_else(|| {
+            let b = Arc::new(SpanBounds::of(x, Fields::empty()));
+            exact_bounds
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .insert(key, b.clone());
+            b
+        });
+        exact.eval_block_within(t, x, &bounds, out, true);
     };
     if resume.is_none() && observer.wants_snapshot(0.0, false) {
         let exact0 = problem.exact.as_ref().map(|_| {

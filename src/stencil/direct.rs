@@ -259,6 +259,11 @@ impl DirectEngine {
         self.written_for = None;
     }
 
+    /// Work items per line (the record of written outputs has one entry per item).
+    fn segments_per_line(&self) -> usize {
+        self.shape.last().unwrap().div_ceil(self.segment)
+    }
+
     fn fill_padded(&mut self, src: &dyn Source) {
         assert_eq!(src.len(), self.len);
         let last = *self.shape.last().unwrap();
@@ -653,7 +658,7 @@ impl DirectEngine {
         let last = *self.shape.last().unwrap();
         let lines = self.len / last;
         let seg = self.segment;
-        let nseg = last.div_ceil(seg);
+        let nseg = self.segments_per_line();
         let items = lines * nseg;
         let isa = self.isa;
         // The record of written outputs applies to the full item list only (`dispatch`).
@@ -799,8 +804,7 @@ impl DirectEngine {
         if self.written_for == Some(key) {
             return;
         }
-        let last = *self.shape.last().unwrap();
-        let items = self.len / last * last.div_ceil(self.segment);
+        let items = self.len / *self.shape.last().unwrap() * self.segments_per_line();
         self.written.clear();
         self.written.resize_with(items, || AtomicU64::new(UNKNOWN));
         self.written_for = Some(key);
