@@ -232,6 +232,15 @@ fn fft_engine_equals_naive_loop_in_1_2_3_d() {
         assert!(v2.iter().all(|&x| x == 7.0));
         assert!(g2[..(dim - 1) * n].iter().all(|&x| x == 7.0));
         assert_eq!(&g2[(dim - 1) * n..], &g[(dim - 1) * n..]);
+        // And the values alone are those of the call with everything: in 1-D that call runs
+        // its two inverse transforms side by side, this one a single transform.
+        let mut needs = Needs::none(dim);
+        needs.values = true;
+        let mut v4 = vec![7.0; n];
+        let mut g4 = vec![7.0; dim * n];
+        eng.apply(&rho, &needs, &mut v4, &mut g4);
+        assert_eq!(v4, v, "dim {dim}: values alone");
+        assert!(g4.iter().all(|&x| x == 7.0));
         // The engine's buffers hold the last call's transforms (and, pruned, stale lines
         // outside the grid's box): a second state must not see any of them.
         let rho3 = random_state(n, 97 + dim as u64);

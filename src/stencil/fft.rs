@@ -63,6 +63,9 @@ pub struct FftEngine {
     /// there is the whole grid, too large to allocate per call.
     line: Vec<f64>,
     scratch: Vec<C>,
+    /// In 1-D, a second product, row and scratch: the two inverse transforms of [ρ] and
+    /// ∂[ρ] run side by side on them (allocated at the first such call).
+    second: Line1d,
     r2c: Arc<dyn RealToComplex<f64>>,
     c2r: Arc<dyn ComplexToReal<f64>>,
     fwd: Vec<Arc<dyn Fft<f64>>>,
@@ -76,6 +79,47 @@ impl std::fmt::Debug for FftEngine {
             .field("lens", &self.lens)
             .finish()
     }
+}
+
+/// The buffers of one 1-D inverse transform: the product spec × kernel, the real row it
+/// transforms back to, and the transform's scratch.
+#[derive(Default)]
+struct Line1d {
+    work: Vec<C>,
+    line: Vec<f64>,
+    scratch: Vec<C>,
+}
+
+/// `dst` = the grid's part of the 1-D inverse transform of spec × `k`, through the buffers
+/// `work`, `line` and `scratch` (sized here).
+fn inverse_1d(
+    spec: &[C],
+    k: &[C],
+    c2r: &Arc<dyn ComplexToReal<f64>>,
+    (work, line, scratch): (&mut Vec<C>, &mut Vec<f64>, &mut Vec<C>),
+    dst: &mut [f64],
+) {
+    let last = c2r.len();
+    work.resize(spec.len(), C::new(0.0, 0.0));
+    line.resize(last, 0.0);
+    scratch.resize(scratch.len().max(c2r.get_scratch_len()), C::new(0.0, 0.0));
+    multiply(work, spec, k);
+    zero_edge_imaginary(work, last);
+    c2r.process_with_scratch(work, line, scratch)
+        .expect("sizes match the plan");
+    dst.copy_from_slice(&line[..dst.len()]);
+}
+
+/// `work` = spec × k, elementwise, in parallel pieces.
+fn multiply(work: &mut [C], spec: &[C], k: &[C]) {
+    work.par_chunks_mut(4096)
+        .zip(spec.par_chunks(4096))
+        .zip(k.par_chunks(4096))
+        .for_each(|((w, s), k)| {
+            for ((w, s), k) in w.iter_mut().zip(s).zip(k) {
+                *w = s * k;
+            }
+        });
 }
 
 /// Lines transformed together by one task of [`axis_transform`]: 16 complex numbers are
@@ -158,6 +202,7 @@ impl FftEngine {
             kernels: Vec::new(),
             line: Vec::new(),
             scratch: Vec::new(),
+            second: Line1d::default(),
             r2c,
             c2r,
             fwd,
@@ -249,23 +294,12 @@ impl FftEngine {
         let clast = self.cshape[dim - 1];
         let n_last = self.shape[dim - 1];
         let k = &self.kernels[kernel];
-        self.work
-            .par_chunks_mut(4096)
-            .zip(self.spec.par_chunks(4096))
-            .zip(k.par_chunks(4096))
-            .for_each(|((w, s), k)| {
-                for ((w, s), k) in w.iter_mut().zip(s).zip(k) {
-                    *w = s * k;
-                }
-            });
         if dim == 1 {
-            zero_edge_imaginary(&mut self.work, last);
-            self.c2r
-                .process_with_scratch(&mut self.work, &mut self.line, &mut self.scratch)
-                .expect("sizes match the plan");
-            dst.copy_from_slice(&self.line[..n_last]);
+            let bufs = (&mut self.work, &mut self.line, &mut self.scratch);
+            inverse_1d(&self.spec, k, &self.c2r, bufs, dst);
             return;
         }
+        multiply(&mut self.work, &self.spec, k);
         for a in 0..dim - 1 {
             axis_transform(&mut self.work, &self.cshape, a, &self.inv[a], Some(&self.shape));
         }
@@ -375,6 +409,18 @@ impl ConvolutionEngine for FftEngine {
             }
             None => false,
         });
+        if dim == 1 && needs.values && needs.grad[0] {
+            // Each 1-D transform runs on one thread; the two inverses are independent, so
+            // they run side by side (the same operations as one after the other).
+            let (spec, c2r, kernels) = (&self.spec, &self.c2r, &self.kernels);
+            let first = (&mut self.work, &mut self.line, &mut self.scratch);
+            let Line1d { work, line, scratch } = &mut self.second;
+            rayon::join(
+                || inverse_1d(spec, &kernels[0], c2r, first, values),
+                || inverse_1d(spec, &kernels[1], c2r, (work, line, scratch), &mut grad[..n]),
+            );
+            return;
+        }
         for out in 0..=dim {
             let wanted = if out == 0 { needs.values } else { needs.grad[out - 1] };
             if !wanted {
