@@ -16,8 +16,8 @@
 
 use crate::grid::Grid;
 use crate::kernel::Kernel;
-use crate::stencil::cost::{direct_units, fft_units};
-use crate::stencil::{fast_size, ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
+use crate::stencil::cost::{direct_units, fft_grid_units};
+use crate::stencil::{ConvolutionEngine, DirectEngine, FftEngine, Needs, Stencil};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -141,7 +141,7 @@ pub struct Measurement {
     pub fft_seconds: f64,
     /// Model units of the direct engine ([`direct_units`]) for this grid and stencil.
     pub direct_units: f64,
-    /// Model units of the FFT engine ([`fft_units`]).
+    /// Model units of the FFT engine ([`fft_grid_units`]).
     pub fft_units: f64,
     /// (direct seconds per unit) / (FFT seconds per unit).
     pub ratio: f64,
@@ -218,8 +218,8 @@ pub fn measure_grid(h: f64, ms: &[usize], reps: usize) -> Vec<Measurement> {
             let mut f = FftEngine::new(&grid, &st);
             let td = min_seconds(reps, || d.apply(&rho, &needs, &mut v, &mut g));
             let tf = min_seconds(reps, || f.apply(&rho, &needs, &mut v, &mut g));
-            let l = fast_size(n + 2 * st.half_width()) as f64;
-            let (du, fu) = (direct_units(n, st.pairs(), 1), fft_units(l, needs.count()));
+            let fu = fft_grid_units(&[n], |_| false, st.half_width(), needs.count());
+            let du = direct_units(n, st.pairs(), 1);
             Measurement {
                 m,
                 points: n,

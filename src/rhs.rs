@@ -241,10 +241,7 @@ impl Engine {
         match self {
             Engine::Auto => {
                 let direct = cost::direct_units(grid.len(), stencil.pairs(), grid.dim()) * direct_over_fft;
-                let l: f64 = (0..grid.dim())
-                    .map(|d| cost::fft_length(grid.shape()[d], stencil.half_width(), grid.periodic(d)))
-                    .product();
-                let fft = cost::fft_units(l, needs.count());
+                let fft = cost::fft_grid_units(grid.shape(), |d| grid.periodic(d), stencil.half_width(), needs.count());
                 if fft < direct {
                     Engine::Fft
                 } else {

@@ -10,6 +10,11 @@
 //! FNV-1a 64 hash of `state.bin`. A change meant to alter the summation order regenerates
 //! the file and says in its commit by how much the figures moved.
 //!
+//! Re-recorded since: the `fft` entries of the three 1-D files with long lines (burgers,
+//! burgers_b, burgers_bump), when the 1-D FFT engine moved to overlap-save pieces (its
+//! transforms and their rounding changed; the figures moved by at most 4.5e-7 relative, and
+//! stay as close to the direct engine's as before: within 3.3e-7, 7.7e-11 and 1.9e-8).
+//!
 //! One exception, with a bound: the two discrete L² errors at t_end (`l2_error_final`,
 //! `l2_coef_error_final`) are sums of squares over the grid, which 387b780 combined with
 //! rayon's `reduce`, in a tree shaped by work stealing — so they changed in the last bits

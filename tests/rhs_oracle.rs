@@ -6,7 +6,9 @@ use common::SplitMix;
 use kpde::grid::Grid;
 use kpde::kernel::Kernel;
 use kpde::rhs::{Flux, PointFlux, SemiDiscrete};
-use kpde::stencil::{naive_convolution, ConvolutionEngine, DirectEngine, DirectIsa, FftEngine, Needs, Stencil};
+use kpde::stencil::{
+    naive_convolution, piece_length, ConvolutionEngine, DirectEngine, DirectIsa, FftEngine, Needs, Stencil,
+};
 use std::sync::Arc;
 
 /// A flux that reads everything, nonlinearly.
@@ -248,6 +250,84 @@ fn fft_engine_equals_naive_loop_in_1_2_3_d() {
         eng.apply(&rho3, &Needs::all(dim), &mut v, &mut g);
         assert!(max_rel_diff(&v, &nv3) < 1e-12, "dim {dim}: second state, values");
         assert!(max_rel_diff(&g, &ng3) < 1e-12, "dim {dim}: second state, gradient");
+    }
+}
+
+#[test]
+fn fft_pieces_of_long_lines_equal_the_naive_loop() {
+    // Lines longer than one piece's transform, zero and periodic, two half-widths (pieces
+    // of 4096 and 8192 points); full random states and compact ones (middle, both ends,
+    // nothing), with and without the skip, every subset of the outputs.
+    use kpde::grid::Boundary::{Periodic, Zero};
+    let kernel = Kernel::wendland(1, 2, 4).unwrap();
+    let h = 1e-4;
+    for boundary in [Zero, Periodic] {
+        let grid = Grid::with_boundary(&[-1.0], &[1.0], h, &[boundary]).unwrap();
+        let n = grid.len();
+        for eps in [8.5 * h, 200.5 * h] {
+            let st = Stencil::new(&kernel, h, eps);
+            let m = st.half_width();
+            assert!(n > 2 * piece_length(m), "the line takes several pieces");
+            let full = random_state(n, 5 + m as u64);
+            let keep = |r: std::ops::Range<usize>| -> Vec<f64> {
+                (0..n)
+                    .map(|i| {
+                        if r.contains(&i) || i + r.start == 0 {
+                            full[i]
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect()
+            };
+            let mut ends = keep(0..40);
+            ends[n - 30..].copy_from_slice(&full[n - 30..]);
+            let states = [full.clone(), keep(9000..9100), ends, vec![0.0; n]];
+            for (k, rho) in states.iter().enumerate() {
+                let (nv, ng) = naive_convolution(&grid, &kernel, eps, rho);
+                for skip in [true, false] {
+                    for (values, grad) in [(true, true), (true, false), (false, true)] {
+                        let mut eng = FftEngine::new(&grid, &st);
+                        eng.set_skip_empty(skip);
+                        let needs = Needs {
+                            values,
+                            grad: vec![grad],
+                        };
+                        let mut v = vec![7.0; n];
+                        let mut g = vec![7.0; n];
+                        eng.apply(rho, &needs, &mut v, &mut g);
+                        let what = format!("{boundary:?} m {m} state {k} skip {skip} needs ({values}, {grad})");
+                        for (want, got, want_ref) in [(values, &v, &nv), (grad, &g, &ng)] {
+                            if !want {
+                                assert!(
+                                    got.iter().all(|&x| x == 7.0),
+                                    "{what}: an output not asked for was written"
+                                );
+                                continue;
+                            }
+                            // Rounding of the transforms only.
+                            let d = if want_ref.iter().all(|&x| x == 0.0) {
+                                got.iter().fold(0.0f64, |a, x| a.max(x.abs()))
+                            } else {
+                                max_rel_diff(got, want_ref)
+                            };
+                            assert!(d < 1e-12, "{what}: {d:e}");
+                            if skip && boundary == Zero {
+                                // Where no input is within m, the exact sum is zero, and
+                                // so is the skipped output.
+                                for (i, &x) in got.iter().enumerate() {
+                                    let lo = i.saturating_sub(m);
+                                    let hi = (i + m).min(n - 1);
+                                    if rho[lo..=hi].iter().all(|&x| x == 0.0) {
+                                        assert_eq!(x, 0.0, "{what}: output {i}");
+                                    }
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 

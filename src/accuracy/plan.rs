@@ -183,10 +183,7 @@ fn units(req: &PlanRequest, h: f64, eps: f64, dt_over_eps: f64) -> Option<f64> {
     let ball = [1.0, std::f64::consts::PI / 4.0, std::f64::consts::PI / 6.0][dim - 1];
     let pairs = (((2 * m + 1) as f64).powi(dim as i32) * ball / 2.0).max(1.0) as usize;
     let direct = cost::direct_units(grid.len(), pairs, dim) * req.options.direct_over_fft;
-    let l: f64 = (0..dim)
-        .map(|d| cost::fft_length(grid.shape()[d], m, grid.periodic(d)))
-        .product();
-    let fft = cost::fft_units(l, dim + 1);
+    let fft = cost::fft_grid_units(grid.shape(), |d| grid.periodic(d), m, dim + 1);
     let dt = match req.options.time_step {
         TimeStep::Fixed(dt) => dt,
         TimeStep::EpsFraction(c) => c * eps,

@@ -17,6 +17,10 @@
 //! so the forward transform skips the rows and lines that start there, and the inverse
 //! skips those whose results fall outside the grid; each output's last-axis inverse
 //! writes straight into its grid rows.
+//!
+//! In 1-D a line longer than one short transform is convolved in overlap-save pieces of a
+//! power-of-two length instead ([`piece_length`]), side by side on the threads, and pieces
+//! with no input above the skip threshold are not transformed (see `Pieces`).
 
 use super::{ConvolutionEngine, Needs, Stencil};
 use crate::grid::Grid;
@@ -66,6 +70,13 @@ pub struct FftEngine {
     /// In 1-D, a second product, row and scratch: the two inverse transforms of [ρ] and
     /// ∂[ρ] run side by side on them (allocated at the first such call).
     second: Line1d,
+    /// In 1-D, on a grid longer than one short transform: the overlap-save pieces.
+    pieces: Option<Pieces>,
+    /// Whether outputs whose window holds no input above the threshold are zero (1-D
+    /// pieces only; see [`Pieces`]).
+    skip_empty: bool,
+    /// What that threshold is relative to (None: max|ρ_i|).
+    skip_scale: Option<f64>,
     r2c: Arc<dyn RealToComplex<f64>>,
     c2r: Arc<dyn ComplexToReal<f64>>,
     fwd: Vec<Arc<dyn Fft<f64>>>,
@@ -120,6 +131,175 @@ fn multiply(work: &mut [C], spec: &[C], k: &[C]) {
                 *w = s * k;
             }
         });
+}
+
+/// A 1-D convolution in overlap-save pieces: outputs in runs of `b` points, each from one
+/// transform of `p` = `b` + 2m points holding the run's inputs and m on either side. The
+/// circular convolution of length `p` is the linear one at the run's outputs, since their
+/// windows stay inside the piece.
+///
+/// Why: one transform of the whole line (half a million points and more at the paper's
+/// finest h) runs on one thread, out of cache, at sizes with factors 3, 5 and 7; pieces of
+/// a power of two run side by side in L2, and cost O(log p) per point instead of O(log L).
+///
+/// With the skip on, a piece counts the inputs of its window from the first to the last
+/// above τ·max|ρ| (τ as the direct engine's skip): a piece with none is zero and not
+/// transformed, and its outputs farther than m from them are zero, as the exact sum is. Without
+/// the zeros, a piece's rounding noise (~1e-17 max|ρ|) would make its whole run look live
+/// at the next stage, and f would run everywhere.
+struct Pieces {
+    m: usize,
+    p: usize,
+    b: usize,
+    count: usize,
+    n: usize,
+    periodic: bool,
+    r2c: Arc<dyn RealToComplex<f64>>,
+    c2r: Arc<dyn ComplexToReal<f64>>,
+    /// Transforms of w and g at length p, scaled by 1/p.
+    kernels: [Vec<C>; 2],
+}
+
+/// One run of outputs: its index and its pieces of the values and the gradient, where wanted.
+type Run<'a> = (usize, Option<&'a mut [f64]>, Option<&'a mut [f64]>);
+
+/// The transform length of 1-D pieces for half-width `m`: the smallest power of two with
+/// at least 15 outputs per 2m inputs of overlap, and at least 4096 points.
+pub fn piece_length(m: usize) -> usize {
+    (16 * (2 * m + 1)).max(4096).next_power_of_two()
+}
+
+impl Pieces {
+    /// Pieces for a line of `n` points, or None when the whole line's transform (of `whole`
+    /// points) is not longer than one piece's.
+    fn new(stencil: &Stencil, n: usize, periodic: bool, whole: usize) -> Option<Pieces> {
+        let m = stencil.half_width();
+        let p = piece_length(m);
+        if whole <= p {
+            return None;
+        }
+        let b = p - 2 * m;
+        let mut rp = RealFftPlanner::<f64>::new();
+        let (r2c, c2r) = (rp.plan_fft_forward(p), rp.plan_fft_inverse(p));
+        let mut scratch = r2c.make_scratch_vec();
+        let kernels = [0usize, 1].map(|out| {
+            let mut real = vec![0.0; p];
+            if out == 0 {
+                real[0] = stencil.center();
+            }
+            for q in 0..stencil.pairs() {
+                let k = stencil.offset(q)[0];
+                let (wk, sign) = if out == 0 {
+                    (stencil.value_weight(q), 1.0)
+                } else {
+                    (stencil.grad_weight(q)[0], -1.0)
+                };
+                real[k.rem_euclid(p as i64) as usize] += wk;
+                real[(-k).rem_euclid(p as i64) as usize] += sign * wk;
+            }
+            let mut spec = r2c.make_output_vec();
+            r2c.process_with_scratch(&mut real, &mut spec, &mut scratch)
+                .expect("sizes match the plan");
+            spec.iter().map(|c| c / p as f64).collect()
+        });
+        Some(Pieces {
+            m,
+            p,
+            b,
+            count: n.div_ceil(b),
+            n,
+            periodic,
+            r2c,
+            c2r,
+            kernels,
+        })
+    }
+
+    /// The requested outputs of `rho`. With `tiny`, a piece counts only the inputs from the
+    /// first to the last above `tiny` in its window: with none it is zero and not
+    /// transformed, and its outputs farther than m from them are zero.
+    fn apply(&self, rho: &[f64], tiny: Option<f64>, values: Option<&mut [f64]>, grad: Option<&mut [f64]>) {
+        let (m, p, b, n) = (self.m, self.p, self.b, self.n);
+        let mut runs: Vec<Run<'_>> = (0..self.count).map(|s| (s, None, None)).collect();
+        if let Some(v) = values {
+            for (r, c) in runs.iter_mut().zip(v[..n].chunks_mut(b)) {
+                r.1 = Some(c);
+            }
+        }
+        if let Some(g) = grad {
+            for (r, c) in runs.iter_mut().zip(g[..n].chunks_mut(b)) {
+                r.2 = Some(c);
+            }
+        }
+        runs.into_par_iter().for_each_init(
+            || {
+                (
+                    vec![0.0; p],
+                    self.r2c.make_output_vec(),
+                    self.r2c.make_output_vec(),
+                    vec![C::new(0.0, 0.0); self.r2c.get_scratch_len().max(self.c2r.get_scratch_len())],
+                )
+            },
+            |(row, spec, work, scratch), (s, v, g)| {
+                let len = v.as_deref().or(g.as_deref()).map_or(0, <[f64]>::len);
+                // Outputs s·b .. s·b + len read the inputs s·b − m .. s·b + len + m: row[j]
+                // holds input s·b − m + j (zero beyond the box, wrapped on a periodic line).
+                let first = (s * b) as i64 - m as i64;
+                let input = |j: usize| -> f64 {
+                    let at = first + j as i64;
+                    if self.periodic {
+                        rho[at.rem_euclid(n as i64) as usize]
+                    } else if at < 0 || at >= n as i64 {
+                        0.0
+                    } else {
+                        rho[at as usize]
+                    }
+                };
+                let window = len + 2 * m;
+                let (jf, jl) = match tiny {
+                    None => (0, window - 1),
+                    Some(t) => match (
+                        (0..window).find(|&j| input(j).abs() > t),
+                        (0..window).rfind(|&j| input(j).abs() > t),
+                    ) {
+                        (Some(jf), Some(jl)) => (jf, jl),
+                        _ => {
+                            for out in [v, g].into_iter().flatten() {
+                                out.iter_mut().for_each(|x| *x = 0.0);
+                            }
+                            return;
+                        }
+                    },
+                };
+                for (j, x) in row.iter_mut().enumerate() {
+                    *x = if j < jf || j > jl { 0.0 } else { input(j) };
+                }
+                self.r2c
+                    .process_with_scratch(row, spec, scratch)
+                    .expect("sizes match the plan");
+                for (k, out) in [(0, v), (1, g)] {
+                    let Some(out) = out else { continue };
+                    for ((w, s), kk) in work.iter_mut().zip(spec.iter()).zip(&self.kernels[k]) {
+                        *w = s * kk;
+                    }
+                    zero_edge_imaginary(work, p);
+                    self.c2r
+                        .process_with_scratch(work, row, scratch)
+                        .expect("sizes match the plan");
+                    out.copy_from_slice(&row[m..m + len]);
+                    if tiny.is_some() {
+                        // Output i is row m + i; its window misses rows jf ..= jl when
+                        // m + i + m < jf or i > jl.
+                        for (i, x) in out.iter_mut().enumerate() {
+                            if i + 2 * m < jf || i > jl {
+                                *x = 0.0;
+                            }
+                        }
+                    }
+                }
+            },
+        );
+    }
 }
 
 /// Lines transformed together by one task of [`axis_transform`]: 16 complex numbers are
@@ -203,6 +383,9 @@ impl FftEngine {
             line: Vec::new(),
             scratch: Vec::new(),
             second: Line1d::default(),
+            pieces: None,
+            skip_empty: false,
+            skip_scale: None,
             r2c,
             c2r,
             fwd,
@@ -242,6 +425,9 @@ impl FftEngine {
                 true
             });
             e.kernels.push(e.spec.iter().map(|c| c * scale).collect());
+        }
+        if dim == 1 {
+            e.pieces = Pieces::new(stencil, e.shape[0], grid.periodic(0), e.lens[0]);
         }
         e
     }
@@ -399,6 +585,21 @@ impl ConvolutionEngine for FftEngine {
             return;
         }
         let dim = self.dim;
+        if let Some(pieces) = &self.pieces {
+            // Inputs up to τ·max|ρ| count as zero for the skip, as in the direct engine.
+            let tiny = self.skip_empty.then(|| {
+                let max = self.skip_scale.unwrap_or_else(|| {
+                    rho.par_iter()
+                        .fold(|| 0.0f64, |a, &x| a.max(x.abs()))
+                        .reduce(|| 0.0, f64::max)
+                });
+                super::direct::SKIP_THRESHOLD * max
+            });
+            let values = needs.values.then_some(values);
+            let grad = needs.grad[0].then_some(grad);
+            pieces.apply(rho, tiny, values, grad);
+            return;
+        }
         let n_last = self.shape[dim - 1];
         let (row_lens, row_shape) = (self.lens[..dim - 1].to_vec(), self.shape[..dim - 1].to_vec());
         self.forward(true, |q, row| match inside(q, &row_lens, &row_shape) {
@@ -436,5 +637,13 @@ impl ConvolutionEngine for FftEngine {
 
     fn name(&self) -> &'static str {
         "fft"
+    }
+
+    fn set_skip_empty(&mut self, on: bool) {
+        self.skip_empty = on;
+    }
+
+    fn set_skip_scale(&mut self, scale: Option<f64>) {
+        self.skip_scale = scale;
     }
 }

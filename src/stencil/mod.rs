@@ -20,7 +20,7 @@ mod direct;
 mod fft;
 
 pub use direct::{fma_available, DirectEngine, DirectIsa};
-pub use fft::{fast_size, FftEngine};
+pub use fft::{fast_size, piece_length, FftEngine};
 
 use crate::grid::{Grid, GridBox, MAX_DIM};
 use crate::kernel::Kernel;
