@@ -243,37 +243,45 @@ impl Pieces {
             |(row, spec, work, scratch), (s, v, g)| {
                 let len = v.as_deref().or(g.as_deref()).map_or(0, <[f64]>::len);
                 // Outputs s·b .. s·b + len read the inputs s·b − m .. s·b + len + m: row[j]
-                // holds input s·b − m + j (zero beyond the box, wrapped on a periodic line).
+                // holds input s·b − m + j (zero beyond the box, wrapped on a periodic line),
+                // and zero beyond the window.
                 let first = (s * b) as i64 - m as i64;
-                let input = |j: usize| -> f64 {
-                    let at = first + j as i64;
-                    if self.periodic {
-                        rho[at.rem_euclid(n as i64) as usize]
-                    } else if at < 0 || at >= n as i64 {
-                        0.0
-                    } else {
-                        rho[at as usize]
-                    }
-                };
                 let window = len + 2 * m;
+                if self.periodic {
+                    // Contiguous runs of the circle.
+                    let mut j = 0;
+                    while j < window {
+                        let at = (first + j as i64).rem_euclid(n as i64) as usize;
+                        let run = (n - at).min(window - j);
+                        row[j..j + run].copy_from_slice(&rho[at..at + run]);
+                        j += run;
+                    }
+                } else {
+                    let lo = first.max(0) as usize;
+                    let hi = (first + window as i64).min(n as i64) as usize;
+                    let (a, z) = ((lo as i64 - first) as usize, (hi as i64 - first) as usize);
+                    row[..a].fill(0.0);
+                    row[a..z].copy_from_slice(&rho[lo..hi]);
+                    row[z..window].fill(0.0);
+                }
+                row[window..].fill(0.0);
                 let (jf, jl) = match tiny {
                     None => (0, window - 1),
-                    Some(t) => match (
-                        (0..window).find(|&j| input(j).abs() > t),
-                        (0..window).rfind(|&j| input(j).abs() > t),
-                    ) {
-                        (Some(jf), Some(jl)) => (jf, jl),
-                        _ => {
-                            for out in [v, g].into_iter().flatten() {
-                                out.iter_mut().for_each(|x| *x = 0.0);
+                    Some(t) => {
+                        let w = &row[..window];
+                        match (w.iter().position(|x| x.abs() > t), w.iter().rposition(|x| x.abs() > t)) {
+                            (Some(jf), Some(jl)) => (jf, jl),
+                            _ => {
+                                for out in [v, g].into_iter().flatten() {
+                                    out.iter_mut().for_each(|x| *x = 0.0);
+                                }
+                                return;
                             }
-                            return;
                         }
-                    },
+                    }
                 };
-                for (j, x) in row.iter_mut().enumerate() {
-                    *x = if j < jf || j > jl { 0.0 } else { input(j) };
-                }
+                row[..jf].fill(0.0);
+                row[jl + 1..window].fill(0.0);
                 self.r2c
                     .process_with_scratch(row, spec, scratch)
                     .expect("sizes match the plan");
