@@ -46,10 +46,8 @@ pub fn fft_units(l: f64, outputs: usize) -> f64 {
 /// a line longer than one piece ([`super::piece_length`]), the pieces' transforms.
 pub fn fft_grid_units(shape: &[usize], periodic: impl Fn(usize) -> bool, m: usize, outputs: usize) -> f64 {
     if let [n] = *shape {
-        let whole = if periodic(0) { n } else { super::fast_size(n + 2 * m) };
-        let p = super::piece_length(m);
-        if whole > p {
-            return n.div_ceil(p - 2 * m) as f64 * fft_units(p as f64, outputs);
+        if let Some((p, count)) = super::fft::piece_layout(n, m, periodic(0)) {
+            return count as f64 * fft_units(p as f64, outputs);
         }
     }
     let l: f64 = (0..shape.len()).map(|d| fft_length(shape[d], m, periodic(d))).product();

@@ -121,16 +121,47 @@ fn inverse_1d(
     dst.copy_from_slice(&line[..dst.len()]);
 }
 
+/// `work` = spec × k, elementwise, on this thread.
+fn product(work: &mut [C], spec: &[C], k: &[C]) {
+    for ((w, s), k) in work.iter_mut().zip(spec).zip(k) {
+        *w = s * k;
+    }
+}
+
 /// `work` = spec × k, elementwise, in parallel pieces.
 fn multiply(work: &mut [C], spec: &[C], k: &[C]) {
     work.par_chunks_mut(4096)
         .zip(spec.par_chunks(4096))
         .zip(k.par_chunks(4096))
-        .for_each(|((w, s), k)| {
-            for ((w, s), k) in w.iter_mut().zip(s).zip(k) {
-                *w = s * k;
-            }
-        });
+        .for_each(|((w, s), k)| product(w, s, k));
+}
+
+/// `real` = the weights of output `out` (0: w, d + 1: g_d) on the periodic array of
+/// shape `lens` (row-major), negative offsets wrapped to the far end of every axis.
+fn place_weights(stencil: &Stencil, out: usize, lens: &[usize], real: &mut [f64]) {
+    let rstr = strides(lens);
+    real.iter_mut().for_each(|v| *v = 0.0);
+    if out == 0 {
+        real[0] = stencil.center();
+    }
+    for p in 0..stencil.pairs() {
+        let k = stencil.offset(p);
+        let (wk, sign) = if out == 0 {
+            (stencil.value_weight(p), 1.0)
+        } else {
+            (stencil.grad_weight(p)[out - 1], -1.0)
+        };
+        // k and −k: w is even, g is odd.
+        let mut plus = 0;
+        let mut minus = 0;
+        for (d, &l) in lens.iter().enumerate() {
+            let l = l as i64;
+            plus += (k[d].rem_euclid(l)) as usize * rstr[d];
+            minus += ((-k[d]).rem_euclid(l)) as usize * rstr[d];
+        }
+        real[plus] += wk;
+        real[minus] += sign * wk;
+    }
 }
 
 /// A 1-D convolution in overlap-save pieces: outputs in runs of `b` points, each from one
@@ -169,34 +200,35 @@ pub fn piece_length(m: usize) -> usize {
     (16 * (2 * m + 1)).max(4096).next_power_of_two()
 }
 
+/// The transform length of a whole axis of `n` points for half-width `m`: padded to a fast
+/// size ≥ n + 2m, or exactly n on a periodic axis.
+fn whole_length(n: usize, m: usize, periodic: bool) -> usize {
+    if periodic {
+        n
+    } else {
+        fast_size(n + 2 * m)
+    }
+}
+
+/// How a 1-D line of `n` points is cut for half-width `m`: (piece length, pieces), or None
+/// when the whole line's transform is not longer than one piece.
+pub(super) fn piece_layout(n: usize, m: usize, periodic: bool) -> Option<(usize, usize)> {
+    let p = piece_length(m);
+    (whole_length(n, m, periodic) > p).then(|| (p, n.div_ceil(p - 2 * m)))
+}
+
 impl Pieces {
-    /// Pieces for a line of `n` points, or None when the whole line's transform (of `whole`
-    /// points) is not longer than one piece's.
-    fn new(stencil: &Stencil, n: usize, periodic: bool, whole: usize) -> Option<Pieces> {
+    /// Pieces for a line of `n` points ([`piece_layout`]), or None.
+    fn new(stencil: &Stencil, n: usize, periodic: bool) -> Option<Pieces> {
         let m = stencil.half_width();
-        let p = piece_length(m);
-        if whole <= p {
-            return None;
-        }
+        let (p, count) = piece_layout(n, m, periodic)?;
         let b = p - 2 * m;
         let mut rp = RealFftPlanner::<f64>::new();
         let (r2c, c2r) = (rp.plan_fft_forward(p), rp.plan_fft_inverse(p));
         let mut scratch = r2c.make_scratch_vec();
         let kernels = [0usize, 1].map(|out| {
             let mut real = vec![0.0; p];
-            if out == 0 {
-                real[0] = stencil.center();
-            }
-            for q in 0..stencil.pairs() {
-                let k = stencil.offset(q)[0];
-                let (wk, sign) = if out == 0 {
-                    (stencil.value_weight(q), 1.0)
-                } else {
-                    (stencil.grad_weight(q)[0], -1.0)
-                };
-                real[k.rem_euclid(p as i64) as usize] += wk;
-                real[(-k).rem_euclid(p as i64) as usize] += sign * wk;
-            }
+            place_weights(stencil, out, &[p], &mut real);
             let mut spec = r2c.make_output_vec();
             r2c.process_with_scratch(&mut real, &mut spec, &mut scratch)
                 .expect("sizes match the plan");
@@ -206,7 +238,7 @@ impl Pieces {
             m,
             p,
             b,
-            count: n.div_ceil(b),
+            count,
             n,
             periodic,
             r2c,
@@ -287,9 +319,7 @@ impl Pieces {
                     .expect("sizes match the plan");
                 for (k, out) in [(0, v), (1, g)] {
                     let Some(out) = out else { continue };
-                    for ((w, s), kk) in work.iter_mut().zip(spec.iter()).zip(&self.kernels[k]) {
-                        *w = s * kk;
-                    }
+                    product(work, spec, &self.kernels[k]);
                     zero_edge_imaginary(work, p);
                     self.c2r
                         .process_with_scratch(work, row, scratch)
@@ -364,16 +394,22 @@ impl FftEngine {
             .map(|d| {
                 if grid.periodic(d) {
                     assert!(2 * m < shape[d], "periodic axis {d}: the stencil wraps onto itself");
-                    shape[d]
-                } else {
-                    fast_size(shape[d] + 2 * m)
                 }
+                whole_length(shape[d], m, grid.periodic(d))
             })
             .collect();
+        // A long 1-D line goes in pieces: the whole line's buffers and weight transforms are
+        // then never used, and not made.
+        let pieces = if dim == 1 {
+            Pieces::new(stencil, shape[0], grid.periodic(0))
+        } else {
+            None
+        };
+
         let mut cshape = lens.clone();
         cshape[dim - 1] = lens[dim - 1] / 2 + 1;
         let rlen: usize = lens.iter().product();
-        let clen: usize = cshape.iter().product();
+        let clen: usize = if pieces.is_some() { 0 } else { cshape.iter().product() };
         let mut rp = RealFftPlanner::<f64>::new();
         let r2c = rp.plan_fft_forward(lens[dim - 1]);
         let c2r = rp.plan_fft_inverse(lens[dim - 1]);
@@ -391,7 +427,7 @@ impl FftEngine {
             line: Vec::new(),
             scratch: Vec::new(),
             second: Line1d::default(),
-            pieces: None,
+            pieces,
             skip_empty: false,
             skip_scale: None,
             r2c,
@@ -399,43 +435,21 @@ impl FftEngine {
             fwd,
             inv,
         };
+        if e.pieces.is_some() {
+            return e;
+        }
         // Weight arrays on the periodic grid, transformed once. Their negative offsets wrap
         // to the far end of every axis, so nothing is pruned here.
-        let rstr = strides(&e.lens);
         let scale = 1.0 / rlen as f64;
         let last = e.lens[dim - 1];
         let mut real = vec![0.0; rlen];
         for out in 0..=dim {
-            real.iter_mut().for_each(|v| *v = 0.0);
-            if out == 0 {
-                real[0] = stencil.center();
-            }
-            for p in 0..stencil.pairs() {
-                let k = stencil.offset(p);
-                let (wk, sign) = if out == 0 {
-                    (stencil.value_weight(p), 1.0)
-                } else {
-                    (stencil.grad_weight(p)[out - 1], -1.0)
-                };
-                // k and −k: w is even, g is odd.
-                let mut plus = 0;
-                let mut minus = 0;
-                for d in 0..dim {
-                    let l = e.lens[d] as i64;
-                    plus += (k[d].rem_euclid(l)) as usize * rstr[d];
-                    minus += ((-k[d]).rem_euclid(l)) as usize * rstr[d];
-                }
-                real[plus] += wk;
-                real[minus] += sign * wk;
-            }
+            place_weights(stencil, out, &e.lens, &mut real);
             e.forward(false, |q, row| {
                 row.copy_from_slice(&real[q * last..(q + 1) * last]);
                 true
             });
             e.kernels.push(e.spec.iter().map(|c| c * scale).collect());
-        }
-        if dim == 1 {
-            e.pieces = Pieces::new(stencil, e.shape[0], grid.periodic(0), e.lens[0]);
         }
         e
     }
