@@ -18,7 +18,7 @@
 //! ends on random programs and on every problem file).
 
 use super::jit::Native;
-use super::zmm::{power_products, pred, Pw};
+use super::zmm::{power_products, pred};
 use super::{Bin, Cmp, Instr, Op, Src, Un};
 use iced_x86::code_asm::*;
 
@@ -417,14 +417,9 @@ impl Gen {
                         self.a.vdivpd(dz, t0, t1)?;
                     }
                     Un::PowI(k @ 2..=8) => {
-                        let r = |p: Pw| match p {
-                            Pw::X => zx,
-                            Pw::T0 => t0,
-                            Pw::T1 => t1,
-                            Pw::D => dz,
-                        };
+                        let regs = [zx, t0, t1, dz];
                         for &(d, a, b) in power_products(k) {
-                            self.a.vmulpd(r(d), r(a), r(b))?;
+                            self.a.vmulpd(d.of(regs), a.of(regs), b.of(regs))?;
                         }
                     }
                     _ => unreachable!("library calls are not compiled here"),

@@ -317,14 +317,9 @@ impl Gen {
                         self.a.vdivpd(dz, t0, t1)?;
                     }
                     Un::PowI(k @ 2..=8) => {
-                        let r = |p: Pw| match p {
-                            Pw::X => zx,
-                            Pw::T0 => t0,
-                            Pw::T1 => t1,
-                            Pw::D => dz,
-                        };
+                        let regs = [zx, t0, t1, dz];
                         for &(d, a, b) in power_products(k) {
-                            self.a.vmulpd(r(d), r(a), r(b))?;
+                            self.a.vmulpd(d.of(regs), a.of(regs), b.of(regs))?;
                         }
                     }
                     _ => unreachable!("library calls are not compiled here"),
@@ -342,6 +337,18 @@ pub(super) enum Pw {
     T0,
     T1,
     D,
+}
+
+impl Pw {
+    /// The register of this operand among `[x, t0, t1, d]`.
+    pub(super) fn of<R: Copy>(self, [x, t0, t1, d]: [R; 4]) -> R {
+        match self {
+            Pw::X => x,
+            Pw::T0 => t0,
+            Pw::T1 => t1,
+            Pw::D => d,
+        }
+    }
 }
 
 /// The interpreter's expansion of x^k for k = 2 … 8 as products `d = a · b`, in its order
