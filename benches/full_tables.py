@@ -13,7 +13,10 @@ script reads the kept entries of both directories (entries/*.json, with dt = 0.0
     docs/tables-3-4-full.csv   series,nu_h,nu_eps,linf_error,paper,ratio,wall_seconds
     docs/tables-3-4-full.md    the same as a Markdown table, with the count and summed time
 
-    python3 benches/full_tables.py [DIR]        (DIR: default docs/tables-3-4-full)
+    python3 benches/full_tables.py [DIR] [--note TEXT]   (DIR: default docs/tables-3-4-full)
+
+--note adds TEXT (where and with what the entries ran, say) below the Markdown table's
+summary line.
 
 It prints how many of the paper's 92 entries are there, their summed wall time, and the
 entries outside tests/paper_tables.rs's tolerances for the rows it checks (series A within
@@ -25,7 +28,15 @@ import math
 import os
 import sys
 
-root = sys.argv[1] if len(sys.argv) > 1 else "docs/tables-3-4-full"
+args = sys.argv[1:]
+note = None
+if "--note" in args:
+    i = args.index("--note")
+    if i + 1 >= len(args):
+        sys.exit("--note: expected the text to add")
+    note = args[i + 1]
+    del args[i : i + 2]
+root = args[0] if args else "docs/tables-3-4-full"
 paper = {}
 with open("data/paper-tables.csv") as f:
     for r in csv.DictReader(f):
@@ -92,6 +103,7 @@ lines = [
     f"({total / 60:.1f} min). dt = 0.05 eps. Written by `python3 benches/full_tables.py` "
     "from the kept entries in docs/tables-3-4-full/series-{a,b}/entries/.",
     "",
+    *([note, ""] if note else []),
     "| series | h | eps | linf_error | paper | ratio | wall s |",
     "|---|---|---|---|---|---|---|",
 ]
