@@ -24,13 +24,10 @@ pub fn direct_units(points: usize, pairs: usize, dim: usize) -> f64 {
 /// a fast size ≥ 2n − 1), a rough estimate that keeps a long, prime periodic axis from
 /// looking cheap.
 pub fn fft_length(n: usize, m: usize, periodic: bool) -> f64 {
-    if !periodic {
-        return super::fast_size(n + 2 * m) as f64;
-    }
-    if super::fast_size(n) == n {
-        n as f64
-    } else {
+    if periodic && super::fast_size(n) != n {
         3.0 * super::fast_size(2 * n - 1) as f64
+    } else {
+        super::fft::whole_length(n, m, periodic) as f64
     }
 }
 

@@ -201,8 +201,8 @@ pub fn piece_length(m: usize) -> usize {
 }
 
 /// The transform length of a whole axis of `n` points for half-width `m`: padded to a fast
-/// size ≥ n + 2m, or exactly n on a periodic axis.
-fn whole_length(n: usize, m: usize, periodic: bool) -> usize {
+/// size ≥ n + 2m, or exactly n on a periodic axis (the cost model charges the same).
+pub(super) fn whole_length(n: usize, m: usize, periodic: bool) -> usize {
     if periodic {
         n
     } else {
