@@ -288,6 +288,9 @@ impl OdeSystem for HaloSystem<'_> {
     fn len(&self) -> usize {
         self.buf.len()
     }
+    fn observe(&mut self, observed: bool) {
+        self.semi.observe(observed);
+    }
     fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
         self.buf.copy_from_slice(y);
         if self.skip {

@@ -270,7 +270,13 @@ pub struct SemiDiscrete {
     stencil: Stencil,
     engine: Box<dyn ConvolutionEngine>,
     flux: Arc<dyn Flux>,
+    /// What an observed evaluation computes: f's needs, and \[ρ\] when
+    /// [`require_values`](Self::require_values) asked for it.
     needs: Needs,
+    /// What an evaluation nobody observes computes: f's needs only.
+    inner_needs: Needs,
+    /// Whether the next evaluations are observed ([`OdeSystem::observe`]).
+    observed: bool,
     coords: Vec<f64>,
     values: Vec<f64>,
     grad: Vec<f64>,
@@ -519,6 +525,8 @@ impl SemiDiscrete {
             values: vec![0.0; n],
             grad: vec![0.0; dim * n],
             needs: flux.needs(),
+            inner_needs: flux.needs(),
+            observed: true,
             grid,
             stencil,
             engine,
@@ -614,7 +622,9 @@ impl SemiDiscrete {
         self.evaluations += 1;
     }
 
-    /// Also compute \[ρ\] on every evaluation even if f does not read it (for error metrics).
+    /// Also compute \[ρ\] on every observed evaluation even if f does not read it (for error
+    /// metrics, guards and snapshots): those at a step's start, not a Runge–Kutta step's inner
+    /// stages ([`OdeSystem::observe`]).
     pub fn require_values(&mut self) {
         self.needs.values = true;
     }
@@ -627,7 +637,7 @@ impl SemiDiscrete {
     pub fn stencil(&self) -> &Stencil {
         &self.stencil
     }
-    /// Which convolutions each evaluation computes.
+    /// Which convolutions an observed evaluation computes (an inner stage's may be fewer).
     pub fn needs(&self) -> &Needs {
         &self.needs
     }
@@ -640,8 +650,8 @@ impl SemiDiscrete {
         self.engine.name()
     }
 
-    /// \[ρ\] of the state passed to the last [`rhs_into`](Self::rhs_into) call (valid if
-    /// values are needed by f or [`require_values`](Self::require_values) was called).
+    /// \[ρ\] of the state of the last observed evaluation (valid if values are needed by f
+    /// or [`require_values`](Self::require_values) was called; see [`OdeSystem::observe`]).
     pub fn reconstruction(&self) -> &[f64] {
         &self.values
     }
@@ -724,7 +734,7 @@ impl SemiDiscrete {
         let pre = &self.pre;
         let skip_zero = self.skips_zero_blocks();
         let fold = self.fold;
-        let needs = &self.needs;
+        let needs = if self.observed { &self.needs } else { &self.inner_needs };
         let n_pre = self.precomputed_fields();
         let fill = fold.then_some((flux, &coords[..], &pre[..], n_pre));
         let timed = self.timed.as_mut().map(|c| c.view(t, fill));
@@ -820,10 +830,10 @@ impl SemiDiscrete {
         match input {
             Input::Stored(rho) => self
                 .engine
-                .apply_then(rho, &self.needs, &mut self.values, &mut self.grad, &done),
+                .apply_then(rho, needs, &mut self.values, &mut self.grad, &done),
             Input::Combined(c) => {
                 self.engine
-                    .apply_source_then(&Stage(c), &self.needs, &mut self.values, &mut self.grad, &done)
+                    .apply_source_then(&Stage(c), needs, &mut self.values, &mut self.grad, &done)
             }
         }
         if let Some(zero) = zero {
@@ -914,6 +924,9 @@ fn precompute(flux: &dyn Flux, coords: &[f64], n: usize) -> Vec<f64> {
 impl OdeSystem for SemiDiscrete {
     fn len(&self) -> usize {
         self.grid.len()
+    }
+    fn observe(&mut self, observed: bool) {
+        self.observed = observed;
     }
     fn rhs_into(&mut self, t: f64, y: &[f64], dydt: &mut [f64]) {
         SemiDiscrete::rhs_into(self, t, y, dydt)

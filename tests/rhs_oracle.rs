@@ -148,18 +148,40 @@ fn kept_output_buffers_give_what_fresh_ones_do() {
             values: false,
             grad: vec![true; dim],
         };
+        let values_only = Needs {
+            values: true,
+            grad: vec![false; dim],
+        };
+        let last_axis = Needs {
+            values: true,
+            grad: (0..dim).map(|d| d == dim - 1).collect(),
+        };
+        // The needs change between calls as a Runge–Kutta step's do when only its first
+        // stage is observed (values and gradients, then gradients only), and otherwise: each
+        // buffer's record must follow the calls that write that buffer.
+        let needs_of = [
+            &all,
+            &grad_only,
+            &grad_only,
+            &all,
+            &values_only,
+            &grad_only,
+            &last_axis,
+            &all,
+        ];
         let mut kept = DirectEngine::new(&grid, &st);
         kept.keep_outputs();
         let (mut kv, mut kg) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
         let mut excluded = 0usize;
         for (k, rho) in states.iter().enumerate() {
-            let needs = if k == 2 { &grad_only } else { &all };
+            let needs = needs_of[k];
             let bad = std::sync::atomic::AtomicUsize::new(0);
             let out = std::sync::atomic::AtomicUsize::new(0);
             let done = |start: usize, vals: &[f64], grads: &[&[f64]], live: std::ops::Range<usize>| {
                 for j in (0..vals.len()).filter(|j| !live.contains(j)) {
                     out.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let zero = (!needs.values || vals[j] == 0.0) && grads.iter().all(|g| g[j] == 0.0);
+                    let zero = (!needs.values || vals[j] == 0.0)
+                        && grads.iter().zip(&needs.grad).all(|(g, &want)| !want || g[j] == 0.0);
                     if !zero {
                         bad.fetch_add(start + j + 1, std::sync::atomic::Ordering::Relaxed);
                     }
@@ -181,10 +203,13 @@ fn kept_output_buffers_give_what_fresh_ones_do() {
                     "dim {dim} state {k}: values differ"
                 );
             }
-            assert!(
-                kg.iter().zip(&fg).all(|(a, b)| a.to_bits() == b.to_bits()),
-                "dim {dim} state {k}: gradients differ"
-            );
+            for d in (0..dim).filter(|&d| needs.grad[d]) {
+                let (a, b) = (&kg[d * n..(d + 1) * n], &fg[d * n..(d + 1) * n]);
+                assert!(
+                    a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "dim {dim} state {k}: gradient {d} differs"
+                );
+            }
         }
         assert!(
             excluded > n,
@@ -380,6 +405,59 @@ fn direct_engine_equals_naive_loop_scalar_avx2_and_avx512() {
                 let n = grid.len();
                 let e = max_rel_diff(&g[d * n..(d + 1) * n], &ng[d * n..(d + 1) * n]);
                 assert!(e < 1e-12, "dim {dim} {isa:?}: grad {d} {e:e}");
+            }
+        }
+    }
+}
+
+#[test]
+fn every_subset_of_outputs_is_bitwise_that_component_of_the_full_call() {
+    // The direct engine computes only the requested components (the value, some gradient
+    // axes), each with its own blocks and accumulators. Every subset must give, bitwise, the
+    // components of the call that computes all of them, on every code path and with short
+    // work items (tails of 4 and of single outputs), and leave the others unwritten.
+    for dim in 1..=3 {
+        let (grid, kernel, eps) = setup(dim);
+        let rho = random_state(grid.len(), 41 + dim as u64);
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        let n = grid.len();
+        let bits = |a: &[f64]| a.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for isa in [DirectIsa::Scalar, DirectIsa::Avx2, DirectIsa::Avx512] {
+            for segment in [512, 37, 6] {
+                let engine = || {
+                    let mut e = DirectEngine::new(&grid, &st);
+                    e.set_isa(isa);
+                    e.set_segment(segment);
+                    e
+                };
+                let (mut fv, mut fg) = (vec![0.0; n], vec![0.0; dim * n]);
+                engine().apply(&rho, &Needs::all(dim), &mut fv, &mut fg);
+                for mask in 1..(1u32 << (dim + 1)) {
+                    let needs = Needs {
+                        values: mask & 1 != 0,
+                        grad: (0..dim).map(|d| mask >> (d + 1) & 1 != 0).collect(),
+                    };
+                    let mut eng = engine();
+                    let (mut v, mut g) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
+                    // Twice: the packed weights of a subset are made once and then reused.
+                    for _ in 0..2 {
+                        eng.apply(&rho, &needs, &mut v, &mut g);
+                    }
+                    let what = format!("dim {dim} {:?} segment {segment} needs {needs:?}", eng.isa());
+                    if needs.values {
+                        assert!(bits(&v) == bits(&fv), "{what}: values differ");
+                    } else {
+                        assert!(v.iter().all(|x| x.is_nan()), "{what}: values written");
+                    }
+                    for d in 0..dim {
+                        let (a, b) = (&g[d * n..(d + 1) * n], &fg[d * n..(d + 1) * n]);
+                        if needs.grad[d] {
+                            assert!(bits(a) == bits(b), "{what}: gradient {d} differs");
+                        } else {
+                            assert!(a.iter().all(|x| x.is_nan()), "{what}: gradient {d} written");
+                        }
+                    }
+                }
             }
         }
     }

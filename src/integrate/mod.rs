@@ -139,6 +139,15 @@ pub trait OdeSystem {
         self.rhs_of(t, c, stage, dydt);
         false
     }
+    /// Whether what the next evaluations compute besides F will be read before the one
+    /// after them (for the kernel scheme: the reconstruction \[ρ\], for error metrics, guards
+    /// and snapshots). The [`Integrator`] says true before the evaluation at each step's start
+    /// (and before a first-same-as-last pair's last stage, which becomes that) and false
+    /// before the other stages. F must be the same either way; a system may skip work only
+    /// observers use. The default ignores it.
+    fn observe(&mut self, observed: bool) {
+        let _ = observed;
+    }
 }
 
 /// Points per block of the zero maps ([`OdeSystem::rhs_into_marked`], [`ZeroMaps`]).
@@ -251,6 +260,7 @@ impl Integrator {
     /// Evaluate F at the current (t, y) if that has not been done yet.
     pub fn prime<S: OdeSystem + ?Sized>(&mut self, sys: &mut S) {
         if !self.k1_valid {
+            sys.observe(true);
             self.k_known[0] = sys.rhs_into_marked(self.t, &self.y, &mut self.k[0], &mut self.k_zero[0]);
             self.k1_valid = true;
         }
@@ -259,8 +269,10 @@ impl Integrator {
     /// Stages 2 … s of a step of length `dt` from the current point (stage 1 is primed).
     fn stages<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
         self.prime(sys);
-        for i in 1..self.tableau.stages() {
+        let s = self.tableau.stages();
+        for i in 1..s {
             let ti = self.t + self.tableau.c[i] * dt;
+            sys.observe(i == s - 1 && self.tableau.fsal());
             let (done, rest) = self.k.split_at_mut(i);
             let (zdone, zrest) = self.k_zero.split_at_mut(i);
             let c = Combination {
@@ -298,6 +310,7 @@ impl Integrator {
         self.y_known = true;
         self.t += dt;
         self.steps += 1;
+        sys.observe(true);
         self.k_known[0] = sys.rhs_into_marked(self.t, &self.y, &mut self.k[0], &mut self.k_zero[0]);
         self.k1_valid = true;
     }
@@ -342,6 +355,7 @@ impl Integrator {
             self.k_zero.swap(0, s - 1);
             self.k_known.swap(0, s - 1);
         } else {
+            sys.observe(true);
             self.k_known[0] = sys.rhs_into_marked(self.t, &self.y, &mut self.k[0], &mut self.k_zero[0]);
         }
         self.k1_valid = true;
@@ -513,6 +527,60 @@ mod tests {
             let ratio = w[1].1 as f64 / w[0].1 as f64;
             assert!((3.0..7.0).contains(&ratio), "{errors:?}");
         }
+    }
+
+    /// y' = −y, recording for every evaluation its state and whether it was observed.
+    #[derive(Default)]
+    struct Watched {
+        observed: bool,
+        log: Vec<(f64, bool)>,
+    }
+    impl OdeSystem for Watched {
+        fn len(&self) -> usize {
+            1
+        }
+        fn rhs_into(&mut self, _t: f64, y: &[f64], d: &mut [f64]) {
+            self.log.push((y[0], self.observed));
+            d[0] = -y[0];
+        }
+        fn observe(&mut self, observed: bool) {
+            self.observed = observed;
+        }
+    }
+
+    #[test]
+    fn exactly_the_evaluations_at_a_step_start_are_observed() {
+        // Observers read what the system computed at the state after each step, so that
+        // evaluation (and the first) must be marked observed, and the inner stages not.
+        let mut sys = Watched::default();
+        let mut it = Integrator::new(Tableau::rk4(), 0.0, vec![1.0]);
+        it.prime(&mut sys);
+        for _ in 0..3 {
+            it.step(&mut sys, 0.1);
+            let &(y, observed) = sys.log.last().unwrap();
+            assert!(
+                observed && y == it.state()[0],
+                "the step's last evaluation is at y_n+1, observed"
+            );
+        }
+        let flags: Vec<bool> = sys.log.iter().map(|e| e.1).collect();
+        let step = [false, false, false, true];
+        let want: Vec<bool> = std::iter::once(true)
+            .chain(step.iter().copied().cycle().take(12))
+            .collect();
+        assert_eq!(flags, want);
+
+        // A first-same-as-last pair: its last stage becomes the next step's first, so it is
+        // observed, also in a trial that is then rejected; an accepted trial adds nothing.
+        let mut sys = Watched::default();
+        let mut it = Integrator::new(Tableau::bs32(), 0.0, vec![1.0]);
+        let tol = Tolerance { rtol: 1e-3, atol: 1e-3 };
+        it.try_step(&mut sys, 0.1, tol);
+        it.try_step(&mut sys, 0.05, tol);
+        it.accept(&mut sys, 0.05);
+        let flags: Vec<bool> = sys.log.iter().map(|e| e.1).collect();
+        assert_eq!(flags, [true, false, false, true, false, false, true]);
+        assert_eq!(sys.log.last().unwrap().0, it.state()[0]);
     }
 
     #[test]

@@ -24,6 +24,10 @@ pub const SKIP_THRESHOLD: f64 = 8.673617379884035e-19;
 /// Outputs per parallel work item along the last axis (default; [`DirectEngine::set_segment`]).
 const SEGMENT: usize = 512;
 
+/// At most this many packed gradient weights (pairs × needed axes) are kept for a request
+/// that needs only some axes (32 MiB); beyond it every component is computed.
+const PACKED_LIMIT: usize = 1 << 22;
+
 /// Values per parallel piece when copying the input into the padded array.
 const FILL_CHUNK: usize = 8192;
 
@@ -44,6 +48,9 @@ pub struct DirectEngine {
     w: Vec<f64>,
     /// Gradient weights, `dim` per pair.
     g: Vec<f64>,
+    /// Gradient weights of some axes only, packed per pair: (the axes, the weights), one per
+    /// distinct request that needs fewer than every axis.
+    packed: Vec<(Vec<usize>, Vec<f64>)>,
     isa: DirectIsa,
     /// Outputs per work item along the last axis.
     segment: usize,
@@ -72,24 +79,52 @@ pub struct DirectEngine {
     active: Option<usize>,
     /// Whether the caller keeps its output buffers ([`ConvolutionEngine::keep_outputs`]).
     keeps_outputs: bool,
-    /// With kept outputs: per work item (line × segment), the columns [a, b) it computed at
-    /// the last call, packed as `a | b << 32`; the item's other outputs hold zeros in the
-    /// buffers. [`UNKNOWN`] where nothing is known.
-    written: Vec<AtomicU64>,
-    /// The output buffers and needs `written` describes (`None`: no record).
-    written_for: Option<OutputKey>,
+    /// With kept outputs: what the values buffer holds outside the computed columns.
+    written_v: Record,
+    /// With kept outputs: what the gradient buffer holds outside the computed columns.
+    written_g: Record,
 }
 
 /// A record entry claiming nothing: every column may hold anything.
 const UNKNOWN: u64 = (u32::MAX as u64) << 32;
 
-/// What the record of written outputs is about: the values and gradient buffers (their
-/// addresses and lengths) and which of them were needed.
+/// What a record of written outputs is about: the output buffer (its address and length)
+/// and which of its components were written.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct OutputKey {
-    values: (usize, usize),
-    grad: (usize, usize),
-    needs: u32,
+    buffer: (usize, usize),
+    components: u32,
+}
+
+impl OutputKey {
+    fn of(buffer: &[f64], components: u32) -> Self {
+        OutputKey {
+            buffer: (buffer.as_ptr() as usize, buffer.len()),
+            components,
+        }
+    }
+}
+
+/// With kept outputs: per work item (line × segment), the columns [a, b) it computed at the
+/// last call that wrote the buffer of `key`, packed as `a | b << 32`; the item's other
+/// outputs hold zeros there. [`UNKNOWN`] where nothing is known.
+#[derive(Debug, Default)]
+struct Record {
+    entries: Vec<AtomicU64>,
+    /// The buffer described (`None`: no record).
+    key: Option<OutputKey>,
+}
+
+impl Record {
+    /// Keep the record for a call writing `key` over `items` items, or start a new one.
+    fn check(&mut self, key: OutputKey, items: usize) {
+        if self.key == Some(key) && self.entries.len() == items {
+            return;
+        }
+        self.entries.clear();
+        self.entries.resize_with(items, || AtomicU64::new(UNKNOWN));
+        self.key = Some(key);
+    }
 }
 
 impl DirectEngine {
@@ -150,6 +185,7 @@ impl DirectEngine {
             offs,
             w,
             g,
+            packed: Vec::new(),
             isa: DirectIsa::detect(),
             segment: SEGMENT,
             skip_empty: true,
@@ -164,8 +200,8 @@ impl DirectEngine {
             output_sets: Vec::new(),
             active: None,
             keeps_outputs: false,
-            written: Vec::new(),
-            written_for: None,
+            written_v: Record::default(),
+            written_g: Record::default(),
         };
         engine.line_bases = (0..lines).map(|l| engine.line_base(l)).collect();
         engine
@@ -256,7 +292,8 @@ impl DirectEngine {
     /// sets offered before keep their items.
     pub fn set_segment(&mut self, segment: usize) {
         self.segment = segment.max(1);
-        self.written_for = None;
+        self.written_v.key = None;
+        self.written_g.key = None;
     }
 
     /// Work items per line (the record of written outputs has one entry per item).
@@ -495,14 +532,17 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
     }
 }
 
-/// Accumulate one block of `B` consecutive outputs starting at padded index `base`.
+/// Accumulate one block of `B` consecutive outputs starting at padded index `base`: the
+/// value (when `V`) and `NG` gradient components, whose weights `g` holds `NG` per pair.
+/// Components not computed cost nothing; each computed one takes the same operations in
+/// the same order whichever others are computed with it.
 ///
 /// # Safety
 /// Every window must lie in `p`: `base ≥ |off|` and `base + |off| + B ≤ p.len()` for every
-/// offset, and `g` must hold `D` weights per pair.
+/// offset, and `g` must hold `NG` weights per pair.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn block<const D: usize, const B: usize, const FMA: bool>(
+unsafe fn block<const V: bool, const NG: usize, const B: usize, const FMA: bool>(
     p: &[f64],
     base: usize,
     center: f64,
@@ -510,68 +550,100 @@ unsafe fn block<const D: usize, const B: usize, const FMA: bool>(
     w: &[f64],
     g: &[f64],
     outv: &mut [f64; B],
-    outg: &mut [[f64; B]; D],
+    outg: &mut [[f64; B]; NG],
 ) {
-    let c = &p[base..base + B];
-    for l in 0..B {
-        outv[l] = center * c[l];
+    if V {
+        let c = &p[base..base + B];
+        for l in 0..B {
+            outv[l] = center * c[l];
+        }
     }
     for gd in outg.iter_mut() {
         *gd = [0.0; B];
     }
     let pp = p.as_ptr();
     for (pi, (&off, &wk)) in offs.iter().zip(w).enumerate() {
-        // SAFETY: both windows lie in p, and g has D weights per pair (the caller's promise).
+        // SAFETY: both windows lie in p, and g has NG weights per pair (the caller's promise).
         let (lo, hi) = unsafe { (pp.offset(base as isize - off), pp.offset(base as isize + off)) };
-        let gk = unsafe { g.get_unchecked(pi * D..pi * D + D) };
+        let gk = unsafe { g.get_unchecked(pi * NG..pi * NG + NG) };
         for l in 0..B {
             // SAFETY: l < B, inside both windows.
             let (a, b) = unsafe { (*lo.add(l), *hi.add(l)) };
-            outv[l] = madd::<FMA>(wk, a + b, outv[l]);
-            for d in 0..D {
+            if V {
+                outv[l] = madd::<FMA>(wk, a + b, outv[l]);
+            }
+            for d in 0..NG {
                 outg[d][l] = madd::<FMA>(gk[d], a - b, outg[d][l]);
             }
         }
     }
 }
 
+/// What one call computes: whether the value, and which gradient components, with the
+/// gradient weights packed for them.
+struct Selection<'a> {
+    /// Compute \[ρ\] (when the variant computes values) and write it.
+    write_values: bool,
+    /// The gradient weights, `NG` per pair, component k for axis `axes[k]`.
+    g: &'a [f64],
+    /// The output axis of each computed gradient component (`None`: computed, not written;
+    /// only in the variant that computes every component).
+    axes: [Option<usize>; MAX_DIM],
+}
+
 /// Process one segment of a line: `len` outputs starting at padded index `base`, writing
-/// output index `out0` onwards.
+/// output index `out0` onwards. `D` is the grid's dimension.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn segment<const D: usize, const B: usize, const FMA: bool>(
+fn segment<const D: usize, const V: bool, const NG: usize, const B: usize, const FMA: bool>(
     e: &DirectEngine,
+    sel: &Selection<'_>,
     base: usize,
     len: usize,
     out0: usize,
     vals: OutPtr,
     grads: OutPtr,
-    want_v: bool,
-    want_g: &[bool],
 ) {
     let n = e.len;
     let mut j = 0;
     let mut bv = [0.0; B];
-    let mut bg = [[0.0; B]; D];
+    let mut bg = [[0.0; B]; NG];
+    let mut qv = [0.0; 4];
+    let mut qg = [[0.0; 4]; NG];
     let mut sv = [0.0; 1];
-    let mut sg = [[0.0; 1]; D];
+    let mut sg = [[0.0; 1]; NG];
+    let want_v = V && sel.write_values;
     // Every window of the segment's outputs lies in the padded array (its halo is as wide
-    // as the stencil), and the gradient weights are D per pair: `block`'s promise.
+    // as the stencil), and the gradient weights are NG per pair: `block`'s promise.
     assert!(base >= e.reach && base + len + e.reach <= e.padded.len());
-    assert!(e.g.len() == e.offs.len() * D && e.w.len() == e.offs.len());
+    assert!(sel.g.len() == e.offs.len() * NG && e.w.len() == e.offs.len());
+    assert!(sel.axes[..NG].iter().all(|a| a.is_none_or(|a| a < D)));
     while j < len {
-        let full = j + B <= len;
-        let width = if full { B } else { 1 };
+        // Blocks of B, then of 4 (one 256-bit vector) for the rest, then single outputs.
+        let width = if j + B <= len {
+            B
+        } else if B > 4 && j + 4 <= len {
+            4
+        } else {
+            1
+        };
         // SAFETY: asserted above for outputs base .. base + len, which contain this block.
         unsafe {
-            if full {
-                block::<D, B, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut bv, &mut bg);
-            } else {
-                block::<D, 1, FMA>(&e.padded, base + j, e.center, &e.offs, &e.w, &e.g, &mut sv, &mut sg);
+            let (p, c, o, w, g) = (&e.padded, e.center, &e.offs, &e.w, sel.g);
+            match width {
+                1 => block::<V, NG, 1, FMA>(p, base + j, c, o, w, g, &mut sv, &mut sg),
+                4 if B > 4 => block::<V, NG, 4, FMA>(p, base + j, c, o, w, g, &mut qv, &mut qg),
+                _ => block::<V, NG, B, FMA>(p, base + j, c, o, w, g, &mut bv, &mut bg),
             }
         }
+        let (ov, og): (&[f64], [&[f64]; NG]) = match width {
+            1 => (&sv, std::array::from_fn(|k| &sg[k][..])),
+            4 if B > 4 => (&qv, std::array::from_fn(|k| &qg[k][..])),
+            _ => (&bv, std::array::from_fn(|k| &bg[k][..])),
+        };
         // SAFETY: indices out0 + j .. out0 + j + width belong to this segment only, and
-        // segments are disjoint; buffers have length n and dim·n (checked in `apply`).
+        // segments are disjoint; buffers have length n and dim·n (checked in `apply`), and
+        // every written axis is below D (asserted).
         // In 1-D, copies of a fixed length in each branch, so that they compile to vector
         // stores rather than calls to memcpy (1.4x the speed at m = 31 on an AVX2 host); in
         // 2-D and 3-D that made the block loop itself twice as slow, so there the copies are
@@ -579,13 +651,11 @@ fn segment<const D: usize, const B: usize, const FMA: bool>(
         if D > 1 {
             unsafe {
                 if want_v {
-                    let dst = std::slice::from_raw_parts_mut(vals.0.add(out0 + j), width);
-                    dst.copy_from_slice(if full { &bv[..] } else { &sv[..] });
+                    std::slice::from_raw_parts_mut(vals.0.add(out0 + j), width).copy_from_slice(ov);
                 }
-                for d in 0..D {
-                    if want_g[d] {
-                        let dst = std::slice::from_raw_parts_mut(grads.0.add(d * n + out0 + j), width);
-                        dst.copy_from_slice(if full { &bg[d][..] } else { &sg[d][..] });
+                for (axis, out) in sel.axes.iter().zip(og) {
+                    if let Some(d) = *axis {
+                        std::slice::from_raw_parts_mut(grads.0.add(d * n + out0 + j), width).copy_from_slice(out);
                     }
                 }
             }
@@ -594,19 +664,19 @@ fn segment<const D: usize, const B: usize, const FMA: bool>(
         }
         unsafe {
             if want_v {
-                if full {
-                    std::slice::from_raw_parts_mut(vals.0.add(out0 + j), B).copy_from_slice(&bv);
-                } else {
-                    *vals.0.add(out0 + j) = sv[0];
+                match width {
+                    1 => *vals.0.add(out0 + j) = sv[0],
+                    4 if B > 4 => std::slice::from_raw_parts_mut(vals.0.add(out0 + j), 4).copy_from_slice(&qv),
+                    _ => std::slice::from_raw_parts_mut(vals.0.add(out0 + j), B).copy_from_slice(&bv),
                 }
             }
-            for d in 0..D {
-                if want_g[d] {
+            for k in 0..NG {
+                if let Some(d) = sel.axes[k] {
                     let at = grads.0.add(d * n + out0 + j);
-                    if full {
-                        std::slice::from_raw_parts_mut(at, B).copy_from_slice(&bg[d]);
-                    } else {
-                        *at = sg[d][0];
+                    match width {
+                        1 => *at = sg[k][0],
+                        4 if B > 4 => std::slice::from_raw_parts_mut(at, 4).copy_from_slice(&qg[k]),
+                        _ => std::slice::from_raw_parts_mut(at, B).copy_from_slice(&bg[k]),
                     }
                 }
             }
@@ -618,39 +688,38 @@ fn segment<const D: usize, const B: usize, const FMA: bool>(
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn segment_avx2<const D: usize, const B: usize>(
+unsafe fn segment_avx2<const D: usize, const V: bool, const NG: usize, const B: usize>(
     e: &DirectEngine,
+    sel: &Selection<'_>,
     base: usize,
     len: usize,
     out0: usize,
     vals: OutPtr,
     grads: OutPtr,
-    want_v: bool,
-    want_g: &[bool],
 ) {
-    segment::<D, B, true>(e, base, len, out0, vals, grads, want_v, want_g)
+    segment::<D, V, NG, B, true>(e, sel, base, len, out0, vals, grads)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn segment_avx512<const D: usize, const B: usize>(
+unsafe fn segment_avx512<const D: usize, const V: bool, const NG: usize, const B: usize>(
     e: &DirectEngine,
+    sel: &Selection<'_>,
     base: usize,
     len: usize,
     out0: usize,
     vals: OutPtr,
     grads: OutPtr,
-    want_v: bool,
-    want_g: &[bool],
 ) {
-    segment::<D, B, true>(e, base, len, out0, vals, grads, want_v, want_g)
+    segment::<D, V, NG, B, true>(e, sel, base, len, out0, vals, grads)
 }
 
 impl DirectEngine {
-    fn run<const D: usize, const B: usize, const W: usize>(
+    fn run<const D: usize, const V: bool, const NG: usize, const B: usize, const W: usize>(
         &self,
         needs: &Needs,
+        sel: &Selection<'_>,
         vals: OutPtr,
         grads: OutPtr,
         done: Option<&Done<'_>>,
@@ -661,11 +730,18 @@ impl DirectEngine {
         let nseg = self.segments_per_line();
         let items = lines * nseg;
         let isa = self.isa;
-        // The record of written outputs applies to the full item list only (`dispatch`).
-        let record = self.written_for.is_some().then_some(&self.written[..]);
-        let work = |line: usize, j0: usize, len: usize, item: Option<&AtomicU64>| {
+        // The records of written outputs apply to the full item list only (`dispatch`), each
+        // to the calls that write its buffer.
+        let record_v = (needs.values && self.written_v.key.is_some()).then_some(&self.written_v.entries[..]);
+        let record_g = (needs.count() > needs.values as usize && self.written_g.key.is_some())
+            .then_some(&self.written_g.entries[..]);
+        let work = |line: usize, j0: usize, len: usize, item: Option<usize>| {
             let out0 = line * last + j0;
-            let (a, b) = self.compute_segment::<D, B, W>(needs, vals, grads, line, j0, len, isa, item);
+            let (rv, rg) = (
+                record_v.zip(item).map(|(r, s)| &r[s]),
+                record_g.zip(item).map(|(r, s)| &r[s]),
+            );
+            let (a, b) = self.compute_segment::<D, V, NG, B, W>(needs, sel, vals, grads, line, j0, len, isa, rv, rg);
             if let Some(done) = done {
                 // SAFETY: this item has just written outputs out0 .. out0 + len (of every
                 // component) and no other item touches them; the buffers have length n and
@@ -685,7 +761,7 @@ impl DirectEngine {
         match self.active {
             None => (0..items).into_par_iter().with_min_len(min_len).for_each(|s| {
                 let j0 = (s % nseg) * seg;
-                work(s / nseg, j0, seg.min(last - j0), record.map(|r| &r[s]))
+                work(s / nseg, j0, seg.min(last - j0), Some(s))
             }),
             Some(k) => self.output_sets[k]
                 .par_iter()
@@ -695,21 +771,23 @@ impl DirectEngine {
     }
 
     /// Compute (or, with the skip, zero where the window is empty) the outputs `j0 .. j0 +
-    /// len` of `line`. With `written`, this item's entry of the record of kept outputs:
-    /// outputs it says are zero already and stay zero are not written again, and it is
-    /// updated to this call's computed range.
+    /// len` of `line`. With `written_v` (`written_g`), this item's entry of the record of
+    /// kept values (gradients): outputs it says are zero already and stay zero are not
+    /// written again, and it is updated to this call's computed range.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn compute_segment<const D: usize, const B: usize, const W: usize>(
+    fn compute_segment<const D: usize, const V: bool, const NG: usize, const B: usize, const W: usize>(
         &self,
         needs: &Needs,
+        sel: &Selection<'_>,
         vals: OutPtr,
         grads: OutPtr,
         line: usize,
         j0: usize,
         len: usize,
         isa: DirectIsa,
-        written: Option<&AtomicU64>,
+        written_v: Option<&AtomicU64>,
+        written_g: Option<&AtomicU64>,
     ) -> (usize, usize) {
         let last = *self.shape.last().unwrap();
         {
@@ -722,33 +800,30 @@ impl DirectEngine {
             } else {
                 (j0, j0 + len)
             };
-            // Of the outputs to zero, those the last call computed (the others are zero in
-            // the buffers already when the record says so).
-            let (was_a, was_b) = match written {
+            // Of the outputs to zero, those the last call that wrote them computed (the others
+            // are zero in the buffers already when the record says so).
+            let was = |written: Option<&AtomicU64>| match written {
                 Some(w) => {
                     let v = w.load(Ordering::Relaxed);
+                    let (na, nb) = if a < b { (a, b) } else { (j0, j0) };
+                    w.store(na as u64 | (nb as u64) << 32, Ordering::Relaxed);
                     (v as u32 as usize, (v >> 32) as usize)
                 }
                 None => (0, usize::MAX),
             };
-            if let Some(w) = written {
-                let (na, nb) = if a < b { (a, b) } else { (j0, j0) };
-                w.store(na as u64 | (nb as u64) << 32, Ordering::Relaxed);
-            }
+            let (was_v, was_g) = (was(written_v), was(written_g));
             let zero = |from: usize, to: usize| {
-                let (from, to) = (from.max(was_a), to.min(was_b));
-                if from >= to {
-                    return;
-                }
                 // SAFETY: as in `segment`: this item's output indices only.
                 unsafe {
-                    if needs.values {
-                        std::slice::from_raw_parts_mut(vals.0.add(line * last + from), to - from).fill(0.0);
+                    let (f, t) = (from.max(was_v.0), to.min(was_v.1));
+                    if needs.values && f < t {
+                        std::slice::from_raw_parts_mut(vals.0.add(line * last + f), t - f).fill(0.0);
                     }
+                    let (f, t) = (from.max(was_g.0), to.min(was_g.1));
                     for (d, &want) in needs.grad.iter().enumerate() {
-                        if want {
-                            let at = d * self.len + line * last + from;
-                            std::slice::from_raw_parts_mut(grads.0.add(at), to - from).fill(0.0);
+                        if want && f < t {
+                            let at = d * self.len + line * last + f;
+                            std::slice::from_raw_parts_mut(grads.0.add(at), t - f).fill(0.0);
                         }
                     }
                 }
@@ -766,48 +841,41 @@ impl DirectEngine {
                 // run time (`DirectIsa::detect`). The AVX-512 blocks (W) are twice as long (as
                 // many vector accumulators); every output's operations are the same.
                 DirectIsa::Avx512 => {
-                    unsafe { segment_avx512::<D, W>(self, base, n, out0, vals, grads, needs.values, &needs.grad) };
+                    unsafe { segment_avx512::<D, V, NG, W>(self, sel, base, n, out0, vals, grads) };
                     return (a, b);
                 }
                 DirectIsa::Avx2 => {
-                    unsafe { segment_avx2::<D, B>(self, base, n, out0, vals, grads, needs.values, &needs.grad) };
+                    unsafe { segment_avx2::<D, V, NG, B>(self, sel, base, n, out0, vals, grads) };
                     return (a, b);
                 }
                 DirectIsa::Scalar => {}
             }
             let _ = isa;
-            segment::<D, B, false>(self, base, n, out0, vals, grads, needs.values, &needs.grad);
+            segment::<D, V, NG, B, false>(self, sel, base, n, out0, vals, grads);
             (a, b)
         }
     }
 }
 
 impl DirectEngine {
-    /// Keep the record of written outputs if this call writes the same buffers with the same
-    /// needs as the last one, over every item, and the caller keeps its buffers; start a new
-    /// one (nothing known) when only the first two fail; drop it otherwise.
+    /// Keep each record of written outputs (of the values, of the gradients) if this call
+    /// writes the same buffer with the same components as the last call that wrote it, over
+    /// every item, and the caller keeps its buffers; start a new one (nothing known)
+    /// otherwise. A call that does not write a buffer leaves it, and its record, alone.
     fn check_record(&mut self, needs: &Needs, values: &[f64], grad: &[f64]) {
         if !self.keeps_outputs || self.active.is_some() {
-            self.written_for = None;
-            return;
-        }
-        let mask = needs
-            .grad
-            .iter()
-            .enumerate()
-            .fold(needs.values as u32, |m, (d, &g)| m | (g as u32) << (d + 1));
-        let key = OutputKey {
-            values: (values.as_ptr() as usize, values.len()),
-            grad: (grad.as_ptr() as usize, grad.len()),
-            needs: mask,
-        };
-        if self.written_for == Some(key) {
+            self.written_v.key = None;
+            self.written_g.key = None;
             return;
         }
         let items = self.len / *self.shape.last().unwrap() * self.segments_per_line();
-        self.written.clear();
-        self.written.resize_with(items, || AtomicU64::new(UNKNOWN));
-        self.written_for = Some(key);
+        if needs.values {
+            self.written_v.check(OutputKey::of(values, 1), items);
+        }
+        let mask = needs.grad.iter().enumerate().fold(0, |m, (d, &g)| m | (g as u32) << d);
+        if mask != 0 {
+            self.written_g.check(OutputKey::of(grad, mask), items);
+        }
     }
 
     fn dispatch(
@@ -836,18 +904,85 @@ impl DirectEngine {
         self.check_record(needs, values, grad);
         let vals = OutPtr(values.as_mut_ptr());
         let grads = OutPtr(grad.as_mut_ptr());
-        // Blocks of B outputs (W with AVX-512).
-        match self.dim {
-            1 => self.run::<1, 12, 32>(needs, vals, grads, done),
-            2 => self.run::<2, 8, 16>(needs, vals, grads, done),
-            3 => self.run::<3, 8, 16>(needs, vals, grads, done),
-            4 => self.run::<4, 4, 8>(needs, vals, grads, done),
-            5 => self.run::<5, 4, 8>(needs, vals, grads, done),
-            6 => self.run::<6, 4, 8>(needs, vals, grads, done),
-            7 => self.run::<7, 4, 8>(needs, vals, grads, done),
-            8 => self.run::<8, 4, 8>(needs, vals, grads, done),
-            d => unreachable!("grid dimension {d} exceeds MAX_DIM"),
+        // In up to three dimensions, only the needed components are computed (with the
+        // gradient weights packed for the needed axes); otherwise every component is, and
+        // only the needed ones are written.
+        let mut axes_wanted = [0usize; MAX_DIM];
+        let mut ng = 0;
+        for d in (0..self.dim).filter(|&d| needs.grad[d]) {
+            axes_wanted[ng] = d;
+            ng += 1;
         }
+        let wanted = &axes_wanted[..ng];
+        let select = self.dim <= 3 && (!needs.values || ng < self.dim) && self.offs.len() * ng <= PACKED_LIMIT;
+        if select && ng < self.dim {
+            self.pack_gradient_weights(wanted);
+        }
+        let mut axes = [None; MAX_DIM];
+        let g: &[f64] = if select {
+            for (k, &d) in wanted.iter().enumerate() {
+                axes[k] = Some(d);
+            }
+            match self.packed.iter().find(|(axes, _)| axes[..] == wanted[..]) {
+                Some((_, g)) if ng < self.dim => g,
+                _ => &self.g,
+            }
+        } else {
+            for (d, a) in axes.iter_mut().enumerate().take(self.dim) {
+                *a = needs.grad[d].then_some(d);
+            }
+            &self.g
+        };
+        let sel = Selection {
+            write_values: needs.values,
+            g,
+            axes,
+        };
+        // Blocks of B outputs (W with AVX-512): about six to eight vector accumulators in
+        // all, so that the fused multiply-adds of a pair overlap.
+        macro_rules! run {
+            ($d:literal, $v:literal, $ng:literal, $b:literal, $w:literal) => {
+                self.run::<$d, $v, $ng, $b, $w>(needs, &sel, vals, grads, done)
+            };
+        }
+        match (self.dim, select, needs.values, ng) {
+            (1, true, false, 1) => run!(1, false, 1, 24, 48),
+            (1, true, true, 0) => run!(1, true, 0, 24, 48),
+            (2, true, false, 2) => run!(2, false, 2, 12, 24),
+            (2, true, true, 1) => run!(2, true, 1, 12, 24),
+            (2, true, false, 1) => run!(2, false, 1, 24, 48),
+            (2, true, true, 0) => run!(2, true, 0, 24, 48),
+            (3, true, false, 3) => run!(3, false, 3, 8, 16),
+            (3, true, true, 2) => run!(3, true, 2, 8, 16),
+            (3, true, false, 2) => run!(3, false, 2, 12, 24),
+            (3, true, true, 1) => run!(3, true, 1, 12, 24),
+            (3, true, false, 1) => run!(3, false, 1, 24, 48),
+            (3, true, true, 0) => run!(3, true, 0, 24, 48),
+            (1, ..) => run!(1, true, 1, 12, 32),
+            (2, ..) => run!(2, true, 2, 8, 16),
+            (3, ..) => run!(3, true, 3, 8, 16),
+            (4, ..) => run!(4, true, 4, 4, 8),
+            (5, ..) => run!(5, true, 5, 4, 8),
+            (6, ..) => run!(6, true, 6, 4, 8),
+            (7, ..) => run!(7, true, 7, 4, 8),
+            (8, ..) => run!(8, true, 8, 4, 8),
+            (d, ..) => unreachable!("grid dimension {d} exceeds MAX_DIM"),
+        }
+    }
+
+    /// Keep the gradient weights of the axes `wanted` (in order), packed `wanted.len()` per
+    /// pair, among the packed sets (a handful at most: one per distinct request).
+    fn pack_gradient_weights(&mut self, wanted: &[usize]) {
+        if self.packed.iter().any(|(axes, _)| axes[..] == wanted[..]) {
+            return;
+        }
+        let dim = self.dim;
+        let g = self
+            .g
+            .chunks_exact(dim)
+            .flat_map(|pair| wanted.iter().map(move |&d| pair[d]))
+            .collect();
+        self.packed.push((wanted.to_vec(), g));
     }
 }
 
