@@ -116,6 +116,12 @@ pub trait FluxDerivatives: Send + Sync {
     /// the inputs \[ρ\] = `rho`, ∇\[ρ\] = `grad`. A non-finite value (f not differentiable
     /// there) is replaced by difference quotients of f by the estimate.
     fn eval_block(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]);
+    /// Whether the derivatives read only the coordinates (not t, \[ρ\] or ∇\[ρ\]): f is then
+    /// affine in ρ and ∇ρ with coefficients fixed in time, and the stable step is the same at
+    /// every time. The default, false, claims nothing.
+    fn reads_only_x(&self) -> bool {
+        false
+    }
 }
 
 /// The derivatives of a flux given point by point as a Rust closure

@@ -812,6 +812,10 @@ pub fn solve_on<C: Comm, R>(
         .map(|d| StabilityEstimator::new(sys.semi(), &options.tableau, d.clone(), problem.flux.clone()));
     let (first_estimate, mut stable_dt, mut stable_dt_min) =
         stability_start(resume, || estimator.as_ref().map(|e| comm.estimate(e, sys.semi(), 0.0)));
+    // Where ∂f/∂ρ and ∂f/∂(∇ρ) depend on x alone (and were finite everywhere at t = 0), every
+    // re-estimate would return the first one: none is made.
+    let frozen =
+        estimator.as_ref().is_some_and(|e| e.frozen()) && first_estimate.as_ref().is_some_and(|s| s.non_finite == 0);
     // The step the stability estimate allows (c·ε when f does not depend on ρ at all).
     let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
         let (Some(c), Some(d)) = (cfl, sd) else {
@@ -1103,7 +1107,7 @@ pub fn solve_on<C: Comm, R>(
             );
         }
         if let (Some(e), Some(_)) = (&estimator, cfl) {
-            if steps % options.reestimate_every.max(1) == 0 && !last_step {
+            if steps % options.reestimate_every.max(1) == 0 && !last_step && !frozen {
                 let d = comm.estimate(e, sys.semi(), t).dt;
                 stable_dt = Some(d);
                 stable_dt_min = stable_dt_min.map(|m| m.min(d));

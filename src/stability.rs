@@ -200,6 +200,13 @@ pub struct StabilityEstimator {
 }
 
 impl StabilityEstimator {
+    /// Whether every estimate is the same: the derivatives read only the coordinates
+    /// ([`FluxDerivatives::reads_only_x`]). (The difference quotients that replace
+    /// non-finite derivatives read the state; the caller checks that none were needed.)
+    pub fn frozen(&self) -> bool {
+        self.derivatives.reads_only_x()
+    }
+
     /// Precompute what does not depend on the state.
     pub fn new(
         semi: &SemiDiscrete,

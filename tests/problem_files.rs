@@ -190,3 +190,39 @@ cfl = 0.5
     let sol = solve(&closures, &disc, &options).unwrap();
     approx::assert_relative_eq!(sol.stable.unwrap().dt, from_file.dt, max_relative = 1e-12);
 }
+
+#[test]
+fn derivatives_that_read_only_the_coordinates_are_recognised() {
+    // The stable step is then the same at every time, and the run does not re-estimate it;
+    // a derivative that reads t, rho or a gradient component must keep the re-estimates.
+    use kpde::problem::load::{load_file, load_str, Overrides};
+    let ov = Overrides::default();
+    for (file, only_x) in [
+        ("problems/transport_rotation_2d.kpde", true),
+        ("problems/transport_3d.kpde", true),
+        ("problems/lyapunov_pendulum_2d.kpde", true),
+        ("problems/burgers.kpde", false),
+        ("problems/hamilton_jacobi_2d.kpde", false),
+        ("problems/eikonal_2d.kpde", false),
+    ] {
+        let l = load_file(std::path::Path::new(file), &ov).unwrap();
+        let d = l.problem.derivatives.as_ref().expect("symbolic derivatives");
+        assert_eq!(d.reads_only_x(), only_x, "{file}");
+    }
+    let text = std::fs::read_to_string("problems/transport_periodic_1d.kpde").unwrap();
+    for (f, only_x) in [
+        ("(1 + x^2)*rho_x", true),
+        ("t*rho_x", false),
+        ("rho_x + 0*rho", true),
+        ("sin(rho)*rho_x", false),
+    ] {
+        let changed = text.replace("f       = \"rho_x\"", &format!("f       = \"{f}\""));
+        assert_ne!(changed, text, "the file's f line changed");
+        let l = load_str(&changed, "test.kpde", &ov).unwrap();
+        assert_eq!(
+            l.problem.derivatives.as_ref().unwrap().reads_only_x(),
+            only_x,
+            "f = {f}"
+        );
+    }
+}

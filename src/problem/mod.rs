@@ -233,4 +233,7 @@ impl FluxDerivatives for crate::expr::Program {
     fn eval_block(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]) {
         self.eval(t, x, rho, grad, outs);
     }
+    fn reads_only_x(&self) -> bool {
+        !self.uses_t() && self.inputs().iter().all(|s| matches!(s, crate::expr::Slot::X(_)))
+    }
 }
