@@ -242,6 +242,12 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
     let (mut dt_out, mut steps_out) = (None, None);
     match &estimate {
         Ok(st) => {
+            // As the solver decides (src/solve.rs): no re-estimates when they would all
+            // return this one.
+            let frozen = p
+                .derivatives
+                .as_ref()
+                .is_some_and(|d| crate::stability::frozen(&**d, st));
             put("stable step", stable_text(st, l.eps, &l.scheme_name));
             if st.non_finite > 0 {
                 put(
@@ -262,8 +268,13 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
                 TimeStep::Cfl(c) => (
                     base(c),
                     format!(
-                        "dt = {:.6e} (cfl {c} × stable step; re-estimated every 10 steps)",
-                        base(c)
+                        "dt = {:.6e} (cfl {c} × stable step; {})",
+                        base(c),
+                        if frozen {
+                            "not re-estimated: the derivatives of f depend on x only"
+                        } else {
+                            "re-estimated every 10 steps"
+                        }
                     ),
                 ),
                 TimeStep::Adaptive { cfl, rtol, atol } => (

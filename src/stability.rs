@@ -181,6 +181,13 @@ pub fn symbol_maxima(st: &Stencil) -> (f64, Vec<f64>) {
     (sigma0, sigma)
 }
 
+/// Whether every estimate equals `first`, the one at t = 0: the derivatives read only the
+/// coordinates ([`FluxDerivatives::reads_only_x`]) and were finite everywhere (the
+/// difference quotients that replace non-finite ones read the state).
+pub fn frozen(derivatives: &dyn FluxDerivatives, first: &StableStep) -> bool {
+    first.non_finite == 0 && derivatives.reads_only_x()
+}
+
 /// Estimates the stable step as the solution evolves: the stencil symbols and the method's
 /// stability extents are computed once; each [`estimate`](Self::estimate) evaluates ∂f/∂ρ and
 /// ∂f/∂(∇ρ) over the current state.
@@ -200,11 +207,9 @@ pub struct StabilityEstimator {
 }
 
 impl StabilityEstimator {
-    /// Whether every estimate is the same: the derivatives read only the coordinates
-    /// ([`FluxDerivatives::reads_only_x`]). (The difference quotients that replace
-    /// non-finite derivatives read the state; the caller checks that none were needed.)
-    pub fn frozen(&self) -> bool {
-        self.derivatives.reads_only_x()
+    /// Whether every later estimate would equal `first` ([`frozen`]).
+    pub fn frozen(&self, first: &StableStep) -> bool {
+        frozen(&*self.derivatives, first)
     }
 
     /// Precompute what does not depend on the state.
