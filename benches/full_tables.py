@@ -101,7 +101,7 @@ lines = [
     "",
     f"{len(rows)} of the paper's {paper_entries} entries; summed wall time {total:.0f} s "
     f"({total / 60:.1f} min). dt = 0.05 eps. Written by `python3 benches/full_tables.py` "
-    "from the kept entries in docs/tables-3-4-full/series-{a,b}/entries/.",
+    f"from the kept entries in {root}/series-{{a,b}}/entries/.",
     "",
     *([note, ""] if note else []),
     "| series | h | eps | linf_error | paper | ratio | wall s |",
