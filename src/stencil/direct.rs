@@ -10,8 +10,14 @@
 //! blocks ([`DirectIsa`]). The AVX2 and AVX-512 builds perform the same fused operations
 //! on every output in the same order, so their results are bitwise equal (tested).
 //!
+//! In up to three dimensions only the requested components are accumulated: each request
+//! (the value, and which gradient axes) has its own block loop, with the gradient weights
+//! of the requested axes packed together; in more, every component is and only the
+//! requested ones are stored.
+//!
 //! Every output is computed by the same sequence of operations whatever the block and
-//! thread decomposition, so results are bitwise reproducible across thread counts.
+//! thread decomposition and whichever other components are computed with it, so results
+//! are bitwise reproducible across thread counts and requests.
 
 use super::{ConvolutionEngine, Done, Needs, OutPtr, Source, Stencil, Stored};
 use crate::grid::{Grid, GridBox, MAX_DIM};
