@@ -189,7 +189,20 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         },
     );
     let yes = |b: bool| if b { "yes" } else { "no" };
-    let mut conv = vec![format!("[rho] {}", yes(l.flux.slots.contains(&Slot::Rho)))];
+    // [ρ] that f does not read is still computed where the run reads it (src/solve.rs): on
+    // the evaluation at each step's start, for the errors, the guards and the snapshots.
+    let observed = p.exact.is_some()
+        || l.output.is_some()
+        || l.guards.edge != crate::guards::GuardAction::Off
+        || l.guards.smoothness != crate::guards::GuardAction::Off;
+    let rho = if l.flux.slots.contains(&Slot::Rho) {
+        "yes".to_string()
+    } else if observed {
+        "no (only at each step's start, for the error, guards or snapshots)".to_string()
+    } else {
+        "no".to_string()
+    };
+    let mut conv = vec![format!("[rho] {rho}")];
     for d in 0..dim {
         conv.push(format!(
             "d{}[rho] {}",
