@@ -154,7 +154,7 @@ fn check_shows_the_derived_information() {
         "m = 7 (eps/h = 8.000), 15 taps",
         "f             0.5*rho_x",
         "f reads       rho_x",
-        "[rho] no, dx[rho] yes  (1 of 2 needed)",
+        "[rho] no (only at each step's start, for the error, guards or snapshots), dx[rho] yes  (1 of 2 needed)",
         "df/drho       0",
         "df/drho_x     0.5",
         "stable step",
