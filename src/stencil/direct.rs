@@ -944,8 +944,10 @@ impl DirectEngine {
             g,
             axes,
         };
-        // Blocks of B outputs (W with AVX-512): about six to eight vector accumulators in
-        // all, so that the fused multiply-adds of a pair overlap.
+        // Blocks of B outputs (W with AVX-512): about six to nine vector accumulators in
+        // all, so that the fused multiply-adds of a pair overlap. (3-D with three components:
+        // blocks of 12, nine accumulators, 5–7 % faster than 8 on a Zen 3 host,
+        // `segment_tuning 5 grad`; 2-D's gradient loop gained nothing from 16 over 12.)
         macro_rules! run {
             ($d:literal, $v:literal, $ng:literal, $b:literal, $w:literal) => {
                 self.run::<$d, $v, $ng, $b, $w>(needs, &sel, vals, grads, done)
@@ -958,8 +960,8 @@ impl DirectEngine {
             (2, true, true, 1) => run!(2, true, 1, 12, 24),
             (2, true, false, 1) => run!(2, false, 1, 24, 48),
             (2, true, true, 0) => run!(2, true, 0, 24, 48),
-            (3, true, false, 3) => run!(3, false, 3, 8, 16),
-            (3, true, true, 2) => run!(3, true, 2, 8, 16),
+            (3, true, false, 3) => run!(3, false, 3, 12, 24),
+            (3, true, true, 2) => run!(3, true, 2, 12, 24),
             (3, true, false, 2) => run!(3, false, 2, 12, 24),
             (3, true, true, 1) => run!(3, true, 1, 12, 24),
             (3, true, false, 1) => run!(3, false, 1, 24, 48),
