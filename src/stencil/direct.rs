@@ -947,7 +947,10 @@ impl DirectEngine {
         // Blocks of B outputs (W with AVX-512): about six to nine vector accumulators in
         // all, so that the fused multiply-adds of a pair overlap. (3-D with three components:
         // blocks of 12, nine accumulators, 5–7 % faster than 8 on a Zen 3 host,
-        // `segment_tuning 5 grad`; 2-D's gradient loop gained nothing from 16 over 12.)
+        // `segment_tuning 5 grad`; 2-D's gradient loop gained nothing from 16 over 12. 2-D
+        // with every component: 12 rather than 8, 5–9 % faster at m = 4 … 32 there,
+        // `segment_tuning 5`; the AVX-512 length stays the 16 measured on such a host. 3-D
+        // with every component stays at 8: 12 was 1.5x slower, its 12 accumulators spill.)
         macro_rules! run {
             ($d:literal, $v:literal, $ng:literal, $b:literal, $w:literal) => {
                 self.run::<$d, $v, $ng, $b, $w>(needs, &sel, vals, grads, done)
@@ -967,7 +970,7 @@ impl DirectEngine {
             (3, true, false, 1) => run!(3, false, 1, 24, 48),
             (3, true, true, 0) => run!(3, true, 0, 24, 48),
             (1, ..) => run!(1, true, 1, 12, 32),
-            (2, ..) => run!(2, true, 2, 8, 16),
+            (2, ..) => run!(2, true, 2, 12, 16),
             (3, ..) => run!(3, true, 3, 8, 16),
             (4, ..) => run!(4, true, 4, 4, 8),
             (5, ..) => run!(5, true, 5, 4, 8),
