@@ -814,10 +814,11 @@ pub fn solve_on<C: Comm, R>(
         stability_start(resume, || estimator.as_ref().map(|e| comm.estimate(e, sys.semi(), 0.0)));
     // Where ∂f/∂ρ and ∂f/∂(∇ρ) depend on x alone (and were finite everywhere at t = 0), every
     // re-estimate would return the first one: none is made.
-    let frozen = estimator
+    let frozen = problem
+        .derivatives
         .as_ref()
         .zip(first_estimate.as_ref())
-        .is_some_and(|(e, s)| e.frozen(s));
+        .is_some_and(|(d, s)| crate::stability::frozen(&**d, s));
     // The step the stability estimate allows (c·ε when f does not depend on ρ at all).
     let stable_cap = |sd: Option<f64>| -> Result<f64, SolveError> {
         let (Some(c), Some(d)) = (cfl, sd) else {

@@ -207,11 +207,6 @@ pub struct StabilityEstimator {
 }
 
 impl StabilityEstimator {
-    /// Whether every later estimate would equal `first` ([`frozen`]).
-    pub fn frozen(&self, first: &StableStep) -> bool {
-        frozen(&*self.derivatives, first)
-    }
-
     /// Precompute what does not depend on the state.
     pub fn new(
         semi: &SemiDiscrete,

@@ -642,11 +642,6 @@ fn segment<const D: usize, const V: bool, const NG: usize, const B: usize, const
                 _ => block::<V, NG, B, FMA>(p, base + j, c, o, w, g, &mut bv, &mut bg),
             }
         }
-        let (ov, og): (&[f64], [&[f64]; NG]) = match width {
-            1 => (&sv, std::array::from_fn(|k| &sg[k][..])),
-            4 if B > 4 => (&qv, std::array::from_fn(|k| &qg[k][..])),
-            _ => (&bv, std::array::from_fn(|k| &bg[k][..])),
-        };
         // SAFETY: indices out0 + j .. out0 + j + width belong to this segment only, and
         // segments are disjoint; buffers have length n and dim·n (checked in `apply`), and
         // every written axis is below D (asserted).
@@ -655,6 +650,11 @@ fn segment<const D: usize, const V: bool, const NG: usize, const B: usize, const
         // 2-D and 3-D that made the block loop itself twice as slow, so there the copies are
         // of the block's width.
         if D > 1 {
+            let (ov, og): (&[f64], [&[f64]; NG]) = match width {
+                1 => (&sv, std::array::from_fn(|k| &sg[k][..])),
+                4 if B > 4 => (&qv, std::array::from_fn(|k| &qg[k][..])),
+                _ => (&bv, std::array::from_fn(|k| &bg[k][..])),
+            };
             unsafe {
                 if want_v {
                     std::slice::from_raw_parts_mut(vals.0.add(out0 + j), width).copy_from_slice(ov);
@@ -739,8 +739,8 @@ impl DirectEngine {
         // The records of written outputs apply to the full item list only (`dispatch`), each
         // to the calls that write its buffer.
         let record_v = (needs.values && self.written_v.key.is_some()).then_some(&self.written_v.entries[..]);
-        let record_g = (needs.count() > needs.values as usize && self.written_g.key.is_some())
-            .then_some(&self.written_g.entries[..]);
+        let record_g =
+            (needs.grad.contains(&true) && self.written_g.key.is_some()).then_some(&self.written_g.entries[..]);
         let work = |line: usize, j0: usize, len: usize, item: Option<usize>| {
             let out0 = line * last + j0;
             let (rv, rg) = (
@@ -807,8 +807,9 @@ impl DirectEngine {
                 (j0, j0 + len)
             };
             // Of the outputs to zero, those the last call that wrote them computed (the others
-            // are zero in the buffers already when the record says so).
-            let was = |written: Option<&AtomicU64>| match written {
+            // are zero in the buffers already when the record says so): each record's entry
+            // is read and replaced by this call's range.
+            let swap_record = |written: Option<&AtomicU64>| match written {
                 Some(w) => {
                     let v = w.load(Ordering::Relaxed);
                     let (na, nb) = if a < b { (a, b) } else { (j0, j0) };
@@ -817,7 +818,7 @@ impl DirectEngine {
                 }
                 None => (0, usize::MAX),
             };
-            let (was_v, was_g) = (was(written_v), was(written_g));
+            let (was_v, was_g) = (swap_record(written_v), swap_record(written_g));
             let zero = |from: usize, to: usize| {
                 // SAFETY: as in `segment`: this item's output indices only.
                 unsafe {
@@ -921,24 +922,18 @@ impl DirectEngine {
         }
         let wanted = &axes_wanted[..ng];
         let select = self.dim <= 3 && (!needs.values || ng < self.dim) && self.offs.len() * ng <= PACKED_LIMIT;
-        if select && ng < self.dim {
-            self.pack_gradient_weights(wanted);
-        }
+        let packed = (select && ng < self.dim).then(|| self.packed_gradient_weights(wanted));
+        let g: &[f64] = packed.map_or(&self.g, |k| &self.packed[k].1);
         let mut axes = [None; MAX_DIM];
-        let g: &[f64] = if select {
-            for (k, &d) in wanted.iter().enumerate() {
-                axes[k] = Some(d);
-            }
-            match self.packed.iter().find(|(axes, _)| axes[..] == wanted[..]) {
-                Some((_, g)) if ng < self.dim => g,
-                _ => &self.g,
+        if select {
+            for (a, &d) in axes.iter_mut().zip(wanted) {
+                *a = Some(d);
             }
         } else {
             for (d, a) in axes.iter_mut().enumerate().take(self.dim) {
                 *a = needs.grad[d].then_some(d);
             }
-            &self.g
-        };
+        }
         let sel = Selection {
             write_values: needs.values,
             g,
@@ -981,11 +976,12 @@ impl DirectEngine {
         }
     }
 
-    /// Keep the gradient weights of the axes `wanted` (in order), packed `wanted.len()` per
-    /// pair, among the packed sets (a handful at most: one per distinct request).
-    fn pack_gradient_weights(&mut self, wanted: &[usize]) {
-        if self.packed.iter().any(|(axes, _)| axes[..] == wanted[..]) {
-            return;
+    /// The index in `packed` of the gradient weights of the axes `wanted` (in order), packed
+    /// `wanted.len()` per pair; made on the first request (a handful at most: one per
+    /// distinct request).
+    fn packed_gradient_weights(&mut self, wanted: &[usize]) -> usize {
+        if let Some(k) = self.packed.iter().position(|(axes, _)| axes[..] == wanted[..]) {
+            return k;
         }
         let dim = self.dim;
         let g = self
@@ -994,6 +990,7 @@ impl DirectEngine {
             .flat_map(|pair| wanted.iter().map(move |&d| pair[d]))
             .collect();
         self.packed.push((wanted.to_vec(), g));
+        self.packed.len() - 1
     }
 }
 
