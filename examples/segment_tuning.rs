@@ -2,11 +2,11 @@
 //! speed, measured in one process with the sizes interleaved (so the machine's drifting
 //! load hits them alike): best of the rounds per size, for 2-D and 3-D grids and several m.
 //!
-//!     cargo run --release --example segment_tuning [-- ROUNDS [grad]]
+//!     cargo run --release --example segment_tuning [-- ROUNDS [grad|value]]
 //!
 //! With `grad`, the engine is asked for the gradient only (as for an f that reads ∇ρ but not
-//! ρ, on the inner stages of a step): 3 operations a pair (a subtract, one fused multiply-add
-//! per axis in 2-D) instead of 5 with the value.
+//! ρ, on the inner stages of a step); with `value`, for [ρ] only (as at a step's start when f
+//! reads only ∇ρ: the error, the guards and the snapshots read [ρ]).
 //!
 //! The results do not depend on the length (each output's operations are the same); this
 //! only chooses the default.
@@ -17,7 +17,12 @@ use std::time::{Duration, Instant};
 
 fn main() {
     let rounds: usize = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(7);
-    let grad_only = std::env::args().nth(2).is_some_and(|a| a == "grad");
+    let mode = std::env::args().nth(2).unwrap_or_default();
+    let (values, grads) = match mode.as_str() {
+        "grad" => (false, true),
+        "value" => (true, false),
+        _ => (true, true),
+    };
     let sizes = [128usize, 256, 512, 1024];
     for (dim, h, ms) in [
         (2usize, 2f64.powi(-8), &[4usize, 8, 16, 32][..]),
@@ -39,8 +44,8 @@ fn main() {
             let mut e = DirectEngine::new(&grid, &st);
             let (mut v, mut g) = (vec![0.0; n], vec![0.0; dim * n]);
             let needs = Needs {
-                values: !grad_only,
-                grad: vec![true; dim],
+                values,
+                grad: vec![grads; dim],
             };
             let mut best = vec![Duration::MAX; sizes.len()];
             for _ in 0..rounds {
