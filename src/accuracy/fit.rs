@@ -147,6 +147,23 @@ pub fn fit_constants(data: &[(f64, f64, f64)], a: f64, b: f64, c: f64, free_b: b
     Some(fit_of(p, cst, &data))
 }
 
+/// Fit C₁ alone, with C₂ and the exponents held: the model C₁ ε^a + `c2` h^b / ε^c.
+pub fn fit_c1(data: &[(f64, f64, f64)], a: f64, c2: f64, b: f64, c: f64) -> Option<ErrorFit> {
+    let data: Vec<(f64, f64, f64)> = data.iter().copied().filter(|d| d.2 > 0.0 && d.2.is_finite()).collect();
+    if data.is_empty() || !(c2 > 0.0 && c2.is_finite()) {
+        return None;
+    }
+    let mut best: Option<(Vec<f64>, f64)> = None;
+    for l1 in [0.0, 5.0, -5.0] {
+        let (p, cst) = levenberg_marquardt(vec![l1, a, c2.ln(), b, c], &data, &[0]);
+        if best.as_ref().is_none_or(|(_, bc)| cst < *bc) {
+            best = Some((p, cst));
+        }
+    }
+    let (p, cst) = best?;
+    Some(fit_of(p, cst, &data))
+}
+
 fn fit_of(p: Vec<f64>, cst: f64, data: &[(f64, f64, f64)]) -> ErrorFit {
     let residuals: Vec<f64> = data.iter().map(|&(h, eps, e)| e.ln() - model_log(&p, h, eps)).collect();
     ErrorFit {

@@ -6,8 +6,8 @@
 //! fine. After each, the constants C₁, C₂ of C₁ ε^a + C₂ h^b / ε^c are fitted to the
 //! pilots of the last two levels, with the exponents held (a from the kernel's order as
 //! in [`super::model_a`] less 0.3, which gives the paper's 3.2 for order 4; b = 3.8 and
-//! c = 4.4 from the paper's fit), and the cheapest (h, ε) meeting the tolerance under that
-//! model is found. The next, finer level is solved only while it would cost at most an
+//! c = 4.4 from the paper's fit) and bounded as [`constrain`] says, and the cheapest (h, ε)
+//! meeting the tolerance under that model is found. The next, finer level is solved only while it would cost at most an
 //! eighth of that choice: the pilots stay a small share of the run and the last step of
 //! extrapolation stays short.
 //!
@@ -16,7 +16,7 @@
 //! (grid points × the cheaper engine's work per point × right-hand sides) and turned into
 //! seconds by the pilots' own measured rate.
 
-use super::fit::{fit_constants, ErrorFit};
+use super::fit::{fit_c1, fit_constants, ErrorFit};
 use super::{estimate, solve_at, RunResult};
 use crate::integrate::TimeStep;
 use crate::problem::Problem;
@@ -285,6 +285,70 @@ fn fit_grid(p: &Problem, h: f64) -> Option<f64> {
         .then_some(h)
 }
 
+/// How much of a pilot's error a change of h at one ε may hide beside the h-term (the
+/// errors are maxima over grids that differ, so they are not exactly additive): 10 %, twice
+/// the largest spread seen between same-ε pilots whose h-term is otherwise invisible
+/// (eikonal_2d, 4.8 %).
+pub const PAIR_SLACK: f64 = 0.1;
+
+/// The largest C₂ that the pilots' pairs at one ε allow, if they agree on it: between two
+/// pilots at the same ε the ε-term cancels, so their errors differ by the h-term's change,
+/// C₂ ε^−c (h₁^b − h₂^b) for h₁ > h₂. A pair whose errors differ by Δ puts C₂ between
+/// (Δ ∓ s)·ε^c/(h₁^b − h₂^b), with s the slack, [`PAIR_SLACK`] of its larger error. The cap
+/// is the smallest upper end over all pairs; `None` without pairs, or when some pair's lower
+/// end exceeds it (the pairs contradict each other under the model: outside its range, as
+/// for pilots at eps/h < 8, they say nothing about C₂ that can be trusted).
+pub fn h_term_cap(data: &[(f64, f64, f64)], b: f64, c: f64) -> Option<f64> {
+    let (mut cap, mut need) = (f64::INFINITY, 0.0f64);
+    for (i, &(h1, e1, err1)) in data.iter().enumerate() {
+        for &(h2, e2, err2) in &data[i + 1..] {
+            if (e1 - e2).abs() > 1e-12 * e1 || h1 == h2 {
+                continue;
+            }
+            let (hc, hf) = (h1.max(h2), h1.min(h2));
+            let per = e1.powf(c) / (hc.powf(b) - hf.powf(b));
+            let (delta, slack) = ((err1 - err2).abs(), PAIR_SLACK * err1.max(err2));
+            cap = cap.min((delta + slack) * per);
+            need = need.max((delta - slack) * per);
+        }
+    }
+    (cap.is_finite() && need <= cap).then_some(cap)
+}
+
+/// The constants the choice is made with, from the pilots' fit `fit` to `data`:
+///
+/// * A term the pilots do not resolve (every error explained by the other) fits to nothing
+///   and would look free. Each constant is kept at least at half the largest value the
+///   pilots allow (where its term alone would equal the smallest error), so an unseen term
+///   is assumed as large as the data permit, within a factor 2.
+/// * But where pilots at the same ε see the h-term directly ([`h_term_cap`]), C₂ is at
+///   most what they allow, and C₁ is refitted with it: with the exponents held, pilots
+///   whose ε-slope differs from a (outside the asymptotic range) otherwise push the
+///   difference into C₂ (eikonal_2d at 1e-3: 4.4 against the pairs' 1.4).
+pub fn constrain(mut fit: ErrorFit, data: &[(f64, f64, f64)], a: f64, b: f64, c: f64) -> ErrorFit {
+    let bound1 = data
+        .iter()
+        .map(|&(_, e, err)| err / e.powf(a))
+        .fold(f64::INFINITY, f64::min);
+    let bound2 = data
+        .iter()
+        .map(|&(h, e, err)| err * e.powf(c) / h.powf(b))
+        .fold(f64::INFINITY, f64::min);
+    fit.c1 = fit.c1.max(0.5 * bound1);
+    fit.c2 = fit.c2.max(0.5 * bound2);
+    if let Some(cap) = h_term_cap(data, b, c) {
+        if cap < fit.c2 {
+            if let Some(refit) = fit_c1(data, a, cap, b, c) {
+                fit = ErrorFit {
+                    c1: refit.c1.max(0.5 * bound1),
+                    ..refit
+                };
+            }
+        }
+    }
+    fit
+}
+
 /// Plan a run meeting `req.tol` (module docs).
 pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
     let tol = req.tol;
@@ -350,27 +414,14 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
             .iter()
             .flat_map(|l| pilots[levels[l].clone()].iter().map(|p| (p.h, p.eps, p.error)))
             .collect();
-        let Some(mut fit) = fit_constants(&data, a, b, c, false) else {
+        let Some(fit) = fit_constants(&data, a, b, c, false) else {
             let finer = levels.keys().next().copied().unwrap_or(s) - 1;
             if levels.len() < MAX_LEVELS {
                 next = Some(finer);
             }
             continue;
         };
-        // A term the pilots do not resolve (every error explained by the other) fits to
-        // nothing and would look free. Each constant is kept at least at half the largest
-        // value the pilots allow (where its term alone would equal the smallest error), so
-        // an unseen term is assumed as large as the data permit, within a factor 2.
-        let bound1 = data
-            .iter()
-            .map(|&(_, e, err)| err / e.powf(a))
-            .fold(f64::INFINITY, f64::min);
-        let bound2 = data
-            .iter()
-            .map(|&(h, e, err)| err * e.powf(c) / h.powf(b))
-            .fold(f64::INFINITY, f64::min);
-        fit.c1 = fit.c1.max(0.5 * bound1);
-        fit.c2 = fit.c2.max(0.5 * bound2);
+        let fit = constrain(fit, &data, a, b, c);
         let choice = cheapest(req, &fit, dt_over_eps).ok_or(PlanError::Unreachable {
             tol,
             c1: fit.c1,
@@ -437,4 +488,123 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
         });
     }
     Err(PlanError::NoPilots(format!("{} pilots gave an error", pilots.len())))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::accuracy::fit::fit_constants;
+
+    const A: f64 = 3.2;
+
+    /// Pilots as the planner solves them: two levels of h, three ε each, two ε shared.
+    fn lattice() -> Vec<(f64, f64)> {
+        let eps = [0.125, 0.25 / 2f64.sqrt(), 0.25, 0.25 * 2f64.sqrt()];
+        let (coarse, fine) = (2f64.powi(-5), 2f64.powi(-6));
+        vec![
+            (coarse, eps[1]),
+            (coarse, eps[2]),
+            (coarse, eps[3]),
+            (fine, eps[0]),
+            (fine, eps[1]),
+            (fine, eps[2]),
+        ]
+    }
+
+    #[test]
+    fn pairs_at_one_eps_that_see_no_h_term_lower_the_floor_on_c2() {
+        // Errors of the ε-term alone: the same-ε pairs agree exactly, so the h-term is
+        // invisible, and the floor alone would assume it as large as the smallest error.
+        let data: Vec<(f64, f64, f64)> = lattice().into_iter().map(|(h, e)| (h, e, 10.0 * e.powf(A))).collect();
+        let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
+        let floor = 0.5
+            * data
+                .iter()
+                .map(|&(h, e, err)| err * e.powf(PAPER_C) / h.powf(PAPER_B))
+                .fold(f64::INFINITY, f64::min);
+        let cap = h_term_cap(&data, PAPER_B, PAPER_C).expect("two pairs share an ε");
+        assert!(cap < 0.5 * floor, "cap {cap} against the floor {floor}");
+        let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
+        assert!((got.c2 / cap - 1.0).abs() < 1e-9, "c2 {} against the cap {cap}", got.c2);
+        // C₁ refitted with that C₂: the model's h-term at C₂ = cap now carries a little of
+        // each error (at most the slack's share), so C₁ comes out a little below the true
+        // 10, by less than that share.
+        assert!(got.c1 < 10.0 && got.c1 > 10.0 * (1.0 - PAIR_SLACK), "c1 {}", got.c1);
+        // What the cap means: at C₂ = cap, the h-term's change across the tighter pair is
+        // the pair's difference (zero) plus the slack, PAIR_SLACK of its larger error.
+        let h_term = ErrorFit {
+            c1: 0.0,
+            a: A,
+            c2: cap,
+            b: PAPER_B,
+            c: PAPER_C,
+            rms_log_residual: 0.0,
+            residuals: vec![],
+        };
+        let changes: Vec<f64> = [(0usize, 4usize), (1, 5)]
+            .iter()
+            .map(|&(i, j)| {
+                assert_eq!(data[i].1.to_bits(), data[j].1.to_bits(), "a same-ε pair");
+                (h_term.eval(data[i].0, data[i].1) - h_term.eval(data[j].0, data[j].1)) / (PAIR_SLACK * data[i].2)
+            })
+            .collect();
+        assert!(
+            changes.iter().any(|c| (c - 1.0).abs() < 1e-9) && changes.iter().all(|&c| c <= 1.0 + 1e-9),
+            "{changes:?}"
+        );
+    }
+
+    #[test]
+    fn pairs_that_see_the_h_term_never_cap_it_below_its_true_size() {
+        // Errors of the full model with a large h-term: each pair's difference is that
+        // term's change, so the pairs allow at least the true C₂; whatever the floor and the
+        // cap do, C₂ stays between the true value and the floor's.
+        let (c1, c2) = (10.0, 2.0);
+        let data: Vec<(f64, f64, f64)> = lattice()
+            .into_iter()
+            .map(|(h, e)| (h, e, c1 * e.powf(A) + c2 * h.powf(PAPER_B) / e.powf(PAPER_C)))
+            .collect();
+        let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
+        assert!(
+            (fit.c2 / c2 - 1.0).abs() < 1e-6 && (fit.c1 / c1 - 1.0).abs() < 1e-6,
+            "{fit:?}"
+        );
+        let cap = h_term_cap(&data, PAPER_B, PAPER_C).unwrap();
+        assert!(cap >= c2, "cap {cap}");
+        let floor2 = 0.5
+            * data
+                .iter()
+                .map(|&(h, e, err)| err * e.powf(PAPER_C) / h.powf(PAPER_B))
+                .fold(f64::INFINITY, f64::min);
+        let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
+        assert!(
+            got.c2 >= c2 && got.c2 <= floor2.max(c2) * (1.0 + 1e-12),
+            "{} {floor2}",
+            got.c2
+        );
+    }
+
+    #[test]
+    fn pairs_that_contradict_each_other_are_not_trusted() {
+        // One pair agrees exactly (no h-term), the other differs threefold (a large one):
+        // under the model no C₂ explains both, so no cap, only the floors (as burgers.kpde's
+        // pilots at eps/h < 8 would otherwise have lowered C₂ fivefold).
+        let mut data: Vec<(f64, f64, f64)> = lattice().into_iter().map(|(h, e)| (h, e, 10.0 * e.powf(A))).collect();
+        data[1].2 *= 3.0; // the coarse pilot of the second same-ε pair
+        assert!(h_term_cap(&data, PAPER_B, PAPER_C).is_none());
+        let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
+        let floor2 = 0.5
+            * data
+                .iter()
+                .map(|&(h, e, err)| err * e.powf(PAPER_C) / h.powf(PAPER_B))
+                .fold(f64::INFINITY, f64::min);
+        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
+        assert_eq!(got.c2, fit.c2.max(floor2));
+    }
+
+    #[test]
+    fn without_pairs_at_one_eps_only_the_floors_apply() {
+        let data: Vec<(f64, f64, f64)> = [(0.1, 0.5, 1e-2), (0.05, 0.4, 4e-3), (0.025, 0.3, 1e-3)].to_vec();
+        assert!(h_term_cap(&data, PAPER_B, PAPER_C).is_none());
+    }
 }
