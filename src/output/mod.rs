@@ -37,6 +37,24 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
         .map(|d| crate::expr::names::coord_name(d, dim))
         .chain(columns.iter().map(|c| c.0.to_string()))
         .collect();
+    // A coordinate takes one of its axis's few values: each is formatted once (the same
+    // text as formatting it in every row, since a point's coordinate depends only on its
+    // index along the axis).
+    let coords: Vec<Vec<String>> = (0..dim)
+        .map(|d| {
+            let mut buf = zmij::Buffer::new();
+            (0..grid.shape()[d])
+                .map(|i| {
+                    let mut t = String::new();
+                    let v = grid.coord(d, i);
+                    if v.is_finite() {
+                        push_exp(&mut t, &mut buf, v);
+                    }
+                    t
+                })
+                .collect()
+        })
+        .collect();
     // Rows are formatted in parallel, a run of them per task, and joined in order (the
     // formatting is most of the cost; the text is the same as row by row).
     const ROWS: usize = 4096;
@@ -45,14 +63,18 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
         .map(|c| {
             let mut out = String::new();
             let mut buf = zmij::Buffer::new();
-            let mut x = vec![0.0; dim];
+            let mut idx = vec![0usize; dim];
             for i in c * ROWS..grid.len().min((c + 1) * ROWS) {
-                grid.point(i, &mut x);
-                let values = x.iter().copied().chain(columns.iter().map(|c| c.1[i]));
-                for (k, v) in values.enumerate() {
-                    if k > 0 {
+                grid.unflatten(i, &mut idx);
+                for (d, &k) in idx.iter().enumerate() {
+                    if d > 0 {
                         out.push(',');
                     }
+                    out.push_str(&coords[d][k]);
+                }
+                for (_, col) in columns {
+                    out.push(',');
+                    let v = col[i];
                     if v.is_finite() {
                         push_exp(&mut out, &mut buf, v);
                     }
