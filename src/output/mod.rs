@@ -215,6 +215,38 @@ pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), Plo
 mod tests {
     use super::push_exp;
 
+    #[test]
+    fn csv_rows_are_each_points_coordinates_and_values() {
+        // The oracle: every row formatted on its own, from the point's coordinates, with
+        // the standard library's `{:e}` (ties between shortest digits do not occur in these
+        // coordinates and values; `push_exp`'s own test covers them).
+        for (lower, upper, h) in [
+            (vec![-1.0, -0.5], vec![1.0, 0.75], 0.125),
+            (vec![0.0, -1.0, 2.0], vec![0.5, 0.0, 2.25], 0.125),
+        ] {
+            let grid = crate::grid::Grid::new(&lower, &upper, h).unwrap();
+            let n = grid.len();
+            let a: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+            let b: Vec<f64> = (0..n)
+                .map(|i| if i % 7 == 3 { f64::NAN } else { i as f64 / 3.0 })
+                .collect();
+            let got = super::grid_csv(&grid, &[("a", &a), ("b", &b)]);
+            let mut want = String::new();
+            let mut x = vec![0.0; grid.dim()];
+            for i in 0..n {
+                grid.point(i, &mut x);
+                let fields: Vec<String> = x
+                    .iter()
+                    .chain([&a[i], &b[i]])
+                    .map(|v| if v.is_finite() { format!("{v:e}") } else { String::new() })
+                    .collect();
+                want += &(fields.join(",") + "\n");
+            }
+            let body = got.split_once('\n').unwrap().1;
+            assert_eq!(body, want, "dim {}", grid.dim());
+        }
+    }
+
     /// `push_exp` against the standard library's `{:e}` (the oracle).
     fn check(v: f64) {
         if !v.is_finite() {
