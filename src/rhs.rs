@@ -868,6 +868,9 @@ impl Source for Stage<'_, '_> {
     fn write_into(&self, at: usize, out: &mut [f64]) {
         self.0.write_into(at, out);
     }
+    fn known_zero(&self, at: usize, len: usize) -> bool {
+        self.0.known_zero(at, len)
+    }
 }
 
 /// f(0, x_i, 0, 0) == 0 at every grid point (a check of the flux's symbolic claim, which

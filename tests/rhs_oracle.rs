@@ -1179,3 +1179,62 @@ fn zero_blocks_skipped_by_the_integrator_change_no_bit() {
         }
     }
 }
+
+/// A source that says which whole lines it knows to be zero (and writes +0 there).
+struct LinesKnownZero<'a> {
+    values: &'a [f64],
+    last: usize,
+    zero_lines: &'a [bool],
+}
+
+impl kpde::stencil::Source for LinesKnownZero<'_> {
+    fn len(&self) -> usize {
+        self.values.len()
+    }
+    fn write_into(&self, at: usize, out: &mut [f64]) {
+        out.copy_from_slice(&self.values[at..at + out.len()]);
+    }
+    fn known_zero(&self, at: usize, len: usize) -> bool {
+        (at / self.last..(at + len).div_ceil(self.last)).all(|l| self.zero_lines[l])
+    }
+}
+
+#[test]
+fn rows_a_source_knows_zero_are_copied_again_only_when_they_change() {
+    // The direct engine leaves a padded row alone when the source knows it zero and the
+    // last copy wrote it as zeros. Calls on one engine whose zero lines grow, shrink and
+    // move must give, bitwise, what a fresh engine gives from the stored values.
+    let (grid, kernel, eps) = setup(2);
+    let st = Stencil::new(&kernel, grid.h(), eps);
+    let (n, last) = (grid.len(), grid.shape()[1]);
+    let lines = n / last;
+    let mut eng = DirectEngine::new(&grid, &st);
+    let bits = |a: &[f64]| a.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    // Zero lines: the first half; the first quarter; none; all but a band; the second half.
+    let patterns: Vec<Box<dyn Fn(usize) -> bool>> = vec![
+        Box::new(move |l| l < lines / 2),
+        Box::new(move |l| l < lines / 4),
+        Box::new(|_| false),
+        Box::new(move |l| !(lines / 3..lines / 3 + 4).contains(&l)),
+        Box::new(move |l| l >= lines / 2),
+    ];
+    for (k, zero) in patterns.iter().enumerate() {
+        let zero_lines: Vec<bool> = (0..lines).map(zero).collect();
+        let mut values = random_state(n, 90 + k as u64);
+        for (l, &z) in zero_lines.iter().enumerate() {
+            if z {
+                values[l * last..(l + 1) * last].fill(0.0);
+            }
+        }
+        let src = LinesKnownZero {
+            values: &values,
+            last,
+            zero_lines: &zero_lines,
+        };
+        let (mut v, mut g) = (vec![0.0; n], vec![0.0; 2 * n]);
+        eng.apply_source_then(&src, &Needs::all(2), &mut v, &mut g, &|_, _, _, _| {});
+        let (mut fv, mut fg) = (vec![0.0; n], vec![0.0; 2 * n]);
+        DirectEngine::new(&grid, &st).apply(&values, &Needs::all(2), &mut fv, &mut fg);
+        assert!(bits(&v) == bits(&fv) && bits(&g) == bits(&fg), "pattern {k}");
+    }
+}

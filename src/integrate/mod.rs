@@ -429,6 +429,12 @@ impl Combination<'_> {
         self.y.is_empty()
     }
 
+    /// Whether [`write_into`](Self::write_into) writes +0 at every point of `at .. at +
+    /// len` without reading them (every input is zero there, by the zero maps).
+    pub fn known_zero(&self, at: usize, len: usize) -> bool {
+        len > 0 && self.dt > 0.0 && self.zero.is_some_and(|z| z.zero(at, len, self.coef))
+    }
+
     /// The values at the points `at .. at + out.len()` into `out`.
     pub fn write_into(&self, at: usize, out: &mut [f64]) {
         debug_assert_eq!(self.coef.len(), self.k.len());
@@ -439,7 +445,7 @@ impl Combination<'_> {
             let (at, len) = (at + r * RUN, run.len());
             // All inputs zero (±0): the sum below is +0 (+0 + a·(±0) is +0), dt·(+0) is +0
             // for dt > 0, and y + (+0) is +0 for y = ±0.
-            if self.dt > 0.0 && self.zero.is_some_and(|z| z.zero(at, len, self.coef)) {
+            if self.known_zero(at, len) {
                 run.fill(0.0);
                 continue;
             }

@@ -77,6 +77,10 @@ pub struct DirectEngine {
     /// line), and each line's range before it goes to its row.
     piece_max: Vec<f64>,
     line_ranges: Vec<(u32, u32)>,
+    /// Per grid line: whether its padded row holds +0 everywhere because the last copy
+    /// wrote it from a source that knew it zero ([`Source::known_zero`]); such a row is
+    /// neither written again nor scanned while the source still knows it zero.
+    line_zero: Vec<bool>,
     /// Axes whose halo holds the other end's points.
     periodic: Vec<bool>,
     /// Output sets offered by `set_output_sets`: work items (line, first column, length).
@@ -202,6 +206,7 @@ impl DirectEngine {
             line_bases: Vec::new(),
             piece_max: vec![0.0; pieces],
             line_ranges: vec![(0, 0); lines],
+            line_zero: vec![false; lines],
             periodic: (0..dim).map(|d| grid.periodic(d)).collect(),
             output_sets: Vec::new(),
             active: None,
@@ -343,12 +348,21 @@ impl DirectEngine {
         } else {
             self.piece_max[..lines]
                 .par_iter_mut()
+                .zip(self.line_zero.par_iter_mut())
                 .with_min_len((FILL_CHUNK / last).max(1))
                 .enumerate()
-                .for_each(|(line, mx)| {
+                .for_each(|(line, (mx, was_zero))| {
+                    // A row the source knows zero, and that holds +0 from the last copy
+                    // already, would be written with the same +0s: left as it is.
+                    let zero = src.known_zero(line * last, last);
+                    if zero && *was_zero {
+                        *mx = 0.0;
+                        return;
+                    }
                     let d = row(line);
                     src.write_into(line * last, d);
                     *mx = piece_max(d);
+                    *was_zero = zero;
                 });
             &self.piece_max[..lines]
         };

@@ -266,6 +266,11 @@ pub trait Source: Sync {
     }
     /// The values at `at .. at + out.len()` into `out`.
     fn write_into(&self, at: usize, out: &mut [f64]);
+    /// True if [`write_into`](Self::write_into) would write +0 at every point of `at .. at
+    /// + len` (known without computing them); false when that is not known (the default).
+    fn known_zero(&self, _at: usize, _len: usize) -> bool {
+        false
+    }
 }
 
 /// A state already in memory as a [`Source`].
