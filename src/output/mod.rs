@@ -37,10 +37,12 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
         .map(|d| crate::expr::names::coord_name(d, dim))
         .chain(columns.iter().map(|c| c.0.to_string()))
         .collect();
-    // A coordinate takes one of its axis's few values: each is formatted once (the same
-    // text as formatting it in every row, since a point's coordinate depends only on its
-    // index along the axis).
-    let coords: Vec<Vec<String>> = (0..dim)
+    // In more than one dimension a coordinate takes one of its axis's few values: each is
+    // formatted once (the same text as formatting it in every row, since a point's
+    // coordinate depends only on its index along the axis). In 1-D every point has its own,
+    // formatted in its row (in parallel, as the values are).
+    let cached = dim > 1;
+    let coords: Vec<Vec<String>> = (0..if cached { dim } else { 0 })
         .map(|d| {
             let mut buf = zmij::Buffer::new();
             (0..grid.shape()[d])
@@ -70,7 +72,14 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
                     if d > 0 {
                         out.push(',');
                     }
-                    out.push_str(&coords[d][k]);
+                    if cached {
+                        out.push_str(&coords[d][k]);
+                    } else {
+                        let v = grid.coord(d, k);
+                        if v.is_finite() {
+                            push_exp(&mut out, &mut buf, v);
+                        }
+                    }
                 }
                 for (_, col) in columns {
                     out.push(',');
@@ -219,8 +228,10 @@ mod tests {
     fn csv_rows_are_each_points_coordinates_and_values() {
         // The oracle: every row formatted on its own, from the point's coordinates, with
         // the standard library's `{:e}` (ties between shortest digits do not occur in these
-        // coordinates and values; `push_exp`'s own test covers them).
+        // coordinates and values; `push_exp`'s own test covers them). 1-D formats its
+        // coordinates in the rows, 2-D and 3-D once per axis.
         for (lower, upper, h) in [
+            (vec![-1.0], vec![1.0], 0.0625),
             (vec![-1.0, -0.5], vec![1.0, 0.75], 0.125),
             (vec![0.0, -1.0, 2.0], vec![0.5, 0.0, 2.25], 0.125),
         ] {
