@@ -105,63 +105,61 @@ fn levenberg_marquardt(mut p: Vec<f64>, data: &[(f64, f64, f64)], free: &[usize]
     (p, current)
 }
 
-/// Fit C₁ ε^a + C₂ h^b / ε^c to `(h, ε, error)` triples (at least five, all errors > 0).
-pub fn fit_error_model(data: &[(f64, f64, f64)]) -> Option<ErrorFit> {
-    let data: Vec<(f64, f64, f64)> = data.iter().copied().filter(|d| d.2 > 0.0 && d.2.is_finite()).collect();
-    if data.len() < 5 {
-        return None;
-    }
+/// The usable entries: errors positive and finite.
+fn usable(data: &[(f64, f64, f64)]) -> Vec<(f64, f64, f64)> {
+    data.iter().copied().filter(|d| d.2 > 0.0 && d.2.is_finite()).collect()
+}
+
+/// Levenberg–Marquardt on the parameters `free` from each starting point in turn; the fit
+/// of the first one with the least cost.
+fn best_of(starts: impl IntoIterator<Item = Vec<f64>>, data: &[(f64, f64, f64)], free: &[usize]) -> Option<ErrorFit> {
     let mut best: Option<(Vec<f64>, f64)> = None;
-    // Starting points: a grid over the exponents, constants 1. None is the paper's answer.
-    for a in [1.0, 2.0, 4.0] {
-        for b in [2.0, 4.0, 6.0] {
-            for c in [2.0, 4.0, 6.0] {
-                let (p, cst) = levenberg_marquardt(vec![0.0, a, 0.0, b, c], &data, &[0, 1, 2, 3, 4]);
-                if best.as_ref().is_none_or(|(_, bc)| cst < *bc) {
-                    best = Some((p, cst));
-                }
-            }
+    for p0 in starts {
+        let (p, cst) = levenberg_marquardt(p0, data, free);
+        if best.as_ref().is_none_or(|(_, bc)| cst < *bc) {
+            best = Some((p, cst));
         }
     }
     let (p, cst) = best?;
-    Some(fit_of(p, cst, &data))
+    Some(fit_of(p, cst, data))
+}
+
+/// Fit C₁ ε^a + C₂ h^b / ε^c to `(h, ε, error)` triples (at least five, all errors > 0).
+pub fn fit_error_model(data: &[(f64, f64, f64)]) -> Option<ErrorFit> {
+    let data = usable(data);
+    if data.len() < 5 {
+        return None;
+    }
+    // Starting points: a grid over the exponents, constants 1. None is the paper's answer.
+    let grid = [1.0, 2.0, 4.0].into_iter().flat_map(|a| {
+        [2.0, 4.0, 6.0]
+            .into_iter()
+            .flat_map(move |b| [2.0, 4.0, 6.0].into_iter().map(move |c| vec![0.0, a, 0.0, b, c]))
+    });
+    best_of(grid, &data, &[0, 1, 2, 3, 4])
 }
 
 /// Fit C₁ and C₂ of C₁ ε^a + C₂ h^b / ε^c with the exponents held (at least two errors > 0),
 /// and b too when `free_b` (at least four).
 pub fn fit_constants(data: &[(f64, f64, f64)], a: f64, b: f64, c: f64, free_b: bool) -> Option<ErrorFit> {
-    let data: Vec<(f64, f64, f64)> = data.iter().copied().filter(|d| d.2 > 0.0 && d.2.is_finite()).collect();
+    let data = usable(data);
     if data.len() < if free_b { 4 } else { 2 } {
         return None;
     }
     let free: &[usize] = if free_b { &[0, 2, 3] } else { &[0, 2] };
-    let mut best: Option<(Vec<f64>, f64)> = None;
     // Starting points: each term alone carrying the largest error, and both alike.
-    for (l1, l2) in [(0.0, 0.0), (5.0, -5.0), (-5.0, 5.0)] {
-        let (p, cst) = levenberg_marquardt(vec![l1, a, l2, b, c], &data, free);
-        if best.as_ref().is_none_or(|(_, bc)| cst < *bc) {
-            best = Some((p, cst));
-        }
-    }
-    let (p, cst) = best?;
-    Some(fit_of(p, cst, &data))
+    let starts = [(0.0, 0.0), (5.0, -5.0), (-5.0, 5.0)].map(|(l1, l2)| vec![l1, a, l2, b, c]);
+    best_of(starts, &data, free)
 }
 
 /// Fit C₁ alone, with C₂ and the exponents held: the model C₁ ε^a + `c2` h^b / ε^c.
 pub fn fit_c1(data: &[(f64, f64, f64)], a: f64, c2: f64, b: f64, c: f64) -> Option<ErrorFit> {
-    let data: Vec<(f64, f64, f64)> = data.iter().copied().filter(|d| d.2 > 0.0 && d.2.is_finite()).collect();
+    let data = usable(data);
     if data.is_empty() || !(c2 > 0.0 && c2.is_finite()) {
         return None;
     }
-    let mut best: Option<(Vec<f64>, f64)> = None;
-    for l1 in [0.0, 5.0, -5.0] {
-        let (p, cst) = levenberg_marquardt(vec![l1, a, c2.ln(), b, c], &data, &[0]);
-        if best.as_ref().is_none_or(|(_, bc)| cst < *bc) {
-            best = Some((p, cst));
-        }
-    }
-    let (p, cst) = best?;
-    Some(fit_of(p, cst, &data))
+    let starts = [0.0, 5.0, -5.0].map(|l1| vec![l1, a, c2.ln(), b, c]);
+    best_of(starts, &data, &[0])
 }
 
 fn fit_of(p: Vec<f64>, cst: f64, data: &[(f64, f64, f64)]) -> ErrorFit {

@@ -497,6 +497,15 @@ mod tests {
 
     const A: f64 = 3.2;
 
+    /// Half the largest C₂ the data allow with the h-term alone (the planner's floor, by
+    /// its definition in the module docs).
+    fn half_floor2(data: &[(f64, f64, f64)]) -> f64 {
+        0.5 * data
+            .iter()
+            .map(|&(h, e, err)| err * e.powf(PAPER_C) / h.powf(PAPER_B))
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Pilots as the planner solves them: two levels of h, three ε each, two ε shared.
     fn lattice() -> Vec<(f64, f64)> {
         let eps = [0.125, 0.25 / 2f64.sqrt(), 0.25, 0.25 * 2f64.sqrt()];
@@ -517,11 +526,7 @@ mod tests {
         // invisible, and the floor alone would assume it as large as the smallest error.
         let data: Vec<(f64, f64, f64)> = lattice().into_iter().map(|(h, e)| (h, e, 10.0 * e.powf(A))).collect();
         let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
-        let floor = 0.5
-            * data
-                .iter()
-                .map(|&(h, e, err)| err * e.powf(PAPER_C) / h.powf(PAPER_B))
-                .fold(f64::INFINITY, f64::min);
+        let floor = half_floor2(&data);
         let cap = h_term_cap(&data, PAPER_B, PAPER_C).expect("two pairs share an ε");
         assert!(cap < 0.5 * floor, "cap {cap} against the floor {floor}");
         let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
@@ -571,11 +576,7 @@ mod tests {
         );
         let cap = h_term_cap(&data, PAPER_B, PAPER_C).unwrap();
         assert!(cap >= c2, "cap {cap}");
-        let floor2 = 0.5
-            * data
-                .iter()
-                .map(|&(h, e, err)| err * e.powf(PAPER_C) / h.powf(PAPER_B))
-                .fold(f64::INFINITY, f64::min);
+        let floor2 = half_floor2(&data);
         let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
         assert!(
             got.c2 >= c2 && got.c2 <= floor2.max(c2) * (1.0 + 1e-12),
@@ -593,11 +594,7 @@ mod tests {
         data[1].2 *= 3.0; // the coarse pilot of the second same-ε pair
         assert!(h_term_cap(&data, PAPER_B, PAPER_C).is_none());
         let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
-        let floor2 = 0.5
-            * data
-                .iter()
-                .map(|&(h, e, err)| err * e.powf(PAPER_C) / h.powf(PAPER_B))
-                .fold(f64::INFINITY, f64::min);
+        let floor2 = half_floor2(&data);
         let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
         assert_eq!(got.c2, fit.c2.max(floor2));
     }

@@ -48,10 +48,7 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
             (0..grid.shape()[d])
                 .map(|i| {
                     let mut t = String::new();
-                    let v = grid.coord(d, i);
-                    if v.is_finite() {
-                        push_exp(&mut t, &mut buf, v);
-                    }
+                    push_field(&mut t, &mut buf, grid.coord(d, i));
                     t
                 })
                 .collect()
@@ -75,18 +72,12 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
                     if cached {
                         out.push_str(&coords[d][k]);
                     } else {
-                        let v = grid.coord(d, k);
-                        if v.is_finite() {
-                            push_exp(&mut out, &mut buf, v);
-                        }
+                        push_field(&mut out, &mut buf, grid.coord(d, k));
                     }
                 }
                 for (_, col) in columns {
                     out.push(',');
-                    let v = col[i];
-                    if v.is_finite() {
-                        push_exp(&mut out, &mut buf, v);
-                    }
+                    push_field(&mut out, &mut buf, col[i]);
                 }
                 out.push('\n');
             }
@@ -99,6 +90,13 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
         out.push_str(p);
     }
     out
+}
+
+/// A CSV field: [`push_exp`] of a finite `v`, nothing for a non-finite one.
+fn push_field(out: &mut String, buf: &mut zmij::Buffer, v: f64) {
+    if v.is_finite() {
+        push_exp(out, buf, v);
+    }
 }
 
 /// Append the finite `v` in the layout of `write!(out, "{v:e}")`: the shortest digits that
