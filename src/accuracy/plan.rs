@@ -315,6 +315,25 @@ pub fn h_term_cap(data: &[(f64, f64, f64)], b: f64, c: f64) -> Option<f64> {
     (cap.is_finite() && need <= cap).then_some(cap)
 }
 
+/// The largest C₁ the pilots allow: under the model both terms are non-negative, so at every
+/// pilot the ε-term alone is at most its error, C₁ ≤ e_i/ε_i^a, up to [`PAIR_SLACK`] (the
+/// errors are maxima over differing grids, not exactly additive). A fit above it was
+/// lifted by pilots whose error grows faster than ε^a: at ε large beside the solution's
+/// features, before the asymptotic range (eikonal_regularised_2d: slopes 4.2–5.9 at h =
+/// 2⁻⁵, against a = 3.2). Extrapolated below the pilots that C₁ overstates the ε-term, and
+/// the choice buys an ε smaller than needed.
+pub fn eps_term_cap(data: &[(f64, f64, f64)], a: f64) -> f64 {
+    (1.0 + PAIR_SLACK) * eps_bound(data, a)
+}
+
+/// min_i e_i/ε_i^a: the C₁ at which the ε-term alone equals the error of the pilot where it
+/// is relatively largest.
+fn eps_bound(data: &[(f64, f64, f64)], a: f64) -> f64 {
+    data.iter()
+        .map(|&(_, e, err)| err / e.powf(a))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// The constants the choice is made with, from the pilots' fit `fit` to `data`:
 ///
 /// * A term the pilots do not resolve (every error explained by the other) fits to nothing
@@ -325,11 +344,12 @@ pub fn h_term_cap(data: &[(f64, f64, f64)], b: f64, c: f64) -> Option<f64> {
 ///   most what they allow, and C₁ is refitted with it: with the exponents held, pilots
 ///   whose ε-slope differs from a (outside the asymptotic range) otherwise push the
 ///   difference into C₂ (eikonal_2d at 1e-3: 4.4 against the pairs' 1.4).
+/// * And C₁ is at most [`eps_term_cap`]: the ε-term does not exceed any pilot's error. C₂ is
+///   not refitted when this cap binds; the pilots that lifted C₁ lie outside the range
+///   where the model holds, and a refit would push their misfit into C₂ instead
+///   (eikonal_regularised_2d at 1e-3: C₂ 0.35 → 0.74).
 pub fn constrain(mut fit: ErrorFit, data: &[(f64, f64, f64)], a: f64, b: f64, c: f64) -> ErrorFit {
-    let bound1 = data
-        .iter()
-        .map(|&(_, e, err)| err / e.powf(a))
-        .fold(f64::INFINITY, f64::min);
+    let bound1 = eps_bound(data, a);
     let bound2 = data
         .iter()
         .map(|&(h, e, err)| err * e.powf(c) / h.powf(b))
@@ -346,6 +366,8 @@ pub fn constrain(mut fit: ErrorFit, data: &[(f64, f64, f64)], a: f64, b: f64, c:
             }
         }
     }
+    // The ε-term exceeds no pilot's error.
+    fit.c1 = fit.c1.min(eps_term_cap(data, a));
     fit
 }
 
@@ -577,12 +599,49 @@ mod tests {
         let cap = h_term_cap(&data, PAPER_B, PAPER_C).unwrap();
         assert!(cap >= c2, "cap {cap}");
         let floor2 = half_floor2(&data);
-        let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
+        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
         assert!(
             got.c2 >= c2 && got.c2 <= floor2.max(c2) * (1.0 + 1e-12),
             "{} {floor2}",
             got.c2
         );
+        // Data the model describes: the ε-term stays below every error, so its cap is idle
+        // (C₁ is what the pair cap's refit made it, below the true 10).
+        let cap1 = eps_term_cap(&data, A);
+        assert!(
+            cap1 > fit.c1 && got.c1 < cap1 && got.c1 <= c1,
+            "cap {cap1}, C₁ {}",
+            got.c1
+        );
+    }
+
+    #[test]
+    fn an_eps_term_steeper_than_the_model_is_held_below_every_pilots_error() {
+        // Errors that grow like ε^5.5 (as pilots at ε large beside the solution's features
+        // do) plus a small h-term: fitted with a = 3.2, C₁ is lifted by the large-ε pilots,
+        // and the model's ε-term alone then exceeds the smallest-ε pilot's whole error.
+        let data: Vec<(f64, f64, f64)> = lattice()
+            .into_iter()
+            .map(|(h, e)| (h, e, 40.0 * e.powf(5.5) + 0.05 * h.powf(PAPER_B) / e.powf(PAPER_C)))
+            .collect();
+        let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
+        let over = data
+            .iter()
+            .map(|&(_, e, err)| fit.c1 * e.powf(A) / err)
+            .fold(0.0, f64::max);
+        assert!(over > 1.5, "the fit's ε-term reaches only {over} of an error");
+        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
+        // Held: at most the slack above any error, and exactly there at the tightest pilot.
+        let ratios: Vec<f64> = data.iter().map(|&(_, e, err)| got.c1 * e.powf(A) / err).collect();
+        let top = ratios.iter().copied().fold(0.0, f64::max);
+        assert!((top - (1.0 + PAIR_SLACK)).abs() < 1e-12, "{ratios:?}");
+        // The smallest-ε pilot is where it binds: the steeper the true term, the more the
+        // model overstates it there.
+        let tightest = ratios.iter().copied().position(|r| r == top).unwrap();
+        assert_eq!(data[tightest].1, 0.125);
+        // C₂ is left as the floors and the pairs made it, not refitted.
+        let unchanged = constrain(ErrorFit { c1: 0.0, ..fit.clone() }, &data, A, PAPER_B, PAPER_C);
+        assert_eq!(got.c2, unchanged.c2);
     }
 
     #[test]
