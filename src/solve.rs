@@ -33,6 +33,10 @@ pub struct SolveOptions {
     pub threads: Option<usize>,
     /// Track errors against the exact solution at every step (if the problem has one).
     pub track_errors: bool,
+    /// With `track_errors`: compare with the exact solution at t_end only, not at every step.
+    /// linf_error_final and the other final figures are the same; the maxima over time then
+    /// cover t_end alone. For solves that read only the final error (`--tol`'s pilots).
+    pub errors_at_end_only: bool,
     /// Stop (as a blow-up) when max|ρ_i| exceeds this factor times its initial value.
     pub max_growth: f64,
     /// Re-estimate the stable step every this many steps (CFL and adaptive modes).
@@ -72,6 +76,7 @@ impl Default for SolveOptions {
             time_step: TimeStep::EpsFraction(0.05),
             threads: None,
             track_errors: true,
+            errors_at_end_only: false,
             max_growth: DEFAULT_MAX_GROWTH,
             reestimate_every: 10,
             engine: Engine::Direct,
@@ -666,6 +671,40 @@ where
     pool.install(f)
 }
 
+/// `f(0)`, …, `f(n − 1)`, side by side on `jobs` plain threads that take the indices in
+/// turn, in order; the results in the indices' order. For solves too small to use several
+/// threads well, each on a pool of one thread (`threads: Some(1)` in its options). Plain
+/// threads, not a rayon pool of `jobs` workers: a worker waiting for another pool runs
+/// further jobs of its own meanwhile, so every job would start at once.
+pub fn side_by_side<R: Send>(jobs: usize, n: usize, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
+    if jobs <= 1 || n <= 1 {
+        return (0..n).map(f).collect();
+    }
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let mut out: Vec<(usize, R)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..jobs.min(n))
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if k >= n {
+                            break mine;
+                        }
+                        mine.push((k, f(k)));
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .flat_map(|w| w.join().expect("a side-by-side thread panicked"))
+            .collect()
+    });
+    out.sort_by_key(|&(k, _)| k);
+    out.into_iter().map(|(_, r)| r).collect()
+}
+
 /// `value` if positive and finite, else [`SolveError::Parameter`] naming `what`.
 pub(crate) fn positive(what: &'static str, value: f64) -> Result<f64, SolveError> {
     if value > 0.0 && value.is_finite() {
@@ -1073,7 +1112,9 @@ pub fn solve_on<C: Comm, R>(
                 last: last(),
             });
         }
-        if track {
+        // The exact solution and the errors at this step (every step, or t_end alone).
+        let errors_now = track && (last_step || !options.errors_at_end_only);
+        if errors_now {
             let errs = comm.step_errors(
                 t,
                 &|off, out| exact_at(t, off, out),
@@ -1100,7 +1141,7 @@ pub fn solve_on<C: Comm, R>(
             check_guards(t, y, sys.semi().reconstruction(), norm, &mut guard_state, observer)?;
         }
         if observer.wants_snapshot(t, last_step) {
-            let exact_now = track.then(|| comm.owned(&exact_buf));
+            let exact_now = errors_now.then(|| comm.owned(&exact_buf));
             observer.snapshot(
                 t,
                 steps,

@@ -150,15 +150,19 @@ pub fn symbol_maxima(st: &Stencil) -> (f64, Vec<f64>) {
     let m = st.half_width().max(1);
     let samples = 32 * m + 64;
     let theta = |j: usize| std::f64::consts::PI * j as f64 / samples as f64;
+    // f(k·θ) for every offset k in −m..=m, computed once per θ and looked up by the pairs
+    // (the same arguments as in the pairs' own calls, so the same values, bitwise).
+    let table =
+        |f: fn(f64) -> f64, th: f64| -> Vec<f64> { (-(m as i64)..=m as i64).map(|k| f(k as f64 * th)).collect() };
+    let at = |k: i64| (k + m as i64) as usize;
     let sigma0 = (0..=samples)
         .into_par_iter()
         .map(|j| {
-            let th = theta(j);
+            let cos = table(f64::cos, theta(j));
             let mut v = st.center();
             for p in 0..st.pairs() {
-                let k = st.offset(p);
                 // Along the first axis; the value symbol is radial to the same accuracy.
-                v += 2.0 * st.value_weight(p) * (k[0] as f64 * th).cos();
+                v += 2.0 * st.value_weight(p) * cos[at(st.offset(p)[0])];
             }
             v.abs()
         })
@@ -168,10 +172,10 @@ pub fn symbol_maxima(st: &Stencil) -> (f64, Vec<f64>) {
             (0..=samples)
                 .into_par_iter()
                 .map(|j| {
-                    let th = theta(j);
+                    let sin = table(f64::sin, theta(j));
                     let mut s = 0.0;
                     for p in 0..st.pairs() {
-                        s += 2.0 * st.grad_weight(p)[d] * (st.offset(p)[d] as f64 * th).sin();
+                        s += 2.0 * st.grad_weight(p)[d] * sin[at(st.offset(p)[d])];
                     }
                     s.abs()
                 })
@@ -434,6 +438,40 @@ pub fn estimate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn symbol_maxima_are_the_pairs_own_sums_bitwise() {
+        // The oracle: every pair's cosine and sine computed in its own call, as the sums read.
+        for (dim, ratio) in [(1usize, 3.0), (1, 16.0), (2, 5.0), (2, 8.0), (3, 4.0)] {
+            let kernel = crate::kernel::Kernel::wendland(dim, 2, 4).unwrap();
+            let h = 1.0 / 64.0;
+            let st = Stencil::new(&kernel, h, ratio * h);
+            let m = st.half_width().max(1);
+            let samples = 32 * m + 64;
+            let (mut s0, mut s) = (0.0f64, vec![0.0f64; dim]);
+            for j in 0..=samples {
+                let th = std::f64::consts::PI * j as f64 / samples as f64;
+                let mut v = st.center();
+                for p in 0..st.pairs() {
+                    v += 2.0 * st.value_weight(p) * (st.offset(p)[0] as f64 * th).cos();
+                }
+                s0 = s0.max(v.abs());
+                for (d, sd) in s.iter_mut().enumerate() {
+                    let mut g = 0.0;
+                    for p in 0..st.pairs() {
+                        g += 2.0 * st.grad_weight(p)[d] * (st.offset(p)[d] as f64 * th).sin();
+                    }
+                    *sd = sd.max(g.abs());
+                }
+            }
+            let (g0, g) = symbol_maxima(&st);
+            assert_eq!(g0.to_bits(), s0.to_bits(), "dim {dim}, eps/h {ratio}");
+            assert_eq!(
+                g.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                s.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+        }
+    }
 
     #[test]
     fn stability_extents_of_the_tableaux() {

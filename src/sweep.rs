@@ -277,29 +277,8 @@ pub fn run_entries(
     order.sort_by(|&a, &b| work(&pairs[b]).partial_cmp(&work(&pairs[a])).expect("finite work"));
     let (small, large): (Vec<usize>, Vec<usize>) = order.into_iter().partition(|&i| work(&pairs[i]) < small_limit);
     if jobs > 1 && small.len() > 1 {
-        // `jobs` plain threads take the entries in turn, each solving its entry on a pool
-        // of one thread. (Not a rayon pool of `jobs` workers: a worker waiting for another
-        // pool runs further jobs of its own meanwhile, so every entry would start at once.)
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let out: Vec<(usize, EntryResult)> = std::thread::scope(|scope| {
-            let workers: Vec<_> = (0..jobs.min(small.len()))
-                .map(|_| {
-                    scope.spawn(|| {
-                        let mut mine = Vec::new();
-                        loop {
-                            let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                            let Some(&i) = small.get(k) else { break mine };
-                            mine.push((i, one(&pairs[i], Some(1))));
-                        }
-                    })
-                })
-                .collect();
-            workers
-                .into_iter()
-                .flat_map(|w| w.join().expect("a sweep thread panicked"))
-                .collect()
-        });
-        for (i, r) in out {
+        let out = crate::solve::side_by_side(jobs, small.len(), |k| one(&pairs[small[k]], Some(1)));
+        for (&i, r) in small.iter().zip(out) {
             results[i] = Some(r);
         }
     } else {

@@ -358,3 +358,113 @@ fn bench_marks_the_point_tol_chose() {
     assert!(err <= 3e-4, "{line}");
     assert!(dir.path().join("bench.png").is_file());
 }
+
+#[test]
+fn pilots_and_companions_side_by_side_give_what_one_after_another_gives() {
+    // On two threads a level's pilots and the estimate's companions run side by side, one
+    // thread each (small grids); on one thread, one after another. The solves are the same,
+    // so everything but their seconds must be too.
+    fn strip(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(m) => {
+                m.retain(|k, _| !k.contains("seconds") && k != "share_of_run" && k != "threads");
+                m.values_mut().for_each(strip);
+            }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    for (name, tol) in [
+        ("eikonal_regularised_2d.kpde", "1e-3"),
+        ("transport_periodic_1d.kpde", "1e-5"),
+    ] {
+        let runs: Vec<serde_json::Value> = ["1", "2"]
+            .iter()
+            .map(|threads| {
+                let dir = tempfile::tempdir().unwrap();
+                let out = dir.path().display().to_string();
+                let (code, stdout, stderr) = kpde(&[
+                    "run",
+                    &problem(name),
+                    "--tol",
+                    tol,
+                    "--threads",
+                    threads,
+                    "--json",
+                    "--out",
+                    &out,
+                ]);
+                assert_eq!(code, 0, "{stderr}");
+                let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+                assert!(s["error_estimate"]["companions"].as_array().unwrap().len() == 2);
+                s
+            })
+            .collect();
+        let (mut one, mut two) = (runs[0].clone(), runs[1].clone());
+        for s in [&mut one, &mut two] {
+            strip(s);
+        }
+        assert_eq!(one["tolerance"], two["tolerance"], "{name}: the plans");
+        assert_eq!(one["error_estimate"], two["error_estimate"], "{name}: the estimates");
+        assert_eq!(one["linf_error_final"], two["linf_error_final"], "{name}");
+    }
+}
+
+#[test]
+fn side_by_side_returns_every_result_once_in_the_order_asked() {
+    for jobs in [1, 2, 5] {
+        for n in 0..7 {
+            let calls = std::sync::atomic::AtomicUsize::new(0);
+            let got = kpde::solve::side_by_side(jobs, n, |k| {
+                calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                (k, std::thread::current().id())
+            });
+            assert_eq!(calls.into_inner(), n, "jobs {jobs}, n {n}: each index once");
+            assert_eq!(got.iter().map(|g| g.0).collect::<Vec<_>>(), (0..n).collect::<Vec<_>>());
+            let threads: std::collections::HashSet<_> = got.iter().map(|g| g.1).collect();
+            if jobs == 1 {
+                assert!(threads.len() <= 1, "one job: the caller's thread alone");
+            }
+        }
+    }
+}
+
+#[test]
+fn errors_at_t_end_alone_are_the_final_errors_of_a_run_tracked_at_every_step() {
+    // The pilots compare with the exact solution at t_end only. Their final figures must be
+    // those of the same solve tracked at every step, bitwise, and so must the state.
+    for name in ["burgers_periodic_1d.kpde", "eikonal_regularised_2d.kpde"] {
+        let l = load_file(Path::new(&problem(name)), &Overrides::default()).unwrap();
+        let disc = l.discretisation();
+        let solve = |end_only: bool| {
+            let options = kpde::solve::SolveOptions {
+                tableau: l.tableau.clone(),
+                time_step: l.step,
+                errors_at_end_only: end_only,
+                threads: Some(2),
+                ..Default::default()
+            };
+            kpde::solve::solve(&l.problem, &disc, &options).unwrap()
+        };
+        let (every, end) = (solve(false), solve(true));
+        assert_eq!(every.state, end.state, "{name}");
+        let (a, b) = (every.errors.unwrap(), end.errors.unwrap());
+        assert!(a.linf_error_final > 0.0);
+        for (what, x, y) in [
+            ("linf_error_final", a.linf_error_final, b.linf_error_final),
+            ("l2_error_final", a.l2_error_final, b.l2_error_final),
+            (
+                "linf_coef_error_final",
+                a.linf_coef_error_final,
+                b.linf_coef_error_final,
+            ),
+            ("l2_coef_error_final", a.l2_coef_error_final, b.l2_coef_error_final),
+        ] {
+            assert_eq!(x.to_bits(), y.to_bits(), "{name}: {what}");
+        }
+        // At t_end alone the maximum over time is the final error; tracked at every step it
+        // is at least that.
+        assert_eq!(b.linf_error, b.linf_error_final, "{name}");
+        assert!(a.linf_error >= a.linf_error_final);
+    }
+}

@@ -50,7 +50,8 @@ pub struct Companion {
     pub eps: f64,
     /// max over the shared grid points of |\[ρ\]_companion − \[ρ\]_run| at t_end.
     pub max_difference: f64,
-    /// Seconds of its solve.
+    /// Seconds of its solve (on one thread when the companions ran side by side: see
+    /// [`SIDE_BY_SIDE_POINTS`]).
     pub wall_seconds: f64,
     /// Its work ([`work_of`]).
     pub work: f64,
@@ -176,8 +177,9 @@ impl Observer for FinalReconstruction {
     }
 }
 
-/// A solve of `problem` at (h, ε) and its final \[ρ\]; no guards, no error tracking unless
-/// `track`, no checkpoint.
+/// A solve of `problem` at (h, ε) and its final \[ρ\]; no guards, no checkpoint, and errors
+/// only if `track`, then at t_end alone (its `errors` hold the final figures; the maxima over
+/// time cover t_end only).
 pub fn solve_at(
     problem: &Problem,
     disc: &Discretisation,
@@ -193,6 +195,7 @@ pub fn solve_at(
     };
     let options = SolveOptions {
         track_errors: track,
+        errors_at_end_only: true,
         resume: None,
         initial: None,
         guards: Guards {
@@ -279,6 +282,27 @@ pub struct RunResult<'a> {
     pub work: f64,
 }
 
+/// Grids of at most this many points are solved side by side, one thread each, where a run
+/// needs several small solves (a `--tol` level's three pilots, an estimate's two companions),
+/// rather than one after another on every thread. Two threads gave one pilot-sized solve
+/// little: eikonal_regularised_2d at ε = 2⁻³ ran 0.9–1.1× faster on two threads than on one
+/// at 9 409 and 37 249 points, 1.3–1.6× at 148 225 and 1.5× at 591 361 (AMD EPYC, two cores,
+/// 2026-12-23). Side by side beats that while two threads give less than ≈ 1.8× (in 2-D the
+/// three pilots cost about 1 : 1.4 : 2); above this size, where they may scale better and
+/// three grids at once take more memory, the pilots run one after another.
+pub const SIDE_BY_SIDE_POINTS: usize = 1 << 18;
+
+/// Whether solves of `p` at the spacings `hs` run side by side ([`SIDE_BY_SIDE_POINTS`]):
+/// with several threads, in 1-D always (one solve uses two threads poorly there, as the sweep
+/// finds), in more dimensions when every grid is small.
+fn side_by_side(p: &Problem, hs: &[f64], jobs: usize) -> bool {
+    jobs > 1
+        && (p.dim == 1
+            || hs
+                .iter()
+                .all(|&h| p.grid(h).is_ok_and(|g| g.len() <= SIDE_BY_SIDE_POINTS)))
+}
+
 /// Estimate the run's `linf_error_final` from two companion solves (module docs).
 pub fn estimate(run: &RunResult) -> ErrorEstimate {
     let started = std::time::Instant::now();
@@ -295,7 +319,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     }
     let lambda = path_lambda(p.dim);
     let q = model_a(run.order) / 2.0;
-    let mut companions = Vec::new();
+    let mut at = Vec::new();
     for l in [lambda, 2.0 * lambda] {
         let (hc, ec) = (l * h, l.sqrt() * eps);
         let Ok(cgrid) = p.grid(hc) else {
@@ -315,21 +339,38 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
                 2 * m + 1
             ));
         }
+        at.push((hc, ec, cgrid));
+    }
+    // Both companions at once where their grids are small; the same solves either way.
+    let jobs = run.options.threads.unwrap_or_else(rayon::current_num_threads);
+    let side = side_by_side(p, &[at[0].0, at[1].0], jobs);
+    let one = SolveOptions {
+        threads: Some(1),
+        ..run.options.clone()
+    };
+    let options = if side { &one } else { run.options };
+    let solved = crate::solve::side_by_side(if side { jobs } else { 1 }, at.len(), |k| {
         let t0 = std::time::Instant::now();
-        let (csol, recon) = match solve_at(p, run.disc, run.options, hc, ec, false) {
+        let r = solve_at(p, run.disc, options, at[k].0, at[k].1, false);
+        (r, t0.elapsed().as_secs_f64())
+    });
+    let mut companions = Vec::new();
+    for ((hc, ec, cgrid), (solved, seconds)) in at.iter().zip(solved) {
+        let (hc, ec) = (*hc, *ec);
+        let (csol, recon) = match solved {
             Ok(r) => r,
             Err(e) => {
                 return ErrorEstimate::unavailable(format!("the companion solve at h = {hc}, eps = {ec} failed: {e}"))
             }
         };
-        let Some(d) = max_difference(&grid, run.recon, &cgrid, &recon) else {
+        let Some(d) = max_difference(&grid, run.recon, cgrid, &recon) else {
             return ErrorEstimate::unavailable(format!("the companion grid h = {hc} does not nest in the run's grid"));
         };
         companions.push(Companion {
             h: hc,
             eps: ec,
             max_difference: d,
-            wall_seconds: t0.elapsed().as_secs_f64(),
+            wall_seconds: seconds,
             work: work_of(&csol),
         });
     }

@@ -11,6 +11,9 @@
 //! eighth of that choice: the pilots stay a small share of the run and the last step of
 //! extrapolation stays short.
 //!
+//! A level's three pilots run side by side, one thread each, where their grids are small
+//! ([`super::SIDE_BY_SIDE_POINTS`]); they are the same solves either way, so the plan is too.
+//!
 //! A pilot's error is its exact error when the problem has an exact solution, else the
 //! companion estimate of [`super::estimate`]. Cost is counted in the cost model's units
 //! (grid points × the cheaper engine's work per point × right-hand sides) and turned into
@@ -50,7 +53,7 @@ pub struct PlanRequest<'a> {
     pub tol: f64,
     /// Whether a run at (h, ε) fits the resource limits: no finer pilots are solved once
     /// the choice does not.
-    pub fits: &'a dyn Fn(f64, f64) -> bool,
+    pub fits: &'a (dyn Fn(f64, f64) -> bool + Sync),
 }
 
 impl<'a> PlanRequest<'a> {
@@ -61,7 +64,7 @@ impl<'a> PlanRequest<'a> {
         disc: &'a Discretisation,
         options: &'a SolveOptions,
         tol: f64,
-        fits: &'a dyn Fn(f64, f64) -> bool,
+        fits: &'a (dyn Fn(f64, f64) -> bool + Sync),
     ) -> PlanRequest<'a> {
         PlanRequest {
             problem: &loaded.problem,
@@ -92,7 +95,8 @@ pub struct Pilot {
     pub error: f64,
     /// "exact" or "estimated".
     pub error_source: &'static str,
-    /// Seconds of the solve (set-up included, and its estimate's companions).
+    /// Seconds of the solve (set-up included, and its estimate's companions), on one thread
+    /// when its level ran side by side ([`super::SIDE_BY_SIDE_POINTS`]).
     pub seconds: f64,
     /// Seconds of its time loop alone.
     pub loop_seconds: f64,
@@ -139,7 +143,8 @@ pub struct Plan {
     pub model: PlanModel,
     /// Every pilot, coarse to fine.
     pub pilots: Vec<Pilot>,
-    /// Seconds of all pilots.
+    /// Seconds of all pilots (wall time: a level's pilots may run side by side, so this is
+    /// less than the sum of their `seconds`).
     pub pilot_seconds: f64,
 }
 
@@ -193,11 +198,12 @@ fn units(req: &PlanRequest, h: f64, eps: f64, dt_over_eps: f64) -> Option<f64> {
     Some(direct.min(fft) * rhs)
 }
 
-/// Solve the pilot (h, ε) and measure or estimate its error.
-fn pilot(req: &PlanRequest, h: f64, eps: f64) -> Option<(Pilot, f64)> {
+/// Solve the pilot (h, ε) with `options` (the run's, perhaps on fewer threads) and measure or
+/// estimate its error.
+fn pilot(req: &PlanRequest, options: &SolveOptions, h: f64, eps: f64) -> Option<(Pilot, f64)> {
     let exact = req.problem.exact.is_some();
     let t0 = std::time::Instant::now();
-    let (sol, recon) = solve_at(req.problem, req.disc, req.options, h, eps, exact).ok()?;
+    let (sol, recon) = solve_at(req.problem, req.disc, options, h, eps, exact).ok()?;
     let (error, source) = if exact {
         (sol.errors.as_ref()?.linf_error_final, "exact")
     } else {
@@ -209,7 +215,7 @@ fn pilot(req: &PlanRequest, h: f64, eps: f64) -> Option<(Pilot, f64)> {
         let e = estimate(&RunResult {
             problem: req.problem,
             disc: &disc,
-            options: req.options,
+            options,
             order: req.order,
             recon: &recon,
             wall_seconds: sol.wall_seconds,
@@ -406,6 +412,8 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
     // Pilot levels solved: s → the range of its pilots in `pilots`.
     let mut levels: std::collections::BTreeMap<i32, std::ops::Range<usize>> = Default::default();
     let mut dt_over_eps = f64::NAN;
+    let mut pilot_seconds = 0.0;
+    let jobs = req.options.threads.unwrap_or_else(rayon::current_num_threads);
     let level_units = |s: i32, r: f64| -> f64 {
         [-1.0, 0.0, 1.0]
             .iter()
@@ -417,13 +425,23 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
     while let Some(s) = next.take() {
         let h = h0 * 2f64.powi(s);
         let start = pilots.len();
-        for j in [-1.0, 0.0, 1.0] {
-            let eps = e0 * 2f64.powf((s as f64 + j) / 2.0);
-            if let Some((pl, r)) = pilot(req, h, eps) {
-                pilots.push(pl);
-                dt_over_eps = r;
-            }
+        let t_level = std::time::Instant::now();
+        // The largest ε first (the dearest in 2-D and 3-D), so that side by side the other
+        // two share the second thread.
+        let side = super::side_by_side(p, &[h], jobs);
+        let one = SolveOptions {
+            threads: Some(1),
+            ..req.options.clone()
+        };
+        let solved = crate::solve::side_by_side(if side { jobs } else { 1 }, 3, |k| {
+            let eps = e0 * 2f64.powf((s as f64 + 1.0 - k as f64) / 2.0);
+            pilot(req, if side { &one } else { req.options }, h, eps)
+        });
+        for (pl, r) in solved.into_iter().rev().flatten() {
+            pilots.push(pl);
+            dt_over_eps = r;
         }
+        pilot_seconds += t_level.elapsed().as_secs_f64();
         levels.insert(s, start..pilots.len());
         // Fit the two solved levels nearest the last choice (the finer one on a tie).
         let mut near: Vec<i32> = levels.keys().copied().collect();
@@ -505,7 +523,7 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
                 rms_log_residual: fit.rms_log_residual,
                 fitted_pilots: data.len(),
             },
-            pilot_seconds: pilots.iter().map(|p| p.seconds).sum(),
+            pilot_seconds,
             pilots,
         });
     }
