@@ -332,6 +332,18 @@ pub fn eps_term_cap(data: &[(f64, f64, f64)], a: f64) -> f64 {
     (1.0 + PAIR_SLACK) * eps_bound(data, a)
 }
 
+/// The largest C₁ at which the whole model, with C₂ = `c2`, exceeds no pilot's error by more
+/// than [`PAIR_SLACK`]: min_i ((1 + s)e_i − C₂h_i^b/ε_i^c)/ε_i^a. With C₂ at its floor the
+/// model would otherwise predict up to 1.6 times the error of the pilot that bounds both
+/// constants (C₁ at its cap, 1.1 of that error, plus C₂'s floor, 0.5 of it), an
+/// overstatement the choice pays for with an ε smaller than needed. May be negative (C₂
+/// alone exceeds some error); [`constrain`] keeps C₁ at its floor then.
+pub fn model_cap(data: &[(f64, f64, f64)], a: f64, c2: f64, b: f64, c: f64) -> f64 {
+    data.iter()
+        .map(|&(h, e, err)| ((1.0 + PAIR_SLACK) * err - c2 * h.powf(b) / e.powf(c)) / e.powf(a))
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// min_i e_i/ε_i^a: the C₁ at which the ε-term alone equals the error of the pilot where it
 /// is relatively largest.
 fn eps_bound(data: &[(f64, f64, f64)], a: f64) -> f64 {
@@ -350,10 +362,14 @@ fn eps_bound(data: &[(f64, f64, f64)], a: f64) -> f64 {
 ///   most what they allow, and C₁ is refitted with it: with the exponents held, pilots
 ///   whose ε-slope differs from a (outside the asymptotic range) otherwise push the
 ///   difference into C₂ (eikonal_2d at 1e-3: 4.4 against the pairs' 1.4).
-/// * And C₁ is at most [`eps_term_cap`]: the ε-term does not exceed any pilot's error. C₂ is
-///   not refitted when this cap binds; the pilots that lifted C₁ lie outside the range
-///   where the model holds, and a refit would push their misfit into C₂ instead
-///   (eikonal_regularised_2d at 1e-3: C₂ 0.35 → 0.74).
+/// * And C₁ is at most [`model_cap`]: with C₂ as the steps above left it, the whole model
+///   exceeds no pilot's error by more than the slack (so neither does the ε-term alone,
+///   [`eps_term_cap`]). C₂ is not refitted when this cap binds; the pilots that lifted C₁
+///   lie outside the range where the model holds, and a refit would push their misfit into
+///   C₂ instead (eikonal_regularised_2d at 1e-3: C₂ 0.35 → 0.74). The cap never takes C₁
+///   below its floor, so the floors' guarantee (each term at least half what the pilots
+///   allow) holds as before; what it removes is a model that overstates the pilots it was
+///   fitted to.
 pub fn constrain(mut fit: ErrorFit, data: &[(f64, f64, f64)], a: f64, b: f64, c: f64) -> ErrorFit {
     let bound1 = eps_bound(data, a);
     let bound2 = data
@@ -372,8 +388,12 @@ pub fn constrain(mut fit: ErrorFit, data: &[(f64, f64, f64)], a: f64, b: f64, c:
             }
         }
     }
-    // The ε-term exceeds no pilot's error.
-    fit.c1 = fit.c1.min(eps_term_cap(data, a));
+    // Neither the ε-term nor the whole model exceeds a pilot's error (but C₁ stays at
+    // least at its floor).
+    let cap = model_cap(data, a, fit.c2, b, c).max(0.5 * bound1);
+    // The ε-term alone then exceeds no pilot's error either (C₂ is non-negative).
+    debug_assert!(cap <= eps_term_cap(data, a) * (1.0 + 1e-12));
+    fit.c1 = fit.c1.min(cap);
     fit
 }
 
@@ -546,6 +566,14 @@ mod tests {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// Half the largest C₁ the data allow with the ε-term alone (the planner's floor).
+    fn half_floor1(data: &[(f64, f64, f64)]) -> f64 {
+        0.5 * data
+            .iter()
+            .map(|&(_, e, err)| err / e.powf(A))
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// Pilots as the planner solves them: two levels of h, three ε each, two ε shared.
     fn lattice() -> Vec<(f64, f64)> {
         let eps = [0.125, 0.25 / 2f64.sqrt(), 0.25, 0.25 * 2f64.sqrt()];
@@ -649,10 +677,13 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(over > 1.5, "the fit's ε-term reaches only {over} of an error");
         let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
-        // Held: at most the slack above any error, and exactly there at the tightest pilot.
-        let ratios: Vec<f64> = data.iter().map(|&(_, e, err)| got.c1 * e.powf(A) / err).collect();
+        // Held: the whole model at most the slack above any error, and exactly there at the
+        // tightest pilot (C₁ is above its floor here, so the floor does not decide).
+        let ratios: Vec<f64> = data.iter().map(|&(h, e, err)| got.eval(h, e) / err).collect();
         let top = ratios.iter().copied().fold(0.0, f64::max);
         assert!((top - (1.0 + PAIR_SLACK)).abs() < 1e-12, "{ratios:?}");
+        let floor1 = half_floor1(&data);
+        assert!(got.c1 > floor1, "C₁ {} at its floor {floor1}", got.c1);
         // The smallest-ε pilot is where it binds: the steeper the true term, the more the
         // model overstates it there.
         let tightest = ratios.iter().copied().position(|r| r == top).unwrap();
@@ -660,6 +691,25 @@ mod tests {
         // C₂ is left as the floors and the pairs made it, not refitted.
         let unchanged = constrain(ErrorFit { c1: 0.0, ..fit.clone() }, &data, A, PAPER_B, PAPER_C);
         assert_eq!(got.c2, unchanged.c2);
+    }
+
+    #[test]
+    fn the_model_cap_never_takes_c1_below_its_floor() {
+        // Errors of the h-term alone, no pair of pilots at one ε that could cap C₂: C₂ fits
+        // the truth, so at C₂ the h-term already fills each error and the whole-model cap
+        // leaves C₁ almost nothing — but the floor keeps the unseen ε-term at half what the
+        // pilots allow, as the floors promise.
+        let data: Vec<(f64, f64, f64)> = [(0.1f64, 0.5f64), (0.05, 0.4), (0.025, 0.3), (0.0125, 0.25)]
+            .iter()
+            .map(|&(h, e)| (h, e, 3.0 * h.powf(PAPER_B) / e.powf(PAPER_C)))
+            .collect();
+        assert!(h_term_cap(&data, PAPER_B, PAPER_C).is_none());
+        let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
+        let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
+        let floor1 = half_floor1(&data);
+        assert!(model_cap(&data, A, got.c2, PAPER_B, PAPER_C) < floor1);
+        assert_eq!(got.c1, floor1);
+        assert!((got.c2 / 3.0 - 1.0).abs() < 1e-6, "C₂ {}", got.c2);
     }
 
     #[test]
