@@ -303,6 +303,27 @@ fn side_by_side(p: &Problem, hs: &[f64], jobs: usize) -> bool {
                 .all(|&h| p.grid(h).is_ok_and(|g| g.len() <= SIDE_BY_SIDE_POINTS)))
 }
 
+/// `f(0, o)`, …, `f(n − 1, o)` for `n` solves of `p` at the spacings `hs`: side by side, each
+/// with `o` = `options` on one thread, where [`side_by_side`] says so; else one after another
+/// with `o` = `options`. The results in the indices' order.
+fn small_solves<R: Send>(
+    p: &Problem,
+    hs: &[f64],
+    options: &SolveOptions,
+    n: usize,
+    f: impl Fn(usize, &SolveOptions) -> R + Sync,
+) -> Vec<R> {
+    let jobs = options.threads.unwrap_or_else(rayon::current_num_threads);
+    if !side_by_side(p, hs, jobs) {
+        return (0..n).map(|k| f(k, options)).collect();
+    }
+    let one = SolveOptions {
+        threads: Some(1),
+        ..options.clone()
+    };
+    crate::solve::side_by_side(jobs, n, |k| f(k, &one))
+}
+
 /// Estimate the run's `linf_error_final` from two companion solves (module docs).
 pub fn estimate(run: &RunResult) -> ErrorEstimate {
     let started = std::time::Instant::now();
@@ -342,14 +363,8 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         at.push((hc, ec, cgrid));
     }
     // Both companions at once where their grids are small; the same solves either way.
-    let jobs = run.options.threads.unwrap_or_else(rayon::current_num_threads);
-    let side = side_by_side(p, &[at[0].0, at[1].0], jobs);
-    let one = SolveOptions {
-        threads: Some(1),
-        ..run.options.clone()
-    };
-    let options = if side { &one } else { run.options };
-    let solved = crate::solve::side_by_side(if side { jobs } else { 1 }, at.len(), |k| {
+    let hs: Vec<f64> = at.iter().map(|c| c.0).collect();
+    let solved = small_solves(p, &hs, run.options, at.len(), |k, options| {
         let t0 = std::time::Instant::now();
         let r = solve_at(p, run.disc, options, at[k].0, at[k].1, false);
         (r, t0.elapsed().as_secs_f64())

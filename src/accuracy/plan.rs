@@ -433,7 +433,6 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
     let mut levels: std::collections::BTreeMap<i32, std::ops::Range<usize>> = Default::default();
     let mut dt_over_eps = f64::NAN;
     let mut pilot_seconds = 0.0;
-    let jobs = req.options.threads.unwrap_or_else(rayon::current_num_threads);
     let level_units = |s: i32, r: f64| -> f64 {
         [-1.0, 0.0, 1.0]
             .iter()
@@ -448,14 +447,9 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
         let t_level = std::time::Instant::now();
         // The largest ε first (the dearest in 2-D and 3-D), so that side by side the other
         // two share the second thread.
-        let side = super::side_by_side(p, &[h], jobs);
-        let one = SolveOptions {
-            threads: Some(1),
-            ..req.options.clone()
-        };
-        let solved = crate::solve::side_by_side(if side { jobs } else { 1 }, 3, |k| {
+        let solved = super::small_solves(p, &[h], req.options, 3, |k, options| {
             let eps = e0 * 2f64.powf((s as f64 + 1.0 - k as f64) / 2.0);
-            pilot(req, if side { &one } else { req.options }, h, eps)
+            pilot(req, options, h, eps)
         });
         for (pl, r) in solved.into_iter().rev().flatten() {
             pilots.push(pl);
