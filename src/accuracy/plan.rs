@@ -6,8 +6,9 @@
 //! fine. After each, the constants C₁, C₂ of C₁ ε^a + C₂ h^b / ε^c are fitted to the
 //! pilots of the last two levels, with the exponents held (a from the kernel's order as
 //! in [`super::model_a`] less 0.3, which gives the paper's 3.2 for order 4; b = 3.8 and
-//! c = 4.4 from the paper's fit) and bounded as [`constrain`] says, and the cheapest (h, ε)
-//! meeting the tolerance under that model is found. The next, finer level is solved only while it would cost at most an
+//! c = 4.4 from the paper's fit) and bounded as [`constrain`] says (among the bounds, the
+//! h-term as pairs of pilots at one ε measure it in their final \[ρ\], [`measured_pairs`]),
+//! and the cheapest (h, ε) meeting the tolerance under that model is found. The next, finer level is solved only while it would cost at most an
 //! eighth of that choice: the pilots stay a small share of the run and the last step of
 //! extrapolation stays short.
 //!
@@ -121,6 +122,12 @@ pub struct PlanModel {
     pub rms_log_residual: f64,
     /// The pilots fitted (the last two levels).
     pub fitted_pilots: usize,
+    /// The h-term's constant as the fitted pilots' same-ε pairs measured it (the largest
+    /// difference of their final \[ρ\], scaled by the model), when they could: at least two
+    /// pairs at eps/h ≥ 8, their constants not growing towards the smaller ε. C₂ is at most
+    /// this.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub measured_c2: Option<f64>,
 }
 
 /// The choice for a tolerance.
@@ -199,8 +206,8 @@ fn units(req: &PlanRequest, h: f64, eps: f64, dt_over_eps: f64) -> Option<f64> {
 }
 
 /// Solve the pilot (h, ε) with `options` (the run's, perhaps on fewer threads) and measure or
-/// estimate its error.
-fn pilot(req: &PlanRequest, options: &SolveOptions, h: f64, eps: f64) -> Option<(Pilot, f64)> {
+/// estimate its error; with its step over ε and its final \[ρ\] (for [`measured_pairs`]).
+fn pilot(req: &PlanRequest, options: &SolveOptions, h: f64, eps: f64) -> Option<(Pilot, f64, Vec<f64>)> {
     let exact = req.problem.exact.is_some();
     let t0 = std::time::Instant::now();
     let (sol, recon) = solve_at(req.problem, req.disc, options, h, eps, exact).ok()?;
@@ -239,6 +246,7 @@ fn pilot(req: &PlanRequest, options: &SolveOptions, h: f64, eps: f64) -> Option<
             units: u,
         },
         dt_over_eps,
+        recon,
     ))
 }
 
@@ -321,6 +329,59 @@ pub fn h_term_cap(data: &[(f64, f64, f64)], b: f64, c: f64) -> Option<f64> {
     (cap.is_finite() && need <= cap).then_some(cap)
 }
 
+/// The h-term as pilots at one ε measure it: for each pair of fitted pilots (indices
+/// `fitted` into `pilots` and `recons`) at the same ε and h₁ = 2h₂, the coarser one at
+/// eps/h ≥ [`MIN_RATIO`] (the range the choice keeps to), (ε, D ε^c/(h₁^b − h₂^b)) with D the
+/// largest difference of their final \[ρ\] at the coarse grid's points. The ε-term is the
+/// same function for both, so D is the change of the h-term alone, as a maximum over the
+/// grid: unlike the difference of the two errors ([`h_term_cap`]), which are maxima taken
+/// where the larger ε-term is and may hide an h-term elsewhere, it needs no slack. Pairs
+/// whose grids do not nest are left out.
+pub fn measured_pairs(
+    p: &Problem,
+    pilots: &[Pilot],
+    recons: &[Vec<f64>],
+    fitted: &[usize],
+    b: f64,
+    c: f64,
+) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for &i in fitted {
+        for &j in fitted {
+            let (pi, pj) = (&pilots[i], &pilots[j]);
+            let same_eps = (pi.eps - pj.eps).abs() <= 1e-12 * pi.eps;
+            if !(same_eps && (pi.h / pj.h - 2.0).abs() < 1e-9 && pi.eps / pi.h >= MIN_RATIO * (1.0 - 1e-12)) {
+                continue;
+            }
+            let (Ok(coarse), Ok(fine)) = (p.grid(pi.h), p.grid(pj.h)) else {
+                continue;
+            };
+            let Some(d) = super::max_difference(&fine, &recons[j], &coarse, &recons[i]) else {
+                continue;
+            };
+            out.push((pi.eps, d * pi.eps.powf(c) / (pi.h.powf(b) - pj.h.powf(b))));
+        }
+    }
+    out
+}
+
+/// The cap on C₂ that [`measured_pairs`] give: the largest of their constants, when there
+/// are at least two and they do not grow towards the smaller ε (ordered by ε, each at most
+/// the next). The choice lies at a smaller ε than the pilots; a constant that grows as ε
+/// shrinks says the h-term steepens faster than ε^−c there (burgers.kpde at 1e-5: 0.41 at
+/// ε = 2⁻⁵·√2, 0.79 at 2⁻⁶, and 5.3 at 2⁻⁷ for pilots finer still), and the largest measured
+/// would understate it at the choice. One pair cannot show the trend. None then: the other
+/// bounds decide.
+pub fn measured_cap(pairs: &[(f64, f64)]) -> Option<f64> {
+    if pairs.len() < 2 || pairs.iter().any(|&(_, k)| !(k.is_finite() && k > 0.0)) {
+        return None;
+    }
+    let mut sorted = pairs.to_vec();
+    sorted.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let rising = sorted.windows(2).all(|w| w[0].1 <= w[1].1);
+    rising.then(|| sorted.iter().map(|x| x.1).fold(0.0, f64::max))
+}
+
 /// The largest C₁ the pilots allow: under the model both terms are non-negative, so at every
 /// pilot the ε-term alone is at most its error, C₁ ≤ e_i/ε_i^a, up to [`PAIR_SLACK`] (the
 /// errors are maxima over differing grids, not exactly additive). A fit above it was
@@ -358,10 +419,11 @@ fn eps_bound(data: &[(f64, f64, f64)], a: f64) -> f64 {
 ///   and would look free. Each constant is kept at least at half the largest value the
 ///   pilots allow (where its term alone would equal the smallest error), so an unseen term
 ///   is assumed as large as the data permit, within a factor 2.
-/// * But where pilots at the same ε see the h-term directly ([`h_term_cap`]), C₂ is at
-///   most what they allow, and C₁ is refitted with it: with the exponents held, pilots
-///   whose ε-slope differs from a (outside the asymptotic range) otherwise push the
-///   difference into C₂ (eikonal_2d at 1e-3: 4.4 against the pairs' 1.4).
+/// * But where pilots at the same ε see the h-term directly, in their errors
+///   ([`h_term_cap`]) or in their \[ρ\] (`measured`, [`measured_cap`]), C₂ is at most what
+///   they allow, and C₁ is refitted with it: with the exponents held, pilots whose ε-slope
+///   differs from a (outside the asymptotic range) otherwise push the difference into C₂
+///   (eikonal_2d at 1e-3: 4.4 against the pairs' 1.4).
 /// * And C₁ is at most [`model_cap`]: with C₂ as the steps above left it, the whole model
 ///   exceeds no pilot's error by more than the slack (so neither does the ε-term alone,
 ///   [`eps_term_cap`]). C₂ is not refitted when this cap binds; the pilots that lifted C₁
@@ -370,7 +432,14 @@ fn eps_bound(data: &[(f64, f64, f64)], a: f64) -> f64 {
 ///   below its floor, so the floors' guarantee (each term at least half what the pilots
 ///   allow) holds as before; what it removes is a model that overstates the pilots it was
 ///   fitted to.
-pub fn constrain(mut fit: ErrorFit, data: &[(f64, f64, f64)], a: f64, b: f64, c: f64) -> ErrorFit {
+pub fn constrain(
+    mut fit: ErrorFit,
+    data: &[(f64, f64, f64)],
+    a: f64,
+    b: f64,
+    c: f64,
+    measured: Option<f64>,
+) -> ErrorFit {
     let bound1 = eps_bound(data, a);
     let bound2 = data
         .iter()
@@ -378,7 +447,13 @@ pub fn constrain(mut fit: ErrorFit, data: &[(f64, f64, f64)], a: f64, b: f64, c:
         .fold(f64::INFINITY, f64::min);
     fit.c1 = fit.c1.max(0.5 * bound1);
     fit.c2 = fit.c2.max(0.5 * bound2);
-    if let Some(cap) = h_term_cap(data, b, c) {
+    // The tighter of the two caps on C₂: from the pairs' errors, and as the pairs' [ρ]
+    // measured it.
+    let cap = match (h_term_cap(data, b, c), measured) {
+        (Some(x), Some(y)) => Some(x.min(y)),
+        (x, y) => x.or(y),
+    };
+    if let Some(cap) = cap {
         if cap < fit.c2 {
             if let Some(refit) = fit_c1(data, a, cap, b, c) {
                 fit = ErrorFit {
@@ -429,6 +504,8 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
         s += 1;
     }
     let mut pilots: Vec<Pilot> = Vec::new();
+    // Each pilot's final [ρ], in the order of `pilots`.
+    let mut recons: Vec<Vec<f64>> = Vec::new();
     // Pilot levels solved: s → the range of its pilots in `pilots`.
     let mut levels: std::collections::BTreeMap<i32, std::ops::Range<usize>> = Default::default();
     let mut dt_over_eps = f64::NAN;
@@ -451,7 +528,8 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
             let eps = e0 * 2f64.powf((s as f64 + 1.0 - k as f64) / 2.0);
             pilot(req, options, h, eps)
         });
-        for (pl, r) in solved.into_iter().rev().flatten() {
+        for (pl, r, rc) in solved.into_iter().rev().flatten() {
+            recons.push(rc);
             pilots.push(pl);
             dt_over_eps = r;
         }
@@ -475,7 +553,9 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
             }
             continue;
         };
-        let fit = constrain(fit, &data, a, b, c);
+        let fitted: Vec<usize> = near.iter().flat_map(|l| levels[l].clone()).collect();
+        let measured = measured_cap(&measured_pairs(p, &pilots, &recons, &fitted, b, c));
+        let fit = constrain(fit, &data, a, b, c, measured);
         let choice = cheapest(req, &fit, dt_over_eps).ok_or(PlanError::Unreachable {
             tol,
             c1: fit.c1,
@@ -536,6 +616,7 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
                 c,
                 rms_log_residual: fit.rms_log_residual,
                 fitted_pilots: data.len(),
+                measured_c2: measured,
             },
             pilot_seconds,
             pilots,
@@ -582,6 +663,14 @@ mod tests {
         ]
     }
 
+    /// The lattice's pilots with the errors of the model C₁ε^A + C₂h^b/ε^c itself.
+    fn model_lattice(c1: f64, c2: f64) -> Vec<(f64, f64, f64)> {
+        lattice()
+            .into_iter()
+            .map(|(h, e)| (h, e, c1 * e.powf(A) + c2 * h.powf(PAPER_B) / e.powf(PAPER_C)))
+            .collect()
+    }
+
     #[test]
     fn pairs_at_one_eps_that_see_no_h_term_lower_the_floor_on_c2() {
         // Errors of the ε-term alone: the same-ε pairs agree exactly, so the h-term is
@@ -591,7 +680,7 @@ mod tests {
         let floor = half_floor2(&data);
         let cap = h_term_cap(&data, PAPER_B, PAPER_C).expect("two pairs share an ε");
         assert!(cap < 0.5 * floor, "cap {cap} against the floor {floor}");
-        let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
+        let got = constrain(fit, &data, A, PAPER_B, PAPER_C, None);
         assert!((got.c2 / cap - 1.0).abs() < 1e-9, "c2 {} against the cap {cap}", got.c2);
         // C₁ refitted with that C₂: the model's h-term at C₂ = cap now carries a little of
         // each error (at most the slack's share), so C₁ comes out a little below the true
@@ -627,10 +716,7 @@ mod tests {
         // term's change, so the pairs allow at least the true C₂; whatever the floor and the
         // cap do, C₂ stays between the true value and the floor's.
         let (c1, c2) = (10.0, 2.0);
-        let data: Vec<(f64, f64, f64)> = lattice()
-            .into_iter()
-            .map(|(h, e)| (h, e, c1 * e.powf(A) + c2 * h.powf(PAPER_B) / e.powf(PAPER_C)))
-            .collect();
+        let data = model_lattice(c1, c2);
         let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
         assert!(
             (fit.c2 / c2 - 1.0).abs() < 1e-6 && (fit.c1 / c1 - 1.0).abs() < 1e-6,
@@ -639,7 +725,7 @@ mod tests {
         let cap = h_term_cap(&data, PAPER_B, PAPER_C).unwrap();
         assert!(cap >= c2, "cap {cap}");
         let floor2 = half_floor2(&data);
-        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
+        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C, None);
         assert!(
             got.c2 >= c2 && got.c2 <= floor2.max(c2) * (1.0 + 1e-12),
             "{} {floor2}",
@@ -670,7 +756,7 @@ mod tests {
             .map(|&(_, e, err)| fit.c1 * e.powf(A) / err)
             .fold(0.0, f64::max);
         assert!(over > 1.5, "the fit's ε-term reaches only {over} of an error");
-        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
+        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C, None);
         // Held: the whole model at most the slack above any error, and exactly there at the
         // tightest pilot (C₁ is above its floor here, so the floor does not decide).
         let ratios: Vec<f64> = data.iter().map(|&(h, e, err)| got.eval(h, e) / err).collect();
@@ -683,7 +769,7 @@ mod tests {
         let tightest = ratios.iter().copied().position(|r| r == top).unwrap();
         assert_eq!(data[tightest].1, 0.125);
         // C₂ is left as the floors and the pairs made it, not refitted.
-        let unchanged = constrain(ErrorFit { c1: 0.0, ..fit.clone() }, &data, A, PAPER_B, PAPER_C);
+        let unchanged = constrain(ErrorFit { c1: 0.0, ..fit.clone() }, &data, A, PAPER_B, PAPER_C, None);
         assert_eq!(got.c2, unchanged.c2);
     }
 
@@ -699,7 +785,7 @@ mod tests {
             .collect();
         assert!(h_term_cap(&data, PAPER_B, PAPER_C).is_none());
         let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
-        let got = constrain(fit, &data, A, PAPER_B, PAPER_C);
+        let got = constrain(fit, &data, A, PAPER_B, PAPER_C, None);
         let floor1 = half_floor1(&data);
         assert!(model_cap(&data, A, got.c2, PAPER_B, PAPER_C) < floor1);
         assert_eq!(got.c1, floor1);
@@ -716,8 +802,95 @@ mod tests {
         assert!(h_term_cap(&data, PAPER_B, PAPER_C).is_none());
         let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
         let floor2 = half_floor2(&data);
-        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C);
+        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C, None);
         assert_eq!(got.c2, fit.c2.max(floor2));
+    }
+
+    /// A pilot at (h, ε) (its error and times play no part in the pairs).
+    fn at(h: f64, eps: f64) -> Pilot {
+        Pilot {
+            h,
+            eps,
+            error: 1.0,
+            error_source: "exact",
+            seconds: 0.0,
+            loop_seconds: 0.0,
+            units: 1.0,
+        }
+    }
+
+    #[test]
+    fn measured_pairs_are_the_largest_difference_of_same_eps_pilots_at_the_shared_points() {
+        let text =
+            "dim = 1\n[pde]\nf = \"rho_x\"\ninitial = \"sin(x)\"\n[domain]\nlower = [-1]\nupper = [1]\nt_end = 1\n\
+                    [kernel]\nk = 2\norder = 4\n[discretisation]\nh = \"2^-5\"\neps = \"2^-1\"\n";
+        let l = crate::problem::load::load_str(text, "pairs.kpde", &Default::default()).unwrap();
+        let p = &l.problem;
+        let (coarse, fine) = (2f64.powi(-4), 2f64.powi(-5));
+        // Two pairs: at ε = 1/2 (eps/h = 8 on the coarse grid, in range) and ε = 1/4 (4: out
+        // of range); a fifth pilot shares no ε.
+        let pilots = vec![
+            at(coarse, 0.5),
+            at(fine, 0.5),
+            at(coarse, 0.25),
+            at(fine, 0.25),
+            at(fine, 0.375),
+        ];
+        let sample = |h: f64, bump: f64| -> Vec<f64> {
+            let g = p.grid(h).unwrap();
+            (0..g.len())
+                .map(|i| g.coord(0, i).sin() + if i == 3 { bump } else { 0.0 })
+                .collect()
+        };
+        // The coarse pilot differs from the fine one at one shared point by 1e-3 (and the fine
+        // one's own points between them do not count).
+        let mut fine_values = sample(fine, 0.0);
+        fine_values[1] += 5.0;
+        let recons = vec![
+            sample(coarse, 1e-3),
+            fine_values.clone(),
+            sample(coarse, 1e-3),
+            fine_values.clone(),
+            fine_values,
+        ];
+        let got = measured_pairs(p, &pilots, &recons, &[0, 1, 2, 3, 4], PAPER_B, PAPER_C);
+        assert_eq!(got.len(), 1, "{got:?}");
+        let want = 1e-3 * 0.5f64.powf(PAPER_C) / (coarse.powf(PAPER_B) - fine.powf(PAPER_B));
+        assert_eq!(got[0].0, 0.5);
+        assert!((got[0].1 / want - 1.0).abs() < 1e-9, "{} against {want}", got[0].1);
+        // Only the fitted pilots pair.
+        assert!(measured_pairs(p, &pilots, &recons, &[0, 2, 3], PAPER_B, PAPER_C).is_empty());
+    }
+
+    #[test]
+    fn a_measured_h_term_caps_c2_only_where_it_does_not_grow_towards_small_eps() {
+        // transport_rotation_2d at 1e-3 (its last two pilot levels): smaller at the smaller ε.
+        assert_eq!(measured_cap(&[(0.125, 0.808), (0.0884, 0.676)]), Some(0.808));
+        // burgers.kpde at 1e-5: larger at the smaller ε, where the choice extrapolates to.
+        assert_eq!(measured_cap(&[(0.0221, 0.412), (0.0156, 0.794)]), None);
+        // One pair shows no trend; a vanishing or non-finite difference is not a measurement.
+        assert_eq!(measured_cap(&[(0.125, 0.808)]), None);
+        assert_eq!(measured_cap(&[(0.125, 0.808), (0.0884, 0.0)]), None);
+        assert_eq!(measured_cap(&[(0.125, f64::NAN), (0.0884, 0.5)]), None);
+    }
+
+    #[test]
+    fn a_measured_h_term_below_the_error_pairs_cap_lowers_c2_and_c1_is_refitted() {
+        // Errors of the ε-term plus a small h-term, C₂ = 0.05: the errors' pairs cap C₂ only
+        // through their slack, far above 0.05; the measured constant (here the truth) caps it
+        // there, and the refit of C₁ with it recovers C₁ closely.
+        let (c1, c2) = (10.0, 0.05);
+        let data = model_lattice(c1, c2);
+        let fit = fit_constants(&data, A, PAPER_B, PAPER_C, false).unwrap();
+        let unmeasured = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C, None);
+        assert!(unmeasured.c2 > 4.0 * c2, "C₂ {} without the measurement", unmeasured.c2);
+        let got = constrain(fit.clone(), &data, A, PAPER_B, PAPER_C, Some(c2));
+        // (C₂ passes through the refit as its logarithm, hence the rounding.)
+        assert!((got.c2 / c2 - 1.0).abs() < 1e-12, "C₂ {}", got.c2);
+        assert!((got.c1 / c1 - 1.0).abs() < 1e-6, "C₁ {}", got.c1);
+        // A measurement above the C₂ the other bounds give leaves it alone.
+        let above = constrain(fit, &data, A, PAPER_B, PAPER_C, Some(2.0 * unmeasured.c2));
+        assert_eq!(above, unmeasured);
     }
 
     #[test]
