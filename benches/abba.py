@@ -6,7 +6,8 @@ Each rep runs every spec once, in order on even reps and reversed on odd ones (A
 as `BINARY run RUN ARGS EXTRA ARGS --json --quiet --out /tmp/abba-out`, and records the
 process wall time and the time loop's `wall_seconds` (and `total_seconds` where the summary
 has it: a `--tol` run's pilots, run and estimate). Prints per spec the medians, the ratio of
-the first spec's median to this one's (> 1: this one is faster) and linf_error.
+the first spec's median to this one's (> 1: this one is faster), linf_error (the maximum
+over the time grid) and linf_error_final (at t_end).
 
 A baseline binary, e.g. the 387b780 release the speed issues compare with:
     git worktree add /tmp/base 387b780 && (cd /tmp/base && cargo build --release)
@@ -47,11 +48,12 @@ for r in range(reps):
         loop[label].append(d["wall_seconds"])
         if "total_seconds" in d:
             total[label].append(d["total_seconds"])
-        errs[label] = d.get("linf_error")
+        errs[label] = (d.get("linf_error"), d.get("linf_error_final"))
 p0 = statistics.median(proc[specs[0][0]])
 l0 = statistics.median(loop[specs[0][0]])
 for label, _, _ in specs:
     p, l = statistics.median(proc[label]), statistics.median(loop[label])
     t = f", total median {statistics.median(total[label]):.3f} s" if total[label] else ""
     print(f"{label}: process median {p:.3f} s (first/this {p0 / p:.3f}), loop median {l:.3f} s ({l0 / l:.3f}){t}; "
-          f"process runs {[round(x, 2) for x in proc[label]]}; linf_error {errs[label]!r}")
+          f"process runs {[round(x, 2) for x in proc[label]]}; linf_error {errs[label][0]!r}, "
+          f"linf_error_final {errs[label][1]!r}")
