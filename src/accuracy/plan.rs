@@ -305,6 +305,12 @@ fn fit_grid(p: &Problem, h: f64) -> Option<f64> {
 /// (eikonal_2d, 4.8 %).
 pub const PAIR_SLACK: f64 = 0.1;
 
+/// Whether two pilots' ε are the same lattice point (they are computed alike, so equal up
+/// to rounding).
+fn same_eps(e1: f64, e2: f64) -> bool {
+    (e1 - e2).abs() <= 1e-12 * e1
+}
+
 /// The largest C₂ that the pilots' pairs at one ε allow, if they agree on it: between two
 /// pilots at the same ε the ε-term cancels, so their errors differ by the h-term's change,
 /// C₂ ε^−c (h₁^b − h₂^b) for h₁ > h₂. A pair whose errors differ by Δ puts C₂ between
@@ -316,7 +322,7 @@ pub fn h_term_cap(data: &[(f64, f64, f64)], b: f64, c: f64) -> Option<f64> {
     let (mut cap, mut need) = (f64::INFINITY, 0.0f64);
     for (i, &(h1, e1, err1)) in data.iter().enumerate() {
         for &(h2, e2, err2) in &data[i + 1..] {
-            if (e1 - e2).abs() > 1e-12 * e1 || h1 == h2 {
+            if !same_eps(e1, e2) || h1 == h2 {
                 continue;
             }
             let (hc, hf) = (h1.max(h2), h1.min(h2));
@@ -349,8 +355,10 @@ pub fn measured_pairs(
     for &i in fitted {
         for &j in fitted {
             let (pi, pj) = (&pilots[i], &pilots[j]);
-            let same_eps = (pi.eps - pj.eps).abs() <= 1e-12 * pi.eps;
-            if !(same_eps && (pi.h / pj.h - 2.0).abs() < 1e-9 && pi.eps / pi.h >= MIN_RATIO * (1.0 - 1e-12)) {
+            if !(same_eps(pi.eps, pj.eps)
+                && (pi.h / pj.h - 2.0).abs() < 1e-9
+                && pi.eps / pi.h >= MIN_RATIO * (1.0 - 1e-12))
+            {
                 continue;
             }
             let (Ok(coarse), Ok(fine)) = (p.grid(pi.h), p.grid(pj.h)) else {
@@ -449,11 +457,11 @@ pub fn constrain(
     fit.c2 = fit.c2.max(0.5 * bound2);
     // The tighter of the two caps on C₂: from the pairs' errors, and as the pairs' [ρ]
     // measured it.
-    let cap = match (h_term_cap(data, b, c), measured) {
-        (Some(x), Some(y)) => Some(x.min(y)),
-        (x, y) => x.or(y),
-    };
-    if let Some(cap) = cap {
+    if let Some(cap) = [h_term_cap(data, b, c), measured]
+        .into_iter()
+        .flatten()
+        .reduce(f64::min)
+    {
         if cap < fit.c2 {
             if let Some(refit) = fit_c1(data, a, cap, b, c) {
                 fit = ErrorFit {
@@ -542,9 +550,10 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
             dx.total_cmp(&dy).then(x.cmp(y))
         });
         near.truncate(2);
-        let data: Vec<(f64, f64, f64)> = near
+        let fitted: Vec<usize> = near.iter().flat_map(|l| levels[l].clone()).collect();
+        let data: Vec<(f64, f64, f64)> = fitted
             .iter()
-            .flat_map(|l| pilots[levels[l].clone()].iter().map(|p| (p.h, p.eps, p.error)))
+            .map(|&i| (pilots[i].h, pilots[i].eps, pilots[i].error))
             .collect();
         let Some(fit) = fit_constants(&data, a, b, c, false) else {
             let finer = levels.keys().next().copied().unwrap_or(s) - 1;
@@ -553,7 +562,6 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
             }
             continue;
         };
-        let fitted: Vec<usize> = near.iter().flat_map(|l| levels[l].clone()).collect();
         let measured = measured_cap(&measured_pairs(p, &pilots, &recons, &fitted, b, c));
         let fit = constrain(fit, &data, a, b, c, measured);
         let choice = cheapest(req, &fit, dt_over_eps).ok_or(PlanError::Unreachable {
