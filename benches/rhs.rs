@@ -4,6 +4,7 @@
 //!
 //!     cargo bench --bench rhs
 //!     cargo bench --bench rhs -- engines/1d     (a subset)
+//!     cargo bench --bench rhs -- csv            (snapshot text: a 769² grid, two columns)
 //!
 //! Throughput is reported in multiply-adds ("elements"): for the engines (n + 1) per (k, −k)
 //! pair and grid point, the direct sum's count, so the FFT figures are direct-equivalent.
@@ -227,5 +228,20 @@ fn fold(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, peak, engines, rk4_step, fold);
+/// The CSV text of a snapshot (what `kpde run` writes at every `[output] every`): the
+/// transport_rotation_2d quarter turn's grid, h = 2⁻⁸, with two columns of values.
+fn csv(c: &mut Criterion) {
+    let grid = Grid::new(&[-1.5, -1.5], &[1.5, 1.5], 2f64.powi(-8)).unwrap();
+    let a = state(&grid);
+    let b: Vec<f64> = a.iter().map(|v| v * 1e-3 - 1e-9).collect();
+    let mut g = c.benchmark_group("csv");
+    g.throughput(Throughput::Elements(grid.len() as u64));
+    g.sample_size(20);
+    g.bench_function("grid_csv_769x769_2cols", |bch| {
+        bch.iter(|| kpde::output::grid_csv(black_box(&grid), &[("rho", &a), ("recon", &b)]).len())
+    });
+    g.finish();
+}
+
+criterion_group!(benches, peak, engines, rk4_step, fold, csv);
 criterion_main!(benches);

@@ -111,45 +111,97 @@ fn push_field(out: &mut String, buf: &mut zmij::Buffer, v: f64) {
 /// −1.2499771118164063e0).
 pub(crate) fn push_exp(out: &mut String, buf: &mut zmij::Buffer, v: f64) {
     debug_assert!(v.is_finite());
-    let s = buf.format_finite(v);
-    let (neg, s) = match s.strip_prefix('-') {
-        Some(rest) => (true, rest),
-        None => (false, s),
-    };
-    let (mant, exp) = match s.find(['e', 'E']) {
-        Some(k) => match s[k + 1..].parse::<i32>() {
-            Ok(e) => (&s[..k], e),
-            Err(_) => return fallback(out, v),
-        },
-        None => (s, 0),
-    };
-    // The mantissa's digits without the point, and how many stand before it.
-    let point = mant.find('.').unwrap_or(mant.len()) as i32;
+    let s = buf.format_finite(v).as_bytes();
+    // One pass over zmij's text (`-`? digits with one `.`? then `e`, `-`? digits?): the
+    // significant digits, how many stand before the point, and the exponent.
     let mut digits = [0u8; 40];
-    let mut n = 0;
-    for b in mant.bytes().filter(|&b| b != b'.') {
-        if n == digits.len() || !b.is_ascii_digit() {
+    let (mut n, mut point, mut exp, mut neg_exp) = (0usize, None, 0i32, false);
+    let neg = s.first() == Some(&b'-');
+    let mut k = usize::from(neg);
+    while k < s.len() {
+        match s[k] {
+            b'0'..=b'9' if n < digits.len() => {
+                digits[n] = s[k];
+                n += 1;
+            }
+            b'.' if point.is_none() => point = Some(n),
+            b'e' | b'E' => break,
+            _ => return fallback(out, v),
+        }
+        k += 1;
+    }
+    if k < s.len() {
+        k += 1;
+        if s.get(k) == Some(&b'-') {
+            neg_exp = true;
+            k += 1;
+        } else if s.get(k) == Some(&b'+') {
+            k += 1;
+        }
+        if k == s.len() || s.len() - k > 4 {
             return fallback(out, v);
         }
-        digits[n] = b;
-        n += 1;
+        for &c in &s[k..] {
+            if !c.is_ascii_digit() {
+                return fallback(out, v);
+            }
+            exp = 10 * exp + i32::from(c - b'0');
+        }
+        if neg_exp {
+            exp = -exp;
+        }
     }
+    let point = point.unwrap_or(n) as i32;
+    // The field, laid out in a small buffer and appended at once.
+    let mut t = [0u8; 64];
+    let mut m = 0;
     if neg {
-        out.push('-');
+        t[m] = b'-';
+        m += 1;
     }
     let Some(first) = digits[..n].iter().position(|&d| d != b'0') else {
-        out.push_str("0e0");
-        return;
+        t[m..m + 3].copy_from_slice(b"0e0");
+        return push_ascii(out, &t[..m + 3]);
     };
     let last = digits[..n].iter().rposition(|&d| d != b'0').unwrap_or(first);
-    out.push(digits[first] as char);
+    t[m] = digits[first];
+    m += 1;
     if last > first {
-        out.push('.');
-        // ASCII digits, checked above.
-        out.push_str(std::str::from_utf8(&digits[first + 1..=last]).unwrap_or_default());
+        t[m] = b'.';
+        m += 1;
+        let rest = &digits[first + 1..=last];
+        t[m..m + rest.len()].copy_from_slice(rest);
+        m += rest.len();
     }
-    let _ = write!(out, "e{}", exp + point - 1 - first as i32);
+    t[m] = b'e';
+    m += 1;
+    let e = exp + point - 1 - first as i32;
+    if e < 0 {
+        t[m] = b'-';
+        m += 1;
+    }
+    // At most four digits: |e| ≤ 324 + 40 for any double's text.
+    let mut u = e.unsigned_abs();
+    let mut rev = [0u8; 10];
+    let mut r = 0;
+    loop {
+        rev[r] = b'0' + (u % 10) as u8;
+        r += 1;
+        u /= 10;
+        if u == 0 {
+            break;
+        }
+    }
+    for i in (0..r).rev() {
+        t[m] = rev[i];
+        m += 1;
+    }
+    push_ascii(out, &t[..m]);
 
+    fn push_ascii(out: &mut String, bytes: &[u8]) {
+        // ASCII by construction (digits, '-', '.', 'e'); the check is one short scan.
+        out.push_str(std::str::from_utf8(bytes).unwrap_or_default());
+    }
     fn fallback(out: &mut String, v: f64) {
         let _ = write!(out, "{v:e}");
     }
