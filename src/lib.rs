@@ -8,7 +8,7 @@
 //! ρ_i' = −f(t, x_i, \[ρ\]_i, ∇\[ρ\]_i) (Theorem 2.2) is integrated with Runge–Kutta.
 //!
 //! The layers, lowest first (docs/ARCHITECTURE.md draws them; `tests/architecture.rs`
-//! checks that no module reaches up or sideways): [`fields`], [`files`], [`kernel`],
+//! checks that no module reaches up or sideways): [`scan`] → [`fields`], [`files`], [`kernel`],
 //! [`integrate`], [`metrics`] → [`grid`] → [`stencil`], [`decomposition`], [`expr`] →
 //! [`rhs`] → [`stability`], [`calibrate`], [`problem`] → [`solve`] (the one time loop,
 //! generic over [`solve::Comm`]) → `distributed` (MPI), [`output`] → [`run`] (the one run
@@ -67,6 +67,7 @@ pub mod output;
 pub mod problem;
 pub mod rhs;
 pub mod run;
+pub mod scan;
 pub mod solve;
 pub mod stability;
 pub mod stencil;

@@ -15,6 +15,7 @@ use crate::fields::MAX_DIM;
 use crate::grid::Grid;
 use crate::integrate::{Combination, OdeSystem, ZERO_BLOCK};
 use crate::kernel::Kernel;
+use crate::scan::all_zero;
 use crate::stencil::{cost, ConvolutionEngine, DirectEngine, FftEngine, Needs, OutPtr, Source, Stencil};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -766,8 +767,8 @@ impl SemiDiscrete {
                 let known_zero = b + bl <= live.start || b >= live.end;
                 if skip_zero
                     && (known_zero
-                        || (!needs.values || rho.iter().all(|&v| v == 0.0))
-                            && (0..grads.len()).all(|d| !needs.grad[d] || grad.axis(d).iter().all(|&v| v == 0.0)))
+                        || (!needs.values || all_zero(rho))
+                            && (0..grads.len()).all(|d| !needs.grad[d] || all_zero(grad.axis(d))))
                 {
                     o.fill(0.0);
                     continue;
@@ -825,7 +826,7 @@ impl SemiDiscrete {
                     let mut q = p;
                     while q < p + bl {
                         let end = ((q / ZERO_BLOCK + 1) * ZERO_BLOCK).min(p + bl);
-                        if o[q - p..end - p].iter().any(|&v| v != 0.0) {
+                        if !all_zero(&o[q - p..end - p]) {
                             nonzero[q / ZERO_BLOCK].store(true, Ordering::Relaxed);
                         }
                         q = end;

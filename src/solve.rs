@@ -1222,6 +1222,19 @@ fn max_abs(y: &[f64]) -> (f64, usize, Option<usize>) {
     y.par_chunks(CH)
         .enumerate()
         .map(|(c, chunk)| {
+            // All finite (the rule): the maximum from vector lanes, then its first index,
+            // which is where the loop below, moving on strictly larger values, stops.
+            if let Some(m) = crate::scan::max_abs_finite(chunk) {
+                let at = if m > 0.0 {
+                    chunk
+                        .iter()
+                        .position(|v| v.abs() == m)
+                        .expect("the maximum is attained")
+                } else {
+                    0
+                };
+                return (m, c * CH + at, None);
+            }
             let mut best = (0.0f64, c * CH, None);
             for (k, v) in chunk.iter().enumerate() {
                 if !v.is_finite() {
@@ -1292,4 +1305,47 @@ pub fn memory_estimate(shape: &[usize], half_width: usize, stages: usize, track_
     let padded: u64 = shape.iter().map(|&s| (s + 2 * half_width) as u64).product();
     let vectors = 1 + stages as u64 + 1 + 1 + 1 + dim + dim + u64::from(track_errors);
     8 * (vectors * n + padded)
+}
+
+#[cfg(test)]
+mod tests {
+    /// `max_abs` (lanes where a chunk is finite, the loop elsewhere) against one sequential
+    /// pass: the largest finite |v| and its first index, and the first non-finite index.
+    #[test]
+    fn max_abs_is_the_sequential_scan() {
+        let mut seed = 0x6a09_e667_f3bc_c908u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        for case in 0..60 {
+            let n = [0, 1, 7, 16384, 16385, 50_000][case % 6];
+            let mut y: Vec<f64> = (0..n).map(|_| ((next() % 64) as f64 - 32.0) / 8.0).collect();
+            if case % 3 == 0 && n > 0 {
+                y.iter_mut().for_each(|v| *v = 0.0);
+                let k = (next() % n as u64) as usize;
+                y[k] = -0.5;
+            }
+            if case % 4 == 1 && n > 0 {
+                let k = (next() % n as u64) as usize;
+                y[k] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][case % 3];
+            }
+            let mut want = (0.0f64, 0usize, None);
+            for (i, v) in y.iter().enumerate() {
+                if !v.is_finite() {
+                    want.2 = want.2.or(Some(i));
+                } else if v.abs() > want.0 {
+                    want = (v.abs(), i, want.2);
+                }
+            }
+            let got = super::max_abs(&y);
+            assert_eq!(
+                (got.0.to_bits(), got.1, got.2),
+                (want.0.to_bits(), want.1, want.2),
+                "case {case}"
+            );
+        }
+    }
 }

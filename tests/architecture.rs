@@ -7,6 +7,7 @@ use std::path::Path;
 
 /// Top-level modules by layer, lowest first.
 const LAYERS: &[&[&str]] = &[
+    &["scan"],
     &["fields", "files", "kernel", "integrate", "metrics"],
     &["grid"],
     &["stencil", "decomposition", "expr", "guards"],

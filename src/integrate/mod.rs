@@ -474,7 +474,7 @@ impl Combination<'_> {
             .for_each(|(c, (chunk, z))| {
                 self.write_into(c * PER_TASK, chunk);
                 for (b, z) in chunk.chunks(ZERO_BLOCK).zip(z) {
-                    *z = b.iter().all(|&v| v == 0.0);
+                    *z = crate::scan::all_zero(b);
                 }
             });
     }

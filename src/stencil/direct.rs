@@ -333,7 +333,7 @@ impl DirectEngine {
         // line, or for a long single line a piece of it, so no thread waits on a serial
         // copy. The halo is always zero here.
         let long = lines == 1 && last > 2 * FILL_CHUNK;
-        let piece_max = |d: &[f64]| d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let piece_max = crate::scan::max_abs;
         let maxima = if long {
             let maxima = &mut self.piece_max[..last.div_ceil(FILL_CHUNK)];
             row(0)
@@ -377,7 +377,7 @@ impl DirectEngine {
         // Pass 2: each line's range of values above τ·max, in padded columns. A piece whose
         // maximum is not above it has none; elsewhere the search stops at the first (last)
         // such value, so it reads little of a line that is non-zero at its ends.
-        let above = |v: &f64| v.abs() > tiny;
+        use crate::scan::{first_above, last_above};
         let range = |first: Option<usize>, last: Option<usize>| match (first, last) {
             (Some(f), Some(l)) => ((f + m) as u32, (l + 1 + m) as u32),
             _ => (0, 0),
@@ -386,18 +386,12 @@ impl DirectEngine {
             let line = row(0);
             let first_at = maxima.iter().position(|&p| p > tiny).map(|k| {
                 let at = k * FILL_CHUNK;
-                at + line[at..]
-                    .iter()
-                    .position(above)
-                    .expect("the piece's maximum is above τ·max")
+                at + first_above(&line[at..], tiny).expect("the piece's maximum is above τ·max")
             });
             let last_at = maxima.iter().rposition(|&p| p > tiny).map(|k| {
                 let at = k * FILL_CHUNK;
                 let end = (at + FILL_CHUNK).min(line.len());
-                at + line[at..end]
-                    .iter()
-                    .rposition(above)
-                    .expect("the piece's maximum is above τ·max")
+                at + last_above(&line[at..end], tiny).expect("the piece's maximum is above τ·max")
             });
             self.row_nonzero[self.line_rows[0]] = range(first_at, last_at);
         } else {
@@ -409,7 +403,7 @@ impl DirectEngine {
                 .for_each(|(line, (r, &mx))| {
                     *r = if mx > tiny {
                         let d = row(line);
-                        range(d.iter().position(above), d.iter().rposition(above))
+                        range(first_above(d, tiny), last_above(d, tiny))
                     } else {
                         (0, 0)
                     };

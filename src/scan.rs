@@ -1,0 +1,170 @@
+// `!(a <= b)` is deliberate: it is true for NaN as well as for a > b.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+//! Scans of `f64` slices that the compiler turns into vector code: zero tests, max|v| and
+//! the first and last value above a threshold. Each returns exactly what the obvious
+//! sequential loop returns (the tests hold them to it); they read the slice in lanes of
+//! [`LANES`] values without an early exit inside a group, so a group compiles to a few
+//! vector compares and one reduction rather than a branch per value.
+
+/// Values per group: two 256-bit vectors, or one 512-bit.
+pub const LANES: usize = 8;
+
+/// The bits of `v` but the sign: zero exactly for ±0 (NaN and every other value non-zero).
+#[inline(always)]
+fn magnitude_bits(v: f64) -> u64 {
+    v.to_bits() & !(1u64 << 63)
+}
+
+/// Whether every value is ±0 (`s.iter().all(|&v| v == 0.0)`).
+#[inline]
+pub fn all_zero(s: &[f64]) -> bool {
+    let mut groups = s.chunks_exact(LANES);
+    for g in &mut groups {
+        if g.iter().fold(0u64, |acc, &v| acc | magnitude_bits(v)) != 0 {
+            return false;
+        }
+    }
+    groups.remainder().iter().all(|&v| magnitude_bits(v) == 0)
+}
+
+/// max_i |s_i| ignoring NaNs, starting from +0 (`s.iter().fold(0.0, |m, v| m.max(v.abs()))`).
+/// The maximum of a set does not depend on the order it is taken in, so lanes give the
+/// same value.
+#[inline]
+pub fn max_abs(s: &[f64]) -> f64 {
+    let mut m = [0.0f64; LANES];
+    let mut groups = s.chunks_exact(LANES);
+    for g in &mut groups {
+        for (ml, v) in m.iter_mut().zip(g) {
+            let a = v.abs();
+            // False for a NaN: it is skipped, as f64::max skips it.
+            *ml = if a > *ml { a } else { *ml };
+        }
+    }
+    let mut best = m.into_iter().fold(0.0f64, |acc, v| if v > acc { v } else { acc });
+    for v in groups.remainder() {
+        let a = v.abs();
+        best = if a > best { a } else { best };
+    }
+    best
+}
+
+/// max_i |s_i| if every value is finite, None otherwise (an infinity or a NaN). The
+/// maximum is order-free, so lanes give the sequential loop's value.
+#[inline]
+pub fn max_abs_finite(s: &[f64]) -> Option<f64> {
+    let mut m = [0.0f64; LANES];
+    // Stays false while every |v| ≤ f64::MAX (false for ±inf, and for NaN as well).
+    let mut bad = [false; LANES];
+    let mut groups = s.chunks_exact(LANES);
+    for g in &mut groups {
+        for ((ml, bl), v) in m.iter_mut().zip(bad.iter_mut()).zip(g) {
+            let a = v.abs();
+            *ml = if a > *ml { a } else { *ml };
+            *bl |= !(a <= f64::MAX);
+        }
+    }
+    let mut best = m.into_iter().fold(0.0f64, |acc, v| if v > acc { v } else { acc });
+    let mut any_bad = bad.iter().any(|&b| b);
+    for v in groups.remainder() {
+        let a = v.abs();
+        best = if a > best { a } else { best };
+        any_bad |= !(a <= f64::MAX);
+    }
+    (!any_bad).then_some(best)
+}
+
+/// Whether some value of the group has |v| > `tiny` (false for NaN, as the comparison is).
+#[inline(always)]
+fn any_above(g: &[f64], tiny: f64) -> bool {
+    g.iter().fold(false, |acc, v| acc | (v.abs() > tiny))
+}
+
+/// The index of the first value with |v| > `tiny` (`s.iter().position(|v| v.abs() > tiny)`).
+#[inline]
+pub fn first_above(s: &[f64], tiny: f64) -> Option<usize> {
+    let mut groups = s.chunks_exact(LANES);
+    for (k, g) in (&mut groups).enumerate() {
+        if any_above(g, tiny) {
+            return g.iter().position(|v| v.abs() > tiny).map(|i| k * LANES + i);
+        }
+    }
+    let at = s.len() - groups.remainder().len();
+    groups.remainder().iter().position(|v| v.abs() > tiny).map(|i| at + i)
+}
+
+/// The index of the last value with |v| > `tiny` (`s.iter().rposition(|v| v.abs() > tiny)`).
+#[inline]
+pub fn last_above(s: &[f64], tiny: f64) -> Option<usize> {
+    let groups = s.rchunks_exact(LANES);
+    let head = groups.remainder();
+    for (k, g) in groups.enumerate() {
+        if any_above(g, tiny) {
+            let start = s.len() - (k + 1) * LANES;
+            return g.iter().rposition(|v| v.abs() > tiny).map(|i| start + i);
+        }
+    }
+    head.iter().rposition(|v| v.abs() > tiny)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Slices of every length up to 40 of values drawn from ±0, NaN, ±inf, tiny and
+    /// ordinary numbers (mostly zeros, so that the zero tests see both answers): each scan
+    /// against its sequential definition.
+    #[test]
+    fn scans_are_their_sequential_loops() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let values = [
+            0.0,
+            -0.0,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1e-300,
+            -3.5,
+            2.0,
+            1e-19,
+            7.25,
+        ];
+        for case in 0..20_000 {
+            let n = (case % 41) as usize;
+            let s: Vec<f64> = (0..n)
+                .map(|_| match next() % 16 {
+                    0 => values[(next() % values.len() as u64) as usize],
+                    1 => ((next() % 2001) as f64 - 1000.0) / 128.0,
+                    _ => [0.0, -0.0][(next() % 2) as usize],
+                })
+                .collect();
+            let tiny = [0.0, 1e-20, 1.0, 3.0][(next() % 4) as usize];
+            assert_eq!(all_zero(&s), s.iter().all(|&v| v == 0.0), "{s:?}");
+            let finite = s.iter().all(|v| v.is_finite());
+            let got = max_abs_finite(&s).map(f64::to_bits);
+            assert_eq!(
+                got,
+                finite.then(|| s.iter().fold(0.0f64, |m, v| m.max(v.abs())).to_bits()),
+                "{s:?}"
+            );
+            let want = s.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert_eq!(max_abs(&s).to_bits(), want.to_bits(), "{s:?}");
+            assert_eq!(
+                first_above(&s, tiny),
+                s.iter().position(|v| v.abs() > tiny),
+                "{s:?} {tiny}"
+            );
+            assert_eq!(
+                last_above(&s, tiny),
+                s.iter().rposition(|v| v.abs() > tiny),
+                "{s:?} {tiny}"
+            );
+        }
+    }
+}
