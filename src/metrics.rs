@@ -89,26 +89,48 @@ impl StepErrors {
             linf_recon_index: offset,
             ..Default::default()
         };
+        const RUN: usize = 256;
+        let n = exact.len().min(recon.len()).min(coef.len());
+        for at in (0..n).step_by(RUN) {
+            let end = (at + RUN).min(n);
+            let (e, r, c) = (&exact[at..end], &recon[at..end], &coef[at..end]);
+            // Where all three are ±0 every error is +0: the maxima stay (0 ≤ any maximum),
+            // and adding +0·+0 leaves the sums as they are, bit for bit. Such runs (outside
+            // a compactly supported solution) are only scanned.
+            if crate::scan::all_zero(e) && crate::scan::all_zero(r) && crate::scan::all_zero(c) {
+                continue;
+            }
+            s.add_run(offset + at, e, r, c);
+        }
+        s
+    }
+
+    /// The sequential loop of [`of`](Self::of) over one run of points from `offset` on.
+    fn add_run(&mut self, offset: usize, exact: &[f64], recon: &[f64], coef: &[f64]) {
+        let s = self;
         for (i, ((&e, &r), &c)) in exact.iter().zip(recon).zip(coef).enumerate() {
             let dr = (e - r).abs();
             let dc = (e - c).abs();
-            // `!(dr <= max)` also catches NaN, so a NaN can never hide behind a smaller error.
-            if !(dr <= s.linf_recon) {
+            // `!(dr <= max)` also catches NaN, and a NaN maximum stays (a comparison with it
+            // is false, which would let the next value replace it): a NaN can never hide
+            // behind a smaller error, and its index is the first NaN's.
+            if !(dr <= s.linf_recon) && !s.linf_recon.is_nan() {
                 s.linf_recon = dr;
                 s.linf_recon_index = offset + i;
             }
-            if !(dc <= s.linf_coef) {
+            if !(dc <= s.linf_coef) && !s.linf_coef.is_nan() {
                 s.linf_coef = dc;
             }
             s.sum_sq_recon += dr * dr;
             s.sum_sq_coef += dc * dc;
         }
-        s
     }
 
     /// Combine the errors of two disjoint chunks at the same time.
     pub fn merge(self, other: Self) -> Self {
-        let (linf_recon, linf_recon_index) = if !(other.linf_recon <= self.linf_recon) {
+        // As in `of`: the larger, or a NaN, and a NaN already kept stays.
+        let wins = |o: f64, s: f64| !(o <= s) && !s.is_nan();
+        let (linf_recon, linf_recon_index) = if wins(other.linf_recon, self.linf_recon) {
             (other.linf_recon, other.linf_recon_index)
         } else {
             (self.linf_recon, self.linf_recon_index)
@@ -117,7 +139,7 @@ impl StepErrors {
             t: self.t,
             linf_recon,
             linf_recon_index,
-            linf_coef: if !(other.linf_coef <= self.linf_coef) {
+            linf_coef: if wins(other.linf_coef, self.linf_coef) {
                 other.linf_coef
             } else {
                 self.linf_coef
@@ -136,12 +158,13 @@ impl ErrorTracker {
 
     /// Record the errors of one time step.
     pub fn record(&mut self, e: StepErrors) {
-        if !(e.linf_recon <= self.max_recon) {
+        // A NaN maximum stays, as in `StepErrors::of`.
+        if !(e.linf_recon <= self.max_recon) && !self.max_recon.is_nan() {
             self.max_recon = e.linf_recon;
             self.max_recon_t = e.t;
             self.max_recon_index = e.linf_recon_index;
         }
-        if !(e.linf_coef <= self.max_coef) {
+        if !(e.linf_coef <= self.max_coef) && !self.max_coef.is_nan() {
             self.max_coef = e.linf_coef;
         }
         self.last = Some(e);
@@ -192,6 +215,65 @@ mod tests {
         for o in observed_orders(&s, &e) {
             assert!((o - 2.5).abs() < 1e-12);
         }
+    }
+
+    /// A NaN anywhere in a chunk, followed by finite errors or zero runs, stays the chunk's
+    /// maximum with its own index; merged chunks and the tracker keep it too. (Before the
+    /// NaN rule held only for a NaN at the end: the next value replaced it.)
+    #[test]
+    fn a_nan_stays_where_it_is_followed_by_other_points() {
+        let n = 1000;
+        for at in [0, 1, 255, 256, 700, n - 1] {
+            let mut exact = vec![0.0; n];
+            exact[(at + 300) % n] = 0.25;
+            exact[at] = f64::NAN;
+            let zero = vec![0.0; n];
+            let e = StepErrors::of(0.5, 10, &exact, &zero, &zero);
+            assert!(e.linf_recon.is_nan() && e.linf_coef.is_nan(), "NaN at {at}: {e:?}");
+            assert_eq!(e.linf_recon_index, 10 + at);
+            let other = StepErrors::of(0.5, 2000, &[1.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]);
+            for m in [e.merge(other), other.merge(e)] {
+                assert!(m.linf_recon.is_nan() && m.linf_coef.is_nan() && m.linf_recon_index == 10 + at);
+            }
+            let mut t = ErrorTracker::new();
+            t.record(e);
+            t.record(other);
+            let r = t.report(1.0, |_| vec![]).unwrap();
+            assert!(r.linf_error.is_nan() && r.linf_coef_error.is_nan());
+        }
+    }
+
+    /// The zero runs `of` skips leave every figure as the loop over all points has it.
+    #[test]
+    fn skipped_zero_runs_change_no_bit() {
+        let n = 3000;
+        let mut exact = vec![0.0; n];
+        let mut recon = vec![-0.0; n];
+        let mut coef = vec![0.0; n];
+        // A coefficient alone non-zero (exact and [ρ] zero there): not a zero run.
+        coef[1500] = 0.125;
+        for i in (700..1100).chain(2500..2600) {
+            exact[i] = ((i as f64) * 0.37).sin();
+            recon[i] = exact[i] * (1.0 + 1e-3 * (i as f64).cos());
+        }
+        let got = StepErrors::of(0.0, 5, &exact, &recon, &coef);
+        let mut want = StepErrors {
+            linf_recon_index: 5,
+            ..Default::default()
+        };
+        want.add_run(5, &exact, &recon, &coef);
+        assert_eq!(
+            (got.linf_recon.to_bits(), got.linf_recon_index, got.linf_coef.to_bits()),
+            (
+                want.linf_recon.to_bits(),
+                want.linf_recon_index,
+                want.linf_coef.to_bits()
+            )
+        );
+        assert_eq!(
+            (got.sum_sq_recon.to_bits(), got.sum_sq_coef.to_bits()),
+            (want.sum_sq_recon.to_bits(), want.sum_sq_coef.to_bits())
+        );
     }
 
     #[test]

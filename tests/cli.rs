@@ -565,6 +565,17 @@ fn non_finite_initial_data_or_exact_solution_is_bad_input_with_the_point() {
     assert_eq!(r.code, 2, "{}", r.stderr);
     assert!(r.stderr.contains("exact solution is NaN at t = 0.05"), "{}", r.stderr);
     assert!(r.stdout.is_empty());
+    // NaN at three points in the middle of the grid, finite after them: the first NaN is
+    // reported (the error scan once let the next point's finite error replace it, and the
+    // run then ended with exit 0 and an l2 error of NaN).
+    let text = edit(
+        r#"exact   = "bump(x - a*t)""#,
+        r#"exact   = "bump(x - a*t) + 1e-30*sqrt(x^2 - 0.0001)""#,
+    );
+    let (_d, r) = with_file(&text, &["run", "--json"]);
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(r.stderr.contains("exact solution is NaN at t = "), "{}", r.stderr);
+    assert!(r.stderr.contains("x = [-0.0078125]"), "{}", r.stderr);
 }
 
 #[test]
