@@ -64,6 +64,13 @@ pub struct ErrorTracker {
     last: Option<StepErrors>,
 }
 
+/// Whether the error `v` replaces the running maximum `max`: when it is larger or NaN
+/// (`!(v <= max)` is true for NaN), unless `max` is NaN already (every comparison with it is
+/// false, which would let the next value replace it). So a NaN, once met, stays.
+fn replaces(v: f64, max: f64) -> bool {
+    !(v <= max) && !max.is_nan()
+}
+
 /// Errors at one time.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepErrors {
@@ -111,14 +118,12 @@ impl StepErrors {
         for (i, ((&e, &r), &c)) in exact.iter().zip(recon).zip(coef).enumerate() {
             let dr = (e - r).abs();
             let dc = (e - c).abs();
-            // `!(dr <= max)` also catches NaN, and a NaN maximum stays (a comparison with it
-            // is false, which would let the next value replace it): a NaN can never hide
-            // behind a smaller error, and its index is the first NaN's.
-            if !(dr <= s.linf_recon) && !s.linf_recon.is_nan() {
+            // A NaN can never hide behind a smaller error, and its index is the first NaN's.
+            if replaces(dr, s.linf_recon) {
                 s.linf_recon = dr;
                 s.linf_recon_index = offset + i;
             }
-            if !(dc <= s.linf_coef) && !s.linf_coef.is_nan() {
+            if replaces(dc, s.linf_coef) {
                 s.linf_coef = dc;
             }
             s.sum_sq_recon += dr * dr;
@@ -128,9 +133,7 @@ impl StepErrors {
 
     /// Combine the errors of two disjoint chunks at the same time.
     pub fn merge(self, other: Self) -> Self {
-        // As in `of`: the larger, or a NaN, and a NaN already kept stays.
-        let wins = |o: f64, s: f64| !(o <= s) && !s.is_nan();
-        let (linf_recon, linf_recon_index) = if wins(other.linf_recon, self.linf_recon) {
+        let (linf_recon, linf_recon_index) = if replaces(other.linf_recon, self.linf_recon) {
             (other.linf_recon, other.linf_recon_index)
         } else {
             (self.linf_recon, self.linf_recon_index)
@@ -139,7 +142,7 @@ impl StepErrors {
             t: self.t,
             linf_recon,
             linf_recon_index,
-            linf_coef: if wins(other.linf_coef, self.linf_coef) {
+            linf_coef: if replaces(other.linf_coef, self.linf_coef) {
                 other.linf_coef
             } else {
                 self.linf_coef
@@ -158,13 +161,12 @@ impl ErrorTracker {
 
     /// Record the errors of one time step.
     pub fn record(&mut self, e: StepErrors) {
-        // A NaN maximum stays, as in `StepErrors::of`.
-        if !(e.linf_recon <= self.max_recon) && !self.max_recon.is_nan() {
+        if replaces(e.linf_recon, self.max_recon) {
             self.max_recon = e.linf_recon;
             self.max_recon_t = e.t;
             self.max_recon_index = e.linf_recon_index;
         }
-        if !(e.linf_coef <= self.max_coef) && !self.max_coef.is_nan() {
+        if replaces(e.linf_coef, self.max_coef) {
             self.max_coef = e.linf_coef;
         }
         self.last = Some(e);

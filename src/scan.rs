@@ -32,27 +32,21 @@ pub fn all_zero(s: &[f64]) -> bool {
 /// same value.
 #[inline]
 pub fn max_abs(s: &[f64]) -> f64 {
-    let mut m = [0.0f64; LANES];
-    let mut groups = s.chunks_exact(LANES);
-    for g in &mut groups {
-        for (ml, v) in m.iter_mut().zip(g) {
-            let a = v.abs();
-            // False for a NaN: it is skipped, as f64::max skips it.
-            *ml = if a > *ml { a } else { *ml };
-        }
-    }
-    let mut best = m.into_iter().fold(0.0f64, |acc, v| if v > acc { v } else { acc });
-    for v in groups.remainder() {
-        let a = v.abs();
-        best = if a > best { a } else { best };
-    }
-    best
+    // The finiteness flag is dead here and compiled away.
+    max_abs_lanes(s).0
 }
 
 /// max_i |s_i| if every value is finite, None otherwise (an infinity or a NaN). The
 /// maximum is order-free, so lanes give the sequential loop's value.
 #[inline]
 pub fn max_abs_finite(s: &[f64]) -> Option<f64> {
+    let (best, bad) = max_abs_lanes(s);
+    (!bad).then_some(best)
+}
+
+/// [`max_abs`], and whether some value is not finite.
+#[inline(always)]
+fn max_abs_lanes(s: &[f64]) -> (f64, bool) {
     let mut m = [0.0f64; LANES];
     // Stays false while every |v| ≤ f64::MAX (false for ±inf, and for NaN as well).
     let mut bad = [false; LANES];
@@ -60,6 +54,7 @@ pub fn max_abs_finite(s: &[f64]) -> Option<f64> {
     for g in &mut groups {
         for ((ml, bl), v) in m.iter_mut().zip(bad.iter_mut()).zip(g) {
             let a = v.abs();
+            // False for a NaN: it is skipped, as f64::max skips it.
             *ml = if a > *ml { a } else { *ml };
             *bl |= !(a <= f64::MAX);
         }
@@ -71,7 +66,7 @@ pub fn max_abs_finite(s: &[f64]) -> Option<f64> {
         best = if a > best { a } else { best };
         any_bad |= !(a <= f64::MAX);
     }
-    (!any_bad).then_some(best)
+    (best, any_bad)
 }
 
 /// Whether some value of the group has |v| > `tiny` (false for NaN, as the comparison is).
@@ -107,6 +102,17 @@ pub fn last_above(s: &[f64], tiny: f64) -> Option<usize> {
     head.iter().rposition(|v| v.abs() > tiny)
 }
 
+/// A xorshift generator of u64s from `seed` (non-zero), for the crate's randomised tests.
+#[cfg(test)]
+pub(crate) fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {
+    move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,13 +122,7 @@ mod tests {
     /// against its sequential definition.
     #[test]
     fn scans_are_their_sequential_loops() {
-        let mut seed = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            seed
-        };
+        let mut next = xorshift(0x2545_f491_4f6c_dd1d);
         let values = [
             0.0,
             -0.0,

@@ -1313,13 +1313,7 @@ mod tests {
     /// pass: the largest finite |v| and its first index, and the first non-finite index.
     #[test]
     fn max_abs_is_the_sequential_scan() {
-        let mut seed = 0x6a09_e667_f3bc_c908u64;
-        let mut next = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            seed
-        };
+        let mut next = crate::scan::xorshift(0x6a09_e667_f3bc_c908);
         for case in 0..60 {
             let n = [0, 1, 7, 16384, 16385, 50_000][case % 6];
             let mut y: Vec<f64> = (0..n).map(|_| ((next() % 64) as f64 - 32.0) / 8.0).collect();

@@ -378,13 +378,7 @@ mod tests {
         }
         // Random bit patterns (every finite one is a case), then random values of a
         // snapshot's typical sizes.
-        let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
-        let mut next = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            x
-        };
+        let mut next = crate::scan::xorshift(0x9e37_79b9_7f4a_7c15);
         for _ in 0..200_000 {
             check(f64::from_bits(next()));
             let u = (next() >> 11) as f64 / (1u64 << 53) as f64;
