@@ -2,17 +2,19 @@
 //! speed, measured in one process with the sizes interleaved (so the machine's drifting
 //! load hits them alike): best of the rounds per size, for 2-D and 3-D grids and several m.
 //!
-//!     cargo run --release --example segment_tuning [-- ROUNDS [grad|value]]
+//!     cargo run --release --example segment_tuning [-- ROUNDS [grad|value|all] [avx512|avx2|scalar]]
 //!
 //! With `grad`, the engine is asked for the gradient only (as for an f that reads ∇ρ but not
 //! ρ, on the inner stages of a step); with `value`, for [ρ] only (as at a step's start when f
-//! reads only ∇ρ: the error, the guards and the snapshots read [ρ]).
+//! reads only ∇ρ: the error, the guards and the snapshots read [ρ]); `all` (the default)
+//! asks for both. The last argument picks the code path (default: the widest this CPU runs;
+//! a path the CPU lacks falls back to the next narrower one, and the line says which ran).
 //!
 //! The results do not depend on the length (each output's operations are the same); this
 //! only chooses the default.
 use kpde::grid::Grid;
 use kpde::kernel::Kernel;
-use kpde::stencil::{ConvolutionEngine, DirectEngine, Needs, Stencil};
+use kpde::stencil::{ConvolutionEngine, DirectEngine, DirectIsa, Needs, Stencil};
 use std::time::{Duration, Instant};
 
 fn main() {
@@ -22,6 +24,11 @@ fn main() {
         "grad" => (false, true),
         "value" => (true, false),
         _ => (true, true),
+    };
+    let isa = match std::env::args().nth(3).as_deref() {
+        Some("scalar") => DirectIsa::Scalar,
+        Some("avx2") => DirectIsa::Avx2,
+        _ => DirectIsa::Avx512,
     };
     let sizes = [128usize, 256, 512, 1024];
     for (dim, h, ms) in [
@@ -42,6 +49,7 @@ fn main() {
         for &m in ms {
             let st = Stencil::new(&kernel, h, (m as f64 + 0.5) * h);
             let mut e = DirectEngine::new(&grid, &st);
+            let ran = e.set_isa(isa);
             let (mut v, mut g) = (vec![0.0; n], vec![0.0; dim * n]);
             let needs = Needs {
                 values,
@@ -62,7 +70,7 @@ fn main() {
                 .map(|(s, b)| format!("{s}: {:.2} ms", b.as_secs_f64() * 1e3))
                 .collect();
             println!(
-                "{dim}-D, {n} points, m = {m:2} ({} pairs): {}",
+                "{dim}-D, {n} points, m = {m:2} ({} pairs), {ran:?}: {}",
                 st.pairs(),
                 line.join(", ")
             );

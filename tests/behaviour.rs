@@ -13,7 +13,12 @@
 //! Re-recorded since: the `fft` entries of the three 1-D files with long lines (burgers,
 //! burgers_b, burgers_bump), when the 1-D FFT engine moved to overlap-save pieces (its
 //! transforms and their rounding changed; the figures moved by at most 4.5e-7 relative, and
-//! stay as close to the direct engine's as before: within 3.3e-7, 7.7e-11 and 1.9e-8).
+//! stay as close to the direct engine's as before: within 3.3e-7, 7.7e-11 and 1.9e-8); and
+//! the `direct` entries of the five 2-D files, when the 2-D direct loop went by input rows
+//! (src/stencil/direct/rows.rs: another summation order; the figures moved by at most
+//! 4.3e-13 relative, eikonal_2d's error maximum moved to its mirror point x = 0.789 from
+//! −0.789, and it has one point fewer where f's derivative is not finite (∇[ρ] exactly 0,
+//! where the time-step estimate takes a Lipschitz bound): 128336 against 128337).
 //!
 //! One exception, with a bound: the two discrete L² errors at t_end (`l2_error_final`,
 //! `l2_coef_error_final`) are sums of squares over the grid, which 387b780 combined with

@@ -1,4 +1,5 @@
-//! Direct convolution: for every output point, a sum over the stencil's (k, −k) pairs.
+//! Direct convolution: for every output point, a sum over the stencil's (k, −k) pairs; in
+//! 2-D, over its input rows instead, two output rows at a time ([`rows`]).
 //!
 //! The state is copied into a padded array (halo of m points on every axis) so the inner
 //! loops never test bounds. On a zero axis the halo stays zero; on a periodic axis it holds
@@ -18,6 +19,8 @@
 //! Every output is computed by the same sequence of operations whatever the block and
 //! thread decomposition and whichever other components are computed with it, so results
 //! are bitwise reproducible across thread counts and requests.
+
+mod rows;
 
 use super::{ConvolutionEngine, Done, Needs, OutPtr, Source, Stencil, Stored};
 use crate::grid::{Grid, GridBox, MAX_DIM};
@@ -57,6 +60,8 @@ pub struct DirectEngine {
     /// Gradient weights of some axes only, packed per pair: (the axes, the weights), one per
     /// distinct request that needs fewer than every axis.
     packed: Vec<(Vec<usize>, Vec<f64>)>,
+    /// In 2-D, the weights by input row for the loop of [`rows`] (`None`: the pair loop).
+    rows2: Option<rows::RowTerms>,
     isa: DirectIsa,
     /// Outputs per work item along the last axis.
     segment: usize,
@@ -183,6 +188,15 @@ impl DirectEngine {
             })
             .collect();
         let pieces = lines.max(shape[dim - 1].div_ceil(FILL_CHUNK));
+        // Radial kernels give the symmetric weights the 2-D row loop needs.
+        let rows2 = (dim == 2)
+            .then(|| {
+                let offsets: Vec<[i64; 2]> = (0..stencil.pairs())
+                    .map(|p| [stencil.offset(p)[0], stencil.offset(p)[1]])
+                    .collect();
+                rows::RowTerms::new(m, &offsets, &w, &g, stencil.center())
+            })
+            .flatten();
         let mut engine = DirectEngine {
             dim,
             shape,
@@ -194,6 +208,7 @@ impl DirectEngine {
             reach: offs.iter().map(|o| o.unsigned_abs()).max().unwrap_or(0),
             offs,
             w,
+            rows2,
             g,
             packed: Vec::new(),
             isa: DirectIsa::detect(),
@@ -729,6 +744,159 @@ unsafe fn segment_avx512<const D: usize, const V: bool, const NG: usize, const B
     segment::<D, V, NG, B, true>(e, sel, base, len, out0, vals, grads)
 }
 
+/// The row loop compiled for an instruction set: `$name` with `$features` enabled.
+macro_rules! rows_for_isa {
+    ($name:ident, $features:literal) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = $features)]
+        unsafe fn $name<const V: bool, const G0: bool, const G1: bool, const R: usize, const B: usize>(
+            p: &[f64],
+            stride: usize,
+            t: &rows::RowTerms,
+            base: usize,
+            len: usize,
+            over: bool,
+            o: rows::Outputs,
+        ) {
+            unsafe { rows::segment::<V, G0, G1, R, B, true>(p, stride, t, base, len, over, o) }
+        }
+    };
+}
+rows_for_isa!(rows_avx2, "avx2,fma");
+rows_for_isa!(rows_avx512, "avx512f,avx512dq,avx512vl,avx2,fma");
+
+impl DirectEngine {
+    /// The 2-D row loop ([`rows`]) for the request (value `V`, ∂₀ `G0`, ∂₁ `G1`): blocks of
+    /// `BZ` outputs with AVX-512, `BY` with AVX2, and pairs of rows where the instruction
+    /// set has the registers for them (`PAIR2`: with AVX2 too). Work items are a pair of
+    /// lines (or one) × a segment; every output's operations are the same either way.
+    #[allow(clippy::too_many_arguments)]
+    fn run_rows<const V: bool, const G0: bool, const G1: bool, const BZ: usize, const BY: usize, const PAIR2: bool>(
+        &self,
+        t: &rows::RowTerms,
+        needs: &Needs,
+        vals: OutPtr,
+        grads: OutPtr,
+        done: Option<&Done<'_>>,
+    ) {
+        assert_eq!(self.dim, 2);
+        let (lines, last) = (self.shape[0], self.shape[1]);
+        let seg = self.segment;
+        let nseg = self.segments_per_line();
+        let record_v = (needs.values && self.written_v.key.is_some()).then_some(&self.written_v.entries[..]);
+        let record_g =
+            (needs.grad.contains(&true) && self.written_g.key.is_some()).then_some(&self.written_g.entries[..]);
+        let pair = match self.isa {
+            DirectIsa::Avx512 => true,
+            DirectIsa::Avx2 => PAIR2,
+            DirectIsa::Scalar => false,
+        };
+        let group = if pair { 2 } else { 1 };
+        let stride = self.pstrides[0];
+        let isa = self.isa;
+        // Rows line .. line + r, columns [a, b).
+        let kernel = |r: usize, line: usize, a: usize, b: usize| {
+            if a >= b {
+                return;
+            }
+            let (base, len) = (self.line_bases[line] + a, b - a);
+            let m = t.m;
+            // The inputs the loop reads lie in the padded array, and the outputs in the
+            // buffers (lengths checked in `dispatch`): `rows::segment`'s promise.
+            let end = base + (r - 1 + m) * stride + m + len;
+            assert!(base >= m * stride + m && end <= self.padded.len());
+            // Room for a last block of 8 read whole (see `rows::segment`).
+            let over = end + 7 <= self.padded.len();
+            assert!(line + r <= lines && b <= last);
+            let o = rows::Outputs {
+                vals,
+                grads,
+                write_v: needs.values,
+                n: self.len,
+                out0: line * last + a,
+                line: last,
+            };
+            let p = &self.padded[..];
+            // SAFETY: the bounds above; the outputs belong to this work item only; the
+            // AVX-512 (AVX2) code runs only where `DirectIsa::detect` found the features.
+            unsafe {
+                #[cfg(target_arch = "x86_64")]
+                match (isa, r) {
+                    (DirectIsa::Avx512, 2) => return rows_avx512::<V, G0, G1, 2, BZ>(p, stride, t, base, len, over, o),
+                    (DirectIsa::Avx512, _) => return rows_avx512::<V, G0, G1, 1, BZ>(p, stride, t, base, len, over, o),
+                    (DirectIsa::Avx2, 2) => return rows_avx2::<V, G0, G1, 2, BY>(p, stride, t, base, len, over, o),
+                    (DirectIsa::Avx2, _) => return rows_avx2::<V, G0, G1, 1, BY>(p, stride, t, base, len, over, o),
+                    (DirectIsa::Scalar, _) => {}
+                }
+                let _ = isa;
+                if r == 2 {
+                    rows::segment::<V, G0, G1, 2, 4, false>(p, stride, t, base, len, over, o)
+                } else {
+                    rows::segment::<V, G0, G1, 1, 4, false>(p, stride, t, base, len, over, o)
+                }
+            }
+        };
+        let finish = |line: usize, j0: usize, len: usize, a: usize, b: usize| {
+            if let Some(done) = done {
+                let out0 = line * last + j0;
+                // SAFETY: this item has just written outputs out0 .. out0 + len of every
+                // component and no other item touches them; the buffers have length n and
+                // 2n (checked in `apply_then`).
+                unsafe {
+                    let v = std::slice::from_raw_parts(vals.get().add(out0), len);
+                    let gs = [0, 1]
+                        .map(|d| std::slice::from_raw_parts(grads.get().add(d * self.len + out0) as *const f64, len));
+                    done(out0, v, &gs, a.min(b) - j0..b - j0);
+                }
+            }
+        };
+        let terms = t.wv.len() * group;
+        let min_len = (65536 / (seg * (terms + 1))).max(1);
+        match self.active {
+            None => (0..lines.div_ceil(group) * nseg)
+                .into_par_iter()
+                .with_min_len(min_len)
+                .for_each(|s| {
+                    let (l0, sg) = (s / nseg * group, s % nseg);
+                    let j0 = sg * seg;
+                    let len = seg.min(last - j0);
+                    let rec = |l: usize| (record_v.map(|r| &r[l * nseg + sg]), record_g.map(|r| &r[l * nseg + sg]));
+                    let (rv, rg) = rec(l0);
+                    let (a0, b0) = self.prepare(needs, vals, grads, l0, j0, len, rv, rg);
+                    if group == 2 && l0 + 1 < lines {
+                        let l1 = l0 + 1;
+                        let (rv, rg) = rec(l1);
+                        let (a1, b1) = self.prepare(needs, vals, grads, l1, j0, len, rv, rg);
+                        // Both rows over the columns both compute; each alone over the rest.
+                        let (a, b) = (a0.max(a1), b0.min(b1));
+                        if a < b {
+                            kernel(2, l0, a, b);
+                            kernel(1, l0, a0, a);
+                            kernel(1, l0, b, b0);
+                            kernel(1, l1, a1, a);
+                            kernel(1, l1, b, b1);
+                        } else {
+                            kernel(1, l0, a0, b0);
+                            kernel(1, l1, a1, b1);
+                        }
+                        finish(l1, j0, len, a1, b1);
+                    } else {
+                        kernel(1, l0, a0, b0);
+                    }
+                    finish(l0, j0, len, a0, b0);
+                }),
+            Some(k) => self.output_sets[k]
+                .par_iter()
+                .with_min_len(min_len)
+                .for_each(|&(line, j0, len)| {
+                    let (a, b) = self.prepare(needs, vals, grads, line, j0, len, None, None);
+                    kernel(1, line, a, b);
+                    finish(line, j0, len, a, b);
+                }),
+        }
+    }
+}
+
 impl DirectEngine {
     fn run<const D: usize, const V: bool, const NG: usize, const B: usize, const W: usize>(
         &self,
@@ -785,9 +953,8 @@ impl DirectEngine {
     }
 
     /// Compute (or, with the skip, zero where the window is empty) the outputs `j0 .. j0 +
-    /// len` of `line`. With `written_v` (`written_g`), this item's entry of the record of
-    /// kept values (gradients): outputs it says are zero already and stay zero are not
-    /// written again, and it is updated to this call's computed range.
+    /// len` of `line` by the pair loop. With `written_v` (`written_g`), this item's entry of
+    /// the record of kept values (gradients) (see [`DirectEngine::prepare`]).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn compute_segment<const D: usize, const V: bool, const NG: usize, const B: usize, const W: usize>(
@@ -803,72 +970,94 @@ impl DirectEngine {
         written_v: Option<&AtomicU64>,
         written_g: Option<&AtomicU64>,
     ) -> (usize, usize) {
-        let last = *self.shape.last().unwrap();
-        {
-            let base = self.line_base(line) + j0;
-            let out0 = line * last + j0;
-            // With the skip, only the outputs whose window holds a non-zero input are
-            // computed; the others are set to zero.
-            let (a, b) = if self.skip_empty {
-                self.live_range(line, j0, len)
-            } else {
-                (j0, j0 + len)
-            };
-            // Of the outputs to zero, those the last call that wrote them computed (the others
-            // are zero in the buffers already when the record says so): each record's entry
-            // is read and replaced by this call's range.
-            let swap_record = |written: Option<&AtomicU64>| match written {
-                Some(w) => {
-                    let v = w.load(Ordering::Relaxed);
-                    let (na, nb) = if a < b { (a, b) } else { (j0, j0) };
-                    w.store(na as u64 | (nb as u64) << 32, Ordering::Relaxed);
-                    (v as u32 as usize, (v >> 32) as usize)
-                }
-                None => (0, usize::MAX),
-            };
-            let (was_v, was_g) = (swap_record(written_v), swap_record(written_g));
-            let zero = |from: usize, to: usize| {
-                // SAFETY: as in `segment`: this item's output indices only.
-                unsafe {
-                    let (f, t) = (from.max(was_v.0), to.min(was_v.1));
-                    if needs.values && f < t {
-                        std::slice::from_raw_parts_mut(vals.0.add(line * last + f), t - f).fill(0.0);
-                    }
-                    let (f, t) = (from.max(was_g.0), to.min(was_g.1));
-                    for (d, &want) in needs.grad.iter().enumerate() {
-                        if want && f < t {
-                            let at = d * self.len + line * last + f;
-                            std::slice::from_raw_parts_mut(grads.0.add(at), t - f).fill(0.0);
-                        }
-                    }
-                }
-            };
-            if a >= b {
-                zero(j0, j0 + len);
-                return (j0, j0);
-            }
-            zero(j0, a);
-            zero(b, j0 + len);
-            let (base, n, out0) = (base + (a - j0), b - a, out0 + (a - j0));
-            #[cfg(target_arch = "x86_64")]
-            match isa {
-                // SAFETY: `isa` is Avx512 (Avx2) only when those features were detected at
-                // run time (`DirectIsa::detect`). The AVX-512 blocks (W) are twice as long (as
-                // many vector accumulators); every output's operations are the same.
-                DirectIsa::Avx512 => {
-                    unsafe { segment_avx512::<D, V, NG, W>(self, sel, base, n, out0, vals, grads) };
-                    return (a, b);
-                }
-                DirectIsa::Avx2 => {
-                    unsafe { segment_avx2::<D, V, NG, B>(self, sel, base, n, out0, vals, grads) };
-                    return (a, b);
-                }
-                DirectIsa::Scalar => {}
-            }
-            let _ = isa;
-            segment::<D, V, NG, B, false>(self, sel, base, n, out0, vals, grads);
-            (a, b)
+        let (a, b) = self.prepare(needs, vals, grads, line, j0, len, written_v, written_g);
+        if a >= b {
+            return (a, b);
         }
+        let last = *self.shape.last().unwrap();
+        let (base, n, out0) = (self.line_base(line) + a, b - a, line * last + a);
+        #[cfg(target_arch = "x86_64")]
+        match isa {
+            // SAFETY: `isa` is Avx512 (Avx2) only when those features were detected at
+            // run time (`DirectIsa::detect`). The AVX-512 blocks (W) are twice as long (as
+            // many vector accumulators); every output's operations are the same.
+            DirectIsa::Avx512 => {
+                unsafe { segment_avx512::<D, V, NG, W>(self, sel, base, n, out0, vals, grads) };
+                return (a, b);
+            }
+            DirectIsa::Avx2 => {
+                unsafe { segment_avx2::<D, V, NG, B>(self, sel, base, n, out0, vals, grads) };
+                return (a, b);
+            }
+            DirectIsa::Scalar => {}
+        }
+        let _ = isa;
+        segment::<D, V, NG, B, false>(self, sel, base, n, out0, vals, grads);
+        (a, b)
+    }
+
+    /// Of the outputs `j0 .. j0 + len` of `line`, the range `[a, b)` to compute (with the
+    /// skip, those whose window holds a non-zero input; `(j0, j0)` when none), after setting
+    /// the others to zero. With `written_v` (`written_g`), this item's entry of the record
+    /// of kept values (gradients): outputs it says are zero already and stay zero are not
+    /// written again, and it is updated to this call's computed range.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn prepare(
+        &self,
+        needs: &Needs,
+        vals: OutPtr,
+        grads: OutPtr,
+        line: usize,
+        j0: usize,
+        len: usize,
+        written_v: Option<&AtomicU64>,
+        written_g: Option<&AtomicU64>,
+    ) -> (usize, usize) {
+        let last = *self.shape.last().unwrap();
+        // With the skip, only the outputs whose window holds a non-zero input are
+        // computed; the others are set to zero.
+        let (a, b) = if self.skip_empty {
+            self.live_range(line, j0, len)
+        } else {
+            (j0, j0 + len)
+        };
+        // Of the outputs to zero, those the last call that wrote them computed (the others
+        // are zero in the buffers already when the record says so): each record's entry
+        // is read and replaced by this call's range.
+        let swap_record = |written: Option<&AtomicU64>| match written {
+            Some(w) => {
+                let v = w.load(Ordering::Relaxed);
+                let (na, nb) = if a < b { (a, b) } else { (j0, j0) };
+                w.store(na as u64 | (nb as u64) << 32, Ordering::Relaxed);
+                (v as u32 as usize, (v >> 32) as usize)
+            }
+            None => (0, usize::MAX),
+        };
+        let (was_v, was_g) = (swap_record(written_v), swap_record(written_g));
+        let zero = |from: usize, to: usize| {
+            // SAFETY: as in `segment`: this item's output indices only.
+            unsafe {
+                let (f, t) = (from.max(was_v.0), to.min(was_v.1));
+                if needs.values && f < t {
+                    std::slice::from_raw_parts_mut(vals.0.add(line * last + f), t - f).fill(0.0);
+                }
+                let (f, t) = (from.max(was_g.0), to.min(was_g.1));
+                for (d, &want) in needs.grad.iter().enumerate() {
+                    if want && f < t {
+                        let at = d * self.len + line * last + f;
+                        std::slice::from_raw_parts_mut(grads.0.add(at), t - f).fill(0.0);
+                    }
+                }
+            }
+        };
+        if a >= b {
+            zero(j0, j0 + len);
+            return (j0, j0);
+        }
+        zero(j0, a);
+        zero(b, j0 + len);
+        (a, b)
     }
 }
 
@@ -919,6 +1108,26 @@ impl DirectEngine {
         self.check_record(needs, values, grad);
         let vals = OutPtr(values.as_mut_ptr());
         let grads = OutPtr(grad.as_mut_ptr());
+        if let Some(t) = &self.rows2 {
+            // 2-D: the row loop, blocks of (AVX-512, AVX2) outputs per request; AVX2 pairs
+            // rows for up to two components (for three, 16 ymm registers are too few).
+            macro_rules! rows {
+                ($v:literal, $g0:literal, $g1:literal, $bz:literal, $by:literal, $pair:literal) => {
+                    self.run_rows::<$v, $g0, $g1, $bz, $by, $pair>(t, needs, vals, grads, done)
+                };
+            }
+            match (needs.values, needs.grad[0], needs.grad[1]) {
+                (true, true, true) => rows!(true, true, true, 16, 8, false),
+                (true, true, false) => rows!(true, true, false, 24, 8, true),
+                (true, false, true) => rows!(true, false, true, 24, 8, true),
+                (false, true, true) => rows!(false, true, true, 24, 8, true),
+                (true, false, false) => rows!(true, false, false, 32, 16, true),
+                (false, true, false) => rows!(false, true, false, 32, 16, true),
+                (false, false, true) => rows!(false, false, true, 32, 16, true),
+                (false, false, false) => unreachable!("nothing requested (returned above)"),
+            }
+            return;
+        }
         // In up to three dimensions, only the needed components are computed (with the
         // gradient weights packed for the needed axes); otherwise every component is, and
         // only the needed ones are written.
