@@ -1162,7 +1162,13 @@ impl DirectEngine {
         // `segment_tuning 5 grad`; 2-D's gradient loop gained nothing from 16 over 12. 2-D
         // with every component: 12 rather than 8, 5–9 % faster at m = 4 … 32 there,
         // `segment_tuning 5`; the AVX-512 length stays the 16 measured on such a host. 3-D
-        // with every component stays at 8: 12 was 1.5x slower, its 12 accumulators spill.)
+        // with every component stays at 8: 12 was 1.5x slower, its 12 accumulators spill.
+        // 3-D with AVX-512, on a Zen 5 host (`segment_tuning 5 grad|value|all`, m = 2, 4, 8):
+        // blocks of 32 for up to four components (12–16 of the 32 zmm accumulators; three
+        // gradient components 1.22–1.44x faster than 24, all four 1.13–1.17x faster than 16)
+        // and of 64 for one (1.0–1.4x against 48); 24 and 40, odd numbers of vectors, were
+        // slower than both neighbours. The two-component requests take 32 by analogy (not
+        // timed on their own). 2-D goes by rows (`run_rows`), not through here.)
         macro_rules! run {
             ($d:literal, $v:literal, $ng:literal, $b:literal, $w:literal) => {
                 self.run::<$d, $v, $ng, $b, $w>(needs, &sel, vals, grads, done)
@@ -1175,15 +1181,15 @@ impl DirectEngine {
             (2, true, true, 1) => run!(2, true, 1, 12, 24),
             (2, true, false, 1) => run!(2, false, 1, 24, 48),
             (2, true, true, 0) => run!(2, true, 0, 24, 48),
-            (3, true, false, 3) => run!(3, false, 3, 12, 24),
-            (3, true, true, 2) => run!(3, true, 2, 12, 24),
-            (3, true, false, 2) => run!(3, false, 2, 12, 24),
-            (3, true, true, 1) => run!(3, true, 1, 12, 24),
-            (3, true, false, 1) => run!(3, false, 1, 24, 48),
-            (3, true, true, 0) => run!(3, true, 0, 24, 48),
+            (3, true, false, 3) => run!(3, false, 3, 12, 32),
+            (3, true, true, 2) => run!(3, true, 2, 12, 32),
+            (3, true, false, 2) => run!(3, false, 2, 12, 32),
+            (3, true, true, 1) => run!(3, true, 1, 12, 32),
+            (3, true, false, 1) => run!(3, false, 1, 24, 64),
+            (3, true, true, 0) => run!(3, true, 0, 24, 64),
             (1, ..) => run!(1, true, 1, 12, 32),
             (2, ..) => run!(2, true, 2, 12, 16),
-            (3, ..) => run!(3, true, 3, 8, 16),
+            (3, ..) => run!(3, true, 3, 8, 32),
             (4, ..) => run!(4, true, 4, 4, 8),
             (5, ..) => run!(5, true, 5, 4, 8),
             (6, ..) => run!(6, true, 6, 4, 8),
