@@ -43,6 +43,21 @@ fn setup(dim: usize) -> (Grid, Kernel, f64) {
     }
 }
 
+/// The setups of the direct engine's loop tests: `setup(1 … 3)`, whose 2-D stencil (m = 6)
+/// takes the row loop, and a 2-D one narrow enough (m = 3) to keep the pair loop.
+fn direct_setups() -> Vec<(Grid, Kernel, f64)> {
+    let mut s: Vec<_> = (1..=3).map(setup).collect();
+    let (grid, kernel, eps) = setup(2);
+    let m = |eps: f64| Stencil::new(&kernel, grid.h(), eps).half_width();
+    assert_eq!(
+        (m(eps), m(0.17)),
+        (6, 3),
+        "one 2-D stencil on each side of the row loop's threshold"
+    );
+    s.push((grid, kernel, 0.17));
+    s
+}
+
 fn random_state(n: usize, seed: u64) -> Vec<f64> {
     let mut rng = SplitMix(seed);
     (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
@@ -358,8 +373,8 @@ fn fft_pieces_of_long_lines_equal_the_naive_loop() {
 
 #[test]
 fn direct_engine_equals_naive_loop_scalar_avx2_and_avx512() {
-    for dim in 1..=3 {
-        let (grid, kernel, eps) = setup(dim);
+    for (grid, kernel, eps) in direct_setups() {
+        let dim = grid.dim();
         let rho = random_state(grid.len(), 7 + dim as u64);
         let (nv, ng) = naive_convolution(&grid, &kernel, eps, &rho);
         let st = Stencil::new(&kernel, grid.h(), eps);
@@ -416,8 +431,8 @@ fn every_subset_of_outputs_is_bitwise_that_component_of_the_full_call() {
     // axes), each with its own blocks and accumulators. Every subset must give, bitwise, the
     // components of the call that computes all of them, on every code path and with short
     // work items (tails of 4 and of single outputs), and leave the others unwritten.
-    for dim in 1..=3 {
-        let (grid, kernel, eps) = setup(dim);
+    for (grid, kernel, eps) in direct_setups() {
+        let dim = grid.dim();
         let rho = random_state(grid.len(), 41 + dim as u64);
         let st = Stencil::new(&kernel, grid.h(), eps);
         let n = grid.len();

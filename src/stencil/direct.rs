@@ -37,6 +37,24 @@ const SEGMENT: usize = 512;
 /// that needs only some axes (32 MiB); beyond it every component is computed.
 const PACKED_LIMIT: usize = 1 << 22;
 
+/// In 2-D, the smallest half-width m that takes the row loop ([`rows`]); narrower stencils
+/// keep the pair loop. The row loop's set-up per input row costs more than its shared loads
+/// save on short rows. On a Zen 5 host (`cargo run --release --example segment_tuning -- 5
+/// all|grad avx512|avx2`, 513² points, segment 512), row loop against pair loop, ms:
+///
+/// | m | every component, AVX-512 | gradient, AVX-512 | every component, AVX2 | gradient, AVX2 |
+/// |---|---|---|---|---|
+/// | 4 | 0.56 / 0.57 | 0.46 / 0.51 | 0.90 / 0.69 | 0.71 / 0.59 |
+/// | 5 | 0.68 / 0.74 | 0.55 / 0.64 | 1.12 / 0.90 | 0.88 / 0.78 |
+/// | 8 | 1.21 / 1.67 | 0.95 / 1.29 | 2.35 / 1.91 | 1.57 / 1.67 |
+///
+/// and at m = 2, with every component, 1.19x (AVX-512) and 1.73x (AVX2) the pair loop's time
+/// (`cargo bench --bench rhs -- engines/2d/direct`). The threshold follows the AVX-512 figures;
+/// on AVX2 the row loop is slower with every component at every m (16 ymm registers hold no
+/// pair of rows of three components). The choice depends on the stencil only, never on the
+/// instruction set, so every host computes the same bits.
+const ROWS_MIN_HALF_WIDTH: usize = 5;
+
 /// Values per parallel piece when copying the input into the padded array.
 const FILL_CHUNK: usize = 8192;
 
@@ -189,7 +207,7 @@ impl DirectEngine {
             .collect();
         let pieces = lines.max(shape[dim - 1].div_ceil(FILL_CHUNK));
         // Radial kernels give the symmetric weights the 2-D row loop needs.
-        let rows2 = (dim == 2)
+        let rows2 = (dim == 2 && m >= ROWS_MIN_HALF_WIDTH)
             .then(|| {
                 let offsets: Vec<[i64; 2]> = (0..stencil.pairs())
                     .map(|p| [stencil.offset(p)[0], stencil.offset(p)[1]])

@@ -312,7 +312,7 @@ mod tests {
     fn radial_2d_stencils_take_the_row_loop_with_half_their_points_as_terms() {
         for (smooth, order) in [(2, 4), (3, 6)] {
             let kernel = Kernel::wendland(2, smooth, order).unwrap();
-            for (h, eps) in [(2f64.powi(-6), 0.05), (2f64.powi(-7), 0.2), (0.1, 0.15)] {
+            for (h, eps) in [(2f64.powi(-6), 0.1), (2f64.powi(-7), 0.2), (0.1, 0.55)] {
                 let grid = Grid::new(&[-1.0, -1.0], &[1.0, 1.0], h).unwrap();
                 let st = Stencil::new(&kernel, h, eps);
                 let e = DirectEngine::new(&grid, &st);
@@ -322,6 +322,12 @@ mod tests {
                 assert_eq!(t.len(), st.pairs() + m + 1, "h {h}, eps {eps}");
                 assert_eq!(t.rows.len(), 2 * m + 1);
             }
+            // Narrow stencils keep the pair loop.
+            let (h, eps) = (0.1, 0.45);
+            let grid = Grid::new(&[-1.0, -1.0], &[1.0, 1.0], h).unwrap();
+            let st = Stencil::new(&kernel, h, eps);
+            assert_eq!(st.half_width(), 4);
+            assert!(DirectEngine::new(&grid, &st).rows2.is_none());
         }
     }
 
