@@ -1184,7 +1184,8 @@ impl DirectEngine {
         // 3-D with AVX-512, on a Zen 5 host (`segment_tuning 5 grad|value|all`, m = 2, 4, 8):
         // blocks of 32 for up to four components (12–16 of the 32 zmm accumulators; three
         // gradient components 1.22–1.44x faster than 24, all four 1.13–1.17x faster than 16)
-        // and of 64 for one (0.9x at m = 2, 1.2–1.4x at m = 4, 8, against 48); 24 and 40, odd numbers of vectors, were
+        // and of 64 for one from m = 3 (1.2–1.4x at m = 4, 8 against 48; at m = 2 48 stays,
+        // 64 took 1.1x its time); 24 and 40, odd numbers of vectors, were
         // slower than both neighbours. The two-component requests take 32 by analogy (not
         // timed on their own). 2-D goes by rows (`run_rows`), not through here.)
         macro_rules! run {
@@ -1203,6 +1204,8 @@ impl DirectEngine {
             (3, true, true, 2) => run!(3, true, 2, 12, 32),
             (3, true, false, 2) => run!(3, false, 2, 12, 32),
             (3, true, true, 1) => run!(3, true, 1, 12, 32),
+            (3, true, false, 1) if self.m <= 2 => run!(3, false, 1, 24, 48),
+            (3, true, true, 0) if self.m <= 2 => run!(3, true, 0, 24, 48),
             (3, true, false, 1) => run!(3, false, 1, 24, 64),
             (3, true, true, 0) => run!(3, true, 0, 24, 64),
             (1, ..) => run!(1, true, 1, 12, 32),
