@@ -856,16 +856,9 @@ impl DirectEngine {
         };
         let finish = |line: usize, j0: usize, len: usize, a: usize, b: usize| {
             if let Some(done) = done {
-                let out0 = line * last + j0;
-                // SAFETY: this item has just written outputs out0 .. out0 + len of every
-                // component and no other item touches them; the buffers have length n and
-                // 2n (checked in `apply_then`).
-                unsafe {
-                    let v = std::slice::from_raw_parts(vals.get().add(out0), len);
-                    let gs = [0, 1]
-                        .map(|d| std::slice::from_raw_parts(grads.get().add(d * self.len + out0) as *const f64, len));
-                    done(out0, v, &gs, a.min(b) - j0..b - j0);
-                }
+                // SAFETY: this item has just written these outputs, and no other item
+                // touches them.
+                unsafe { self.hand_on(done, vals, grads, line * last + j0, len, a.min(b) - j0..b - j0) };
             }
         };
         let terms = t.wv.len() * group;
@@ -916,6 +909,34 @@ impl DirectEngine {
 }
 
 impl DirectEngine {
+    /// Hand the outputs `out0 .. out0 + len` of every component to `done`, with `live` the
+    /// part computed (the rest is zero).
+    ///
+    /// # Safety
+    /// Those outputs must have been written by the caller's work item, and no other item may
+    /// touch them while `done` reads them; the buffers have length n and dim·n (checked in
+    /// `dispatch`).
+    unsafe fn hand_on(
+        &self,
+        done: &Done<'_>,
+        vals: OutPtr,
+        grads: OutPtr,
+        out0: usize,
+        len: usize,
+        live: std::ops::Range<usize>,
+    ) {
+        assert!(out0 + len <= self.len);
+        // SAFETY: the caller's promise; the range lies in every component (asserted).
+        unsafe {
+            let v = std::slice::from_raw_parts(vals.get().add(out0), len);
+            let mut gs: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
+            for (d, g) in gs.iter_mut().enumerate().take(self.dim) {
+                *g = std::slice::from_raw_parts(grads.get().add(d * self.len + out0), len);
+            }
+            done(out0, v, &gs[..self.dim], live);
+        }
+    }
+
     fn run<const D: usize, const V: bool, const NG: usize, const B: usize, const W: usize>(
         &self,
         needs: &Needs,
@@ -943,17 +964,9 @@ impl DirectEngine {
             );
             let (a, b) = self.compute_segment::<D, V, NG, B, W>(needs, sel, vals, grads, line, j0, len, isa, rv, rg);
             if let Some(done) = done {
-                // SAFETY: this item has just written outputs out0 .. out0 + len (of every
-                // component) and no other item touches them; the buffers have length n and
-                // dim·n (checked in `apply_then`).
-                unsafe {
-                    let v = std::slice::from_raw_parts(vals.0.add(out0), len);
-                    let mut gs: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
-                    for (d, g) in gs.iter_mut().enumerate().take(D) {
-                        *g = std::slice::from_raw_parts(grads.0.add(d * self.len + out0), len);
-                    }
-                    done(out0, v, &gs[..D], a.min(b) - j0..b - j0);
-                }
+                // SAFETY: this item has just written these outputs, and no other item
+                // touches them.
+                unsafe { self.hand_on(done, vals, grads, out0, len, a.min(b) - j0..b - j0) };
             }
         };
         // Cost per item ≈ segment × pairs; keep at least ~2^16 operations per task.

@@ -173,39 +173,44 @@ pub(super) unsafe fn block<
                 let (a, b) = unsafe { (*lo.add(l), *hi.add(l)) };
                 let (s, d) = (a + b, a - b);
                 for r in 0..R {
-                    if V {
-                        acc[r][0][l] = madd::<FMA>(w[r][0], s, acc[r][0][l]);
-                    }
-                    if G0 {
-                        acc[r][1][l] = madd::<FMA>(w[r][1], s, acc[r][1][l]);
-                    }
-                    if G1 {
-                        acc[r][2][l] = madd::<FMA>(w[r][2], d, acc[r][2][l]);
-                    }
+                    add_term::<V, G0, G1, B, FMA>(&mut acc[r], l, w[r], s, d);
                 }
             }
         }
         // The rows that reach further along this input row, one at a time.
         for r in 0..R {
             for k in both.max(1)..count[r] {
+                // SAFETY: as above; k < count[r].
                 let (lo, hi) = unsafe { (row.sub(k), row.add(k)) };
                 let i = first[r] + k;
                 let w = unsafe { [*wv.get_unchecked(i), *g0.get_unchecked(i), *g1.get_unchecked(i)] };
                 for l in 0..B {
                     let (a, b) = unsafe { (*lo.add(l), *hi.add(l)) };
-                    let (s, d) = (a + b, a - b);
-                    if V {
-                        acc[r][0][l] = madd::<FMA>(w[0], s, acc[r][0][l]);
-                    }
-                    if G0 {
-                        acc[r][1][l] = madd::<FMA>(w[1], s, acc[r][1][l]);
-                    }
-                    if G1 {
-                        acc[r][2][l] = madd::<FMA>(w[2], d, acc[r][2][l]);
-                    }
+                    add_term::<V, G0, G1, B, FMA>(&mut acc[r], l, w, a + b, a - b);
                 }
             }
         }
+    }
+}
+
+/// One term into lane `l` of one row's accumulators: [ρ] += w₀·s, ∂₀ += w₁·s, ∂₁ += w₂·d (the
+/// components the request computes).
+#[inline(always)]
+fn add_term<const V: bool, const G0: bool, const G1: bool, const B: usize, const FMA: bool>(
+    acc: &mut [[f64; B]; 3],
+    l: usize,
+    w: [f64; 3],
+    s: f64,
+    d: f64,
+) {
+    if V {
+        acc[0][l] = madd::<FMA>(w[0], s, acc[0][l]);
+    }
+    if G0 {
+        acc[1][l] = madd::<FMA>(w[1], s, acc[1][l]);
+    }
+    if G1 {
+        acc[2][l] = madd::<FMA>(w[2], d, acc[2][l]);
     }
 }
 
