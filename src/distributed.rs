@@ -495,9 +495,11 @@ impl Comm for Decomposed {
         exact_buf: &mut [f64],
         recon: &[f64],
         y: &[f64],
+        sums: bool,
     ) -> StepErrors {
         exact(0, exact_buf);
-        let mut e = StepErrors::of(t, 0, &self.pick(exact_buf), &self.pick(recon), &self.pick(y));
+        let of = if sums { StepErrors::of } else { StepErrors::maxima_of };
+        let mut e = of(t, 0, &self.pick(exact_buf), &self.pick(recon), &self.pick(y));
         // Owned-order index → global index.
         e.linf_recon_index = self.owned[e.linf_recon_index].1;
         let local = [
@@ -520,6 +522,7 @@ impl Comm for Decomposed {
                 linf_coef: v[2],
                 sum_sq_recon: v[3],
                 sum_sq_coef: v[4],
+                sums_skipped: !sums,
             };
             global = if r == 0 { part } else { global.merge(part) };
         }

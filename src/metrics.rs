@@ -86,6 +86,11 @@ pub struct StepErrors {
     pub sum_sq_recon: f64,
     /// Σ |exact − coefficients|² (unweighted).
     pub sum_sq_coef: f64,
+    /// The sums were not computed ([`maxima_of`](Self::maxima_of)); they are 0 then. (They
+    /// are kept finite so that a checkpoint's JSON holds numbers; one written before this
+    /// flag existed had the sums, and reads as false.)
+    #[serde(default)]
+    pub sums_skipped: bool,
 }
 
 impl StepErrors {
@@ -110,6 +115,74 @@ impl StepErrors {
             s.add_run(offset + at, e, r, c);
         }
         s
+    }
+
+    /// [`of`](Self::of) without the sums of squares, which only the last step's report
+    /// reads: the maxima and the index of the first maximum are bitwise those of `of`
+    /// (a maximum does not depend on the order it is taken in); the sums are left at 0 and
+    /// flagged as not computed (`sums_skipped`). The loop has no dependency from one point to the next, so it runs in
+    /// vector lanes; a run holding a NaN error takes the sequential loop.
+    pub fn maxima_of(t: f64, offset: usize, exact: &[f64], recon: &[f64], coef: &[f64]) -> Self {
+        let mut s = StepErrors {
+            t,
+            linf_recon_index: offset,
+            sums_skipped: true,
+            ..Default::default()
+        };
+        const RUN: usize = 256;
+        let n = exact.len().min(recon.len()).min(coef.len());
+        for at in (0..n).step_by(RUN) {
+            let end = (at + RUN).min(n);
+            s.max_run(offset + at, &exact[at..end], &recon[at..end], &coef[at..end]);
+        }
+        s
+    }
+
+    /// The maxima of [`add_run`](Self::add_run) over one run, in lanes.
+    fn max_run(&mut self, offset: usize, exact: &[f64], recon: &[f64], coef: &[f64]) {
+        const L: usize = crate::scan::LANES;
+        // Lane maxima from +0 (a NaN error leaves its lane as it was and sets `nan`).
+        let (mut mr, mut mc, mut nan) = ([0.0f64; L], [0.0f64; L], [false; L]);
+        let n = exact.len();
+        let lanes = n / L * L;
+        for i in (0..lanes).step_by(L) {
+            for k in 0..L {
+                let dr = (exact[i + k] - recon[i + k]).abs();
+                let dc = (exact[i + k] - coef[i + k]).abs();
+                mr[k] = if dr > mr[k] { dr } else { mr[k] };
+                mc[k] = if dc > mc[k] { dc } else { mc[k] };
+                nan[k] |= dr.is_nan() | dc.is_nan();
+            }
+        }
+        for i in lanes..n {
+            let dr = (exact[i] - recon[i]).abs();
+            let dc = (exact[i] - coef[i]).abs();
+            mr[0] = if dr > mr[0] { dr } else { mr[0] };
+            mc[0] = if dc > mc[0] { dc } else { mc[0] };
+            nan[0] |= dr.is_nan() | dc.is_nan();
+        }
+        if nan.iter().any(|&b| b) {
+            // The sequential rule (a NaN stays, with the first NaN's index) on this run; the
+            // sums it adds are dropped (not computed here, and kept finite).
+            let (sr, sc) = (self.sum_sq_recon, self.sum_sq_coef);
+            self.add_run(offset, exact, recon, coef);
+            (self.sum_sq_recon, self.sum_sq_coef) = (sr, sc);
+            return;
+        }
+        let run_r = mr.iter().fold(0.0f64, |a, &b| if b > a { b } else { a });
+        let run_c = mc.iter().fold(0.0f64, |a, &b| if b > a { b } else { a });
+        // Without NaNs the sequential loop ends at the larger of the two maxima, and its
+        // index moves to the run's first point with the run's maximum only if that is larger.
+        if replaces(run_r, self.linf_recon) {
+            self.linf_recon = run_r;
+            let first = (0..n)
+                .find(|&i| (exact[i] - recon[i]).abs() == run_r)
+                .expect("the maximum of a run is one of its values");
+            self.linf_recon_index = offset + first;
+        }
+        if replaces(run_c, self.linf_coef) {
+            self.linf_coef = run_c;
+        }
     }
 
     /// The sequential loop of [`of`](Self::of) over one run of points from `offset` on.
@@ -149,6 +222,7 @@ impl StepErrors {
             },
             sum_sq_recon: self.sum_sq_recon + other.sum_sq_recon,
             sum_sq_coef: self.sum_sq_coef + other.sum_sq_coef,
+            sums_skipped: self.sums_skipped || other.sums_skipped,
         }
     }
 }
@@ -180,15 +254,19 @@ impl ErrorTracker {
     /// The report; `point` maps a flat index to its coordinates, `hn` is hⁿ.
     pub fn report(&self, hn: f64, point: impl Fn(usize) -> Vec<f64>) -> Option<ErrorReport> {
         let last = self.last?;
+        // The time loop computes the sums at its last step; a report after a step without
+        // them would show NaN, never a wrong figure.
+        debug_assert!(!last.sums_skipped, "the last step's errors lack their sums");
+        let l2 = |sum: f64| if last.sums_skipped { f64::NAN } else { (hn * sum).sqrt() };
         Some(ErrorReport {
             linf_error: self.max_recon,
             linf_error_t: self.max_recon_t,
             linf_error_x: point(self.max_recon_index),
             linf_coef_error: self.max_coef,
             linf_error_final: last.linf_recon,
-            l2_error_final: (hn * last.sum_sq_recon).sqrt(),
+            l2_error_final: l2(last.sum_sq_recon),
             linf_coef_error_final: last.linf_coef,
-            l2_coef_error_final: (hn * last.sum_sq_coef).sqrt(),
+            l2_coef_error_final: l2(last.sum_sq_coef),
         })
     }
 }
@@ -276,6 +354,50 @@ mod tests {
             (got.sum_sq_recon.to_bits(), got.sum_sq_coef.to_bits()),
             (want.sum_sq_recon.to_bits(), want.sum_sq_coef.to_bits())
         );
+    }
+
+    /// `maxima_of` against `of` (the sequential loop): the same maxima and index, bit for
+    /// bit, on data with ties, zeros of both signs, infinities and NaNs, over chunk
+    /// boundaries and lane remainders; its sums are flagged as not computed.
+    #[test]
+    fn maxima_match_the_sequential_loop() {
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let specials = [0.0, -0.0, 0.5, -0.5, 1.0, f64::INFINITY, f64::NEG_INFINITY, f64::NAN];
+        for case in 0..400 {
+            let n = [1, 7, 8, 9, 255, 256, 257, 1000][case % 8];
+            let mut v = |_| -> f64 {
+                let r = next();
+                match r % 16 {
+                    // Mostly zeros and a few repeated values, so that ties are common.
+                    0..=6 => 0.0,
+                    7..=11 => specials[(r >> 8) as usize % 5],
+                    12 if case % 3 == 0 => specials[5 + (r >> 8) as usize % 3],
+                    _ => ((r >> 11) as f64 / (1u64 << 53) as f64) - 0.5,
+                }
+            };
+            let exact: Vec<f64> = (0..n).map(&mut v).collect();
+            let recon: Vec<f64> = (0..n).map(&mut v).collect();
+            let coef: Vec<f64> = (0..n).map(&mut v).collect();
+            let off = case * 3;
+            let want = StepErrors::of(0.25, off, &exact, &recon, &coef);
+            let got = StepErrors::maxima_of(0.25, off, &exact, &recon, &coef);
+            assert_eq!(
+                (got.linf_recon.to_bits(), got.linf_recon_index, got.linf_coef.to_bits()),
+                (
+                    want.linf_recon.to_bits(),
+                    want.linf_recon_index,
+                    want.linf_coef.to_bits()
+                ),
+                "case {case}, n = {n}"
+            );
+            assert!(got.sums_skipped && !want.sums_skipped);
+        }
     }
 
     #[test]

@@ -488,7 +488,8 @@ pub trait Comm {
     /// owned value (global index, value).
     fn max_abs(&self, y: &[f64]) -> (f64, usize, Option<(usize, f64)>);
     /// Errors at time `t` over all owned points; `exact_buf` (local) receives the exact
-    /// solution. The index in the result is global.
+    /// solution. The index in the result is global. Without `sums` the sums of squares are
+    /// not computed ([`StepErrors::maxima_of`]): only the last step's are reported.
     fn step_errors(
         &self,
         t: f64,
@@ -496,6 +497,7 @@ pub trait Comm {
         exact_buf: &mut [f64],
         recon: &[f64],
         y: &[f64],
+        sums: bool,
     ) -> StepErrors;
     /// The value to report when [`step_errors`](Self::step_errors) is not finite because the
     /// exact solution is not (None: it is finite, so the state is at fault).
@@ -550,7 +552,9 @@ impl Comm for Single {
         exact_buf: &mut [f64],
         recon: &[f64],
         y: &[f64],
+        sums: bool,
     ) -> StepErrors {
+        let of = if sums { StepErrors::of } else { StepErrors::maxima_of };
         // Chunks in parallel, merged in chunk order: rayon's reduce would combine them in a
         // tree shaped by work stealing, and the sums of squares (not associative in floating
         // point) would then change in the last bits from run to run.
@@ -560,7 +564,7 @@ impl Comm for Single {
             .map(|(c, chunk)| {
                 let off = c * POINTS_PER_TASK;
                 exact(off, chunk);
-                StepErrors::of(
+                of(
                     t,
                     off,
                     chunk,
@@ -1121,6 +1125,8 @@ pub fn solve_on<C: Comm, R>(
                 &mut exact_buf,
                 sys.semi().reconstruction(),
                 y,
+                // The report reads the sums of squares of the last step only.
+                last_step,
             );
             if !errs.linf_recon.is_finite() {
                 // The state is finite (checked above), so the exact solution is not.
