@@ -23,6 +23,7 @@ pub struct Fields<'a> {
 impl<'a> Fields<'a> {
     /// Fields stored axis-major with `stride` values per axis, restricted to
     /// points `start .. start + len`.
+    #[inline]
     pub fn new(data: &'a [f64], stride: usize, start: usize, len: usize) -> Self {
         let dim = data.len().checked_div(stride).unwrap_or(0);
         assert!(dim <= MAX_DIM);
@@ -33,6 +34,7 @@ impl<'a> Fields<'a> {
         Fields { axes, dim, len }
     }
     /// Fields given as one slice per axis, all of the same length.
+    #[inline]
     pub fn from_axes(slices: &[&'a [f64]]) -> Self {
         assert!(slices.len() <= MAX_DIM);
         let len = slices.first().map_or(0, |s| s.len());
@@ -48,6 +50,7 @@ impl<'a> Fields<'a> {
         }
     }
     /// No fields at all (for inputs a computation does not read).
+    #[inline]
     pub fn empty() -> Fields<'static> {
         Fields {
             axes: [&[]; MAX_DIM],
@@ -56,6 +59,7 @@ impl<'a> Fields<'a> {
         }
     }
     /// Number of components (axes) stored.
+    #[inline]
     pub fn dim(&self) -> usize {
         self.dim
     }
@@ -66,10 +70,12 @@ impl<'a> Fields<'a> {
         self.axes[d]
     }
     /// Number of points.
+    #[inline]
     pub fn len(&self) -> usize {
         self.len
     }
     /// True for an empty block.
+    #[inline]
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
