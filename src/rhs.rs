@@ -834,6 +834,9 @@ impl SemiDiscrete {
                 }
             }
         };
+        // Only an observed evaluation's convolutions are read after the call
+        // (`reconstruction`, `gradient`); the others only in `done`.
+        self.engine.hand_on_only(!self.observed);
         match input {
             Input::Stored(rho) => self
                 .engine

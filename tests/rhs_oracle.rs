@@ -244,6 +244,116 @@ fn kept_output_buffers_give_what_fresh_ones_do() {
 }
 
 #[test]
+fn outputs_handed_on_only_are_those_of_the_buffers_and_leave_the_buffers_alone() {
+    // With `hand_on_only(true)` the 2-D row loop computes into scratch of its own: `done`
+    // must see bitwise what a fresh engine writes into its buffers, for every instruction
+    // set, segment length and request, with supports that move and vanish; the caller's
+    // buffers (and the engine's records of them, with kept outputs) must stay as they
+    // were, so that a later buffered call still writes exactly the fresh engine's outputs.
+    let mut untouched = 0;
+    for (grid, kernel, eps) in direct_setups() {
+        let dim = grid.dim();
+        let n = grid.len();
+        let st = Stencil::new(&kernel, grid.h(), eps);
+        let full = random_state(n, 311 + dim as u64);
+        let mut x = vec![0.0; dim];
+        let mut band = |c: f64, w: f64| -> Vec<f64> {
+            (0..n)
+                .map(|i| {
+                    grid.point(i, &mut x);
+                    if (x[dim - 1] - c).abs() < w && (x[0] + 0.2).abs() < 0.5 {
+                        full[i]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        };
+        let grad_only = Needs {
+            values: false,
+            grad: vec![true; dim],
+        };
+        let first_axis = Needs {
+            values: false,
+            grad: (0..dim).map(|d| d == 0).collect(),
+        };
+        // (state, needs, handed on only): a Runge–Kutta step's pattern and others.
+        let calls: [(Vec<f64>, &Needs, bool); 7] = [
+            (band(-0.2, 0.3), &Needs::all(dim), false),
+            (band(-0.1, 0.3), &grad_only, true),
+            (band(0.0, 0.2), &grad_only, true),
+            (vec![0.0; n], &first_axis, true),
+            (band(0.1, 0.3), &Needs::all(dim), false),
+            (full.clone(), &Needs::all(dim), true),
+            (band(0.3, 0.1), &grad_only, false),
+        ];
+        for isa in [DirectIsa::Scalar, DirectIsa::Avx2, DirectIsa::Avx512] {
+            for segment in [None, Some(7)] {
+                let mut eng = DirectEngine::new(&grid, &st);
+                if eng.set_isa(isa) != isa {
+                    continue; // not on this CPU
+                }
+                if let Some(s) = segment {
+                    eng.set_segment(s);
+                }
+                eng.keep_outputs();
+                let (mut kv, mut kg) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
+                for (k, (rho, needs, only)) in calls.iter().enumerate() {
+                    let what = format!(
+                        "dim {dim}, m {}, {isa:?}, segment {segment:?}, call {k}",
+                        st.half_width()
+                    );
+                    let mut fresh = DirectEngine::new(&grid, &st);
+                    fresh.set_isa(isa);
+                    let (mut fv, mut fg) = (vec![f64::NAN; n], vec![f64::NAN; dim * n]);
+                    fresh.apply(rho, needs, &mut fv, &mut fg);
+                    let (before_v, before_g) = (kv.clone(), kg.clone());
+                    let wrong = std::sync::atomic::AtomicUsize::new(0);
+                    let seen = std::sync::atomic::AtomicUsize::new(0);
+                    let done = |start: usize, vals: &[f64], grads: &[&[f64]], _live: std::ops::Range<usize>| {
+                        seen.fetch_add(vals.len(), std::sync::atomic::Ordering::Relaxed);
+                        for j in 0..vals.len() {
+                            let i = start + j;
+                            let mut same = !needs.values || vals[j].to_bits() == fv[i].to_bits();
+                            for d in (0..dim).filter(|&d| needs.grad[d]) {
+                                same &= grads[d][j].to_bits() == fg[d * n + i].to_bits();
+                            }
+                            if !same {
+                                wrong.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            }
+                        }
+                    };
+                    eng.hand_on_only(*only);
+                    eng.apply_then(rho, needs, &mut kv, &mut kg, &done);
+                    assert_eq!(seen.into_inner(), n, "{what}: every output handed on once");
+                    assert_eq!(wrong.into_inner(), 0, "{what}: outputs handed on differ");
+                    let bits = |a: &[f64]| a.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    // The row loop (2-D from m = 5) leaves them alone; other loops may write.
+                    if *only && dim == 2 && st.half_width() >= 5 {
+                        assert!(
+                            bits(&kv) == bits(&before_v) && bits(&kg) == bits(&before_g),
+                            "{what}: the buffers changed"
+                        );
+                        untouched += 1;
+                    }
+                    if !*only {
+                        assert!(
+                            (!needs.values || bits(&kv) == bits(&fv))
+                                && (0..dim)
+                                    .filter(|&d| needs.grad[d])
+                                    .all(|d| bits(&kg[d * n..(d + 1) * n]) == bits(&fg[d * n..(d + 1) * n])),
+                            "{what}: the buffers differ from a fresh engine's"
+                        );
+                    }
+                }
+            }
+        }
+    }
+    // Not vacuous: the row loop's setup ran its handed-on calls (three per engine).
+    assert!(untouched >= 3, "only {untouched} calls of the row loop were checked");
+}
+
+#[test]
 fn fft_engine_equals_naive_loop_in_1_2_3_d() {
     for dim in 1..=3 {
         let (grid, kernel, eps) = setup(dim);

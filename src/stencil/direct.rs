@@ -112,6 +112,8 @@ pub struct DirectEngine {
     active: Option<usize>,
     /// Whether the caller keeps its output buffers ([`ConvolutionEngine::keep_outputs`]).
     keeps_outputs: bool,
+    /// Whether `done` is the only reader of the outputs ([`ConvolutionEngine::hand_on_only`]).
+    hand_on_only: bool,
     /// With kept outputs: what the values buffer holds outside the computed columns.
     written_v: Record,
     /// With kept outputs: what the gradient buffer holds outside the computed columns.
@@ -244,6 +246,7 @@ impl DirectEngine {
             output_sets: Vec::new(),
             active: None,
             keeps_outputs: false,
+            hand_on_only: false,
             written_v: Record::default(),
             written_g: Record::default(),
         };
@@ -796,6 +799,7 @@ impl DirectEngine {
         vals: OutPtr,
         grads: OutPtr,
         done: Option<&Done<'_>>,
+        scratch: bool,
     ) {
         assert_eq!(self.dim, 2);
         let (lines, last) = (self.shape[0], self.shape[1]);
@@ -812,27 +816,38 @@ impl DirectEngine {
         let group = if pair { 2 } else { 1 };
         let stride = self.pstrides[0];
         let isa = self.isa;
+        // The buffers, or (with `scratch`) an item's own scratch of two rows of a segment.
+        let buffers = RowDest {
+            vals,
+            grads,
+            comp: self.len,
+            line: last,
+            first: 0,
+            j0: 0,
+        };
         // Rows line .. line + r, columns [a, b).
-        let kernel = |r: usize, line: usize, a: usize, b: usize| {
+        let kernel = |d: RowDest, r: usize, line: usize, a: usize, b: usize| {
             if a >= b {
                 return;
             }
             let (base, len) = (self.line_bases[line] + a, b - a);
             let m = t.m;
             // The inputs the loop reads lie in the padded array, and the outputs in the
-            // buffers (lengths checked in `dispatch`): `rows::segment`'s promise.
+            // buffers (lengths checked in `dispatch`) or in the item's scratch (two rows of
+            // a segment each): `rows::segment`'s promise.
             let end = base + (r - 1 + m) * stride + m + len;
             assert!(base >= m * stride + m && end <= self.padded.len());
             // Room for a last block of 8 read whole (see `rows::segment`).
             let over = end + 7 <= self.padded.len();
             assert!(line + r <= lines && b <= last);
+            assert!(line >= d.first && a >= d.j0 && (line + r - 1 - d.first) * d.line + b - d.j0 <= d.comp);
             let o = rows::Outputs {
-                vals,
-                grads,
+                vals: d.vals,
+                grads: d.grads,
                 write_v: needs.values,
-                n: self.len,
-                out0: line * last + a,
-                line: last,
+                n: d.comp,
+                out0: (line - d.first) * d.line + a - d.j0,
+                line: d.line,
             };
             let p = &self.padded[..];
             // SAFETY: the bounds above; the outputs belong to this work item only; the
@@ -854,11 +869,53 @@ impl DirectEngine {
                 }
             }
         };
-        let finish = |line: usize, j0: usize, len: usize, a: usize, b: usize| {
+        // Zero what the item does not compute, and say what it computes.
+        let prepare = |d: RowDest, line: usize, j0: usize, len: usize, rv, rg| {
+            if !scratch {
+                return self.prepare(needs, vals, grads, line, j0, len, rv, rg);
+            }
+            let (a, b) = if self.skip_empty {
+                self.live_range(line, j0, len)
+            } else {
+                (j0, j0 + len)
+            };
+            let (a, b) = if a < b { (a, b) } else { (j0, j0) };
+            let row = (line - d.first) * d.line;
+            // SAFETY: the item's scratch, two rows of `seg` per component (see `kernel`).
+            unsafe {
+                let zero = |p: OutPtr, at: usize| {
+                    let out = std::slice::from_raw_parts_mut(p.get().add(at), len);
+                    out[..a - j0].fill(0.0);
+                    out[b - j0..].fill(0.0);
+                };
+                if needs.values {
+                    zero(d.vals, row);
+                }
+                for (c, &want) in needs.grad.iter().enumerate() {
+                    if want {
+                        zero(d.grads, c * d.comp + row);
+                    }
+                }
+            }
+            (a, b)
+        };
+        let finish = |d: RowDest, line: usize, j0: usize, len: usize, a: usize, b: usize| {
             if let Some(done) = done {
+                let at = (line - d.first) * d.line + j0 - d.j0;
                 // SAFETY: this item has just written these outputs, and no other item
                 // touches them.
-                unsafe { self.hand_on(done, vals, grads, line * last + j0, len, a.min(b) - j0..b - j0) };
+                unsafe {
+                    self.hand_on(
+                        done,
+                        d.vals,
+                        d.grads,
+                        d.comp,
+                        at,
+                        line * last + j0,
+                        len,
+                        a.min(b) - j0..b - j0,
+                    )
+                };
             }
         };
         let terms = t.wv.len() * group;
@@ -871,41 +928,83 @@ impl DirectEngine {
                     let (l0, sg) = (s / nseg * group, s % nseg);
                     let j0 = sg * seg;
                     let len = seg.min(last - j0);
-                    let rec = |l: usize| (record_v.map(|r| &r[l * nseg + sg]), record_g.map(|r| &r[l * nseg + sg]));
-                    let (rv, rg) = rec(l0);
-                    let (a0, b0) = self.prepare(needs, vals, grads, l0, j0, len, rv, rg);
-                    if group == 2 && l0 + 1 < lines {
-                        let l1 = l0 + 1;
-                        let (rv, rg) = rec(l1);
-                        let (a1, b1) = self.prepare(needs, vals, grads, l1, j0, len, rv, rg);
-                        // Both rows over the columns both compute; each alone over the rest.
-                        let (a, b) = (a0.max(a1), b0.min(b1));
-                        if a < b {
-                            kernel(2, l0, a, b);
-                            kernel(1, l0, a0, a);
-                            kernel(1, l0, b, b0);
-                            kernel(1, l1, a1, a);
-                            kernel(1, l1, b, b1);
+                    let item = |d: RowDest| {
+                        let rec = |l: usize| (record_v.map(|r| &r[l * nseg + sg]), record_g.map(|r| &r[l * nseg + sg]));
+                        let (rv, rg) = rec(l0);
+                        let (a0, b0) = prepare(d, l0, j0, len, rv, rg);
+                        if group == 2 && l0 + 1 < lines {
+                            let l1 = l0 + 1;
+                            let (rv, rg) = rec(l1);
+                            let (a1, b1) = prepare(d, l1, j0, len, rv, rg);
+                            // Both rows over the columns both compute; each alone over the rest.
+                            let (a, b) = (a0.max(a1), b0.min(b1));
+                            if a < b {
+                                kernel(d, 2, l0, a, b);
+                                kernel(d, 1, l0, a0, a);
+                                kernel(d, 1, l0, b, b0);
+                                kernel(d, 1, l1, a1, a);
+                                kernel(d, 1, l1, b, b1);
+                            } else {
+                                kernel(d, 1, l0, a0, b0);
+                                kernel(d, 1, l1, a1, b1);
+                            }
+                            finish(d, l1, j0, len, a1, b1);
                         } else {
-                            kernel(1, l0, a0, b0);
-                            kernel(1, l1, a1, b1);
+                            kernel(d, 1, l0, a0, b0);
                         }
-                        finish(l1, j0, len, a1, b1);
-                    } else {
-                        kernel(1, l0, a0, b0);
+                        finish(d, l0, j0, len, a0, b0);
+                    };
+                    if !scratch {
+                        return item(buffers);
                     }
-                    finish(l0, j0, len, a0, b0);
+                    // Taken out of the cell for the item (a `done` that ran another item on
+                    // this thread would find it empty and use one of its own).
+                    let mut buf = ROW_SCRATCH.with(|c| c.take());
+                    let comp = 2 * seg;
+                    if buf.len() < 3 * comp {
+                        buf.resize(3 * comp, 0.0);
+                    }
+                    let base = buf.as_mut_ptr();
+                    item(RowDest {
+                        vals: OutPtr(base),
+                        // SAFETY: within `buf` (three components of `comp`).
+                        grads: OutPtr(unsafe { base.add(comp) }),
+                        comp,
+                        line: seg,
+                        first: l0,
+                        j0,
+                    });
+                    ROW_SCRATCH.with(|c| c.replace(buf));
                 }),
             Some(k) => self.output_sets[k]
                 .par_iter()
                 .with_min_len(min_len)
                 .for_each(|&(line, j0, len)| {
                     let (a, b) = self.prepare(needs, vals, grads, line, j0, len, None, None);
-                    kernel(1, line, a, b);
-                    finish(line, j0, len, a, b);
+                    kernel(buffers, 1, line, a, b);
+                    finish(buffers, line, j0, len, a, b);
                 }),
         }
     }
+}
+
+/// Where the row loop of one work item stores its outputs: row `line` (from `first` on) and
+/// column `j` (from `j0` on) of component c at `(line − first)·line_len + j − j0 + c·comp`,
+/// values from `vals`, gradient components from `grads`. For the output buffers: first =
+/// j0 = 0, rows of the grid's last length, components n apart.
+#[derive(Clone, Copy)]
+struct RowDest {
+    vals: OutPtr,
+    grads: OutPtr,
+    comp: usize,
+    line: usize,
+    first: usize,
+    j0: usize,
+}
+
+thread_local! {
+    /// Per thread: the row loop's scratch for outputs that only `done` reads.
+    static ROW_SCRATCH: std::cell::Cell<Vec<f64>> = const { std::cell::Cell::new(Vec::new()) };
 }
 
 impl DirectEngine {
@@ -916,22 +1015,25 @@ impl DirectEngine {
     /// Those outputs must have been written by the caller's work item, and no other item may
     /// touch them while `done` reads them; the buffers have length n and dim·n (checked in
     /// `dispatch`).
+    #[allow(clippy::too_many_arguments)]
     unsafe fn hand_on(
         &self,
         done: &Done<'_>,
         vals: OutPtr,
         grads: OutPtr,
+        comp: usize,
+        at: usize,
         out0: usize,
         len: usize,
         live: std::ops::Range<usize>,
     ) {
-        assert!(out0 + len <= self.len);
+        assert!(out0 + len <= self.len && at + len <= comp);
         // SAFETY: the caller's promise; the range lies in every component (asserted).
         unsafe {
-            let v = std::slice::from_raw_parts(vals.get().add(out0), len);
+            let v = std::slice::from_raw_parts(vals.get().add(at), len);
             let mut gs: [&[f64]; MAX_DIM] = [&[]; MAX_DIM];
             for (d, g) in gs.iter_mut().enumerate().take(self.dim) {
-                *g = std::slice::from_raw_parts(grads.get().add(d * self.len + out0), len);
+                *g = std::slice::from_raw_parts(grads.get().add(d * comp + at), len);
             }
             done(out0, v, &gs[..self.dim], live);
         }
@@ -966,7 +1068,7 @@ impl DirectEngine {
             if let Some(done) = done {
                 // SAFETY: this item has just written these outputs, and no other item
                 // touches them.
-                unsafe { self.hand_on(done, vals, grads, out0, len, a.min(b) - j0..b - j0) };
+                unsafe { self.hand_on(done, vals, grads, self.len, out0, out0, len, a.min(b) - j0..b - j0) };
             }
         };
         // Cost per item ≈ segment × pairs; keep at least ~2^16 operations per task.
@@ -1136,7 +1238,13 @@ impl DirectEngine {
             return;
         }
         self.fill_padded(src);
-        self.check_record(needs, values, grad);
+        // The row loop's outputs that only `done` reads go to per-thread scratch: the
+        // buffers are then neither written nor streamed through the cache, and their
+        // records (of what they hold) stay true.
+        let scratch = self.rows2.is_some() && self.hand_on_only && done.is_some() && self.active.is_none();
+        if !scratch {
+            self.check_record(needs, values, grad);
+        }
         let vals = OutPtr(values.as_mut_ptr());
         let grads = OutPtr(grad.as_mut_ptr());
         if let Some(t) = &self.rows2 {
@@ -1144,7 +1252,7 @@ impl DirectEngine {
             // rows for up to two components (for three, 16 ymm registers are too few).
             macro_rules! rows {
                 ($v:literal, $g0:literal, $g1:literal, $bz:literal, $by:literal, $pair:literal) => {
-                    self.run_rows::<$v, $g0, $g1, $bz, $by, $pair>(t, needs, vals, grads, done)
+                    self.run_rows::<$v, $g0, $g1, $bz, $by, $pair>(t, needs, vals, grads, done, scratch)
                 };
             }
             match (needs.values, needs.grad[0], needs.grad[1]) {
@@ -1293,6 +1401,9 @@ impl ConvolutionEngine for DirectEngine {
         true
     }
 
+    fn hand_on_only(&mut self, on: bool) {
+        self.hand_on_only = on;
+    }
     fn keep_outputs(&mut self) {
         self.keeps_outputs = true;
     }

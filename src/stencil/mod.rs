@@ -214,6 +214,12 @@ pub trait ConvolutionEngine: Send {
     /// to be zero already, and zero again, unwritten (the direct engine does for its skipped
     /// windows); the outputs are the same either way.
     fn keep_outputs(&mut self) {}
+    /// For the calls of [`apply_then`](Self::apply_then) from now on: `true` says the caller
+    /// reads their outputs in `done` only, so an engine may compute them into scratch of
+    /// its own and leave the output buffers, and what they hold, untouched (the direct
+    /// engine's 2-D row loop does). `false` (the default) asks for the outputs in the
+    /// buffers as well. The values handed to `done` are the same either way.
+    fn hand_on_only(&mut self, _on: bool) {}
 
     /// [`apply`](Self::apply), then `done(start, values, grad)` for consecutive pieces of
     /// the outputs covering the whole grid: `values` is \[ρ\] at the points
