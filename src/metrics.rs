@@ -96,44 +96,48 @@ pub struct StepErrors {
 impl StepErrors {
     /// Errors of a chunk of points starting at flat index `offset`.
     pub fn of(t: f64, offset: usize, exact: &[f64], recon: &[f64], coef: &[f64]) -> Self {
-        let mut s = StepErrors {
-            t,
-            linf_recon_index: offset,
-            ..Default::default()
-        };
-        const RUN: usize = 256;
-        let n = exact.len().min(recon.len()).min(coef.len());
-        for at in (0..n).step_by(RUN) {
-            let end = (at + RUN).min(n);
-            let (e, r, c) = (&exact[at..end], &recon[at..end], &coef[at..end]);
+        Self::by_runs(t, offset, false, exact, recon, coef, |s, at, e, r, c| {
             // Where all three are ±0 every error is +0: the maxima stay (0 ≤ any maximum),
             // and adding +0·+0 leaves the sums as they are, bit for bit. Such runs (outside
             // a compactly supported solution) are only scanned.
-            if crate::scan::all_zero(e) && crate::scan::all_zero(r) && crate::scan::all_zero(c) {
-                continue;
+            if !(crate::scan::all_zero(e) && crate::scan::all_zero(r) && crate::scan::all_zero(c)) {
+                s.add_run(at, e, r, c);
             }
-            s.add_run(offset + at, e, r, c);
-        }
-        s
+        })
     }
 
     /// [`of`](Self::of) without the sums of squares, which only the last step's report
     /// reads: the maxima and the index of the first maximum are bitwise those of `of`
     /// (a maximum does not depend on the order it is taken in); the sums are left at 0 and
-    /// flagged as not computed (`sums_skipped`). The loop has no dependency from one point to the next, so it runs in
-    /// vector lanes; a run holding a NaN error takes the sequential loop.
+    /// flagged as not computed (`sums_skipped`). The loop has no dependency from one point
+    /// to the next, so it runs in vector lanes; a run holding a NaN error takes the
+    /// sequential loop.
     pub fn maxima_of(t: f64, offset: usize, exact: &[f64], recon: &[f64], coef: &[f64]) -> Self {
+        Self::by_runs(t, offset, true, exact, recon, coef, Self::max_run)
+    }
+
+    /// Errors from nothing, then `run(errors, first index, exact, recon, coef)` over
+    /// consecutive runs of up to 256 points, in order.
+    fn by_runs(
+        t: f64,
+        offset: usize,
+        sums_skipped: bool,
+        exact: &[f64],
+        recon: &[f64],
+        coef: &[f64],
+        mut run: impl FnMut(&mut Self, usize, &[f64], &[f64], &[f64]),
+    ) -> Self {
         let mut s = StepErrors {
             t,
             linf_recon_index: offset,
-            sums_skipped: true,
+            sums_skipped,
             ..Default::default()
         };
         const RUN: usize = 256;
         let n = exact.len().min(recon.len()).min(coef.len());
         for at in (0..n).step_by(RUN) {
             let end = (at + RUN).min(n);
-            s.max_run(offset + at, &exact[at..end], &recon[at..end], &coef[at..end]);
+            run(&mut s, offset + at, &exact[at..end], &recon[at..end], &coef[at..end]);
         }
         s
     }

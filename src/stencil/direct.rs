@@ -874,12 +874,7 @@ impl DirectEngine {
             if !scratch {
                 return self.prepare(needs, vals, grads, line, j0, len, rv, rg);
             }
-            let (a, b) = if self.skip_empty {
-                self.live_range(line, j0, len)
-            } else {
-                (j0, j0 + len)
-            };
-            let (a, b) = if a < b { (a, b) } else { (j0, j0) };
+            let (a, b) = self.computed_range(line, j0, len);
             let row = (line - d.first) * d.line;
             // SAFETY: the item's scratch, two rows of `seg` per component (see `kernel`).
             unsafe {
@@ -1148,21 +1143,14 @@ impl DirectEngine {
         written_g: Option<&AtomicU64>,
     ) -> (usize, usize) {
         let last = *self.shape.last().unwrap();
-        // With the skip, only the outputs whose window holds a non-zero input are
-        // computed; the others are set to zero.
-        let (a, b) = if self.skip_empty {
-            self.live_range(line, j0, len)
-        } else {
-            (j0, j0 + len)
-        };
+        let (a, b) = self.computed_range(line, j0, len);
         // Of the outputs to zero, those the last call that wrote them computed (the others
         // are zero in the buffers already when the record says so): each record's entry
         // is read and replaced by this call's range.
         let swap_record = |written: Option<&AtomicU64>| match written {
             Some(w) => {
                 let v = w.load(Ordering::Relaxed);
-                let (na, nb) = if a < b { (a, b) } else { (j0, j0) };
-                w.store(na as u64 | (nb as u64) << 32, Ordering::Relaxed);
+                w.store(a as u64 | (b as u64) << 32, Ordering::Relaxed);
                 (v as u32 as usize, (v >> 32) as usize)
             }
             None => (0, usize::MAX),
@@ -1184,13 +1172,25 @@ impl DirectEngine {
                 }
             }
         };
-        if a >= b {
-            zero(j0, j0 + len);
-            return (j0, j0);
-        }
         zero(j0, a);
         zero(b, j0 + len);
         (a, b)
+    }
+
+    /// Of the outputs `j0 .. j0 + len` of `line`, the range `[a, b)` an item computes: with
+    /// the skip, those whose window holds a non-zero input (`(j0, j0)` when none), otherwise
+    /// all. The others are zero.
+    fn computed_range(&self, line: usize, j0: usize, len: usize) -> (usize, usize) {
+        let (a, b) = if self.skip_empty {
+            self.live_range(line, j0, len)
+        } else {
+            (j0, j0 + len)
+        };
+        if a < b {
+            (a, b)
+        } else {
+            (j0, j0)
+        }
     }
 }
 
