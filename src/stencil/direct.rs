@@ -294,24 +294,31 @@ impl DirectEngine {
     /// of those rows has a non-zero range `[f, e)` meeting them, i.e. if `f − 2m ≤ j < e`.
     fn live_range(&self, line: usize, j0: usize, len: usize) -> (usize, usize) {
         let m = self.m as isize;
-        let row0 = self.line_rows[line] as isize;
         let nd = self.dim - 1;
-        let side = 2 * self.m + 1;
-        let count = side.pow(nd as u32);
         let (mut lo, mut hi) = (usize::MAX, 0usize);
-        for c in 0..count {
-            let mut rem = c;
-            let mut r = row0;
-            for d in (0..nd).rev() {
-                let delta = (rem % side) as isize - m;
-                rem /= side;
-                r += delta * self.row_strides[d] as isize;
+        // The rows of the window: offsets −m … m along each of the first dim − 1 axes, the
+        // last of them innermost (an odometer over the others; no divisions).
+        let inner = if nd > 0 { self.row_strides[nd - 1] as isize } else { 0 };
+        let reach = if nd > 0 { m } else { 0 };
+        let mut delta = [-m; MAX_DIM];
+        loop {
+            let outer: isize = (0..nd.saturating_sub(1))
+                .map(|d| delta[d] * self.row_strides[d] as isize)
+                .sum();
+            let mid = self.line_rows[line] as isize + outer;
+            for c in -reach..=reach {
+                let (f, e) = self.row_nonzero[(mid + c * inner) as usize];
+                if f < e {
+                    lo = lo.min((f as usize).saturating_sub(2 * self.m));
+                    hi = hi.max(e as usize);
+                }
             }
-            let (f, e) = self.row_nonzero[r as usize];
-            if f < e {
-                lo = lo.min((f as usize).saturating_sub(2 * self.m));
-                hi = hi.max(e as usize);
-            }
+            // The next offsets of the outer axes, or done.
+            let Some(d) = (0..nd.saturating_sub(1)).rev().find(|&d| delta[d] < m) else {
+                break;
+            };
+            delta[d] += 1;
+            delta[d + 1..nd.saturating_sub(1)].fill(-m);
         }
         (lo.max(j0), hi.min(j0 + len))
     }
