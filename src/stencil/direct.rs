@@ -49,10 +49,13 @@ const PACKED_LIMIT: usize = 1 << 22;
 /// | 8 | 1.21 / 1.67 | 0.95 / 1.29 | 2.35 / 1.91 | 1.57 / 1.67 |
 ///
 /// and at m = 2, with every component, 1.19x (AVX-512) and 1.73x (AVX2) the pair loop's time
-/// (`cargo bench --bench rhs -- engines/2d/direct`). The threshold follows the AVX-512 figures;
-/// on AVX2 the row loop is slower with every component at every m (16 ymm registers hold no
-/// pair of rows of three components). The choice depends on the stencil only, never on the
-/// instruction set, so every host computes the same bits.
+/// (`cargo bench --bench rhs -- engines/2d/direct`). The threshold follows the AVX-512 figures.
+/// The AVX2 column with every component is that of blocks of 8; the written-out blocks of 12
+/// (`rows::block_all_12_avx2`) since take, against the pair loop in the same run (three
+/// interleaved rounds, a busier hour), 1.14 / 1.12 ms at m = 4, 1.50 / 1.39 at m = 5, 2.98 /
+/// 2.94 at m = 8 and 10.25 / 10.18 at m = 16: 1–8 % slower, where blocks of 8 were 23–30 %.
+/// The choice depends on the stencil only, never on the instruction set, so every host
+/// computes the same bits.
 const ROWS_MIN_HALF_WIDTH: usize = 5;
 
 /// Values per parallel piece when copying the input into the padded array.
@@ -772,9 +775,10 @@ unsafe fn segment_avx512<const D: usize, const V: bool, const NG: usize, const B
     segment::<D, V, NG, B, true>(e, sel, base, len, out0, vals, grads)
 }
 
-/// The row loop compiled for an instruction set: `$name` with `$features` enabled.
+/// The row loop compiled for an instruction set: `$name` with `$features` enabled (`$x`:
+/// with [`rows::segment`]'s written-out AVX2 block, for a set that includes AVX2 and FMA).
 macro_rules! rows_for_isa {
-    ($name:ident, $features:literal) => {
+    ($name:ident, $features:literal, $x:literal) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = $features)]
         unsafe fn $name<const V: bool, const G0: bool, const G1: bool, const R: usize, const B: usize>(
@@ -786,12 +790,12 @@ macro_rules! rows_for_isa {
             over: bool,
             o: rows::Outputs,
         ) {
-            unsafe { rows::segment::<V, G0, G1, R, B, true>(p, stride, t, base, len, over, o) }
+            unsafe { rows::segment::<V, G0, G1, R, B, true, $x>(p, stride, t, base, len, over, o) }
         }
     };
 }
-rows_for_isa!(rows_avx2, "avx2,fma");
-rows_for_isa!(rows_avx512, "avx512f,avx512dq,avx512vl,avx2,fma");
+rows_for_isa!(rows_avx2, "avx2,fma", true);
+rows_for_isa!(rows_avx512, "avx512f,avx512dq,avx512vl,avx2,fma", false);
 
 impl DirectEngine {
     /// The 2-D row loop ([`rows`]) for the request (value `V`, ∂₀ `G0`, ∂₁ `G1`): blocks of
@@ -870,9 +874,9 @@ impl DirectEngine {
                 }
                 let _ = isa;
                 if r == 2 {
-                    rows::segment::<V, G0, G1, 2, 4, false>(p, stride, t, base, len, over, o)
+                    rows::segment::<V, G0, G1, 2, 4, false, false>(p, stride, t, base, len, over, o)
                 } else {
-                    rows::segment::<V, G0, G1, 1, 4, false>(p, stride, t, base, len, over, o)
+                    rows::segment::<V, G0, G1, 1, 4, false, false>(p, stride, t, base, len, over, o)
                 }
             }
         };
@@ -1256,14 +1260,15 @@ impl DirectEngine {
         let grads = OutPtr(grad.as_mut_ptr());
         if let Some(t) = &self.rows2 {
             // 2-D: the row loop, blocks of (AVX-512, AVX2) outputs per request; AVX2 pairs
-            // rows for up to two components (for three, 16 ymm registers are too few).
+            // rows for up to two components (for three, 16 ymm registers are too few: single
+            // rows in blocks of 12, the loop written out in `rows::block_all_12_avx2`).
             macro_rules! rows {
                 ($v:literal, $g0:literal, $g1:literal, $bz:literal, $by:literal, $pair:literal) => {
                     self.run_rows::<$v, $g0, $g1, $bz, $by, $pair>(t, needs, vals, grads, done, scratch)
                 };
             }
             match (needs.values, needs.grad[0], needs.grad[1]) {
-                (true, true, true) => rows!(true, true, true, 16, 8, false),
+                (true, true, true) => rows!(true, true, true, 16, 12, false),
                 (true, true, false) => rows!(true, true, false, 24, 8, true),
                 (true, false, true) => rows!(true, false, true, 24, 8, true),
                 (false, true, true) => rows!(false, true, true, 24, 8, true),

@@ -193,6 +193,114 @@ pub(super) unsafe fn block<
     }
 }
 
+/// [`block`] for one row of every component in a block of 12, for AVX2: the same
+/// operations in the same order (the point itself for the value and ∂₀, then k = 1 … K(q),
+/// input row by input row), so the same bits. At this length the generic loop's nine
+/// accumulators spill (LLVM keeps more temporaries live than 16 ymm registers hold), and
+/// at blocks of 8 its six multiply-add chains leave the units idle for their latency. Here
+/// the k loop is written out: nine accumulators, a term's three weights, and one vector's
+/// two inputs and sum, 15 registers, nine independent chains.
+///
+/// # Safety
+/// The CPU has AVX2 and FMA; `base` as for [`block`] with R = 1 and B = 12; `acc` points to
+/// 36 values (component-major, 12 outputs each).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn block_all_12_avx2(p: &[f64], base: usize, stride: usize, t: &RowTerms, acc: *mut f64) {
+    use std::arch::asm;
+    use std::arch::x86_64::*;
+    let m = t.m as isize;
+    let pp = p.as_ptr();
+    let (wv, g0, g1) = (&t.wv[..], &t.g0[..], &t.g1[..]);
+    let z = _mm256_setzero_pd();
+    let [mut v0, mut v1, mut v2, mut a0, mut a1, mut a2, mut b0, mut b1, mut b2] = [z; 9];
+    for q in -m..=m {
+        let (first, count) = t.rows[(q + m) as usize];
+        // SAFETY: the caller's promise (as for `block`); terms index inside their row's range.
+        unsafe {
+            let row = pp.offset(base as isize + q * stride as isize);
+            // k = 0: the point itself, for the value and ∂₀.
+            let w = _mm256_set1_pd(*wv.get_unchecked(first));
+            let w0 = _mm256_set1_pd(*g0.get_unchecked(first));
+            let x = [0, 4, 8].map(|j| _mm256_loadu_pd(row.add(j)));
+            v0 = _mm256_fmadd_pd(w, x[0], v0);
+            a0 = _mm256_fmadd_pd(w0, x[0], a0);
+            v1 = _mm256_fmadd_pd(w, x[1], v1);
+            a1 = _mm256_fmadd_pd(w0, x[1], a1);
+            v2 = _mm256_fmadd_pd(w, x[2], v2);
+            a2 = _mm256_fmadd_pd(w0, x[2], a2);
+            if count < 2 {
+                continue;
+            }
+            // k = 1 … count − 1: s = ρ(c − k) + ρ(c + k), d = ρ(c − k) − ρ(c + k); [ρ] += w·s,
+            // ∂₀ += g₀·s, ∂₁ += g₁·d, for the three vectors of the block.
+            asm!(
+                "2:",
+                "vbroadcastsd {w}, qword ptr [{pw} + 8*{i}]",
+                "vbroadcastsd {x}, qword ptr [{p0} + 8*{i}]",
+                "vbroadcastsd {y}, qword ptr [{p1} + 8*{i}]",
+                "vmovupd {a}, ymmword ptr [{lo}]",
+                "vmovupd {b}, ymmword ptr [{hi}]",
+                "vaddpd {s}, {a}, {b}",
+                "vsubpd {a}, {a}, {b}",
+                "vfmadd231pd {v0}, {w}, {s}",
+                "vfmadd231pd {a0}, {x}, {s}",
+                "vfmadd231pd {b0}, {y}, {a}",
+                "vmovupd {a}, ymmword ptr [{lo} + 32]",
+                "vmovupd {b}, ymmword ptr [{hi} + 32]",
+                "vaddpd {s}, {a}, {b}",
+                "vsubpd {a}, {a}, {b}",
+                "vfmadd231pd {v1}, {w}, {s}",
+                "vfmadd231pd {a1}, {x}, {s}",
+                "vfmadd231pd {b1}, {y}, {a}",
+                "vmovupd {a}, ymmword ptr [{lo} + 64]",
+                "vmovupd {b}, ymmword ptr [{hi} + 64]",
+                "vaddpd {s}, {a}, {b}",
+                "vsubpd {a}, {a}, {b}",
+                "vfmadd231pd {v2}, {w}, {s}",
+                "vfmadd231pd {a2}, {x}, {s}",
+                "vfmadd231pd {b2}, {y}, {a}",
+                "sub {lo}, 8",
+                "add {hi}, 8",
+                "inc {i}",
+                "cmp {i}, {end}",
+                "jb 2b",
+                pw = in(reg) wv.as_ptr(),
+                p0 = in(reg) g0.as_ptr(),
+                p1 = in(reg) g1.as_ptr(),
+                i = inout(reg) first + 1 => _,
+                end = in(reg) first + count,
+                lo = inout(reg) row.sub(1) => _,
+                hi = inout(reg) row.add(1) => _,
+                w = out(ymm_reg) _,
+                x = out(ymm_reg) _,
+                y = out(ymm_reg) _,
+                a = out(ymm_reg) _,
+                b = out(ymm_reg) _,
+                s = out(ymm_reg) _,
+                v0 = inout(ymm_reg) v0,
+                v1 = inout(ymm_reg) v1,
+                v2 = inout(ymm_reg) v2,
+                a0 = inout(ymm_reg) a0,
+                a1 = inout(ymm_reg) a1,
+                a2 = inout(ymm_reg) a2,
+                b0 = inout(ymm_reg) b0,
+                b1 = inout(ymm_reg) b1,
+                b2 = inout(ymm_reg) b2,
+                options(nostack, readonly),
+            );
+        }
+    }
+    // SAFETY: `acc` holds 36 values.
+    unsafe {
+        for (j, [v, a, b]) in [[v0, a0, b0], [v1, a1, b1], [v2, a2, b2]].into_iter().enumerate() {
+            _mm256_storeu_pd(acc.add(4 * j), v);
+            _mm256_storeu_pd(acc.add(12 + 4 * j), a);
+            _mm256_storeu_pd(acc.add(24 + 4 * j), b);
+        }
+    }
+}
+
 /// One term into lane `l` of one row's accumulators: [ρ] += w₀·s, ∂₀ += w₁·s, ∂₁ += w₂·d (the
 /// components the request computes).
 #[inline(always)]
@@ -231,10 +339,12 @@ pub(super) struct Outputs {
 /// index `base`: blocks of `B`, then blocks of 8 for the rest, the last of them computed
 /// whole and stored in part (its other lanes read inputs past the outputs' windows and are
 /// dropped; each stored output's operations are the same). Without `over` (a padded array
-/// with no room for that), single outputs instead of the partial block.
+/// with no room for that), single outputs instead of the partial block. With `X` (only in
+/// code compiled for AVX2 and FMA), blocks of 12 single rows of every component take
+/// [`block_all_12_avx2`].
 ///
 /// # Safety
-/// `base − m·stride − m ≥ 0` and `base + (R − 1 + m)·stride + m + len ≤ p.len()`, plus 7
+/// With `X`, the CPU has AVX2 and FMA. `base − m·stride − m ≥ 0` and `base + (R − 1 + m)·stride + m + len ≤ p.len()`, plus 7
 /// with `over`; the outputs `out0 + r·line + [0, len)` of every row r and written component
 /// lie in their buffers and are written by this call only.
 #[inline(always)]
@@ -246,6 +356,7 @@ pub(super) unsafe fn segment<
     const R: usize,
     const B: usize,
     const FMA: bool,
+    const X: bool,
 >(
     p: &[f64],
     stride: usize,
@@ -279,6 +390,12 @@ pub(super) unsafe fn segment<
                 8 if B > 8 => {
                     block::<V, G0, G1, R, 8, FMA>(p, base + j, stride, t, &mut b8);
                     std::array::from_fn(|r| std::array::from_fn(|c| &b8[r][c][..]))
+                }
+                // Blocks of 12 with every component on AVX2 (`X`): the written-out loop.
+                #[cfg(target_arch = "x86_64")]
+                _ if X && V && G0 && G1 && R == 1 && B == 12 && FMA => {
+                    block_all_12_avx2(p, base + j, stride, t, bb.as_mut_ptr().cast());
+                    std::array::from_fn(|r| std::array::from_fn(|c| &bb[r][c][..]))
                 }
                 _ => {
                     block::<V, G0, G1, R, B, FMA>(p, base + j, stride, t, &mut bb);
