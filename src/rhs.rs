@@ -770,7 +770,7 @@ impl SemiDiscrete {
                         || (!needs.values || all_zero(rho))
                             && (0..grads.len()).all(|d| !needs.grad[d] || all_zero(grad.axis(d))))
                 {
-                    o.fill(0.0);
+                    crate::scan::fill_zero(o);
                     continue;
                 }
                 let p = start + b;

@@ -27,6 +27,19 @@ pub fn all_zero(s: &[f64]) -> bool {
     groups.remainder().iter().all(|&v| magnitude_bits(v) == 0)
 }
 
+/// Set every value to +0 (`s.fill(0.0)`), writing only the pieces of 64 values that are not
+/// already all +0. Where the slice already holds zeros (a right-hand side's vanishing blocks
+/// from one evaluation to the next) this reads the memory instead of writing it: the cache
+/// lines stay clean, with no write-back to memory.
+#[inline]
+pub fn fill_zero(s: &mut [f64]) {
+    for piece in s.chunks_mut(64) {
+        if piece.iter().fold(0u64, |acc, &v| acc | v.to_bits()) != 0 {
+            piece.fill(0.0);
+        }
+    }
+}
+
 /// max_i |s_i| ignoring NaNs, starting from +0 (`s.iter().fold(0.0, |m, v| m.max(v.abs()))`).
 /// The maximum of a set does not depend on the order it is taken in, so lanes give the
 /// same value.
@@ -165,6 +178,26 @@ mod tests {
                 s.iter().rposition(|v| v.abs() > tiny),
                 "{s:?} {tiny}"
             );
+        }
+    }
+
+    /// `fill_zero` leaves +0 everywhere, as `fill(0.0)` does, whatever was there: slices
+    /// of up to 300 values, +0 but for a few entries (a −0, a NaN, a number) placed in
+    /// some of the pieces of 64.
+    #[test]
+    fn fill_zero_is_fill_with_plus_zero() {
+        let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
+        for case in 0..5_000 {
+            let n = (case % 301) as usize;
+            let mut s = vec![0.0; n];
+            for _ in 0..next() % 4 {
+                if n > 0 {
+                    let at = (next() % n as u64) as usize;
+                    s[at] = [-0.0, f64::NAN, 1.5, -1e-300][(next() % 4) as usize];
+                }
+            }
+            fill_zero(&mut s);
+            assert!(s.iter().all(|v| v.to_bits() == 0), "case {case}: {s:?}");
         }
     }
 }

@@ -446,7 +446,7 @@ impl Combination<'_> {
             // All inputs zero (±0): the sum below is +0 (+0 + a·(±0) is +0), dt·(+0) is +0
             // for dt > 0, and y + (+0) is +0 for y = ±0.
             if self.known_zero(at, len) {
-                run.fill(0.0);
+                crate::scan::fill_zero(run);
                 continue;
             }
             let acc = &mut acc[..len];
