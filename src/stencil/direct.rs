@@ -379,7 +379,20 @@ impl DirectEngine {
         // line, or for a long single line a piece of it, so no thread waits on a serial
         // copy. The halo is always zero here.
         let long = lines == 1 && last > 2 * FILL_CHUNK;
-        let piece_max = crate::scan::max_abs;
+        // max|v| in the widest vectors the engine uses (the same value: a maximum does not
+        // depend on the order it is taken in).
+        let isa = self.isa;
+        let piece_max = |d: &[f64]| -> f64 {
+            #[cfg(target_arch = "x86_64")]
+            match isa {
+                // SAFETY: `isa` names only instruction sets `DirectIsa::detect` found.
+                DirectIsa::Avx512 => return unsafe { max_abs_avx512(d) },
+                DirectIsa::Avx2 => return unsafe { max_abs_avx2(d) },
+                DirectIsa::Scalar => {}
+            }
+            let _ = isa;
+            crate::scan::max_abs(d)
+        };
         let maxima = if long {
             let maxima = &mut self.piece_max[..last.div_ceil(FILL_CHUNK)];
             row(0)
@@ -773,6 +786,20 @@ unsafe fn segment_avx512<const D: usize, const V: bool, const NG: usize, const B
     grads: OutPtr,
 ) {
     segment::<D, V, NG, B, true>(e, sel, base, len, out0, vals, grads)
+}
+
+/// [`crate::scan::max_abs`] compiled for AVX-512.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2,fma")]
+unsafe fn max_abs_avx512(s: &[f64]) -> f64 {
+    crate::scan::max_abs(s)
+}
+
+/// [`crate::scan::max_abs`] compiled for AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn max_abs_avx2(s: &[f64]) -> f64 {
+    crate::scan::max_abs(s)
 }
 
 /// The row loop compiled for an instruction set: `$name` with `$features` enabled (`$x`:
@@ -1423,5 +1450,38 @@ impl ConvolutionEngine for DirectEngine {
     fn select_output_set(&mut self, set: Option<usize>) {
         assert!(set.is_none_or(|k| k < self.output_sets.len()), "no such output set");
         self.active = set;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The maxima of the padded copy, compiled for AVX2 and AVX-512 (where this CPU has
+    /// them), are bitwise those of the portable scan: slices of up to 100 values from ±0,
+    /// NaN, ±inf, tiny and ordinary numbers.
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn wide_maxima_are_the_portable_scans() {
+        let mut next = crate::scan::xorshift(0x51a7_e3c0_d2b4_9f61);
+        let values = [0.0, -0.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e-300, -3.5, 2.0];
+        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+        let avx512 = avx2 && super::DirectIsa::detect() == super::DirectIsa::Avx512;
+        for case in 0..20_000 {
+            let n = (case % 101) as usize;
+            let s: Vec<f64> = (0..n)
+                .map(|_| match next() % 8 {
+                    0 => values[(next() % values.len() as u64) as usize],
+                    1 => ((next() % 2001) as f64 - 1000.0) / 64.0,
+                    _ => 0.0,
+                })
+                .collect();
+            let want = crate::scan::max_abs(&s).to_bits();
+            // SAFETY: each runs only where its instructions were detected.
+            if avx2 {
+                assert_eq!(unsafe { super::max_abs_avx2(&s) }.to_bits(), want, "{s:?}");
+            }
+            if avx512 {
+                assert_eq!(unsafe { super::max_abs_avx512(&s) }.to_bits(), want, "{s:?}");
+            }
+        }
     }
 }
