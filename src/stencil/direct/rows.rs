@@ -344,8 +344,8 @@ pub(super) struct Outputs {
 /// [`block_all_12_avx2`].
 ///
 /// # Safety
-/// With `X`, the CPU has AVX2 and FMA. `base − m·stride − m ≥ 0` and `base + (R − 1 + m)·stride + m + len ≤ p.len()`, plus 7
-/// with `over`; the outputs `out0 + r·line + [0, len)` of every row r and written component
+/// With `X`, the CPU has AVX2 and FMA. `base − m·stride − m ≥ 0` and `base + (R − 1 +
+/// m)·stride + m + len ≤ p.len()`, plus 7 with `over`; the outputs `out0 + r·line + [0, len)` of every row r and written component
 /// lie in their buffers and are written by this call only.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
