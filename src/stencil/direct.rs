@@ -303,11 +303,10 @@ impl DirectEngine {
         // last of them innermost (an odometer over the others; no divisions).
         let inner = if nd > 0 { self.row_strides[nd - 1] as isize } else { 0 };
         let reach = if nd > 0 { m } else { 0 };
+        let outer_axes = nd.saturating_sub(1);
         let mut delta = [-m; MAX_DIM];
         loop {
-            let outer: isize = (0..nd.saturating_sub(1))
-                .map(|d| delta[d] * self.row_strides[d] as isize)
-                .sum();
+            let outer: isize = (0..outer_axes).map(|d| delta[d] * self.row_strides[d] as isize).sum();
             let mid = self.line_rows[line] as isize + outer;
             for c in -reach..=reach {
                 let (f, e) = self.row_nonzero[(mid + c * inner) as usize];
@@ -317,11 +316,11 @@ impl DirectEngine {
                 }
             }
             // The next offsets of the outer axes, or done.
-            let Some(d) = (0..nd.saturating_sub(1)).rev().find(|&d| delta[d] < m) else {
+            let Some(d) = (0..outer_axes).rev().find(|&d| delta[d] < m) else {
                 break;
             };
             delta[d] += 1;
-            delta[d + 1..nd.saturating_sub(1)].fill(-m);
+            delta[d + 1..outer_axes].fill(-m);
         }
         (lo.max(j0), hi.min(j0 + len))
     }
@@ -1463,8 +1462,8 @@ mod tests {
     fn wide_maxima_are_the_portable_scans() {
         let mut next = crate::scan::xorshift(0x51a7_e3c0_d2b4_9f61);
         let values = [0.0, -0.0, f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e-300, -3.5, 2.0];
-        let avx2 = std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
-        let avx512 = avx2 && super::DirectIsa::detect() == super::DirectIsa::Avx512;
+        let avx2 = super::fma_available();
+        let avx512 = super::DirectIsa::detect() == super::DirectIsa::Avx512;
         for case in 0..20_000 {
             let n = (case % 101) as usize;
             let s: Vec<f64> = (0..n)
