@@ -7,6 +7,12 @@ use std::path::Path;
 /// Write `bytes` to `path` atomically: into a temporary file in the same directory, flushed
 /// to disk, then renamed over `path`. A failed write leaves any previous file intact.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    write_atomic_parts(path, &[bytes])
+}
+
+/// [`write_atomic`] of the concatenation of `parts`, written one after another (a large
+/// text made in parallel pieces need not be joined into one buffer first).
+pub fn write_atomic_parts<P: AsRef<[u8]>>(path: &Path, parts: &[P]) -> std::io::Result<()> {
     let dir = path
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
@@ -18,7 +24,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
+        for part in parts {
+            f.write_all(part.as_ref())?;
+        }
         f.sync_all()?;
         std::fs::rename(&tmp, path)
     })();

@@ -31,6 +31,14 @@ fn num(v: f64) -> Value {
 /// quoting pass cost 23 % more instructions here (callgrind, a 385² snapshot), 5 % of a
 /// short run of transport_rotation_2d.
 pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
+    grid_csv_parts(grid, columns).concat()
+}
+
+/// [`grid_csv`] in pieces, in order: the header line, then runs of rows (formatted in
+/// parallel). Their concatenation is the text; a file writer can take them one after
+/// another instead of copying them into one buffer (a serial copy of tens of MB for a large
+/// snapshot, most of it page faults on the new buffer).
+pub fn grid_csv_parts(grid: &Grid, columns: &[(&str, &[f64])]) -> Vec<String> {
     use rayon::prelude::*;
     let dim = grid.dim();
     let names: Vec<String> = (0..dim)
@@ -57,39 +65,35 @@ pub fn grid_csv(grid: &Grid, columns: &[(&str, &[f64])]) -> String {
     // Rows are formatted in parallel, a run of them per task, and joined in order (the
     // formatting is most of the cost; the text is the same as row by row).
     const ROWS: usize = 4096;
-    let parts: Vec<String> = (0..grid.len().div_ceil(ROWS))
-        .into_par_iter()
-        .map(|c| {
-            let mut out = String::new();
-            let mut buf = zmij::Buffer::new();
-            let mut idx = vec![0usize; dim];
-            for i in c * ROWS..grid.len().min((c + 1) * ROWS) {
-                grid.unflatten(i, &mut idx);
-                for (d, &k) in idx.iter().enumerate() {
-                    if d > 0 {
-                        out.push(',');
-                    }
-                    if cached {
-                        out.push_str(&coords[d][k]);
-                    } else {
-                        push_field(&mut out, &mut buf, grid.coord(d, k));
-                    }
-                }
-                for (_, col) in columns {
+    // Room for a run of rows at once, so a piece does not grow (and copy) itself a dozen
+    // times: a field is at most 24 bytes and its separator (`-1.2345678901234567e-308,`).
+    let row_room = 25 * (dim + columns.len());
+    let header = names.join(",") + "\n";
+    let rows = (0..grid.len().div_ceil(ROWS)).into_par_iter().map(|c| {
+        let mut out = String::with_capacity(row_room * ROWS.min(grid.len() - c * ROWS));
+        let mut buf = zmij::Buffer::new();
+        let mut idx = vec![0usize; dim];
+        for i in c * ROWS..grid.len().min((c + 1) * ROWS) {
+            grid.unflatten(i, &mut idx);
+            for (d, &k) in idx.iter().enumerate() {
+                if d > 0 {
                     out.push(',');
-                    push_field(&mut out, &mut buf, col[i]);
                 }
-                out.push('\n');
+                if cached {
+                    out.push_str(&coords[d][k]);
+                } else {
+                    push_field(&mut out, &mut buf, grid.coord(d, k));
+                }
             }
-            out
-        })
-        .collect();
-    let mut out = names.join(",") + "\n";
-    out.reserve(parts.iter().map(String::len).sum());
-    for p in &parts {
-        out.push_str(p);
-    }
-    out
+            for (_, col) in columns {
+                out.push(',');
+                push_field(&mut out, &mut buf, col[i]);
+            }
+            out.push('\n');
+        }
+        out
+    });
+    std::iter::once(header).chain(rows.collect::<Vec<_>>()).collect()
 }
 
 /// A CSV field: [`push_exp`] of a finite `v`, nothing for a non-finite one.

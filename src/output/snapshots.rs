@@ -2,7 +2,7 @@
 //! (2-D and 3-D, for ParaView), PNG pictures (1-D curves, 2-D heat maps) and the error
 //! against time. Every file is written atomically.
 
-use super::write_atomic;
+use crate::files::write_atomic_parts;
 pub use crate::files::VtkEncoding;
 use crate::grid::Grid;
 use crate::solve::Observer;
@@ -112,13 +112,18 @@ impl SnapshotWriter {
     /// writer's [`error`](Self::error) once waited for (by the next write, a checkpoint's
     /// [`export_state`](Self::export_state), [`finish`](Self::finish) or the drop).
     fn put(&mut self, name: &str, bytes: Vec<u8>) {
+        self.put_parts(name, vec![bytes]);
+    }
+
+    /// [`put`](Self::put) of the concatenation of `parts`, written one after another.
+    fn put_parts(&mut self, name: &str, parts: Vec<Vec<u8>>) {
         self.settle();
         if self.error.is_some() {
             return;
         }
         let path = self.dir.join(name);
         let target = path.clone();
-        let handle = std::thread::spawn(move || write_atomic(&target, &bytes));
+        let handle = std::thread::spawn(move || write_atomic_parts(&target, &parts));
         self.files.push(path.clone());
         self.pending = Some((path, handle));
     }
@@ -223,13 +228,18 @@ impl SnapshotWriter {
 /// CSV text of a snapshot: coordinates, ρ_i, \[ρ\]_i and, if given, the exact value and
 /// \[ρ\] − exact.
 pub fn snapshot_csv(grid: &Grid, state: &[f64], recon: &[f64], exact: Option<&[f64]>) -> String {
+    snapshot_csv_parts(grid, state, recon, exact).concat()
+}
+
+/// [`snapshot_csv`] in pieces ([`super::grid_csv_parts`]), for the file writer.
+fn snapshot_csv_parts(grid: &Grid, state: &[f64], recon: &[f64], exact: Option<&[f64]>) -> Vec<String> {
     let error: Option<Vec<f64>> = exact.map(|e| recon.iter().zip(e).map(|(r, x)| r - x).collect());
     let mut columns: Vec<(&str, &[f64])> = vec![("rho_i", state), ("rho_rec", recon)];
     if let (Some(e), Some(err)) = (exact, &error) {
         columns.push(("exact", e));
         columns.push(("error", err));
     }
-    super::grid_csv(grid, &columns)
+    super::grid_csv_parts(grid, &columns)
 }
 
 /// VTK XML image data of a snapshot in 2-D or 3-D. VTK orders points with x fastest; the
@@ -438,8 +448,11 @@ impl Observer for SnapshotWriter {
         }
         let dim = self.grid.dim();
         if dim <= 2 {
-            let csv = snapshot_csv(&self.grid, state, recon, exact);
-            self.put(&format!("snapshot_{k:04}.csv"), csv.into_bytes());
+            let csv = snapshot_csv_parts(&self.grid, state, recon, exact);
+            self.put_parts(
+                &format!("snapshot_{k:04}.csv"),
+                csv.into_iter().map(String::into_bytes).collect(),
+            );
         }
         if dim >= 2 {
             let err: Option<Vec<f64>> = exact.map(|e| recon.iter().zip(e).map(|(r, x)| r - x).collect());
