@@ -277,7 +277,7 @@ fn atomic_png(path: &Path, draw: impl FnOnce(&Path) -> Result<(), PlotError>) ->
     })
 }
 
-/// A 1-D snapshot: \[ρ\] (and the exact solution, dashed) against x. PNG, or SVG for a
+/// A 1-D snapshot: \[ρ\] (over the exact solution, a wider red line) against x. PNG, or SVG for a
 /// path ending in `.svg`.
 pub fn curve_png(
     path: &Path,
@@ -288,47 +288,118 @@ pub fn curve_png(
 ) -> Result<(), PlotError> {
     atomic_png(path, |p| {
         let xs: Vec<f64> = (0..grid.len()).map(|i| grid.coord(0, i)).collect();
-        let (lo, hi) = recon
-            .iter()
-            .chain(exact.unwrap_or(&[]).iter())
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
-        let pad = 0.05 * (hi - lo).max(1e-12);
-        let text = font_available();
+        // A bitmap has a few hundred pixel columns: only the points that draw the curve are
+        // passed on ([`column_points`]). An SVG keeps every point, for zooming in.
+        let thin = p.extension().is_none_or(|e| e != "svg");
         with_backend!(p, (800, 500), |root| {
-            root.fill(&WHITE).map_err(err)?;
-            let mut b = ChartBuilder::on(&root);
-            b.margin(20);
-            if text {
-                b.caption(title, (FONT, 20)).x_label_area_size(35).y_label_area_size(55);
-            }
-            let mut chart = b
-                .build_cartesian_2d(xs[0]..*xs.last().unwrap_or(&1.0), (lo - pad)..(hi + pad))
-                .map_err(err)?;
-            if text {
-                chart
-                    .configure_mesh()
-                    .x_desc("x")
-                    .label_style((FONT, 14))
-                    .draw()
-                    .map_err(err)?;
-            }
-            if let Some(e) = exact {
-                chart
-                    .draw_series(LineSeries::new(
-                        xs.iter().copied().zip(e.iter().copied()),
-                        RED.stroke_width(3),
-                    ))
-                    .map_err(err)?;
-            }
-            chart
-                .draw_series(LineSeries::new(
-                    xs.iter().copied().zip(recon.iter().copied()),
-                    BLUE.stroke_width(1),
-                ))
-                .map_err(err)?;
-            root.present().map_err(err)
+            draw_curve(&root, &xs, recon, exact, title, thin)
         })
     })
+}
+
+/// Draw [`curve_png`]'s picture on `root` (`thin`: through [`column_points`]).
+fn draw_curve<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    xs: &[f64],
+    recon: &[f64],
+    exact: Option<&[f64]>,
+    title: &str,
+    thin: bool,
+) -> Result<(), PlotError> {
+    let (lo, hi) = recon
+        .iter()
+        .chain(exact.unwrap_or(&[]).iter())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(*v), b.max(*v)));
+    let pad = 0.05 * (hi - lo).max(1e-12);
+    let text = font_available();
+    root.fill(&WHITE).map_err(err)?;
+    let mut b = ChartBuilder::on(root);
+    b.margin(20);
+    if text {
+        b.caption(title, (FONT, 20)).x_label_area_size(35).y_label_area_size(55);
+    }
+    let mut chart = b
+        .build_cartesian_2d(xs[0]..*xs.last().unwrap_or(&1.0), (lo - pad)..(hi + pad))
+        .map_err(err)?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc("x")
+            .label_style((FONT, 14))
+            .draw()
+            .map_err(err)?;
+    }
+    let area = chart.plotting_area().clone();
+    let column = |x: f64| area.map_coordinate(&(x, 0.0)).0;
+    let points = |ys: &[f64]| -> Vec<(f64, f64)> {
+        match thin {
+            true => column_points(xs, ys, column),
+            false => xs.iter().copied().zip(ys.iter().copied()).collect(),
+        }
+    };
+    if let Some(e) = exact {
+        // Three pixels wide, under [ρ]: the one-pixel line moved by each offset of a 3 × 3
+        // square. (plotters' own wide strokes join segments by their directions, which
+        // depend on every point; these copies are exactly what the thinned points draw.)
+        let plot = area.strip_coord_spec();
+        let (bx, by) = area.get_base_pixel();
+        let line: Vec<(i32, i32)> = points(e)
+            .iter()
+            .map(|p| {
+                let (a, b) = area.map_coordinate(p);
+                (a - bx, b - by)
+            })
+            .collect();
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                let moved = line.iter().map(|&(a, b)| (a + dx, b + dy)).collect::<Vec<_>>();
+                plot.draw(&PathElement::new(moved, RED)).map_err(err)?;
+            }
+        }
+    }
+    chart
+        .draw_series(LineSeries::new(points(recon), BLUE.stroke_width(1)))
+        .map_err(err)?;
+    root.present().map_err(err)
+}
+
+/// The points of the polyline (xs\[i\], ys\[i\]) that a raster needs to draw it: with
+/// `column(x)` the pixel column of x (xs increasing), per column the first point, the lowest
+/// and the highest, and the last, in their order. Between two consecutive points of one
+/// column the line is vertical, so over the column it covers exactly the pixels from the
+/// lowest to the highest point, which these four cover as well; the segments from one
+/// column to the next are kept unchanged. So the picture is the same, from a few thousand
+/// points instead of the grid's (2¹⁸ and more for a fine 1-D run, where plotters' drawing of
+/// every segment cost tens of ms of one thread per snapshot). With a non-finite value the
+/// points are returned unchanged (how such a point is drawn is plotters' business).
+fn column_points(xs: &[f64], ys: &[f64], column: impl Fn(f64) -> i32) -> Vec<(f64, f64)> {
+    let all = || xs.iter().copied().zip(ys.iter().copied()).collect();
+    if xs.len() != ys.len() || ys.iter().any(|v| !v.is_finite()) {
+        return all();
+    }
+    let mut keep: Vec<usize> = Vec::new();
+    let mut i = 0;
+    while i < xs.len() {
+        let c = column(xs[i]);
+        let (first, mut low, mut high, mut last) = (i, i, i, i);
+        while last + 1 < xs.len() && column(xs[last + 1]) == c {
+            last += 1;
+            if ys[last] < ys[low] {
+                low = last;
+            }
+            if ys[last] > ys[high] {
+                high = last;
+            }
+        }
+        let (a, b) = (low.min(high), low.max(high));
+        for k in [first, a, b, last] {
+            if keep.last() != Some(&k) {
+                keep.push(k);
+            }
+        }
+        i = last + 1;
+    }
+    keep.into_iter().map(|k| (xs[k], ys[k])).collect()
 }
 
 /// A 2-D snapshot: \[ρ\] as a heat map over the box (x to the right, y up).
@@ -526,4 +597,76 @@ pub fn kernel_png(path: &Path, kernel: &crate::kernel::Kernel) -> Result<(), Plo
             root.present().map_err(err)
         })
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The curve drawn through [`column_points`] is pixel for pixel the curve drawn through
+    /// every point (the oracle), for fine grids whose columns hold hundreds of points: a
+    /// smooth bump, an oscillation faster than the pixels, a jump, and the exact solution's
+    /// thick line beside the 1-pixel one.
+    #[test]
+    fn thinned_curves_draw_the_same_pixels() {
+        let (w, h) = (800u32, 500u32);
+        let n = 100_001;
+        let xs: Vec<f64> = (0..n).map(|i| -1.0 + 2.0 * i as f64 / (n - 1) as f64).collect();
+        let bump: Vec<f64> = xs.iter().map(|&x| (1.0 - x * x).max(0.0).powi(3)).collect();
+        let wiggle: Vec<f64> = xs
+            .iter()
+            .map(|&x| (0.5 * x).sin() + 0.05 * (3000.0 * x).sin())
+            .collect();
+        let jump: Vec<f64> = xs
+            .iter()
+            .map(|&x| if x < 0.3 { 1.0 } else { -0.5 } + 0.01 * x)
+            .collect();
+        for (name, recon, exact) in [
+            ("bump", &bump, Some(&wiggle)),
+            ("wiggle", &wiggle, None),
+            ("jump", &jump, Some(&bump)),
+        ] {
+            let mut pictures = Vec::new();
+            for thin in [false, true] {
+                let mut buf = vec![0u8; (w * h * 3) as usize];
+                {
+                    let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+                    draw_curve(&root, &xs, recon, exact.map(|e| &e[..]), name, thin).unwrap();
+                }
+                pictures.push(buf);
+            }
+            let differ = pictures[0]
+                .chunks(3)
+                .zip(pictures[1].chunks(3))
+                .filter(|(a, b)| a != b)
+                .count();
+            assert_eq!(differ, 0, "{name}: {differ} pixels differ");
+        }
+    }
+
+    /// The kept points: the first and last, every column's extremes, in order, at most four
+    /// a column; a non-finite value keeps every point.
+    #[test]
+    fn column_points_keep_ends_and_extremes() {
+        let xs: Vec<f64> = (0..1000).map(|i| i as f64).collect();
+        let ys: Vec<f64> = (0..1000).map(|i| ((i * 7919) % 1000) as f64).collect();
+        let column = |x: f64| (x / 100.0) as i32;
+        let got = column_points(&xs, &ys, column);
+        assert!(got.len() <= 40, "{}", got.len());
+        assert_eq!(got.first(), Some(&(0.0, ys[0])));
+        assert_eq!(got.last(), Some(&(999.0, ys[999])));
+        assert!(got.windows(2).all(|p| p[0].0 < p[1].0));
+        for c in 0..10 {
+            let of = |v: &[(f64, f64)]| -> (f64, f64) {
+                v.iter()
+                    .filter(|p| column(p.0) == c)
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)))
+            };
+            let full: Vec<(f64, f64)> = xs.iter().copied().zip(ys.iter().copied()).collect();
+            assert_eq!(of(&got), of(&full), "column {c}");
+        }
+        let mut bad = ys.clone();
+        bad[500] = f64::NAN;
+        assert_eq!(column_points(&xs, &bad, column).len(), 1000);
+    }
 }
