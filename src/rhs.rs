@@ -787,9 +787,11 @@ impl SemiDiscrete {
                         let stamp = &mut *tv.stamp.add(p);
                         let tag = (tv.epoch << 16) | bl as u64;
                         // Computed for this block, or inside one stretch the prefill filled.
+                        // The stretch is tested first: its marks are a small array, while
+                        // each block's stamp is a cache line of its own (often a miss).
                         let c = p / TimedCache::STRETCH;
                         let filled = (p + bl - 1) / TimedCache::STRETCH == c && *tv.stretch.add(c) == tv.epoch;
-                        if *stamp != tag && !filled {
+                        if !filled && *stamp != tag {
                             let mut outs: [&mut [f64]; MAX_DIM] = std::array::from_fn(|f| {
                                 if f < tv.k {
                                     std::slice::from_raw_parts_mut(tv.data.add(f * n + p), bl)
