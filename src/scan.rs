@@ -115,6 +115,92 @@ pub fn last_above(s: &[f64], tiny: f64) -> Option<usize> {
     head.iter().rposition(|v| v.abs() > tiny)
 }
 
+/// The largest finite |v| of a state, the index of its first occurrence, and the index of
+/// the first non-finite value: what one pass `for (i, v)`, moving on strictly larger finite
+/// values, finds (from (+0, index 0, none)). The time loop's blow-up check.
+pub type MaxAbs = (f64, usize, Option<usize>);
+
+/// [`MaxAbs`] of a piece of a state whose first value has index `offset` (an all-zero piece
+/// gives (+0, offset, None)). Pieces combine in their order with [`merge_max_abs`].
+///
+/// Compiled for AVX-512 where the CPU has it (the same comparisons, so the same result).
+pub fn max_abs_at(s: &[f64], offset: usize) -> MaxAbs {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn wide(s: &[f64], offset: usize) -> MaxAbs {
+        max_abs_at_portable(s, offset)
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512 F (checked).
+        return unsafe { wide(s, offset) };
+    }
+    max_abs_at_portable(s, offset)
+}
+
+/// [`max_abs_at`] for whatever the caller is compiled for.
+#[inline(always)]
+fn max_abs_at_portable(s: &[f64], offset: usize) -> MaxAbs {
+    // All finite (the rule): the maximum from vector lanes, then its first index, which is
+    // where the loop below, moving on strictly larger values, stops.
+    if let Some(m) = max_abs_lanes_finite(s) {
+        let at = if m > 0.0 {
+            first_abs_equal(s, m).expect("the maximum is attained")
+        } else {
+            0
+        };
+        return (m, offset + at, None);
+    }
+    let mut best = (0.0f64, offset, None);
+    for (k, v) in s.iter().enumerate() {
+        if !v.is_finite() {
+            if best.2.is_none() {
+                best.2 = Some(offset + k);
+            }
+        } else if v.abs() > best.0 {
+            best.0 = v.abs();
+            best.1 = offset + k;
+        }
+    }
+    best
+}
+
+/// [`max_abs_finite`], inlined into its caller's instruction set.
+#[inline(always)]
+fn max_abs_lanes_finite(s: &[f64]) -> Option<f64> {
+    let (best, bad) = max_abs_lanes(s);
+    (!bad).then_some(best)
+}
+
+/// The index of the first value with |v| == `m` (`s.iter().position(|v| v.abs() == m)`),
+/// a group of lanes at a time.
+#[inline(always)]
+fn first_abs_equal(s: &[f64], m: f64) -> Option<usize> {
+    let mut groups = s.chunks_exact(LANES);
+    for (k, g) in (&mut groups).enumerate() {
+        if g.iter().fold(false, |acc, v| acc | (v.abs() == m)) {
+            return g.iter().position(|v| v.abs() == m).map(|i| k * LANES + i);
+        }
+    }
+    let at = s.len() - groups.remainder().len();
+    groups.remainder().iter().position(|v| v.abs() == m).map(|i| at + i)
+}
+
+/// The [`MaxAbs`] of two consecutive pieces, `a` before `b`: the larger maximum, `a`'s on a
+/// tie (its index comes first), and the first non-finite index of either.
+#[inline]
+pub fn merge_max_abs(a: MaxAbs, b: MaxAbs) -> MaxAbs {
+    let nf = match (a.2, b.2) {
+        (Some(i), Some(j)) => Some(i.min(j)),
+        (x, y) => x.or(y),
+    };
+    if b.0 > a.0 {
+        (b.0, b.1, nf)
+    } else {
+        (a.0, a.1, nf)
+    }
+}
+
 /// A xorshift generator of u64s from `seed` (non-zero), for the crate's randomised tests.
 #[cfg(test)]
 pub(crate) fn xorshift(mut seed: u64) -> impl FnMut() -> u64 {

@@ -487,6 +487,14 @@ pub trait Comm {
     /// max |y_i| over all owned points with its global index, and the first non-finite
     /// owned value (global index, value).
     fn max_abs(&self, y: &[f64]) -> (f64, usize, Option<(usize, f64)>);
+    /// [`max_abs`](Self::max_abs), given the local state's [`crate::scan::MaxAbs`] if the
+    /// integrator found it while writing the state. A single process's owned points are the
+    /// whole state, so it answers from `known` without another pass; the default (for
+    /// processes that own part of their state) ignores it.
+    fn max_abs_known(&self, y: &[f64], known: Option<crate::scan::MaxAbs>) -> (f64, usize, Option<(usize, f64)>) {
+        let _ = known;
+        self.max_abs(y)
+    }
     /// Errors at time `t` over all owned points; `exact_buf` (local) receives the exact
     /// solution. The index in the result is global. Without `sums` the sums of squares are
     /// not computed ([`StepErrors::maxima_of`]): only the last step's are reported.
@@ -542,7 +550,10 @@ impl Comm for Single {
         y.iter().position(|v| !v.is_finite()).map(|i| (i, y[i]))
     }
     fn max_abs(&self, y: &[f64]) -> (f64, usize, Option<(usize, f64)>) {
-        let (norm, worst, bad) = max_abs(y);
+        self.max_abs_known(y, None)
+    }
+    fn max_abs_known(&self, y: &[f64], known: Option<crate::scan::MaxAbs>) -> (f64, usize, Option<(usize, f64)>) {
+        let (norm, worst, bad) = known.unwrap_or_else(|| max_abs(y));
         (norm, worst, bad.map(|i| (i, y[i])))
     }
     fn step_errors(
@@ -1083,7 +1094,7 @@ pub fn solve_on<C: Comm, R>(
 
         // Stop before a NaN can be written: non-finite values, or growth beyond the threshold.
         let y = integ.state();
-        let (norm, worst, non_finite) = comm.max_abs(y);
+        let (norm, worst, non_finite) = comm.max_abs_known(y, integ.state_max_abs());
         let last = || {
             Box::new(LastState {
                 t: t - dt,
@@ -1222,52 +1233,14 @@ pub fn solve_on<C: Comm, R>(
     Ok((solution, finish(&sys, &exact_buf)))
 }
 
-/// (max_i |y_i|, its index, the first non-finite index).
-fn max_abs(y: &[f64]) -> (f64, usize, Option<usize>) {
+/// (max_i |y_i|, its index, the first non-finite index): [`crate::scan::MaxAbs`] of the
+/// whole state, by pieces in parallel.
+fn max_abs(y: &[f64]) -> crate::scan::MaxAbs {
     const CH: usize = 16384;
     y.par_chunks(CH)
         .enumerate()
-        .map(|(c, chunk)| {
-            // All finite (the rule): the maximum from vector lanes, then its first index,
-            // which is where the loop below, moving on strictly larger values, stops.
-            if let Some(m) = crate::scan::max_abs_finite(chunk) {
-                let at = if m > 0.0 {
-                    chunk
-                        .iter()
-                        .position(|v| v.abs() == m)
-                        .expect("the maximum is attained")
-                } else {
-                    0
-                };
-                return (m, c * CH + at, None);
-            }
-            let mut best = (0.0f64, c * CH, None);
-            for (k, v) in chunk.iter().enumerate() {
-                if !v.is_finite() {
-                    if best.2.is_none() {
-                        best.2 = Some(c * CH + k);
-                    }
-                } else if v.abs() > best.0 {
-                    best.0 = v.abs();
-                    best.1 = c * CH + k;
-                }
-            }
-            best
-        })
-        .reduce(
-            || (0.0, 0, None),
-            |a, b| {
-                let nf = match (a.2, b.2) {
-                    (Some(i), Some(j)) => Some(i.min(j)),
-                    (x, y) => x.or(y),
-                };
-                if b.0 > a.0 {
-                    (b.0, b.1, nf)
-                } else {
-                    (a.0, a.1, nf)
-                }
-            },
-        )
+        .map(|(c, chunk)| crate::scan::max_abs_at(chunk, c * CH))
+        .reduce(|| (0.0, 0, None), crate::scan::merge_max_abs)
 }
 
 /// The stable-step estimate at t = 0 without solving: builds the grid and the initial

@@ -10,6 +10,8 @@ mod tableau;
 
 pub use tableau::{Tableau, TableauError};
 
+use crate::scan::MaxAbs;
+
 /// Default blow-up threshold: max|ρ_i| beyond 100 × its initial value (or, for zero
 /// initial data, its value after the first step).
 pub const DEFAULT_MAX_GROWTH: f64 = 100.0;
@@ -205,6 +207,9 @@ pub struct Integrator {
     k_known: Vec<bool>,
     k1_valid: bool,
     steps: u64,
+    /// The state's [`MaxAbs`], where the last [`step`](Self::step) found it while writing
+    /// the state (None: not known).
+    state_max: Option<MaxAbs>,
     /// b − b̂ of an embedded pair.
     err_weights: Option<Vec<f64>>,
 }
@@ -232,6 +237,7 @@ impl Integrator {
             k_known: vec![false; s],
             k1_valid: false,
             steps: 0,
+            state_max: None,
         }
     }
 
@@ -242,6 +248,14 @@ impl Integrator {
     /// Current state.
     pub fn state(&self) -> &[f64] {
         &self.y
+    }
+
+    /// The state's [`MaxAbs`] (its largest finite |y_i|, where, and the first non-finite
+    /// index), if the last [`step`](Self::step) found it while writing the state: bitwise
+    /// what [`crate::scan::max_abs_at`] over the whole state gives. None after
+    /// [`new`](Self::new) and [`accept`](Self::accept).
+    pub fn state_max_abs(&self) -> Option<MaxAbs> {
+        self.state_max
     }
     /// The state before the last step (valid right after [`step`](Self::step) or
     /// [`accept`](Self::accept), until the next step starts).
@@ -304,7 +318,7 @@ impl Integrator {
                 known: &self.k_known,
             }),
         };
-        c.write_all_marking(&mut self.stage, &mut self.stage_zero);
+        self.state_max = Some(c.write_all_marking(&mut self.stage, &mut self.stage_zero));
         std::mem::swap(&mut self.y, &mut self.stage);
         std::mem::swap(&mut self.y_zero, &mut self.stage_zero);
         self.y_known = true;
@@ -345,8 +359,10 @@ impl Integrator {
     /// there (for a first-same-as-last pair that evaluation is the last stage, already done).
     pub fn accept<S: OdeSystem + ?Sized>(&mut self, sys: &mut S, dt: f64) {
         std::mem::swap(&mut self.y, &mut self.stage);
-        // The embedded pair's combination does not mark the new state's zero blocks.
+        // The embedded pair's combination does not mark the new state's zero blocks, nor
+        // find its maximum.
         self.y_known = false;
+        self.state_max = None;
         self.t += dt;
         self.steps += 1;
         if self.tableau.fsal() {
@@ -463,20 +479,24 @@ impl Combination<'_> {
     }
 
     /// [`write_all`](Self::write_all), and `zero[b]` set to whether block b of
-    /// [`ZERO_BLOCK`] points of `out` is all zero (±0) afterwards.
-    pub fn write_all_marking(&self, out: &mut [f64], zero: &mut [bool]) {
+    /// [`ZERO_BLOCK`] points of `out` is all zero (±0) afterwards. Returns `out`'s
+    /// [`MaxAbs`], taken from each piece just written (still in cache) rather than in a pass
+    /// of its own over the new state.
+    pub fn write_all_marking(&self, out: &mut [f64], zero: &mut [bool]) -> MaxAbs {
         assert_eq!(out.len(), self.len());
         assert_eq!(zero.len(), out.len().div_ceil(ZERO_BLOCK));
         const _: () = assert!(PER_TASK.is_multiple_of(ZERO_BLOCK));
         out.par_chunks_mut(PER_TASK)
             .zip(zero.par_chunks_mut(PER_TASK / ZERO_BLOCK))
             .enumerate()
-            .for_each(|(c, (chunk, z))| {
+            .map(|(c, (chunk, z))| {
                 self.write_into(c * PER_TASK, chunk);
                 for (b, z) in chunk.chunks(ZERO_BLOCK).zip(z) {
                     *z = crate::scan::all_zero(b);
                 }
-            });
+                crate::scan::max_abs_at(chunk, c * PER_TASK)
+            })
+            .reduce(|| (0.0, 0, None), crate::scan::merge_max_abs)
     }
 
     /// All values into `out` (of length [`len`](Self::len)), in parallel.
@@ -595,5 +615,73 @@ mod tests {
         it.step(&mut Decay, 0.1);
         assert_eq!(it.state()[0], 0.9);
         assert_eq!(it.steps(), 1);
+    }
+
+    /// y' = −y on many points, for the state maxima.
+    struct DecayAll(usize);
+    impl OdeSystem for DecayAll {
+        fn len(&self) -> usize {
+            self.0
+        }
+        fn rhs_into(&mut self, _t: f64, y: &[f64], d: &mut [f64]) {
+            for (d, y) in d.iter_mut().zip(y) {
+                *d = -y;
+            }
+        }
+    }
+
+    /// The maximum a step finds while writing the state against one sequential pass over
+    /// the state it wrote: the largest finite |y_i|, its first index and the first
+    /// non-finite index, over piece boundaries (16384 points), ties, zero stretches, NaN
+    /// and infinities.
+    #[test]
+    fn a_step_finds_the_state_maximum_of_one_pass() {
+        let mut next = crate::scan::xorshift(0x510e_527f_ade6_82d1);
+        for case in 0..40 {
+            let n = [1, 300, 16384, 16385, 40_000][case % 5];
+            let mut y0: Vec<f64> = (0..n).map(|_| ((next() % 16) as f64 - 8.0) / 4.0).collect();
+            if case % 3 == 0 {
+                // Zero but for one value: a tie-free maximum far from index 0.
+                y0.iter_mut().for_each(|v| *v = 0.0);
+                let k = (next() % n as u64) as usize;
+                y0[k] = -0.75;
+            }
+            if case % 4 == 1 {
+                for _ in 0..2 {
+                    let k = (next() % n as u64) as usize;
+                    y0[k] = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY][(next() % 3) as usize];
+                }
+            }
+            if case % 10 == 7 {
+                y0.iter_mut().for_each(|v| *v = 0.0);
+            }
+            let mut it = Integrator::new(Tableau::rk4(), 0.0, y0);
+            assert!(it.state_max_abs().is_none());
+            let mut sys = DecayAll(n);
+            for step in 0..2 {
+                it.step(&mut sys, 0.125);
+                let mut want = (0.0f64, 0usize, None);
+                for (i, v) in it.state().iter().enumerate() {
+                    if !v.is_finite() {
+                        want.2 = want.2.or(Some(i));
+                    } else if v.abs() > want.0 {
+                        want = (v.abs(), i, want.2);
+                    }
+                }
+                let got = it.state_max_abs().expect("a step finds the maximum");
+                assert_eq!(
+                    (got.0.to_bits(), got.1, got.2),
+                    (want.0.to_bits(), want.1, want.2),
+                    "case {case}, step {step}"
+                );
+            }
+        }
+        // An embedded pair's accepted step does not find it.
+        let mut it = Integrator::new(Tableau::bs32(), 0.0, vec![1.0; 10]);
+        let tol = Tolerance { rtol: 1e-6, atol: 1e-9 };
+        let mut sys = DecayAll(10);
+        let _ = it.try_step(&mut sys, 0.01, tol);
+        it.accept(&mut sys, 0.01);
+        assert!(it.state_max_abs().is_none());
     }
 }
