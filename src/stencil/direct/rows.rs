@@ -116,11 +116,15 @@ pub(super) unsafe fn block<
     base: usize,
     stride: usize,
     t: &RowTerms,
-    acc: &mut [[[f64; B]; 3]; R],
+    out: &mut [[[f64; B]; 3]; R],
 ) {
-    for a in acc.iter_mut() {
-        *a = [[0.0; B]; 3];
-    }
+    // The sums in an array of this function's own, stored to `out` at the end: `out` is the
+    // caller's buffer, also read in slices of varying length, which LLVM cannot split into
+    // registers; whether it then kept the sums in registers over the k loop anyway changed
+    // with unrelated edits elsewhere in the crate (one build stored them to the stack on
+    // every term, 2× slower). A local array is split into registers once the loops over
+    // rows and lanes are unrolled.
+    let mut acc = [[[0.0f64; B]; 3]; R];
     let m = t.m as isize;
     let pp = p.as_ptr();
     let (wv, g0, g1) = (&t.wv[..], &t.g0[..], &t.g1[..]);
@@ -191,6 +195,7 @@ pub(super) unsafe fn block<
             }
         }
     }
+    *out = acc;
 }
 
 /// [`block`] for one row of every component in a block of 12, for AVX2: the same
