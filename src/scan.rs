@@ -50,8 +50,9 @@ pub fn max_abs(s: &[f64]) -> f64 {
 }
 
 /// max_i |s_i| if every value is finite, None otherwise (an infinity or a NaN). The
-/// maximum is order-free, so lanes give the sequential loop's value.
-#[inline]
+/// maximum is order-free, so lanes give the sequential loop's value. Always inlined, so it
+/// runs in the instruction set of its caller ([`max_abs_at`]'s AVX-512 copy).
+#[inline(always)]
 pub fn max_abs_finite(s: &[f64]) -> Option<f64> {
     let (best, bad) = max_abs_lanes(s);
     (!bad).then_some(best)
@@ -91,14 +92,22 @@ fn any_above(g: &[f64], tiny: f64) -> bool {
 /// The index of the first value with |v| > `tiny` (`s.iter().position(|v| v.abs() > tiny)`).
 #[inline]
 pub fn first_above(s: &[f64], tiny: f64) -> Option<usize> {
+    first_where(s, |v| v.abs() > tiny)
+}
+
+/// `s.iter().position(|&v| hit(v))`, a group of [`LANES`] values at a time: each group is
+/// tested whole without an early exit (so it vectorises), and only the group that holds
+/// the first hit is searched value by value.
+#[inline(always)]
+fn first_where(s: &[f64], hit: impl Fn(f64) -> bool) -> Option<usize> {
     let mut groups = s.chunks_exact(LANES);
     for (k, g) in (&mut groups).enumerate() {
-        if any_above(g, tiny) {
-            return g.iter().position(|v| v.abs() > tiny).map(|i| k * LANES + i);
+        if g.iter().fold(false, |acc, &v| acc | hit(v)) {
+            return g.iter().position(|&v| hit(v)).map(|i| k * LANES + i);
         }
     }
     let at = s.len() - groups.remainder().len();
-    groups.remainder().iter().position(|v| v.abs() > tiny).map(|i| at + i)
+    groups.remainder().iter().position(|&v| hit(v)).map(|i| at + i)
 }
 
 /// The index of the last value with |v| > `tiny` (`s.iter().rposition(|v| v.abs() > tiny)`).
@@ -143,9 +152,9 @@ pub fn max_abs_at(s: &[f64], offset: usize) -> MaxAbs {
 fn max_abs_at_portable(s: &[f64], offset: usize) -> MaxAbs {
     // All finite (the rule): the maximum from vector lanes, then its first index, which is
     // where the loop below, moving on strictly larger values, stops.
-    if let Some(m) = max_abs_lanes_finite(s) {
+    if let Some(m) = max_abs_finite(s) {
         let at = if m > 0.0 {
-            first_abs_equal(s, m).expect("the maximum is attained")
+            first_where(s, |v| v.abs() == m).expect("the maximum is attained")
         } else {
             0
         };
@@ -163,27 +172,6 @@ fn max_abs_at_portable(s: &[f64], offset: usize) -> MaxAbs {
         }
     }
     best
-}
-
-/// [`max_abs_finite`], inlined into its caller's instruction set.
-#[inline(always)]
-fn max_abs_lanes_finite(s: &[f64]) -> Option<f64> {
-    let (best, bad) = max_abs_lanes(s);
-    (!bad).then_some(best)
-}
-
-/// The index of the first value with |v| == `m` (`s.iter().position(|v| v.abs() == m)`),
-/// a group of lanes at a time.
-#[inline(always)]
-fn first_abs_equal(s: &[f64], m: f64) -> Option<usize> {
-    let mut groups = s.chunks_exact(LANES);
-    for (k, g) in (&mut groups).enumerate() {
-        if g.iter().fold(false, |acc, v| acc | (v.abs() == m)) {
-            return g.iter().position(|v| v.abs() == m).map(|i| k * LANES + i);
-        }
-    }
-    let at = s.len() - groups.remainder().len();
-    groups.remainder().iter().position(|v| v.abs() == m).map(|i| at + i)
 }
 
 /// The [`MaxAbs`] of two consecutive pieces, `a` before `b`: the larger maximum, `a`'s on a

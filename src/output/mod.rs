@@ -93,7 +93,9 @@ pub fn grid_csv_parts(grid: &Grid, columns: &[(&str, &[f64])]) -> Vec<String> {
         }
         out
     });
-    std::iter::once(header).chain(rows.collect::<Vec<_>>()).collect()
+    let mut parts = vec![header];
+    parts.par_extend(rows);
+    parts
 }
 
 /// A CSV field: [`push_exp`] of a finite `v`, nothing for a non-finite one.
