@@ -54,6 +54,7 @@ fn main() {
         kernel: kernel(args.series),
         h: args.h,
         eps: args.eps,
+        reproduce: 0,
     };
     let options = SolveOptions {
         time_step: TimeStep::EpsFraction(args.dt_over_eps),

@@ -50,6 +50,7 @@ fn main() {
             kernel: Kernel::wendland(1, 2, 4).expect("order 4 has default scales"),
             h: eps / 16.0,
             eps,
+            reproduce: 0,
         };
         let options = SolveOptions {
             time_step: TimeStep::Cfl(0.5),

@@ -17,6 +17,7 @@ fn main() {
             kernel: kernel(Series::A),
             h,
             eps,
+            reproduce: 0,
         };
         solve(&problem, &scheme, &SolveOptions::default())
             .expect("the run succeeds")

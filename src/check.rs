@@ -126,7 +126,10 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
             ks.base, ks.k, ks.order, ks.scales, l.eps
         ),
     );
-    let stencil = Stencil::new(&l.kernel, l.h, l.eps);
+    let stencil = l
+        .discretisation()
+        .stencil()
+        .expect("the loader built this stencil already");
     put(
         "stencil",
         format!(

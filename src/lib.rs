@@ -41,7 +41,7 @@
 //!
 //! // The paper's series B at a coarse resolution (Table 4: 3.12e-2 at h = 2⁻⁹, ε = 2⁻⁶).
 //! let problem = burgers(Series::B);
-//! let scheme = Discretisation { kernel: kernel(Series::B), h: 2f64.powi(-9), eps: 2f64.powi(-6) };
+//! let scheme = Discretisation { kernel: kernel(Series::B), h: 2f64.powi(-9), eps: 2f64.powi(-6), reproduce: 0 };
 //! let sol = solve(&problem, &scheme, &SolveOptions::default()).unwrap();
 //! let err = sol.errors.unwrap().linf_error;
 //! assert!((err / 3.12e-2 - 1.0).abs() < 0.05);

@@ -269,6 +269,16 @@ pub struct Discretisation {
     pub h: f64,
     /// Kernel scale ε.
     pub eps: f64,
+    /// P of the reproducing correction of the stencil (0: the plain sampled kernel;
+    /// [`crate::stencil::reproduce`]).
+    pub reproduce: usize,
+}
+
+impl Discretisation {
+    /// The stencil of this discretisation ([`Stencil::build`]).
+    pub fn stencil(&self) -> Result<Stencil, crate::stencil::ReproduceError> {
+        Stencil::build(&self.kernel, self.h, self.eps, self.reproduce)
+    }
 }
 
 /// The semi-discrete right-hand side on a grid.

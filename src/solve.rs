@@ -236,6 +236,9 @@ pub enum SolveError {
         /// Its value.
         value: f64,
     },
+    /// The reproducing correction of the stencil is not possible at this (h, ε).
+    #[error(transparent)]
+    Reproduce(#[from] crate::stencil::ReproduceError),
     /// Dimensions of problem and kernel disagree.
     #[error("problem has dimension {problem} but the kernel has dimension {kernel}")]
     Dimension {
@@ -786,7 +789,7 @@ pub fn solve_on<C: Comm, R>(
         grid.point(i, &mut x);
         x[..dim].to_vec()
     };
-    let stencil = Stencil::new(&disc.kernel, h, eps);
+    let stencil = Stencil::build(&disc.kernel, h, eps, disc.reproduce)?;
     let local = comm.local_grid(&grid, stencil.half_width())?;
     let ne = local.len();
 
@@ -1263,7 +1266,8 @@ pub fn initial_stable_step(
         grid.point(i, &mut x);
         return Err(SolveError::NonFiniteInitial { x, value: y0[i] });
     }
-    let mut semi = SemiDiscrete::new(grid, &scheme.kernel, eps, problem.flux.clone());
+    let stencil = Stencil::build(&scheme.kernel, h, eps, scheme.reproduce)?;
+    let mut semi = SemiDiscrete::with_stencil(grid, stencil, problem.flux.clone(), crate::rhs::Engine::Direct);
     let mut out = vec![0.0; n];
     semi.rhs_into(0.0, &y0, &mut out);
     Ok(crate::stability::estimate(

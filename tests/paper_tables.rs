@@ -45,6 +45,7 @@ fn check_series(series: Series, name: &str, per_entry: f64, median_tol: f64, kee
             kernel: kernel(series),
             h: 2f64.powi(e.nu_h),
             eps: 2f64.powi(e.nu_eps),
+            reproduce: 0,
         };
         let opts = SolveOptions {
             time_step: TimeStep::EpsFraction(0.05),

@@ -192,6 +192,7 @@ pub fn solve_at(
         kernel: disc.kernel.clone(),
         h,
         eps,
+        reproduce: disc.reproduce,
     };
     let options = SolveOptions {
         track_errors: track,

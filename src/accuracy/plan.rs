@@ -218,6 +218,7 @@ fn pilot(req: &PlanRequest, options: &SolveOptions, h: f64, eps: f64) -> Option<
             kernel: req.disc.kernel.clone(),
             h,
             eps,
+            reproduce: req.disc.reproduce,
         };
         let e = estimate(&RunResult {
             problem: req.problem,

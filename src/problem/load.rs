@@ -80,6 +80,10 @@ pub const DEFAULT_RTOL: f64 = 1e-6;
 /// Default absolute tolerance.
 pub const DEFAULT_ATOL: f64 = 1e-9;
 
+/// The largest `[kernel] reproduce` accepted: degree 16 already needs C(15 + n, n) taps
+/// (16 in 1-D, 136 in 2-D) and systems near the conditioning limit.
+pub const MAX_REPRODUCE: usize = 16;
+
 /// The default fraction of the stable step when neither `dt` nor `cfl` is given.
 pub const DEFAULT_CFL: f64 = 0.8;
 
@@ -94,6 +98,8 @@ pub struct KernelSettings {
     pub order: usize,
     /// Scales a_j (the defaults when not given).
     pub scales: Vec<f64>,
+    /// P of the reproducing correction (0: the plain sampled kernel).
+    pub reproduce: usize,
 }
 
 /// Output settings.
@@ -179,6 +185,7 @@ impl Loaded {
             kernel: self.kernel.clone(),
             h: self.h,
             eps: self.eps,
+            reproduce: self.kernel_settings.reproduce,
         }
     }
 }
@@ -769,6 +776,30 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         cx.err(key, e.to_string())
     })?;
 
+    // The reproducing correction: the stencil's moment systems must be solvable at (h, ε).
+    let reproduce = ks.reproduce.unwrap_or(0);
+    if reproduce > MAX_REPRODUCE {
+        return Err(cx.err(
+            "kernel.reproduce",
+            format!(
+                "reproduce = {reproduce}; expected 0 (the plain kernel) or a degree P = 1 … {MAX_REPRODUCE} \
+                 (monomials of degree < P are reproduced)"
+            ),
+        ));
+    }
+    if reproduce > 0 {
+        let (ek, hk) = (
+            if ov.eps.is_some() {
+                "--eps"
+            } else {
+                "discretisation.eps"
+            },
+            if ov.h.is_some() { "--h" } else { "discretisation.h" },
+        );
+        crate::stencil::Stencil::build(&kernel, h, eps, reproduce)
+            .map_err(|e| cx.err(format!("kernel.reproduce ({ek}/{hk})"), e.to_string()))?;
+    }
+
     // Periodic axes: a whole number N of cells, and a stencil that does not wrap onto itself.
     let h_key = if ov.h.is_some() { "--h" } else { "discretisation.h" };
     let m = crate::stencil::Stencil::half_width_for(kernel.support() * eps, h);
@@ -931,6 +962,7 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
             k,
             order,
             scales: kernel.scales().to_vec(),
+            reproduce,
         },
         kernel,
         h,

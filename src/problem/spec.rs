@@ -141,6 +141,8 @@ pub struct KernelSpec {
     pub order: Option<usize>,
     /// Scales a_j of Proposition 5.1.
     pub scales: Option<Vec<f64>>,
+    /// P > 0: grid weights corrected to reproduce every monomial of degree < P.
+    pub reproduce: Option<usize>,
 }
 
 /// `[discretisation]`.

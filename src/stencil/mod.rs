@@ -18,9 +18,11 @@
 pub mod cost;
 mod direct;
 mod fft;
+pub mod reproduce;
 
 pub use direct::{fma_available, DirectEngine, DirectIsa};
 pub use fft::{fast_size, piece_length, FftEngine};
+pub use reproduce::{Correction, ReproduceError};
 
 use crate::grid::{Grid, GridBox, MAX_DIM};
 use crate::kernel::Kernel;
@@ -76,6 +78,8 @@ pub struct Stencil {
     values: Vec<f64>,
     /// g_k for each half-offset, `dim` entries each.
     grads: Vec<f64>,
+    /// The moment correction applied to the sampled weights ([`reproduce`]), if any.
+    correction: Option<Correction>,
 }
 
 impl Stencil {
@@ -128,7 +132,50 @@ impl Stencil {
             offsets,
             values,
             grads,
+            correction: None,
         }
+    }
+
+    /// The stencil of `kernel` at (h, ε) with its weights corrected so that they reproduce
+    /// every monomial of total degree < `reproduce` ([`reproduce`]); `reproduce = 0` is the
+    /// plain sampled stencil of [`new`](Self::new).
+    pub fn build(kernel: &Kernel, h: f64, eps: f64, reproduce: usize) -> Result<Self, ReproduceError> {
+        let mut st = Self::new(kernel, h, eps);
+        if reproduce == 0 {
+            return Ok(st);
+        }
+        let half = reproduce::Half {
+            dim: st.dim,
+            h,
+            eps,
+            half_width: st.half_width,
+            offsets: &st.offsets,
+        };
+        let (mut center, mut values, mut grads) = (st.center, st.values.clone(), st.grads.clone());
+        match reproduce::correct(&half, reproduce, &mut center, &mut values, &mut grads) {
+            Ok(c) => {
+                (st.center, st.values, st.grads) = (center, values, grads);
+                st.correction = Some(c);
+                Ok(st)
+            }
+            Err(e) => {
+                // Say which P would work on these taps (each try is a few small SVDs).
+                let works = (1..reproduce).rev().find(|&p| {
+                    let (mut c, mut v, mut g) = (st.center, st.values.clone(), st.grads.clone());
+                    reproduce::correct(&half, p, &mut c, &mut v, &mut g).is_ok()
+                });
+                Err(e.with_largest(works.unwrap_or(0)))
+            }
+        }
+    }
+
+    /// P of a reproducing stencil (0 for the plain one).
+    pub fn reproduce(&self) -> usize {
+        self.correction.as_ref().map_or(0, |c| c.degree)
+    }
+    /// What the moment correction did, for a reproducing stencil.
+    pub fn correction(&self) -> Option<&Correction> {
+        self.correction.as_ref()
     }
 
     /// Dimension.
