@@ -9,7 +9,6 @@ use crate::rhs::Engine;
 use crate::run::{format_bytes, RunError};
 use crate::solve::initial_stable_step;
 use crate::stability::StableStep;
-use crate::stencil::Stencil;
 use std::fmt;
 
 /// What `kpde check` reports.
@@ -130,15 +129,22 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         .discretisation()
         .stencil()
         .expect("the loader built this stencil already");
+    // The kernel's finest scale a_min·ε in grid spacings: below about one the sampled
+    // combination's innermost term falls between the grid points.
+    let finest = l.kernel.scales().iter().cloned().fold(f64::INFINITY, f64::min) * l.kernel.support() * l.eps / l.h;
     put(
         "stencil",
         format!(
-            "m = {} (eps/h = {:.3}), {} taps with non-zero weight",
+            "m = {} (eps/h = {:.3}), {} taps with non-zero weight; the kernel's smallest scale has a support of \
+             {finest:.2} h",
             stencil.half_width(),
             l.eps / l.h,
             stencil.taps()
         ),
     );
+    if let Some(c) = stencil.correction() {
+        put("reproduce", c.to_string());
+    }
     put("f", format!("{}", l.flux.expr));
     put(
         "compiled f",
@@ -338,7 +344,8 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         ),
     );
     let stable_dt = estimate.as_ref().ok().map(|s| s.dt);
-    let warnings = crate::stability::regime_warnings(l.h, l.eps, stable_dt, l.step.fixed());
+    let warnings =
+        crate::stability::regime_warnings(l.h, l.eps, l.kernel_settings.reproduce, stable_dt, l.step.fixed());
     Ok(CheckReport {
         lines,
         shape,

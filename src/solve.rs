@@ -369,6 +369,8 @@ pub struct Solution {
     pub half_width: usize,
     /// Taps (offsets with non-zero weight).
     pub taps: usize,
+    /// The moment correction of a reproducing stencil ([`crate::stencil::reproduce`]).
+    pub correction: Option<crate::stencil::Correction>,
     /// Time steps taken (accepted).
     pub steps: u64,
     /// Rejected trial steps (adaptive stepping).
@@ -1217,6 +1219,7 @@ pub fn solve_on<C: Comm, R>(
         shape: grid.shape().to_vec(),
         half_width: semi.stencil().half_width(),
         taps: semi.stencil().taps(),
+        correction: semi.stencil().correction().cloned(),
         steps,
         rejected_steps: rejected,
         dt: dt_max,

@@ -60,10 +60,14 @@ pub struct StableStep {
 /// alike (1.5e-3 → 5.3e-3); only with h refined faster than ε (Theorem 2.2) does the error
 /// go to zero. kpde warns below ε/h = 8, where the quadrature term dominates every entry of
 /// Tables 3 and 4 (and at 8 and 16 it already grows along the diagonal).
-pub fn regime_warnings(h: f64, eps: f64, stable_dt: Option<f64>, dt: Option<f64>) -> Vec<String> {
+///
+/// A reproducing stencil (`reproduce` = P > 0, [`crate::stencil::reproduce`]) has exact
+/// discrete moments of degree < P, so that quadrature term is gone and it converges at fixed
+/// eps/h: no warning for it.
+pub fn regime_warnings(h: f64, eps: f64, reproduce: usize, stable_dt: Option<f64>, dt: Option<f64>) -> Vec<String> {
     let mut w = Vec::new();
     let ratio = eps / h;
-    if ratio < 8.0 {
+    if ratio < 8.0 && reproduce == 0 {
         w.push(format!(
             "eps/h = {ratio:.3} is below 8: the quadrature error of the convolution dominates here and does \
              not vanish when h and eps are refined together (the paper's stationary setting: at eps/h = 8 its \

@@ -97,6 +97,12 @@ pub struct KernelArgs {
     /// Plot η and η' into this PNG (or SVG, by the extension).
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Also show the grid stencil at this eps/h (ε = 1): its weights and discrete moments.
+    #[arg(long)]
+    pub eps_over_h: Option<f64>,
+    /// With --eps-over-h: the reproducing stencil of this P beside the plain one.
+    #[arg(long, requires = "eps_over_h")]
+    pub reproduce: Option<usize>,
 }
 
 #[derive(Args)]

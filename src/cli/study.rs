@@ -176,6 +176,29 @@ pub fn kernels(args: KernelArgs) -> ExitCode {
         Err(e) => return bad_input(format!("kpde kernels: {e}")),
     };
     print!("{report}");
+    if let Some(ratio) = args.eps_over_h {
+        if !(ratio > 1.0 && ratio.is_finite()) {
+            return bad_input(format!("--eps-over-h {ratio}: expected a finite number above 1"));
+        }
+        let plain = kpde::stencil::Stencil::new(&report.kernel, 1.0 / ratio, 1.0);
+        let p = args.reproduce.unwrap_or(0);
+        let corrected = match p {
+            0 => None,
+            p => match kpde::stencil::Stencil::build(&report.kernel, 1.0 / ratio, 1.0, p) {
+                Ok(s) => Some(s),
+                Err(e) => return bad_input(format!("--reproduce {p}: {e}")),
+            },
+        };
+        let degree = p.max(report.kernel.order()) + 2;
+        print!(
+            "{}",
+            kpde::stencil::report::StencilReport {
+                plain,
+                corrected,
+                degree
+            }
+        );
+    }
     if let Some(p) = &args.plot {
         if let Err(e) = kpde::output::kernel_png(p, &report.kernel) {
             eprintln!("error: could not write {}: {e}", p.display());

@@ -549,7 +549,7 @@ impl Run {
                 .ok()
                 .map(|s| s.dt)
         });
-        crate::stability::regime_warnings(l.h, l.eps, stable, fixed)
+        crate::stability::regime_warnings(l.h, l.eps, l.kernel_settings.reproduce, stable, fixed)
     }
 
     /// The solver's options for this run.

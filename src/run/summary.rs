@@ -33,6 +33,11 @@ pub struct KernelSummary {
     pub order: usize,
     /// Scales a_j.
     pub scales: Vec<f64>,
+    /// P of the reproducing correction (0: the plain sampled kernel).
+    pub reproduce: usize,
+    /// What the correction did, for a reproducing kernel.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub correction: Option<crate::stencil::Correction>,
 }
 
 /// The engine cost ratio used for the automatic engine choice and where it came from.
@@ -244,6 +249,8 @@ impl Summary {
                 k: ks.k,
                 order: ks.order,
                 scales: ks.scales.clone(),
+                reproduce: ks.reproduce,
+                correction: sol.correction.clone(),
             },
             scheme: loaded.scheme_name.clone(),
             steps: sol.steps,
@@ -322,8 +329,17 @@ impl std::fmt::Display for Summary {
         writeln!(f, "{}", self.title)?;
         writeln!(
             f,
-            "  grid     {} points {:?}, h = {}, eps = {}, stencil m = {} ({} taps)",
-            self.points, self.shape, self.h, self.eps, self.half_width, self.taps
+            "  grid     {} points {:?}, h = {}, eps = {}, stencil m = {} ({} taps){}",
+            self.points,
+            self.shape,
+            self.h,
+            self.eps,
+            self.half_width,
+            self.taps,
+            match self.kernel.reproduce {
+                0 => String::new(),
+                p => format!(", reproducing P = {p}"),
+            }
         )?;
         let dt_text = if sol.dt_min < sol.dt * (1.0 - 1e-9) {
             format!("dt from {:.6e} to {:.6e}", sol.dt_min, sol.dt)

@@ -18,6 +18,7 @@
 pub mod cost;
 mod direct;
 mod fft;
+pub mod report;
 pub mod reproduce;
 
 pub use direct::{fma_available, DirectEngine, DirectIsa};

@@ -43,7 +43,7 @@ use nalgebra::{DMatrix, DVector};
 pub const MAX_CONDITION: f64 = 1e8;
 
 /// What the correction did to a stencil (shown by `kpde check` and `kpde kernels`).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Correction {
     /// P: every monomial of total degree < P is reproduced.
     pub degree: usize,
@@ -126,6 +126,24 @@ impl ReproduceError {
             ReproduceError::TooFewTaps { largest, .. } | ReproduceError::IllConditioned { largest, .. } => *largest = p,
         }
         self
+    }
+}
+
+impl std::fmt::Display for Correction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "P = {}: discrete moments of degree < {} exact ({} conditions per stencil); the least-norm correction \
+             moved the value weights by up to {:.1} % and the gradient weights by up to {:.1} % of their largest; \
+             condition number {:.3} (limit {:.0e})",
+            self.degree,
+            self.degree,
+            self.conditions,
+            100.0 * self.value_change,
+            100.0 * self.grad_change,
+            self.condition,
+            MAX_CONDITION
+        )
     }
 }
 
