@@ -89,6 +89,15 @@ fn every_problem_file_computes_what_it_computed_before_the_restructuring() {
                         failures.push(format!("{name}: {key} = {v}, recorded {w}"));
                     }
                 }
+                // An object (the kernel) must match on every recorded field; fields added since
+                // the recording (kernel.reproduce, 0 for these files) are not in it.
+                Some(v) if v.is_object() && value.is_object() => {
+                    for (sub, w) in value.as_object().unwrap() {
+                        if v.get(sub) != Some(w) {
+                            failures.push(format!("{name}: {key}.{sub} = {:?}, recorded {w}", v.get(sub)));
+                        }
+                    }
+                }
                 Some(v) if v != value => failures.push(format!("{name}: {key} = {v}, recorded {value}")),
                 Some(_) => {}
             }

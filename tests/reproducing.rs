@@ -486,3 +486,141 @@ fn too_few_taps_and_ill_conditioned_systems_are_errors_with_their_numbers() {
         .clone();
     assert!(c.condition.is_finite() && c.condition >= 1.0, "{c:?}");
 }
+
+/// linf_error (the paper's, max over the steps) of a problem file at (h, ε = ratio·h) with
+/// `reproduce = p`, a fixed dt and t_end, through the loader and the library's solve.
+fn error_of(path: &str, p: usize, h: f64, ratio: f64, dt: &str, t_end: &str) -> f64 {
+    let text = std::fs::read_to_string(path).unwrap();
+    let ov = kpde::problem::load::Overrides {
+        h: Some(format!("{h:e}")),
+        eps: Some(format!("{:e}", ratio * h)),
+        dt: Some(dt.into()),
+        t_end: Some(t_end.into()),
+        set: vec![format!("kernel.reproduce={p}")],
+        ..Default::default()
+    };
+    let l = kpde::problem::load::load_str(&text, path, &ov).unwrap();
+    assert_eq!(l.kernel_settings.reproduce, p);
+    let options = kpde::solve::SolveOptions {
+        time_step: l.step,
+        ..Default::default()
+    };
+    let sol = kpde::solve::solve(&l.problem, &l.discretisation(), &options).unwrap();
+    assert_eq!(sol.correction.as_ref().map(|c| c.degree), Some(p));
+    assert!(sol.warnings.is_empty(), "{path} P {p} h {h}: {:?}", sol.warnings);
+    sol.errors.unwrap().linf_error
+}
+
+#[test]
+fn periodic_transport_reproduces_the_independent_prototype() {
+    // Issue 43's numpy prototype (not project code): exp(sin 2πx) transported once round the
+    // circle, RK4 at dt = 0.05ε, P = 6 at ε/h = 4 (7 taps): 1.7e-7, 3.3e-9, 8.7e-11 at
+    // h = 2⁻⁷, 2⁻⁸, 2⁻⁹. Within 20 %, as the issue asks.
+    for (j, expected) in [(7, 1.7e-7), (8, 3.3e-9), (9, 8.7e-11)] {
+        let h = 2f64.powi(-j);
+        let e = error_of(
+            "problems/transport_periodic_1d.kpde",
+            6,
+            h,
+            4.0,
+            &format!("{:e}", 0.05 * 4.0 * h),
+            "1",
+        );
+        println!("h = 2^-{j}: linf_error {e:.3e} (prototype {expected:.1e})");
+        assert!(
+            (e / expected - 1.0).abs() < 0.2,
+            "h = 2^-{j}: {e:e} against {expected:e}"
+        );
+    }
+}
+
+/// Observed orders in h at fixed eps/h; dt is fixed and small so that the time error stays
+/// below the finest level's space error (the orders are the stencil's, not RK4's).
+fn orders(path: &str, p: usize, ratio: f64, js: &[i32], dt: &str, t_end: &str) -> (Vec<f64>, Vec<f64>) {
+    let hs: Vec<f64> = js.iter().map(|&j| 2f64.powi(-j)).collect();
+    let errs: Vec<f64> = hs.iter().map(|&h| error_of(path, p, h, ratio, dt, t_end)).collect();
+    let ords = kpde::metrics::observed_orders(&hs, &errs);
+    println!("{path} P = {p}, eps/h = {ratio}: errors {errs:?}, orders {ords:.2?}");
+    (errs, ords)
+}
+
+#[test]
+fn observed_orders_in_h_at_fixed_eps_over_h_reach_p_in_1d() {
+    // Measured (2026-12-24, dt = 2⁻¹²): P = 4: 3.83, 3.93, 3.99, 4.00; P = 6: 5.74, 5.94,
+    // 5.98, 5.96; P = 8 (levels up to 2⁻⁸, where 1.2e-11 nears the floor of 4096 steps'
+    // rounding): 7.7, 7.9, 6.8. The finest order must reach P − 0.4 and none fall below
+    // P − 1.4 (the coarsest levels, 32 points on the circle, are pre-asymptotic).
+    let f = "problems/transport_periodic_1d.kpde";
+    for (p, js, last_min) in [
+        (4, &[5, 6, 7, 8, 9][..], 3.6),
+        (6, &[5, 6, 7, 8, 9][..], 5.6),
+        (8, &[5, 6, 7][..], 7.6),
+    ] {
+        let (_, o) = orders(f, p, 5.0, js, "2^-12", "1");
+        assert!(*o.last().unwrap() >= last_min, "P = {p}: orders {o:?}");
+        assert!(o.iter().all(|&v| v >= p as f64 - 1.4), "P = {p}: orders {o:?}");
+    }
+}
+
+#[test]
+fn observed_orders_in_h_at_fixed_eps_over_h_reach_p_in_2d() {
+    // Measured (2026-12-24, eps/h = 4.5, 69 taps, dt = 2⁻¹⁰, t_end = 0.25): P = 4: 3.4, 3.87,
+    // 3.97; P = 6: 4.9, 5.76, 5.92; P = 8: 6.8, 7.66, 7.37. The finest order must reach
+    // P − 0.65 and every order P − 1.3 (16² points at the coarsest level).
+    let f = "problems/transport_periodic_2d.kpde";
+    for p in [4usize, 6, 8] {
+        let (_, o) = orders(f, p, 4.5, &[4, 5, 6, 7], "2^-10", "0.25");
+        assert!(*o.last().unwrap() >= p as f64 - 0.65, "P = {p}: orders {o:?}");
+        assert!(o.iter().all(|&v| v >= p as f64 - 1.3), "P = {p}: orders {o:?}");
+    }
+}
+
+#[test]
+fn the_stable_steps_symbol_maxima_lie_on_the_axes_for_reproducing_stencils() {
+    // The stable step takes max_θ |S_d(θ)| along axis d only (stability::symbol_maxima). For
+    // a corrected 2-D stencil the symbol is no longer exactly radial, so check the axis
+    // maxima against a brute-force search over the whole (θ₁, θ₂) square.
+    for (p, ratio) in [(4usize, 3.0), (5, 3.0), (6, 3.2), (6, 4.0), (8, 4.5)] {
+        let k = Kernel::wendland(2, 2, 4).unwrap();
+        let h = 2f64.powi(-6);
+        let st = Stencil::build(&k, h, ratio * h, p).unwrap();
+        let (s0, sg) = kpde::stability::symbol_maxima(&st);
+        let n = 160;
+        let (mut f0, mut fg) = (0.0f64, [0.0f64; 2]);
+        for i in 0..=n {
+            for j in 0..=2 * n {
+                let th = [
+                    std::f64::consts::PI * i as f64 / n as f64,
+                    std::f64::consts::PI * (j as f64 / n as f64 - 1.0),
+                ];
+                let mut v = st.center();
+                let mut g = [0.0; 2];
+                for q in 0..st.pairs() {
+                    let k = st.offset(q);
+                    let ph = k[0] as f64 * th[0] + k[1] as f64 * th[1];
+                    v += 2.0 * st.value_weight(q) * ph.cos();
+                    for d in 0..2 {
+                        g[d] += 2.0 * st.grad_weight(q)[d] * ph.sin();
+                    }
+                }
+                f0 = f0.max(v.abs());
+                for d in 0..2 {
+                    fg[d] = fg[d].max(g[d].abs());
+                }
+            }
+        }
+        println!("P {p} eps/h {ratio}: value {s0} (search {f0}), gradient {sg:?} (search {fg:?})");
+        assert!(
+            f0 <= s0 * (1.0 + 1e-3),
+            "P {p}: value symbol {f0} off the axis above {s0}"
+        );
+        for d in 0..2 {
+            assert!(
+                fg[d] <= sg[d] * (1.0 + 1e-3),
+                "P {p} axis {d}: {} off the axis above {}",
+                fg[d],
+                sg[d]
+            );
+        }
+    }
+}

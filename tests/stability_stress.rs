@@ -32,6 +32,13 @@ const COORDS: [&str; 3] = ["x", "y", "z"];
 /// origin) can reach by t_end, kernel width included, measured from the box's edge
 /// (negative: inside).
 fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64, f64) {
+    transport_problem_with(rng, dim, false)
+}
+
+/// [`transport_problem`], with a reproducing kernel when `reproducing`: eps/h and P drawn
+/// from the combinations that are solvable and that users would pick (3–5 in 1-D with
+/// P = 4 or 6, 3–4 in 2-D with P = 4 or 5, 3 in 3-D with P = 4).
+fn transport_problem_with(rng: &mut ChaCha8Rng, dim: usize, reproducing: bool) -> (String, f64, f64) {
     let mut travel = 0.0f64;
     let amplitude = 10f64.powf(rng.gen_range(-1.0..1.0));
     let mut terms = Vec::new();
@@ -50,10 +57,25 @@ fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64, f64) {
         terms.push(format!("{speed}*rho_{c}"));
     }
     let r2: Vec<String> = (0..dim).map(|d| format!("{}^2", COORDS[d])).collect();
-    let (h, ratio) = match dim {
-        1 => (2f64.powi(-8), [8.0, 10.0, 12.0, 16.0, 24.0][rng.gen_range(0..5)]),
-        2 => (2f64.powi(-5), [8.0, 10.0, 12.0][rng.gen_range(0..3)]),
-        _ => (2f64.powi(-4), [8.0, 9.0][rng.gen_range(0..2)]),
+    let (h, ratio, kernel) = if reproducing {
+        let p = match dim {
+            1 => [4, 6][rng.gen_range(0..2)],
+            2 => [4, 5][rng.gen_range(0..2)],
+            _ => 4,
+        };
+        let (h, ratio) = match dim {
+            1 => (2f64.powi(-7), [3.0, 4.0, 5.0][rng.gen_range(0..3)]),
+            2 => (2f64.powi(-5), [3.0, 3.5, 4.0][rng.gen_range(0..3)]),
+            _ => (2f64.powi(-4), 3.0),
+        };
+        (h, ratio, format!("[kernel]\nreproduce = {p}\n"))
+    } else {
+        let (h, ratio) = match dim {
+            1 => (2f64.powi(-8), [8.0, 10.0, 12.0, 16.0, 24.0][rng.gen_range(0..5)]),
+            2 => (2f64.powi(-5), [8.0, 10.0, 12.0][rng.gen_range(0..3)]),
+            _ => (2f64.powi(-4), [8.0, 9.0][rng.gen_range(0..2)]),
+        };
+        (h, ratio, String::new())
     };
     let eps = h * ratio;
     // [−2, 2]ⁿ in 1-D and 2-D, where the bump can travel 0.8 and stay inside; [−1, 1]³ keeps
@@ -64,7 +86,7 @@ fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64, f64) {
     let text = format!(
         "dim = {dim}\n[pde]\nf = \"{}\"\ninitial = \"{amplitude}*max(0, 1 - ({})/0.16)^5\"\n\
          [domain]\nlower = [{box_}]\nupper = [{box_up}]\nt_end = 0.4\n\
-         [discretisation]\nh = {h}\neps = {eps}\n",
+         [discretisation]\nh = {h}\neps = {eps}\n{kernel}",
         terms.join(" + "),
         r2.join(" + ")
     );
@@ -73,12 +95,22 @@ fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64, f64) {
 
 #[test]
 fn random_transport_problems_stay_stable_with_the_default_cfl() {
-    let mut rng = ChaCha8Rng::seed_from_u64(20261212);
+    random_transport(false, 20261212);
+}
+
+#[test]
+fn random_transport_problems_with_reproducing_kernels_stay_stable_with_the_default_cfl() {
+    random_transport(true, 20261224);
+}
+
+fn random_transport(reproducing: bool, seed: u64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut silent = 0;
     for case in 0..15 {
         let dim = 1 + case % 3;
-        let (text, amplitude, reach) = transport_problem(&mut rng, dim);
+        let (text, amplitude, reach) = transport_problem_with(&mut rng, dim, reproducing);
         let l = load(&text);
+        assert_eq!(l.kernel_settings.reproduce > 0, reproducing);
         let sol = run(&l, l.step).unwrap_or_else(|e| panic!("case {case}: {e}\n{text}"));
         let max = sol.state.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         // Transport does not amplify: a blow-up would be a factor 100 and growing.
@@ -152,7 +184,21 @@ fn long_transport_runs_do_not_gain_l2_norm() {
             2,
         ),
     ];
-    for (text, dim) in cases {
+    // The same runs with reproducing kernels at eps/h = 4 (1-D, P = 6) and 3 (2-D, P = 5).
+    let reproducing = [
+        cases[0]
+            .0
+            .replace("eps = \"2^-4\"", "eps = \"2^-5\"\n[kernel]\nreproduce = 6"),
+        cases[1]
+            .0
+            .replace("eps = \"2^-2\"", "eps = \"3*2^-5\"\n[kernel]\nreproduce = 5"),
+    ];
+    let all = cases
+        .iter()
+        .map(|(t, d)| (t.to_string(), *d))
+        .chain(reproducing.iter().zip([1, 2]).map(|(t, d)| (t.clone(), d)));
+    for (text, dim) in all {
+        let text = text.as_str();
         let l = load(text);
         let n0: Vec<f64> = {
             // Initial coefficients through a zero-length solve would be circular; evaluate ρ₀.
@@ -168,8 +214,9 @@ fn long_transport_runs_do_not_gain_l2_norm() {
         let before = l2h(&n0, l.h, dim);
         let sol = run(&l, l.step).unwrap();
         let after = l2h(&sol.state, l.h, dim);
-        assert!(sol.warnings.is_empty(), "{dim}-D: {:?}", sol.warnings);
-        assert!(after <= 1.01 * before, "{dim}-D: L2 norm {before} → {after}");
+        let kind = l.kernel_settings.reproduce;
+        assert!(sol.warnings.is_empty(), "{dim}-D, P {kind}: {:?}", sol.warnings);
+        assert!(after <= 1.01 * before, "{dim}-D, P {kind}: L2 norm {before} → {after}");
         // The scheme is dissipative but not absurdly so.
         assert!(after > 0.3 * before, "{dim}-D: L2 norm {before} → {after}");
     }
@@ -177,19 +224,36 @@ fn long_transport_runs_do_not_gain_l2_norm() {
 
 #[test]
 fn three_times_the_estimate_is_stopped_before_any_nan() {
-    for (text, name) in [
-        (std::fs::read_to_string("problems/burgers.kpde").unwrap(), "burgers"),
+    // The plain kernels of the files, and reproducing ones at eps/h = 4 (1-D, P = 6) and 3
+    // (2-D, P = 5).
+    for (text, name, p) in [
+        (std::fs::read_to_string("problems/burgers.kpde").unwrap(), "burgers", 0),
         (
             std::fs::read_to_string("problems/transport_rotation_2d.kpde").unwrap(),
             "rotation",
+            0,
+        ),
+        (std::fs::read_to_string("problems/burgers.kpde").unwrap(), "burgers", 6),
+        (
+            std::fs::read_to_string("problems/transport_rotation_2d.kpde").unwrap(),
+            "rotation",
+            5,
         ),
     ] {
+        let (h, eps) = match (name, p) {
+            ("burgers", 0) => ("2^-10", "2^-6"),
+            ("burgers", _) => ("2^-10", "4*2^-10"),
+            (_, 0) => ("2^-5", "2^-2"),
+            _ => ("2^-5", "3*2^-5"),
+        };
         let ov = Overrides {
-            h: Some(if name == "burgers" { "2^-10" } else { "2^-5" }.into()),
-            eps: Some(if name == "burgers" { "2^-6" } else { "2^-2" }.into()),
+            h: Some(h.into()),
+            eps: Some(eps.into()),
+            set: vec![format!("kernel.reproduce={p}")],
             ..Default::default()
         };
         let l = load_str(&text, name, &ov).unwrap();
+        let name = format!("{name}, P = {p}");
         let est = initial_stable_step(&l.problem, &scheme(&l), &l.tableau).unwrap().dt;
         match run(&l, TimeStep::Fixed(3.0 * est)) {
             Err(SolveError::BlowUp {

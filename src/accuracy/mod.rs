@@ -19,6 +19,13 @@
 //! where the companions' cost ratio λ^{-2} would otherwise make them a third of the run;
 //! the companions cost about λ^{-(3n+1)/2} of the run each in n dimensions.
 //!
+//! A reproducing stencil (`[kernel] reproduce = P`) has no quadrature term: at a fixed
+//! eps/h its error behaves like C h^q with one exponent, measured as q = 2⌊P/2⌋ (observed
+//! orders in h at fixed eps/h: 3.8–4.0 for P = 4, 5.7–6.0 for P = 6, 7.4–7.9 for P = 8, on
+//! 1-D and 2-D periodic transport, tests/reproducing.rs; an odd P adds a value condition
+//! that symmetry already met and no gradient one). Its companions keep the run's eps/h, on
+//! the path (λh, λε), where they cost λ^{−(n+1)} of the run each: λ = 2, or 4 in 1-D.
+//!
 //! What the estimate does not see: a time error that does not shrink with ε (a fixed
 //! `dt` in the file stays the same in the companions and cancels), and errors that do
 //! not shrink along the path at all (a solution that has left the box, a shock).
@@ -78,9 +85,11 @@ pub struct ErrorEstimate {
     /// Why it is not vouched for, or not available.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
-    /// The path factor λ: companions at (λh, √λ ε) and (2λh, √(2λ) ε).
+    /// The path factor λ: companions at (λh, √λ ε) and (2λh, √(2λ) ε), or at (λh, λε) and
+    /// (2λh, 2λε) for a reproducing stencil.
     pub lambda: f64,
-    /// The model's exponent a/2 of the error's growth along the path.
+    /// The model's exponent of the error's growth along the path (a/2, or q for a
+    /// reproducing stencil).
     pub model_exponent: f64,
     /// The exponent the two companions show.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -142,12 +151,32 @@ impl std::fmt::Display for ErrorEstimate {
     }
 }
 
+const METHOD_REPRODUCING: &str = "Richardson along (λh, λ·ε), eps/h kept: ([ρ]_companion − [ρ]) / (λ^q − 1) at the \
+                                   shared grid points, q = 2⌊P/2⌋ for reproduce = P, checked by a second companion at 2λ";
+
 const METHOD: &str = "Richardson along (λh, √λ·ε): ([ρ]_companion − [ρ]) / (λ^(a/2) − 1) at the shared grid points, \
                       a = kernel order − 1/2, checked by a second companion at 2λ";
 
 /// The model's error exponent a for a kernel of `order`.
 pub fn model_a(order: usize) -> f64 {
     order as f64 - 0.5
+}
+
+/// The model's order in h at fixed eps/h of a reproducing stencil of degree `p` (module
+/// docs): 2⌊P/2⌋.
+pub fn model_reproducing_order(p: usize) -> f64 {
+    (2 * (p / 2)) as f64
+}
+
+/// The path factor of a reproducing run's companions, (λh, λε): 2 when the two companions
+/// at λ and 2λ cost at most 15 % of the run (λ^{−(n+1)} each), else 4 (1-D).
+pub fn reproducing_path_lambda(dim: usize) -> f64 {
+    let share = |l: f64| l.powf(-(dim as f64 + 1.0)) * (1.0 + 2f64.powf(-(dim as f64 + 1.0)));
+    if share(2.0) <= 0.15 {
+        2.0
+    } else {
+        4.0
+    }
 }
 
 /// The path factor for a run in `dim` dimensions: 2, or 4 when the companions at 2 would
@@ -339,11 +368,18 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     if grid.len() != run.recon.len() {
         return ErrorEstimate::unavailable("the run's final reconstruction is missing");
     }
-    let lambda = path_lambda(p.dim);
-    let q = model_a(run.order) / 2.0;
+    let reproducing = run.disc.reproduce > 0;
+    let (lambda, q) = if reproducing {
+        (
+            reproducing_path_lambda(p.dim),
+            model_reproducing_order(run.disc.reproduce),
+        )
+    } else {
+        (path_lambda(p.dim), model_a(run.order) / 2.0)
+    };
     let mut at = Vec::new();
     for l in [lambda, 2.0 * lambda] {
-        let (hc, ec) = (l * h, l.sqrt() * eps);
+        let (hc, ec) = (l * h, if reproducing { l * eps } else { l.sqrt() * eps });
         let Ok(cgrid) = p.grid(hc) else {
             return ErrorEstimate::unavailable(format!(
                 "a companion grid with h = {hc} does not fit the box (a periodic axis's length must be a multiple of it)"
@@ -400,7 +436,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     let value_observed = observed.map(|qo| d1 / (lambda.powf(qo) - 1.0));
     let coarse_ratio = companions[1].eps / companions[1].h;
     let note = match value_observed {
-        _ if coarse_ratio < MIN_COMPANION_RATIO => Some(format!(
+        _ if !reproducing && coarse_ratio < MIN_COMPANION_RATIO => Some(format!(
             "the coarser companion has eps/h = {coarse_ratio:.2}, below {MIN_COMPANION_RATIO}: \
              too few points per kernel width to be in the asymptotic range (use a larger eps/h)"
         )),
@@ -420,7 +456,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     let companion_work: f64 = companions.iter().map(|c| c.work).sum();
     ErrorEstimate {
         value: Some(value),
-        method: METHOD.into(),
+        method: if reproducing { METHOD_REPRODUCING } else { METHOD }.into(),
         vouched: note.is_none(),
         note,
         lambda,
