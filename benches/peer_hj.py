@@ -199,13 +199,17 @@ h = {h!r}
 eps = {eps!r}
 [time]
 cfl = {cfl}
-[output]
+"""
+
+OUTPUT = """[output]
 dir = "{out}"
 every = {t_end!r}
 """
 
 
-def kpde_run(np, kpde, case, name, p, ratio, n, cfl, work):
+def kpde_run(np, kpde, case, name, p, ratio, n, cfl, work, repeats):
+    """Time `repeats` runs without output (the best of them), then one more with the final
+    snapshot for the error (the same solve: the results do not depend on the output)."""
     dim = case["dim"]
     length = case["upper"] - case["lower"]
     h = length / n
@@ -222,14 +226,22 @@ def kpde_run(np, kpde, case, name, p, ratio, n, cfl, work):
         h=h,
         eps=ratio * h,
         cfl=cfl,
-        out=out,
     )
     path = out + ".kpde"
     with open(path, "w") as fh:
         fh.write(text)
-    t0 = time.perf_counter()
-    r = subprocess.run([kpde, "run", path, "--json", "--quiet", "--no-estimate"], capture_output=True, text=True)
-    process = time.perf_counter() - t0
+    cmd = [kpde, "run", path, "--json", "--quiet", "--no-estimate"]
+    process, solve = math.inf, math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        process = min(process, time.perf_counter() - t0)
+        if r.returncode != 0:
+            return dict(n=n, error=math.nan, solve=math.nan, process=process, failed=r.stderr.strip()[:200])
+        solve = min(solve, json.loads(r.stdout)["wall_seconds"])
+    with open(path, "a") as fh:
+        fh.write(OUTPUT.format(out=out, t_end=T_END))
+    r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         return dict(n=n, error=math.nan, solve=math.nan, process=process, failed=r.stderr.strip()[:200])
     summary = json.loads(r.stdout)
@@ -242,7 +254,7 @@ def kpde_run(np, kpde, case, name, p, ratio, n, cfl, work):
     return dict(
         n=n,
         error=err,
-        solve=summary["wall_seconds"],
+        solve=solve,
         process=process,
         steps=summary["steps"],
         taps=summary["taps"],
@@ -298,12 +310,12 @@ def main():
         dim = case["dim"]
         print(f"\n## {name}: H = {case['f']}, T = 0.5/pi^2, periodic, dim {dim}", flush=True)
         if dim == 1:
-            peer_sizes = [40, 80, 160, 320, 640, 1280] if not args.quick else [40, 80]
-            kpde_sizes = [32, 64, 128, 256, 512, 1024] if not args.quick else [32, 64]
+            peer_sizes = [20, 40, 80, 160, 320, 640, 1280, 2560] if not args.quick else [40, 80]
+            kpde_sizes = [16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024] if not args.quick else [32, 64]
             configs = [(0, 8, 0.5), (0, 16, 0.5), (4, 3, 0.5), (6, 4, 0.5), (6, 4, 0.25), (8, 5, 0.25)]
         else:
-            peer_sizes = [40, 80, 160, 320, 640] if not args.quick else [40, 80]
-            kpde_sizes = [32, 64, 128, 256, 512] if not args.quick else [32, 64]
+            peer_sizes = [20, 40, 60, 80, 120, 160, 240, 320, 480, 640] if not args.quick else [40, 80]
+            kpde_sizes = [24, 32, 40, 48, 64, 80, 96, 128, 160, 192, 256, 384, 512] if not args.quick else [32, 64]
             configs = [(0, 8, 0.5), (0, 16, 0.5), (4, 3, 0.5), (5, 3, 0.5), (6, 3.2, 0.5), (6, 4, 0.25), (8, 4.5, 0.25)]
         peer = peer_runs(np, case, peer_sizes, 1 if args.quick else 3)
         kp = {}
@@ -311,7 +323,7 @@ def main():
             label = ("plain order 4" if p == 0 else f"reproduce P={p}") + f", eps/h={ratio}, cfl {cfl}"
             pts = []
             for n in kpde_sizes:
-                r = kpde_run(np, args.kpde, case, name, p, ratio, n, cfl, work)
+                r = kpde_run(np, args.kpde, case, name, p, ratio, n, cfl, work, 1 if args.quick else 3)
                 pts.append(r)
                 extra = f" ({r['failed']})" if "failed" in r else f", {r['taps']} taps, {r['steps']} steps"
                 print(

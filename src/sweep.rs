@@ -936,6 +936,8 @@ pub struct BenchRow {
     pub h: f64,
     /// ε.
     pub eps: f64,
+    /// `[kernel] reproduce` of the run (0: the plain kernel).
+    pub reproduce: usize,
     /// The run's summary figures.
     pub solution: crate::solve::Solution,
     /// The paper's error of the run (NaN without an exact solution).
@@ -950,7 +952,16 @@ impl BenchRow {
     pub fn label(&self) -> String {
         match (power_of_two(self.h), power_of_two(self.eps)) {
             (Some(a), Some(b)) => format!("h=2^{a}, eps=2^{b}"),
+            (Some(a), None) => format!("h=2^{a}, eps={}h", self.eps / self.h),
             _ => format!("h={:.3e}, eps={:.3e}", self.h, self.eps),
+        }
+    }
+
+    /// The kernel kind, for the plot's legend: `plain` or `reproduce P`.
+    pub fn kernel_kind(&self) -> String {
+        match self.reproduce {
+            0 => "plain kernel".into(),
+            p => format!("reproducing, P = {p}"),
         }
     }
 
@@ -961,10 +972,17 @@ impl BenchRow {
 }
 
 /// Solve `file` at (h, ε) with `options` (the file's method and step).
-fn bench_row(file: &std::path::Path, h: f64, eps: f64, options: &SolveOptions) -> Result<BenchRow, EntryError> {
+fn bench_row(
+    file: &std::path::Path,
+    h: f64,
+    eps: f64,
+    reproduce: Option<usize>,
+    options: &SolveOptions,
+) -> Result<BenchRow, EntryError> {
     let ov = Overrides {
         h: Some(format!("{h:e}")),
         eps: Some(format!("{eps:e}")),
+        set: reproduce.map(|p| format!("kernel.reproduce={p}")).into_iter().collect(),
         ..Default::default()
     };
     let l = crate::problem::load::load_file(file, &ov)?;
@@ -983,6 +1001,7 @@ fn bench_row(file: &std::path::Path, h: f64, eps: f64, options: &SolveOptions) -
     Ok(BenchRow {
         h,
         eps,
+        reproduce: l.kernel_settings.reproduce,
         solution: sol,
         linf_error,
         multiply_adds,
@@ -993,7 +1012,7 @@ fn bench_row(file: &std::path::Path, h: f64, eps: f64, options: &SolveOptions) -
 pub fn bench_csv(rows: &[BenchRow]) -> Vec<u8> {
     let mut csv = csv::Writer::from_writer(Vec::new());
     let header = "h,eps,points,taps,steps,rhs_evaluations,engine,threads,wall_seconds,linf_error,multiply_adds,\
-                  multiply_adds_per_second";
+                  multiply_adds_per_second,reproduce";
     let write = |csv: &mut csv::Writer<Vec<u8>>, r: &BenchRow| {
         let s = &r.solution;
         csv.serialize((
@@ -1009,6 +1028,7 @@ pub fn bench_csv(rows: &[BenchRow]) -> Vec<u8> {
             format!("{:e}", r.linf_error),
             format!("{:e}", r.multiply_adds),
             format!("{:e}", r.rate()),
+            r.reproduce,
         ))
     };
     csv.write_record(header.split(',')).expect("writing to memory");
@@ -1028,6 +1048,8 @@ pub struct BenchRequest {
     pub h: Option<Vec<f64>>,
     /// Values of ε.
     pub eps: Option<Vec<f64>>,
+    /// `[kernel] reproduce` per (h, ε) pair, or one for all; None: the file's.
+    pub reproduce: Option<Vec<usize>>,
     /// Threads, engine and calibration (the method and step are the file's).
     pub options: SolveOptions,
     /// Also plan and run `--tol` for this tolerance, and mark its point.
@@ -1116,10 +1138,10 @@ impl BenchReport {
         dir: &std::path::Path,
     ) -> std::io::Result<Vec<(std::path::PathBuf, Option<crate::output::PlotError>)>> {
         crate::files::write_atomic(&dir.join("bench.csv"), &bench_csv(&self.rows))?;
-        let plot: Vec<(f64, f64, String)> = self
+        let plot: Vec<(f64, f64, String, String)> = self
             .rows
             .iter()
-            .map(|r| (r.solution.wall_seconds, r.linf_error, r.label()))
+            .map(|r| (r.solution.wall_seconds, r.linf_error, r.label(), r.kernel_kind()))
             .collect();
         Ok(["bench.png", "bench.svg"]
             .iter()
@@ -1165,9 +1187,21 @@ pub fn bench(req: &BenchRequest, done: &mut dyn FnMut(&BenchRow)) -> Result<Benc
             ))
         }
     };
+    let reproduce: Vec<Option<usize>> = match &req.reproduce {
+        None => vec![None; pairs.len()],
+        Some(v) if v.len() == 1 => vec![Some(v[0]); pairs.len()],
+        Some(v) if v.len() == pairs.len() => v.iter().map(|&p| Some(p)).collect(),
+        Some(v) => {
+            return Err(BenchError::Request(format!(
+                "--reproduce has {} values for {} (h, eps) pairs; give one, or one per pair",
+                v.len(),
+                pairs.len()
+            )))
+        }
+    };
     let mut rows = Vec::new();
-    for (h, eps) in pairs {
-        let row = bench_row(&req.file, h, eps, &req.options).map_err(|e| match e {
+    for ((h, eps), p) in pairs.into_iter().zip(reproduce) {
+        let row = bench_row(&req.file, h, eps, p, &req.options).map_err(|e| match e {
             EntryError::Load(l) => BenchError::Load(l),
             EntryError::Solve(source) => BenchError::Solve {
                 file: file.clone(),
@@ -1198,8 +1232,8 @@ pub fn bench(req: &BenchRequest, done: &mut dyn FnMut(&BenchRow)) -> Result<Benc
                 &|_, _| true,
             ))
             .map_err(|e| BenchError::Request(format!("{file}: {e}")))?;
-            let row =
-                bench_row(&req.file, plan.h, plan.eps, &req.options).map_err(|e| BenchError::Request(e.to_string()))?;
+            let row = bench_row(&req.file, plan.h, plan.eps, None, &req.options)
+                .map_err(|e| BenchError::Request(e.to_string()))?;
             Some(TolPoint { plan, row })
         }
     };

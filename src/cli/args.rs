@@ -159,6 +159,10 @@ pub struct BenchArgs {
     /// Also run what `kpde run --tol TOL` chooses and mark it (at its time with the pilots).
     #[arg(long, value_name = "TOL", allow_hyphen_values = true)]
     pub tol: Option<f64>,
+    /// `[kernel] reproduce` of each (h, ε) pair, comma-separated (one value: every pair; 0: the
+    /// plain kernel); the plot draws one line per value.
+    #[arg(long, value_name = "P")]
+    pub reproduce: Option<String>,
 }
 
 pub const SWEEP_EXAMPLES: &str = "\

@@ -97,10 +97,25 @@ pub fn bench(args: BenchArgs) -> ExitCode {
         (Ok(e), Ok(d)) => (e, d),
         (Err(c), _) | (_, Err(c)) => return c,
     };
+    let reproduce = match args.reproduce.as_deref().map(|t| {
+        t.split(',')
+            .map(|v| v.trim().parse::<usize>())
+            .collect::<Result<Vec<usize>, _>>()
+    }) {
+        None => None,
+        Some(Ok(v)) => Some(v),
+        Some(Err(e)) => {
+            return bad_input(format!(
+                "--reproduce {}: {e}; expected whole numbers separated by commas (0: the plain kernel)",
+                args.reproduce.unwrap_or_default()
+            ))
+        }
+    };
     let req = kpde::sweep::BenchRequest {
         file: args.file.clone(),
         h,
         eps,
+        reproduce,
         options: kpde::solve::SolveOptions {
             threads: args.threads,
             engine,

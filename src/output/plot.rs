@@ -190,11 +190,14 @@ pub fn heatmap_png(path: &Path, results: &[(f64, f64, Option<f64>)], title: &str
 /// run, labelled with its (h, ε).
 pub fn work_precision_png(
     path: &Path,
-    points: &[(f64, f64, String)],
+    points: &[(f64, f64, String, String)],
     marked: Option<&(f64, f64, String)>,
     title: &str,
 ) -> Result<(), PlotError> {
-    let pts: Vec<&(f64, f64, String)> = points.iter().chain(marked).filter(|p| p.0 > 0.0 && p.1 > 0.0).collect();
+    let marked = marked.map(|m| (m.0, m.1, m.2.clone(), String::new()));
+    let marked = marked.as_ref();
+    let pts: Vec<&(f64, f64, String, String)> =
+        points.iter().chain(marked).filter(|p| p.0 > 0.0 && p.1 > 0.0).collect();
     if pts.is_empty() {
         return Err("no run with a positive time and error".into());
     }
@@ -232,18 +235,43 @@ pub fn work_precision_png(
                 .draw()
                 .map_err(err)?;
         }
-        let line: Vec<&&(f64, f64, String)> = pts
+        let line: Vec<&&(f64, f64, String, String)> = pts
             .iter()
             .filter(|p| marked.is_none_or(|m| !std::ptr::eq(**p, m)))
             .collect();
-        let mut sorted: Vec<(f64, f64)> = line.iter().map(|p| (p.0, p.1)).collect();
-        sorted.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite"));
-        chart
-            .draw_series(LineSeries::new(sorted, BLUE.stroke_width(2)))
-            .map_err(err)?;
-        chart
-            .draw_series(line.iter().map(|p| Circle::new((p.0, p.1), 5, BLUE.filled())))
-            .map_err(err)?;
+        // One line per group (the kernel kind), in the order the groups first appear.
+        let mut groups: Vec<&str> = Vec::new();
+        for p in &line {
+            if !groups.contains(&p.3.as_str()) {
+                groups.push(&p.3);
+            }
+        }
+        let colours = [BLUE, GREEN, MAGENTA, CYAN, BLACK];
+        for (g, name) in groups.iter().enumerate() {
+            let colour = colours[g % colours.len()];
+            let mut sorted: Vec<(f64, f64)> = line.iter().filter(|p| p.3 == *name).map(|p| (p.0, p.1)).collect();
+            sorted.sort_by(|a, b| a.0.partial_cmp(&b.0).expect("finite"));
+            let series = chart
+                .draw_series(LineSeries::new(sorted.clone(), colour.stroke_width(2)))
+                .map_err(err)?;
+            if text && groups.len() > 1 {
+                series
+                    .label(name.to_string())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            }
+            chart
+                .draw_series(sorted.iter().map(|p| Circle::new(*p, 5, colour.filled())))
+                .map_err(err)?;
+        }
+        if text && groups.len() > 1 {
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font((FONT, 15))
+                .draw()
+                .map_err(err)?;
+        }
         if let Some(m) = marked.filter(|m| m.0 > 0.0 && m.1 > 0.0) {
             // The point `--tol` chose, at its total time (pilots included).
             chart
