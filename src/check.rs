@@ -61,11 +61,15 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
     let mut put = |label: &str, text: String| lines.push((label.to_string(), text));
     put("problem", format!("{} ({file})", p.title));
     if let Some(plan) = &run.plan {
+        let kind = match plan.reproduce {
+            0 => "the plain kernel".to_string(),
+            p => format!("the reproducing stencil P = {p}"),
+        };
         put(
             "--tol",
             format!(
-                "{:e}: chose h = {:.6e}, eps = {:.6e} (predicted error {:.2e}, about {:.3} s), from {} pilots in {:.3} s; \
-                 model {:.3e}·eps^{} + {:.3e}·h^{}/eps^{}",
+                "{:e}: chose {kind}, h = {:.6e}, eps = {:.6e} (predicted error {:.2e}, about {:.3} s), from {} pilots \
+                 in {:.3} s; model {:.3e}·eps^{} + {:.3e}·h^{}/eps^{}",
                 plan.tol,
                 plan.h,
                 plan.eps,

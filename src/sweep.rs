@@ -1111,9 +1111,10 @@ impl BenchRow {
     pub fn table_row(&self) -> String {
         let s = &self.solution;
         format!(
-            "| {:e} | {:e} | {} | {} | {} | {} | {:.3} | {:.4e} | {:.3e} |",
+            "| {:e} | {:e} | {} | {} | {} | {} | {} | {:.3} | {:.4e} | {:.3e} |",
             self.h,
             self.eps,
+            self.reproduce,
             s.points,
             s.taps,
             s.steps,
@@ -1128,8 +1129,8 @@ impl BenchRow {
 impl BenchReport {
     /// The head of the printed table.
     pub const HEADER: &'static str =
-        "| h | ε | points | taps | steps | engine | wall (s) | linf_error | multiply-adds/s |\n\
-                                      |---|---|---|---|---|---|---|---|---|";
+        "| h | ε | reproduce | points | taps | steps | engine | wall (s) | linf_error | multiply-adds/s |\n\
+                                      |---|---|---|---|---|---|---|---|---|---|";
 
     /// Write bench.csv, then the work-precision plot as bench.png and bench.svg; a plot
     /// that cannot be drawn is returned with its name, not an error.
@@ -1232,7 +1233,7 @@ pub fn bench(req: &BenchRequest, done: &mut dyn FnMut(&BenchRow)) -> Result<Benc
                 &|_, _| true,
             ))
             .map_err(|e| BenchError::Request(format!("{file}: {e}")))?;
-            let row = bench_row(&req.file, plan.h, plan.eps, None, &req.options)
+            let row = bench_row(&req.file, plan.h, plan.eps, Some(plan.reproduce), &req.options)
                 .map_err(|e| BenchError::Request(e.to_string()))?;
             Some(TolPoint { plan, row })
         }

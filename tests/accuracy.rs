@@ -242,10 +242,15 @@ fn tol_without_an_exact_solution_plans_from_estimates() {
     assert!(s["linf_error_final"].is_null(), "no exact solution, no error");
     let pilots = s["tolerance"]["pilots"].as_array().unwrap();
     assert!(pilots.iter().all(|p| p["error_source"] == "estimated"));
-    // The truth for the chosen (h, ε), from the file with its exact solution.
+    // The truth for the chosen (h, ε) and kernel, from the file with its exact solution.
     let (h, eps) = (
         s["h"].as_f64().unwrap().to_string(),
         s["eps"].as_f64().unwrap().to_string(),
+    );
+    let kernel = format!("kernel.reproduce={}", s["kernel"]["reproduce"]);
+    assert_eq!(
+        s["kernel"]["reproduce"], s["tolerance"]["reproduce"],
+        "the run uses the chosen kernel"
     );
     let (code, stdout, stderr) = kpde(&[
         "run",
@@ -254,6 +259,8 @@ fn tol_without_an_exact_solution_plans_from_estimates() {
         &h,
         "--eps",
         &eps,
+        "--set",
+        &kernel,
         "--json",
         "--no-estimate",
         "--out",
@@ -309,17 +316,19 @@ fn bad_tolerances_are_refused_with_exit_2() {
 #[test]
 fn a_tolerance_beyond_the_memory_limit_is_refused_with_what_it_needs() {
     // A limit the file's own run fits (≈ 379 KiB with its two snapshot buffers) and the
-    // plan for 1e-7 (≈ 10⁵ points) does not.
+    // plan for 1e-11 does not (the reproducing stencil P = 6 at h ≈ 2.3e-4, ≈ 1.6 MiB; the
+    // plain kernel's plan for 1e-7 needed ≈ 10⁵ points, but the planner now picks the
+    // reproducing stencil there, at 432 points).
     let (code, _, stderr) = kpde(&[
         "check",
         &problem("transport_periodic_1d.kpde"),
         "--tol",
-        "1e-7",
+        "1e-11",
         "--max-memory",
         "0.0005",
     ]);
     assert_eq!(code, 2, "{stderr}");
-    assert!(stderr.contains("--tol 1e-7 needs h ="), "{stderr}");
+    assert!(stderr.contains("--tol 1e-11 needs h ="), "{stderr}");
     assert!(stderr.contains("more than the limit"), "{stderr}");
 }
 
@@ -467,4 +476,61 @@ fn errors_at_t_end_alone_are_the_final_errors_of_a_run_tracked_at_every_step() {
         assert_eq!(b.linf_error, b.linf_error_final, "{name}");
         assert!(a.linf_error >= a.linf_error_final);
     }
+}
+
+#[test]
+fn tol_chooses_the_reproducing_stencil_where_it_is_cheaper_and_reaches_the_tolerance() {
+    // Periodic transport at 1e-7: the plain kernel's plan needs ≈ 3.5e4 points (5.5 s of loop
+    // measured), the reproducing P = 6 at eps/h = 4 about 430 (0.03 s).
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().display().to_string();
+    let (code, stdout, stderr) = kpde(&[
+        "run",
+        &problem("transport_periodic_1d.kpde"),
+        "--tol",
+        "1e-7",
+        "--json",
+        "--out",
+        &out,
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let plan = &s["tolerance"];
+    assert_eq!(plan["reproduce"], 6, "{plan}");
+    assert_eq!(s["kernel"]["reproduce"], 6, "the run uses the chosen kernel");
+    assert!((s["eps"].as_f64().unwrap() / s["h"].as_f64().unwrap() - 4.0).abs() < 1e-9);
+    let achieved = s["linf_error_final"].as_f64().unwrap();
+    assert!(achieved <= 3e-7, "achieved {achieved:e}");
+    // Both kinds were piloted, and every pilot is listed.
+    let kinds: std::collections::BTreeSet<u64> = plan["pilots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["reproduce"].as_u64().unwrap())
+        .collect();
+    assert_eq!(kinds, [0, 6].into_iter().collect(), "{plan}");
+
+    // A file that sets its reproducing stencil is planned with its own P and eps/h.
+    let (code, stdout, stderr) = kpde(&[
+        "run",
+        &problem("transport_periodic_1d.kpde"),
+        "--set",
+        "kernel.reproduce=8",
+        "--eps",
+        "5*2^-10",
+        "--tol",
+        "1e-8",
+        "--json",
+        "--out",
+        &out,
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let s: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(s["tolerance"]["reproduce"], 8);
+    assert!((s["eps"].as_f64().unwrap() / s["h"].as_f64().unwrap() - 5.0).abs() < 1e-9);
+    assert!(
+        s["linf_error_final"].as_f64().unwrap() <= 3e-8,
+        "{}",
+        s["linf_error_final"]
+    );
 }

@@ -32,8 +32,10 @@
 
 pub mod fit;
 mod plan;
+mod plan_reproducing;
 
-pub use plan::{plan, Pilot, Plan, PlanError, PlanModel, PlanRequest};
+pub use plan::{plan, reproducing_candidates, Pilot, Plan, PlanError, PlanModel, PlanRequest};
+pub use plan_reproducing::plan_reproducing;
 
 use crate::grid::Grid;
 use crate::guards::{GuardAction, Guards};

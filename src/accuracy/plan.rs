@@ -1,6 +1,11 @@
 //! `--tol`: pilot solves on a coarse lattice fit the error model's constants, and the
 //! (h, ε) with the least predicted cost whose predicted error meets the tolerance is chosen.
 //!
+//! For a file with the plain kernel, the reproducing stencils of [`reproducing_candidates`]
+//! are planned beside it from their own pilots ([`super::plan_reproducing`]), and the kind
+//! with the least predicted time wins; a file that sets `[kernel] reproduce` is planned with
+//! its own P and eps/h only. What follows is the plain kernel's plan.
+//!
 //! The lattice: level s has h = h₀·2^s and three scales ε = ε₀·2^{s/2}·{2^{-1/2}, 1, 2^{1/2}}
 //! around the estimate's path through the file's (h₀, ε₀). Levels are solved from coarse to
 //! fine. After each, the constants C₁, C₂ of C₁ ε^a + C₂ h^b / ε^c are fitted to the
@@ -79,7 +84,7 @@ impl<'a> PlanRequest<'a> {
 }
 
 /// The shortest side of the problem's box.
-fn shortest_side(p: &Problem) -> f64 {
+pub(super) fn shortest_side(p: &Problem) -> f64 {
     (0..p.dim)
         .map(|d| p.upper[d] - p.lower[d])
         .fold(f64::INFINITY, f64::min)
@@ -88,6 +93,8 @@ fn shortest_side(p: &Problem) -> f64 {
 /// One pilot solve.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Pilot {
+    /// Its kernel kind (0: plain, else P of the reproducing stencil).
+    pub reproduce: usize,
     /// Its h.
     pub h: f64,
     /// Its ε.
@@ -148,7 +155,10 @@ pub struct Plan {
     pub predicted_seconds: f64,
     /// The model.
     pub model: PlanModel,
-    /// Every pilot, coarse to fine.
+    /// The kernel kind chosen: 0 for the plain kernel, else P of the reproducing stencil
+    /// ([`super::plan_reproducing`]).
+    pub reproduce: usize,
+    /// Every pilot, coarse to fine (of every kernel kind tried, the chosen one's last).
     pub pilots: Vec<Pilot>,
     /// Seconds of all pilots (wall time: a level's pilots may run side by side, so this is
     /// less than the sum of their `seconds`).
@@ -186,7 +196,7 @@ pub enum PlanError {
 }
 
 /// The cost model's units of a solve at (h, ε); None when the grid cannot be built.
-fn units(req: &PlanRequest, h: f64, eps: f64, dt_over_eps: f64) -> Option<f64> {
+pub(super) fn units(req: &PlanRequest, h: f64, eps: f64, dt_over_eps: f64) -> Option<f64> {
     let p = req.problem;
     let grid = p.grid(h).ok()?;
     let dim = p.dim;
@@ -238,6 +248,7 @@ fn pilot(req: &PlanRequest, options: &SolveOptions, h: f64, eps: f64) -> Option<
     let u = units(req, h, eps, dt_over_eps)?;
     Some((
         Pilot {
+            reproduce: 0,
             h,
             eps,
             error,
@@ -285,7 +296,7 @@ fn cheapest(req: &PlanRequest, fit: &ErrorFit, dt_over_eps: f64) -> Option<(f64,
 
 /// The largest h ≤ `h` whose grid the box takes with companions at 2h, 4h and 8h: on
 /// periodic axes a period of a multiple of 8 points.
-fn fit_grid(p: &Problem, h: f64) -> Option<f64> {
+pub(super) fn fit_grid(p: &Problem, h: f64) -> Option<f64> {
     let periodic: Vec<usize> = (0..p.dim)
         .filter(|&d| p.boundary[d] == crate::grid::Boundary::Periodic)
         .collect();
@@ -483,6 +494,56 @@ pub fn constrain(
 
 /// Plan a run meeting `req.tol` (module docs).
 pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
+    let (h0, e0) = (req.disc.h, req.disc.eps);
+    if req.disc.reproduce > 0 {
+        // The file chose its reproducing stencil: plan along its eps/h.
+        return super::plan_reproducing::plan_reproducing(req, req.disc.reproduce, e0 / h0);
+    }
+    let started = std::time::Instant::now();
+    let plain = plan_plain(req);
+    if matches!(plain, Err(PlanError::BadTolerance(_))) {
+        return plain;
+    }
+    // The reproducing stencils that do well in this dimension (BENCHMARKS.md, issue 43), each
+    // planned from its own cheap pilots; the least predicted time of the run wins.
+    let mut plans: Vec<Plan> = Vec::new();
+    let plain_error = match plain {
+        Ok(p) => {
+            plans.push(p);
+            None
+        }
+        Err(e) => Some(e),
+    };
+    for &(p, ratio) in reproducing_candidates(req.problem.dim) {
+        if let Ok(c) = super::plan_reproducing::plan_reproducing(req, p, ratio) {
+            plans.push(c);
+        }
+    }
+    let Some(i) = (0..plans.len()).min_by(|&a, &b| plans[a].predicted_seconds.total_cmp(&plans[b].predicted_seconds))
+    else {
+        return Err(plain_error.unwrap_or_else(|| PlanError::NoPilots("no kernel kind could be planned".into())));
+    };
+    let mut chosen = plans.remove(i);
+    // Every pilot solved counts: the other kinds' first, the chosen plan's last.
+    let mut pilots: Vec<Pilot> = plans.into_iter().flat_map(|p| p.pilots).collect();
+    pilots.append(&mut chosen.pilots);
+    chosen.pilots = pilots;
+    chosen.pilot_seconds = started.elapsed().as_secs_f64();
+    Ok(chosen)
+}
+
+/// The reproducing stencils `--tol` considers beside the plain kernel, as (P, eps/h): the
+/// cheapest at equal error on the smooth HJ and transport tests (BENCHMARKS.md, issue 43).
+pub fn reproducing_candidates(dim: usize) -> &'static [(usize, f64)] {
+    match dim {
+        1 => &[(6, 4.0)],
+        2 => &[(5, 3.0), (6, 3.2)],
+        _ => &[(4, 3.0)],
+    }
+}
+
+/// The plan with the plain kernel (module docs).
+fn plan_plain(req: &PlanRequest) -> Result<Plan, PlanError> {
     let tol = req.tol;
     if !(tol > 0.0 && tol.is_finite()) {
         return Err(PlanError::BadTolerance(tol));
@@ -627,6 +688,7 @@ pub fn plan(req: &PlanRequest) -> Result<Plan, PlanError> {
                 fitted_pilots: data.len(),
                 measured_c2: measured,
             },
+            reproduce: 0,
             pilot_seconds,
             pilots,
         });

@@ -255,11 +255,12 @@ pub fn heatmap_png(path: &Path, results: &[(f64, f64, Option<f64>)], title: &str
     })
 }
 
-/// The work-precision diagram of `kpde bench` as a PNG, written atomically; `marked` (the
-/// point `--tol` chose) is drawn as a red triangle.
+/// The work-precision diagram of `kpde bench` as a PNG, written atomically: points are
+/// (seconds, error, label, group), one line per group (the kernel kind); `marked` (the point
+/// `--tol` chose) is drawn as a red triangle.
 pub fn work_precision_png(
     path: &Path,
-    points: &[(f64, f64, String)],
+    points: &[(f64, f64, String, String)],
     marked: Option<&(f64, f64, String)>,
     title: &str,
 ) -> Result<(), PlotError> {

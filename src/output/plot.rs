@@ -246,7 +246,7 @@ pub fn work_precision_png(
                 groups.push(&p.3);
             }
         }
-        let colours = [BLUE, GREEN, MAGENTA, CYAN, BLACK];
+        let colours = [BLUE, RGBColor(0, 140, 0), MAGENTA, RGBColor(200, 120, 0), BLACK];
         for (g, name) in groups.iter().enumerate() {
             let colour = colours[g % colours.len()];
             let mut sorted: Vec<(f64, f64)> = line.iter().filter(|p| p.3 == *name).map(|p| (p.0, p.1)).collect();

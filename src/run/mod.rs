@@ -519,6 +519,7 @@ impl Run {
             })?;
         self.loaded.h = plan.h;
         self.loaded.eps = plan.eps;
+        self.loaded.kernel_settings.reproduce = plan.reproduce;
         self.memory = resource_guard(&self.loaded, self.settings.max_memory, 1).map_err(|e| match e {
             RunError::Refused { what, .. } => RunError::Refused {
                 file: file.clone(),
@@ -533,6 +534,7 @@ impl Run {
         // at these h and ε without planning again.
         self.overrides.h = Some(format!("{:e}", plan.h));
         self.overrides.eps = Some(format!("{:e}", plan.eps));
+        self.overrides.set.push(format!("kernel.reproduce={}", plan.reproduce));
         self.overrides.tol = None;
         self.plan = Some(plan);
         Ok(())
