@@ -191,3 +191,128 @@ fn a_resumed_run_keeps_the_warnings_and_does_not_repeat_them() {
     );
     assert_eq!(part["resumed"], true);
 }
+
+#[test]
+fn the_guards_fire_and_stay_silent_alike_with_reproducing_kernels() {
+    // The drift template, the Burgers shock and the periodic files again, with reproducing
+    // stencils at eps/h = 4 (P = 4 and 6): the guards read [ρ] and ρ_i as before, so they must
+    // keep their behaviour (measured: edge at t = 2.17 with P = 6, the plain kernel's band
+    // being 4 times wider; the shock at 1.01–1.02 t*).
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert_eq!(kpde(d, &["new", "drift", "--dim", "1"]).code, 0);
+    let h = "2^-9"; // the template's h (its eps/h is 16)
+    let text = std::fs::read_to_string(d.join("drift.kpde")).unwrap();
+    assert!(text.contains(&format!("\"{h}\"")), "{text}");
+    let eps = format!("4*{h}");
+    for p in ["4", "6"] {
+        let set = format!("kernel.reproduce={p}");
+        let quiet = kpde(
+            d,
+            &[
+                "run",
+                "drift.kpde",
+                "--eps",
+                &eps,
+                "--set",
+                &set,
+                "--out",
+                "out",
+                "--json",
+            ],
+        );
+        assert_eq!(quiet.code, 0, "{}", quiet.stderr);
+        assert_eq!(quiet.summary["kernel"]["reproduce"].as_u64(), Some(p.parse().unwrap()));
+        assert!(
+            warnings(&quiet.summary).is_empty(),
+            "P {p}: {:?}",
+            quiet.summary["warnings"]
+        );
+        let out = kpde(
+            d,
+            &[
+                "run",
+                "drift.kpde",
+                "--eps",
+                &eps,
+                "--set",
+                &set,
+                "--t-end",
+                "4",
+                "--out",
+                "out",
+                "--json",
+            ],
+        );
+        let w = &warnings(&out.summary)[0];
+        assert_eq!(w["kind"], "edge", "P {p}");
+        let t = w["t"].as_f64().unwrap();
+        assert!((1.9..2.6).contains(&t), "P {p}: t = {t}");
+    }
+    let t_star = 1.0 / (24.0 * 0.05f64.sqrt() * 0.64);
+    let shock = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/burgers_shock.kpde");
+    let shock = shock.to_str().unwrap();
+    for (h, eps, p) in [
+        ("2^-10", "4*2^-10", "6"),
+        ("2^-12", "4*2^-12", "4"),
+        ("2^-9", "3*2^-9", "4"),
+    ] {
+        let set = format!("kernel.reproduce={p}");
+        let out = kpde(
+            d,
+            &[
+                "run", shock, "--h", h, "--eps", eps, "--set", &set, "--out", "out", "--json",
+            ],
+        );
+        assert_eq!(out.code, 0, "{}", out.stderr);
+        let w = warnings(&out.summary)
+            .iter()
+            .find(|w| w["kind"] == "smoothness")
+            .unwrap_or_else(|| panic!("h {h} P {p}: no smoothness warning"));
+        let t = w["t"].as_f64().unwrap();
+        assert!(
+            (0.7 * t_star..=1.5 * t_star).contains(&t),
+            "h {h} P {p}: t = {t}, t* = {t_star}"
+        );
+        let early = kpde(
+            d,
+            &[
+                "run", shock, "--h", h, "--eps", eps, "--set", &set, "--t-end", "0.145", "--out", "out", "--json",
+            ],
+        );
+        assert!(
+            warnings(&early.summary).is_empty(),
+            "h {h} P {p}: {:?}",
+            early.summary["warnings"]
+        );
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for (f, eps, p) in [
+        ("transport_periodic_1d", "4*2^-10", "6"),
+        ("transport_periodic_2d", "3*2^-7", "5"),
+        ("burgers_periodic_1d", "4*2^-11", "6"),
+    ] {
+        let file = root.join(format!("problems/{f}.kpde"));
+        let set = format!("kernel.reproduce={p}");
+        let out = kpde(
+            d,
+            &[
+                "run",
+                file.to_str().unwrap(),
+                "--eps",
+                eps,
+                "--set",
+                &set,
+                "--out",
+                "out",
+                "--json",
+            ],
+        );
+        assert_eq!(out.code, 0, "{f}: {}", out.stderr);
+        assert!(
+            warnings(&out.summary).is_empty(),
+            "{f} P {p}: {:?}",
+            out.summary["warnings"]
+        );
+    }
+}
