@@ -6,10 +6,12 @@ maximum over the steps of |rho - [rho]| against the file's exact solution).
   cargo build --release && python3 benches/kernel_choice.py [FILE ...] [--markdown out.md]
 
 Each file is run as it is (its [output] section left out, so that no snapshots are timed), then
-  plain:        eps = eps0 * 2^(j/2), j = -2 … 2, at eps/h = 8, 16, 32 (h = eps / ratio)
+  plain:        eps = eps0 * 2^(j/2), j = -2 … 2, at eps/h = 8, 16, 32 in 1-D, 8 and 16 in 2-D,
+                8 in 3-D (h = eps / ratio)
   reproducing:  (P, eps/h) = (4, 3), (6, 4), (8, 5) in 1-D; (4, 3), (6, 3.2), (8, 4.5) in 2-D;
-                (4, 3), (5, 3) in 3-D, with h refined from 32 h0 by factors of sqrt 2 until the
-                error is reached (on a periodic axis h = L/N for the nearest whole N)
+                (4, 3), (5, 3) in 3-D, with h refined by factors of sqrt 2 from 32 h0 (or the
+                grid of 16 points on the shortest side) until two successive levels reach the
+                error; the coarser counts (on a periodic axis h = L/N for the nearest whole N)
 and the fastest run whose linf_error is at most the defaults' is reported, with its wall time
 (the summary's wall_seconds: the time loop, two threads). A run that warns (a guard fired) is
 listed with its warning count; runs that fail or take over 120 s are skipped.
@@ -92,7 +94,8 @@ def main():
             return lengths[0] / n
 
         plain = [base]
-        for ratio in (8, 16, 32):
+        # eps/h = 32 in 2-D and 16 in 3-D need 3000–17000 taps: minutes a run, never the cheapest.
+        for ratio in {1: (8, 16, 32), 2: (8, 16), 3: (8,)}[dim]:
             for j in range(-2, 3):
                 eps = e0 * 2 ** (j / 2)
                 h = snap(eps / ratio)
@@ -102,18 +105,28 @@ def main():
                 if res:
                     plain.append(res)
         configs = {1: [(4, 3), (6, 4), (8, 5)], 2: [(4, 3), (6, 3.2), (8, 4.5)], 3: [(4, 3), (5, 3)]}[dim]
+        lo = json.loads(re.search(r"^lower\s*=\s*(\[.*?\])", text, re.M).group(1))
+        up = json.loads(re.search(r"^upper\s*=\s*(\[.*?\])", text, re.M).group(1))
+        width = min(u - l for l, u in zip(lo, up))
         repro = []
         for p, ratio in configs:
+            # From the coarsest grid with 16 points on the shortest side, finer by sqrt 2; a
+            # level counts only if the next finer one reaches the error too (it converges:
+            # on a solution with kinks the error of a reproducing stencil can grow instead).
+            prev = None
             for k in range(10, -9, -1):
                 h = snap(h0 * 2 ** (k / 2))
+                if h > width / 16:
+                    continue
                 res = run(path, h, ratio * h, p)
                 if res is None:
                     continue
-                repro.append(res)
                 print(f"  P = {p}, eps/h = {ratio}, h = {h:.4g}: {res['error']:.3e} in {res['seconds']:.3f} s",
                       file=sys.stderr, flush=True)
-                if res["error"] <= target:
+                if prev is not None and prev["error"] <= target and res["error"] <= target:
+                    repro.append(prev)
                     break
+                prev = res
 
         def cheapest(cands):
             ok = [c for c in cands if c["error"] is not None and c["error"] <= target]

@@ -5,6 +5,7 @@
 //!     cargo bench --bench rhs
 //!     cargo bench --bench rhs -- engines/1d     (a subset)
 //!     cargo bench --bench rhs -- csv            (snapshot text: a 769² grid, two columns)
+//!     cargo bench --bench rhs -- small_stencils (reproducing stencils against memory traffic)
 //!
 //! Throughput is reported in multiply-adds ("elements"): for the engines (n + 1) per (k, −k)
 //! pair and grid point, the direct sum's count, so the FFT figures are direct-equivalent.
@@ -243,5 +244,57 @@ fn csv(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, peak, engines, rk4_step, fold, csv);
+/// The small stencils of reproducing kernels (issue 43): with 7 taps in 1-D and 25–69 in 2-D
+/// the direct engine reads and writes more bytes per multiply-add than with the plain
+/// kernel's 63–193 taps. Each engine call is timed beside a plain copy of the state into one
+/// output buffer (`stream/copy`: 16 bytes per point, read and written once), the least
+/// traffic any convolution of that grid can have, and beside the same call computing the
+/// gradient alone (the common case of Hamilton–Jacobi and transport fluxes). Throughput in
+/// grid points per second.
+fn small_stencils(c: &mut Criterion) {
+    let cases: &[(usize, f64, &[(usize, f64)])] = &[
+        (1, 2f64.powi(-21), &[(6, 4.0), (8, 5.0)]),
+        (2, 2f64.powi(-10), &[(5, 3.0), (6, 3.2), (8, 4.5)]),
+    ];
+    for &(dim, h, configs) in cases {
+        let mut g = c.benchmark_group(format!("small_stencils/{dim}d"));
+        g.sample_size(10)
+            .warm_up_time(Duration::from_millis(500))
+            .measurement_time(Duration::from_secs(2));
+        let grid = Grid::new(&vec![-1.0; dim], &vec![1.0; dim], h).unwrap();
+        let rho = state(&grid);
+        let n = grid.len();
+        g.throughput(Throughput::Elements(n as u64));
+        let mut v = vec![0.0; n];
+        let mut gr = vec![0.0; dim * n];
+        g.bench_function("stream/copy", |b| b.iter(|| v.copy_from_slice(black_box(&rho))));
+        let kernel = Kernel::wendland(dim, 2, 4).unwrap();
+        for &(p, ratio) in configs {
+            let st = Stencil::build(&kernel, h, ratio * h, p).unwrap();
+            let name = format!("P{p}_r{ratio}_{}taps", st.taps());
+            let mut e = DirectEngine::new(&grid, &st);
+            let all = Needs::all(dim);
+            let grad = Needs {
+                values: false,
+                grad: vec![true; dim],
+            };
+            let isas: &[DirectIsa] = &[DirectIsa::Avx512, DirectIsa::Avx2];
+            for &isa in isas {
+                if e.set_isa(isa) != isa {
+                    continue;
+                }
+                let tag = format!("{isa:?}").to_lowercase();
+                g.bench_function(format!("direct-{tag}/all/{name}"), |b| {
+                    b.iter(|| e.apply(black_box(&rho), &all, &mut v, &mut gr))
+                });
+                g.bench_function(format!("direct-{tag}/grad/{name}"), |b| {
+                    b.iter(|| e.apply(black_box(&rho), &grad, &mut v, &mut gr))
+                });
+            }
+        }
+        g.finish();
+    }
+}
+
+criterion_group!(benches, peak, engines, rk4_step, fold, csv, small_stencils);
 criterion_main!(benches);

@@ -201,7 +201,7 @@ fn the_guards_fire_and_stay_silent_alike_with_reproducing_kernels() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     assert_eq!(kpde(d, &["new", "drift", "--dim", "1"]).code, 0);
-    let h = "2^-9"; // the template's h (its eps/h is 16)
+    let h = "2^-7"; // the template's h (and eps = 4h, with reproduce = 6)
     let text = std::fs::read_to_string(d.join("drift.kpde")).unwrap();
     assert!(text.contains(&format!("\"{h}\"")), "{text}");
     let eps = format!("4*{h}");

@@ -429,13 +429,25 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         });
     }
     let (d1, d2) = (companions[0].max_difference, companions[1].max_difference);
-    let value = d1 / (lambda.powf(q) - 1.0);
     let observed = if d1 > 0.0 {
         observed_exponent(lambda, d2 / d1)
     } else {
         None
     };
     let value_observed = observed.map(|qo| d1 / (lambda.powf(qo) - 1.0));
+    // A reproducing run's companions, at 2λ and 4λ (8λ in 1-D) times its h, are often short
+    // of the asymptotic range: their observed order sits below the model's (4.3 against 6 on
+    // transport_periodic_1d at h = 2⁻⁸), and the model's order then promises too much. Its
+    // estimate uses the observed order, clamped to [q/2, q], which lay within 1.5× of the
+    // true error on the files measured (BENCHMARKS.md, issue 43); the vouching rule is the
+    // same as for the plain kernel.
+    let q_value = match observed {
+        Some(qo) if reproducing => qo.clamp(0.5 * q, q),
+        _ => q,
+    };
+    let value = d1 / (lambda.powf(q_value) - 1.0);
+    // The model's own value, against which the observed one is checked.
+    let value_model = d1 / (lambda.powf(q) - 1.0);
     let coarse_ratio = companions[1].eps / companions[1].h;
     let note = match value_observed {
         _ if !reproducing && coarse_ratio < MIN_COMPANION_RATIO => Some(format!(
@@ -447,7 +459,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
              not in the asymptotic range",
             2.0 * lambda
         )),
-        Some(vo) if vo > VOUCH_FACTOR * value || vo < value / VOUCH_FACTOR => Some(format!(
+        Some(vo) if vo > VOUCH_FACTOR * value_model || vo < value_model / VOUCH_FACTOR => Some(format!(
             "the companions' observed exponent {:.2} is far from the model's {q:.2} (it would give {vo:.2e}): \
              outside the asymptotic range, or the error terms do not scale alike",
             observed.unwrap_or(f64::NAN)

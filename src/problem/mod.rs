@@ -169,10 +169,14 @@ pub fn template(dim: usize, name: &str) -> String {
     let shifted: Vec<String> = (0..dim).map(|d| format!("({} - {}*t)^2", c[d], speeds[d])).collect();
     let lower = vec!["-1.5"; dim].join(", ");
     let upper = vec!["1.5"; dim].join(", ");
-    let (h, eps) = match dim {
-        1 => ("2^-9", "2^-5"),
-        2 => ("2^-6", "2^-3"),
-        _ => ("2^-5", "2^-2"),
+    // A reproducing stencil at its smallest good eps/h (README, "Reproducing kernels"):
+    // measured on this template against the plain kernel at eps/h = 16 (2026-12-24), it
+    // reaches a smaller error in less time in every dimension: 1-D 4.8e-6 against 3.6e-5,
+    // 2-D 8.2e-4 against 4.0e-3, 3-D 4.4e-2 in 0.07 s against 6.4e-2 in 0.94 s.
+    let (h, eps, p, ratio) = match dim {
+        1 => ("2^-7", "4*2^-7", 6, "4"),
+        2 => ("2^-5", "3.2*2^-5", 6, "3.2"),
+        _ => ("2^-4", "3*2^-4", 4, "3"),
     };
     format!(
         r#"# {name}: a kpde problem file (TOML). Edit f, initial and exact, then
@@ -205,10 +209,12 @@ t_end = 1.0
 [kernel]                  # Wendland φ_{{n,k}}; order 4 uses the scales 1 and 4/5
 k     = 2
 order = 4
+reproduce = {p}             # grid weights with exact discrete moments of degree < {p}; 0 is the
+                          # paper's plain kernel, which wants eps/h ≥ 8
 
 [discretisation]
 h   = "{h}"               # grid spacing
-eps = "{eps}"             # kernel radius; keep eps/h ≥ 8
+eps = "{eps}"         # kernel radius: eps/h = {ratio} (reproduce = {p} needs at least that)
 
 [time]
 scheme = "rk4"            # or ssprk3, bs32 (adaptive), euler
