@@ -880,6 +880,7 @@ mod tests {
     /// A pilot at (h, ε) (its error and times play no part in the pairs).
     fn at(h: f64, eps: f64) -> Pilot {
         Pilot {
+            reproduce: 0,
             h,
             eps,
             error: 1.0,
