@@ -252,7 +252,9 @@ fn csv(c: &mut Criterion) {
 /// gradient alone (the common case of Hamilton–Jacobi and transport fluxes). Throughput in
 /// grid points per second.
 fn small_stencils(c: &mut Criterion) {
-    let cases: &[(usize, f64, &[(usize, f64)])] = &[
+    // (dim, h, the (P, eps/h) of the stencils).
+    type Case = (usize, f64, &'static [(usize, f64)]);
+    let cases: &[Case] = &[
         (1, 2f64.powi(-21), &[(6, 4.0), (8, 5.0)]),
         (2, 2f64.powi(-10), &[(5, 3.0), (6, 3.2), (8, 4.5)]),
     ];

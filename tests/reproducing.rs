@@ -599,8 +599,8 @@ fn the_stable_steps_symbol_maxima_lie_on_the_axes_for_reproducing_stencils() {
                     let k = st.offset(q);
                     let ph = k[0] as f64 * th[0] + k[1] as f64 * th[1];
                     v += 2.0 * st.value_weight(q) * ph.cos();
-                    for d in 0..2 {
-                        g[d] += 2.0 * st.grad_weight(q)[d] * ph.sin();
+                    for (d, gd) in g.iter_mut().enumerate() {
+                        *gd += 2.0 * st.grad_weight(q)[d] * ph.sin();
                     }
                 }
                 f0 = f0.max(v.abs());

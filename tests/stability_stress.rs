@@ -31,13 +31,10 @@ const COORDS: [&str; 3] = ["x", "y", "z"];
 /// Returns the file, the amplitude, and a bound on how far the bump (radius 0.4, at the
 /// origin) can reach by t_end, kernel width included, measured from the box's edge
 /// (negative: inside).
-fn transport_problem(rng: &mut ChaCha8Rng, dim: usize) -> (String, f64, f64) {
-    transport_problem_with(rng, dim, false)
-}
-
-/// [`transport_problem`], with a reproducing kernel when `reproducing`: eps/h and P drawn
-/// from the combinations that are solvable and that users would pick (3–5 in 1-D with
-/// P = 4 or 6, 3–4 in 2-D with P = 4 or 5, 3 in 3-D with P = 4).
+///
+/// With a reproducing kernel when `reproducing`: eps/h and P drawn from the combinations
+/// that are solvable and that users would pick (3–5 in 1-D with P = 4 or 6, 3–4 in 2-D with
+/// P = 4 or 5, 3 in 3-D with P = 4).
 fn transport_problem_with(rng: &mut ChaCha8Rng, dim: usize, reproducing: bool) -> (String, f64, f64) {
     let mut travel = 0.0f64;
     let amplitude = 10f64.powf(rng.gen_range(-1.0..1.0));

@@ -44,7 +44,7 @@ fn usable(req: &PlanRequest, p: usize, h: f64, ratio: f64) -> bool {
         return false;
     };
     let m = st.half_width();
-    (0..grid.dim()).all(|d| !grid.periodic(d) || 2 * m + 1 <= grid.shape()[d])
+    (0..grid.dim()).all(|d| !grid.periodic(d) || 2 * m < grid.shape()[d])
 }
 
 fn solve_pilot(req: &PlanRequest, options: &SolveOptions, p: usize, h: f64, ratio: f64) -> Option<Solved> {

@@ -15,7 +15,7 @@
 //! the same sums equal δ_{α,e_d}. These are the reproducing conditions of RKPM and
 //! corrected SPH, here imposed on a regular grid.
 //!
-//! Of all weights that satisfy them, [`correct`] takes the ones closest to the sampled
+//! Of all weights that satisfy them, the correction ([`super::Stencil::build`]) takes the ones closest to the sampled
 //! weights in the Euclidean norm over the full stencil:
 //! w = w̃ + A⁺ (t − A w̃), with A the (conditions × taps) matrix of scaled monomials
 //! s^α / α!, s = −k h / ε (scaling by ε keeps A of order one whatever h). The sampled kernel
@@ -228,7 +228,7 @@ fn least_norm(b: &DMatrix<f64>, c: &[f64], r: &DVector<f64>) -> (DVector<f64>, f
     let smax = svd.singular_values.iter().cloned().fold(0.0, f64::max);
     let smin = svd.singular_values.iter().cloned().fold(f64::INFINITY, f64::min);
     let condition = if smin > 0.0 { smax / smin } else { f64::INFINITY };
-    if !(condition <= MAX_CONDITION) {
+    if condition.is_nan() || condition > MAX_CONDITION {
         return (DVector::zeros(c.len()), condition);
     }
     let v = svd.solve(&rs, 0.0).expect("U and V were computed");
@@ -311,7 +311,7 @@ pub(crate) fn correct(
         even.iter().map(|a| if a.iter().all(|&x| x == 0) { 1.0 } else { 0.0 }),
     );
     let (du, cond) = least_norm(&b, &cw, &(target - &b * &w));
-    if !(cond <= MAX_CONDITION) {
+    if cond.is_nan() || cond > MAX_CONDITION {
         return Err(ill("value".into(), even.len(), unknowns, cond));
     }
     worst = worst.max(cond);
@@ -346,7 +346,7 @@ pub(crate) fn correct(
                 }),
             );
             let (du, cond) = least_norm(&b, &cg, &(target - &b * &g));
-            if !(cond <= MAX_CONDITION) {
+            if cond.is_nan() || cond > MAX_CONDITION {
                 return Err(ill(format!("gradient (axis {d})"), odd.len(), pairs, cond));
             }
             worst = worst.max(cond);
