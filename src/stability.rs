@@ -142,10 +142,22 @@ fn extent(coeffs: &[f64], dir: (f64, f64)) -> f64 {
     }
 }
 
-/// (R_im, R_re) of a method.
+/// (R_im, R_re) of a method. The scans take some 6000 evaluations of R, tens of
+/// microseconds: a solve of a few hundred points spends as long in its time loop, so the
+/// result is kept per stability polynomial (the same computation, so the same values).
 pub fn stability_extents(t: &Tableau) -> (f64, f64) {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static KNOWN: OnceLock<Mutex<HashMap<Vec<u64>, (f64, f64)>>> = OnceLock::new();
     let c = stability_polynomial(t);
-    (extent(&c, (0.0, 1.0)), extent(&c, (-1.0, 0.0)))
+    let key: Vec<u64> = c.iter().map(|v| v.to_bits()).collect();
+    let known = KNOWN.get_or_init(Default::default);
+    if let Some(&e) = known.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+        return e;
+    }
+    let e = (extent(&c, (0.0, 1.0)), extent(&c, (-1.0, 0.0)));
+    known.lock().unwrap_or_else(|e| e.into_inner()).insert(key, e);
+    e
 }
 
 /// (σ_0, σ_1 … σ_n) of a stencil.
