@@ -69,7 +69,8 @@ class Problem:
         """Solve; keywords replace the file's values as the command line's options do.
 
         out=None writes no files, out=True where the file's [output] says, out="dir" there.
-        progress(t, step, error) is called at most about ten times a second. Ctrl-C stops at
+        progress(t, step, error) is called at the first step, at the step that reaches
+        t_end, and at most about ten times a second between. Ctrl-C stops at
         the end of a step and raises KeyboardInterrupt.
         """
     def check(self) -> dict[str, str]:

@@ -108,11 +108,15 @@ fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
     )))
 }
 
-/// Reports progress to Python at most every `PERIOD`, and records the error history.
+/// Reports progress to Python at the first step, at the step that reaches t_end, and at
+/// most every `PERIOD` between; records the error history.
 struct PyProgress {
     callback: Option<Py<PyAny>>,
     cancel: Cancel,
-    last: Instant,
+    /// When the callback was last called (None: not yet).
+    last: Option<Instant>,
+    /// The run's final time: the step reaching it is always reported.
+    t_end: f64,
     /// An exception raised by the callback or a pending signal (KeyboardInterrupt).
     error: Option<PyErr>,
     history_t: Vec<f64>,
@@ -125,10 +129,11 @@ impl Progress for PyProgress {
     fn step(&mut self, t: f64, step: u64, _dt: f64, linf_error: Option<f64>) {
         self.history_t.push(t);
         self.history_error.push(linf_error.unwrap_or(f64::NAN));
-        if self.error.is_some() || self.last.elapsed() < PERIOD {
+        let last_step = t >= self.t_end * (1.0 - 1e-12);
+        if self.error.is_some() || (!last_step && self.last.is_some_and(|l| l.elapsed() < PERIOD)) {
             return;
         }
-        self.last = Instant::now();
+        self.last = Some(Instant::now());
         if let Some(cb) = &self.callback {
             Python::with_gil(|py| {
                 if let Err(e) = cb.call1(py, (t, step, linf_error)) {
@@ -342,7 +347,8 @@ impl Problem {
         let mut progress = PyProgress {
             callback: progress,
             cancel: cancel.clone(),
-            last: Instant::now(),
+            last: None,
+            t_end: run.loaded.problem.t_end,
             error: None,
             history_t: Vec::new(),
             history_error: Vec::new(),

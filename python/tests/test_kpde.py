@@ -170,6 +170,14 @@ def test_progress_callback_is_called_and_throttled():
     assert len(calls) < r.steps, "throttled to about ten a second"
     with pytest.raises(ZeroDivisionError):
         p.solve(t_end=5.0, progress=lambda t, s, e: 1 / 0)
+    # A solve far shorter than the throttle's period still reports its first and its last
+    # step (burgers_bump: about 20 ms).
+    calls = []
+    r = kpde.load(str(ROOT / "problems" / "burgers_bump.kpde")).solve(
+        progress=lambda t, step, err: calls.append((t, step)))
+    assert len(calls) >= 2, calls
+    assert calls[0][1] == 1 and calls[-1][1] == r.steps, (calls, r.steps)
+    assert calls[-1][0] == pytest.approx(r.summary["t_end"])
 
 
 @pytest.mark.parametrize("threads", [None, 1, 2])
@@ -201,3 +209,27 @@ def test_check_sweep_and_kernel():
     w = np.ones_like(r)
     w[1:-1:2], w[2:-1:2] = 4, 2
     assert 2 * (r[1] - r[0]) / 3 * np.sum(w * k.eval(r)) == pytest.approx(1.0, abs=1e-10)
+
+
+def test_reproducing_kernels_through_the_one_run_path(tmp_path):
+    # [kernel] reproduce from a dict and through set=..., against the command line bitwise,
+    # and the independent prototype's figure for periodic transport (P = 6, eps/h = 4,
+    # h = 2^-7, RK4 at dt = 0.05 eps over one period: 1.7e-7).
+    path = ROOT / "problems" / "transport_periodic_1d.kpde"
+    p = kpde.load(str(path))
+    r = p.solve(h="2^-7", eps="4*2^-7", t_end=1, dt=0.05 * 4 * 2.0**-7, set=["kernel.reproduce=6"])
+    assert r.summary["kernel"]["reproduce"] == 6
+    assert r.summary["kernel"]["correction"]["conditions"] == 6
+    assert abs(r.linf_error / 1.7e-7 - 1) < 0.2, r.linf_error
+    cli = cli_json(str(path), "--h", "2^-7", "--eps", "4*2^-7", "--t-end", "1", "--dt", repr(0.05 * 4 * 2.0**-7),
+                   "--set", "kernel.reproduce=6", "--out", str(tmp_path / "o"), cwd=tmp_path)
+    assert cli["linf_error"] == r.linf_error
+    d = transport(2)
+    d["kernel"] = {"reproduce": 5}
+    d["discretisation"] = {"h": "2^-5", "eps": "3*2^-5"}
+    r2 = kpde.from_dict(d).solve()
+    assert r2.summary["kernel"]["reproduce"] == 5 and r2.linf_error < 1e-2
+    # Too few taps: an input error naming the key and the largest P that works.
+    d["discretisation"] = {"h": "2^-5", "eps": "2*2^-5"}
+    with pytest.raises(kpde.InputError, match="kernel.reproduce"):
+        kpde.from_dict(d).solve()
