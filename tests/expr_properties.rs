@@ -7,6 +7,8 @@
 //!   simplification preserve values wherever the original is finite);
 //! - symbolic derivatives against Richardson-extrapolated central differences.
 
+mod common;
+
 use approx::assert_abs_diff_eq;
 
 use kpde::expr::{diff, eval, parse, Allowed, Cmp, Definitions, Expr, Program, Slot};
@@ -771,6 +773,7 @@ fn native_code_and_wide_loops_equal_the_baseline_interpreter_bitwise() {
         && std::arch::is_x86_feature_detected!("avx512f")
         && std::arch::is_x86_feature_detected!("avx512dq")
         && std::arch::is_x86_feature_detected!("bmi2");
+    let (avx512, avx2) = (common::isa_runs("avx512", avx512), common::isa_runs("avx2", avx2));
     let run = |p: &Program, native: Option<Backend>, simd: Simd, fold: bool, pre: Fields<'_>| -> Option<Vec<f64>> {
         let mut p = p.clone();
         if let Some(b) = native {
@@ -875,8 +878,7 @@ fn programs_with_more_values_than_avx2_registers_keep_their_bits() {
     // on the edge points (NaN, ±∞, ±0, huge and tiny values), including the last group of one
     // to three points.
     let avx2 = cfg!(target_arch = "x86_64") && std::arch::is_x86_feature_detected!("avx2");
-    if !avx2 {
-        println!("no AVX2 here: nothing to check");
+    if !common::isa_runs("avx2", avx2) {
         return;
     }
     use kpde::expr::{Backend, Simd};

@@ -118,22 +118,34 @@ fn a_burgers_shock_fires_the_smoothness_guard_near_the_breaking_time() {
 }
 
 #[test]
-fn the_periodic_files_run_without_warnings() {
-    // The other files of problems/ are checked for silence by tests/behaviour.rs, which runs
-    // each at its defaults with both engines.
+fn every_problem_file_not_pinned_by_the_behaviour_test_runs_without_warnings() {
+    // tests/behaviour.rs runs the files recorded in tests/data/behaviour.json at their
+    // defaults with both engines and requires silence; every other file of problems/ is run
+    // here. The list comes from the directory, so a file is covered the day it is added.
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for f in ["transport_periodic_1d", "transport_periodic_2d", "burgers_periodic_1d"] {
+    let recorded: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(root.join("tests/data/behaviour.json")).unwrap()).unwrap();
+    let pinned: std::collections::BTreeSet<String> = recorded
+        .as_object()
+        .unwrap()
+        .keys()
+        .map(|k| k.split_once(' ').unwrap().0.to_string())
+        .collect();
+    let mut files: Vec<String> = std::fs::read_dir(root.join("problems"))
+        .unwrap()
+        .map(|e| format!("problems/{}", e.unwrap().file_name().to_string_lossy()))
+        .filter(|f| f.ends_with(".kpde") && !pinned.contains(f))
+        .collect();
+    files.sort();
+    // Today: the three periodic files (added after the recording).
+    assert!(files.len() >= 3, "{files:?}");
+    for f in &files {
         let dir = tempfile::tempdir().unwrap();
-        let file = root.join(format!("problems/{f}.kpde"));
+        let file = root.join(f);
         let out = kpde(dir.path(), &["run", file.to_str().unwrap(), "--out", "out", "--json"]);
         assert_eq!(out.code, 0, "{f}: {}", out.stderr);
         assert!(warnings(&out.summary).is_empty(), "{f}: {:?}", out.summary["warnings"]);
         assert!(!out.stderr.contains("warning"), "{f}: {}", out.stderr);
-        assert!(out.summary["boundary"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|b| b == "periodic"));
     }
 }
 

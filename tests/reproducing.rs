@@ -337,7 +337,7 @@ fn both_engines_apply_corrected_stencils_as_the_naive_oracle_does() {
             let mut engines: Vec<(String, Box<dyn ConvolutionEngine>)> = Vec::new();
             for isa in [DirectIsa::Scalar, DirectIsa::Avx2, DirectIsa::Avx512] {
                 let mut e = DirectEngine::new(&grid, &st);
-                if e.set_isa(isa) == isa {
+                if e.set_isa(isa) == isa || common::isa_runs(&format!("{isa:?}").to_lowercase(), false) {
                     engines.push((format!("direct {isa:?}"), Box::new(e)));
                 }
             }

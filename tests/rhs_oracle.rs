@@ -290,7 +290,7 @@ fn outputs_handed_on_only_are_those_of_the_buffers_and_leave_the_buffers_alone()
         for isa in [DirectIsa::Scalar, DirectIsa::Avx2, DirectIsa::Avx512] {
             for segment in [None, Some(7)] {
                 let mut eng = DirectEngine::new(&grid, &st);
-                if eng.set_isa(isa) != isa {
+                if eng.set_isa(isa) != isa && !common::isa_runs(&format!("{isa:?}").to_lowercase(), false) {
                     continue; // not on this CPU
                 }
                 if let Some(s) = segment {
@@ -492,7 +492,7 @@ fn direct_engine_equals_naive_loop_scalar_avx2_and_avx512() {
         let mut fused: Vec<(DirectIsa, Vec<f64>, Vec<f64>)> = Vec::new();
         for isa in [DirectIsa::Scalar, DirectIsa::Avx2, DirectIsa::Avx512] {
             let mut eng = DirectEngine::new(&grid, &st);
-            if eng.set_isa(isa) != isa {
+            if eng.set_isa(isa) != isa && !common::isa_runs(&format!("{isa:?}").to_lowercase(), false) {
                 continue; // not on this CPU
             }
             let fma = isa != DirectIsa::Scalar;

@@ -68,3 +68,19 @@ impl SplitMix {
         lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
     }
 }
+
+/// Whether a test may run its `name` ("avx512" or "avx2") instruction-set path: `available`
+/// says whether this CPU has it. A path the CPU lacks is skipped with a line saying so,
+/// unless `KPDE_REQUIRE_ISA` names it (`avx512`, `avx2`, or both separated by commas), which
+/// makes the skip a failure: CI on a host that must test a path cannot pass without it.
+pub fn isa_runs(name: &str, available: bool) -> bool {
+    if available {
+        return true;
+    }
+    let required = std::env::var("KPDE_REQUIRE_ISA").unwrap_or_default();
+    if required.split(',').any(|r| r.trim().eq_ignore_ascii_case(name)) {
+        panic!("KPDE_REQUIRE_ISA={required} asks for the {name} path, but this CPU does not run it");
+    }
+    println!("skipped: the {name} path (not on this CPU)");
+    false
+}
