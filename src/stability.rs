@@ -148,7 +148,9 @@ fn extent(coeffs: &[f64], dir: (f64, f64)) -> f64 {
 pub fn stability_extents(t: &Tableau) -> (f64, f64) {
     use std::collections::HashMap;
     use std::sync::{Mutex, OnceLock};
-    static KNOWN: OnceLock<Mutex<HashMap<Vec<u64>, (f64, f64)>>> = OnceLock::new();
+    /// The extents by the bits of the polynomial's coefficients.
+    type Known = Mutex<HashMap<Vec<u64>, (f64, f64)>>;
+    static KNOWN: OnceLock<Known> = OnceLock::new();
     let c = stability_polynomial(t);
     let key: Vec<u64> = c.iter().map(|v| v.to_bits()).collect();
     let known = KNOWN.get_or_init(Default::default);

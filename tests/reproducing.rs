@@ -624,3 +624,51 @@ fn the_stable_steps_symbol_maxima_lie_on_the_axes_for_reproducing_stencils() {
         }
     }
 }
+
+#[test]
+fn the_command_line_refuses_impossible_reproducing_stencils_with_exit_2() {
+    let run = |args: &[&str]| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_kpde"))
+            .args(["check", "problems/transport_periodic_1d.kpde"])
+            .args(args)
+            .output()
+            .unwrap();
+        (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    // Too few taps: the numbers and the largest P that works.
+    let (code, err) = run(&["--set", "kernel.reproduce=8", "--eps", "4*2^-10"]);
+    assert_eq!(code, Some(2), "{err}");
+    for part in [
+        "kernel.reproduce",
+        "8 moment conditions",
+        "only 7 taps",
+        "reproduce = 7 is the largest",
+    ] {
+        assert!(err.contains(part), "{part}: {err}");
+    }
+    // Out of range, and not a whole number.
+    let (code, err) = run(&["--set", "kernel.reproduce=99"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("reproduce = 99") && err.contains("1 … 16"), "{err}");
+    let (code, err) = run(&["--set", "kernel.reproduce=1.5"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("kernel.reproduce"), "{err}");
+    // A workable one checks, and says what the correction did.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_kpde"))
+        .args([
+            "check",
+            "problems/transport_periodic_1d.kpde",
+            "--set",
+            "kernel.reproduce=6",
+            "--eps",
+            "4*2^-10",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("reproduce     P = 6") && out.contains("condition number"),
+        "{out}"
+    );
+}
