@@ -1,16 +1,18 @@
 //! The fixed cost of a small solve: a problem file loaded once and solved many times, the
 //! median time of one solve printed (for profiling the loop's set-up on tiny grids).
 //!
-//!     cargo run --release --example tiny_solve -- FILE [REPEATS]
+//!     cargo run --release --example tiny_solve -- FILE [REPEATS [THREADS]]
 
 fn main() {
     let mut args = std::env::args().skip(1);
     let file = args.next().expect("usage: tiny_solve FILE [REPEATS]");
     let repeats: usize = args.next().map_or(200, |r| r.parse().expect("a count"));
+    let threads: Option<usize> = args.next().map(|t| t.parse().expect("a thread count"));
     let l = kpde::problem::load::load_file(std::path::Path::new(&file), &Default::default()).expect("loads");
     let options = kpde::solve::SolveOptions {
         tableau: l.tableau.clone(),
         time_step: l.step,
+        threads,
         ..Default::default()
     };
     let disc = l.discretisation();
