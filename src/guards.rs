@@ -24,6 +24,11 @@
 //!   is not mistaken for a shock, and a floor, so that a growth from rounding level is not
 //!   either.
 //!
+//! A third check runs once, before the first step: the **initial** check fires when S₀
+//! itself, the reconstruction error of the initial data, exceeds [`INITIAL_LIMIT`] (a kernel
+//! finer than the grid, data that does not vanish at a zero edge, ε too large for the
+//! data). It follows the smoothness guard's setting.
+//!
 //! Both are checked every [`Guards::every`] steps and at t_end, on quantities the time loop
 //! already has (the state and its reconstruction), with reductions over the owned points
 //! of every process. Each guard fires at most once per run.
@@ -89,6 +94,56 @@ pub enum GuardKind {
     Edge,
     /// The solution stopped being smooth or resolved.
     Smoothness,
+    /// The kernel does not reconstruct the initial data (checked once, at t = 0).
+    Initial,
+}
+
+impl GuardKind {
+    /// The name in summaries and `[checks]`.
+    pub fn name(self) -> &'static str {
+        match self {
+            GuardKind::Edge => "edge",
+            GuardKind::Smoothness => "smoothness",
+            GuardKind::Initial => "initial",
+        }
+    }
+}
+
+/// The initial check fires when the reconstruction of the initial data misses it by more
+/// than this fraction of max|ρ₀|: S₀ = max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀| > 5e-2. Nothing
+/// but the data, the grid and the kernel enter, so it needs no exact solution. Measured
+/// (2026-12-24): the files in `problems/` at their defaults have S₀ ≤ 1.3e-2 (transport_3d and
+/// the 3-D `kpde new` template, the coarsest; every other file and template 2e-3 and below);
+/// the three cases issue 44 found silent have 0.14 (the bump 0.5 + exp(−40x²) on a zero box,
+/// h = 2⁻⁸, ε = 2⁻⁴), 0.42 (2 + cos 2πx on a zero box, same grid) and 0.64 (the order-8 kernel
+/// at eps/h = 4 on eikonal_2d and lyapunov_pendulum_2d): the limit sits 4× above the first
+/// group and 2.8× below the second.
+pub const INITIAL_LIMIT: f64 = 5e-2;
+
+/// The initial check's message: how badly, where, and the likely causes in the order of
+/// what `near_edge` (the point's zero edge, if it lies within the stencil's reach of one) and
+/// `finest` (the kernel's smallest scale's support in grid spacings) say.
+pub fn initial_message(x: &[f64], s0: f64, near_edge: Option<&str>, finest: f64) -> String {
+    let cause = match near_edge {
+        Some(edge) => format!(
+            "the initial data does not vanish at {edge}: beyond a zero edge the state is taken as zero, so the \
+             kernel averages the data with zeros there; make the box larger, or the axis periodic if the \
+             problem is"
+        ),
+        // The order-4 kernel's inner scale at eps/h = 4 spans 3.2 h, and S₀ = 1.5e-3 on
+        // transport_periodic_1d there; the order-8 one's spans 1.6 h, and S₀ = 0.64.
+        None if finest < 3.0 => format!(
+            "the kernel's smallest scale spans only {finest:.2} grid spacings, too few to sample it: a larger \
+             eps/h, a lower kernel order, or a reproducing kernel ([kernel] reproduce)"
+        ),
+        None => "eps is too large for the data's finest features, or h too coarse to resolve them: a smaller \
+                 eps or h"
+            .to_string(),
+    };
+    format!(
+        "at t = 0 the kernel reconstructs the initial data with a relative error of {s0:.2e} at x = {x:?} \
+         (max|ρ₀ − [ρ₀]|/max|ρ₀|, limit {INITIAL_LIMIT:.0e}): {cause}. The run's results are not to be trusted"
+    )
 }
 
 /// A guard that fired: where, when and why.
@@ -195,6 +250,25 @@ pub fn edge_name(global: &Grid, x: &[f64], half_width: usize) -> String {
         }
     }
     format!("the {} end of axis {}", if best.2 { "upper" } else { "lower" }, best.1)
+}
+
+/// The zero edge whose band (the points within the stencil's reach, `half_width` + 1 grid
+/// spacings) holds `x`, named as [`edge_name`] names it; None when `x` is in no such band.
+pub fn near_zero_edge(global: &Grid, x: &[f64], half_width: usize) -> Option<String> {
+    let reach = (half_width + 1) as f64 * global.h();
+    (0..global.dim())
+        .filter(|&d| global.boundary()[d] == Boundary::Zero)
+        .find_map(|d| {
+            let lo = global.coord(d, 0);
+            let hi = global.coord(d, global.shape()[d] - 1);
+            if x[d] - lo <= reach {
+                Some(format!("the lower end of axis {d}"))
+            } else if hi - x[d] <= reach {
+                Some(format!("the upper end of axis {d}"))
+            } else {
+                None
+            }
+        })
 }
 
 /// The guards' state during a solve (saved in checkpoints).

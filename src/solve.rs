@@ -310,7 +310,7 @@ pub enum SolveError {
         last: Box<LastState>,
     },
     /// A guard set to stop fired.
-    #[error("{warning} (the guard is set to stop: [checks] {} = \"stop\" or --strict)", match warning.kind { GuardKind::Edge => "edge", GuardKind::Smoothness => "smoothness" })]
+    #[error("{warning} (the guard is set to stop: [checks] {} = \"stop\" or --strict)", match warning.kind { GuardKind::Edge => "edge", GuardKind::Smoothness | GuardKind::Initial => "smoothness" })]
     Guard {
         /// What fired.
         warning: GuardWarning,
@@ -371,6 +371,10 @@ pub struct Solution {
     pub taps: usize,
     /// The moment correction of a reproducing stencil ([`crate::stencil::reproduce`]).
     pub correction: Option<crate::stencil::Correction>,
+    /// S₀ = max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀|: how well the kernel reconstructs the initial
+    /// data (the guards' reference level and the initial check's figure; None when no guard
+    /// looked, as in a distributed run's other ranks or a run with the guards off).
+    pub initial_reconstruction: Option<f64>,
     /// Time steps taken (accepted).
     pub steps: u64,
     /// Rejected trial steps (adaptive stepping).
@@ -836,6 +840,9 @@ pub fn solve_on<C: Comm, R>(
         .then(|| crate::guards::edge_band(&grid, &local, semi.stencil().half_width()))
         .flatten();
     let smoothness_on = guards.smoothness != GuardAction::Off;
+    // The kernel's smallest scale's support in grid spacings (for the initial check's message).
+    let finest_support =
+        disc.kernel.scales().iter().cloned().fold(f64::INFINITY, f64::min) * disc.kernel.support() * eps / h;
     // The guards read [ρ]: computed on every evaluation when one is on (an extra convolution
     // only for an f that does not read ρ, run without an exact solution and snapshots).
     if track || observer.needs_reconstruction() || edge_band.is_some() || smoothness_on {
@@ -970,6 +977,23 @@ pub fn solve_on<C: Comm, R>(
         });
         if state.s0.is_none() {
             state.s0 = s.map(|(s, _)| s.to_bits());
+            // The initial check: S₀ is the reconstruction error of the initial data.
+            if let (true, Some((s0, at))) = (smoothness_on, s) {
+                if s0 > crate::guards::INITIAL_LIMIT {
+                    let x = point(at);
+                    let near_edge = crate::guards::near_zero_edge(&grid, &x, local_half_width);
+                    let message = crate::guards::initial_message(&x, s0, near_edge.as_deref(), finest_support);
+                    fired.push((
+                        guards.smoothness,
+                        GuardWarning {
+                            kind: GuardKind::Initial,
+                            t,
+                            x,
+                            message,
+                        },
+                    ));
+                }
+            }
         }
         if let Some(band) = &edge_band {
             if !state.fired(GuardKind::Edge) && norm > 0.0 {
@@ -1234,6 +1258,7 @@ pub fn solve_on<C: Comm, R>(
         stable_dt_min,
         engine: semi.engine_name(),
         threads: rayon::current_num_threads(),
+        initial_reconstruction: guard_state.s0.map(f64::from_bits),
         warnings: guard_state.warnings,
     };
     Ok((solution, finish(&sys, &exact_buf)))

@@ -328,3 +328,84 @@ fn the_guards_fire_and_stay_silent_alike_with_reproducing_kernels() {
         );
     }
 }
+
+#[test]
+fn the_initial_check_fires_at_t_0_where_the_kernel_does_not_reconstruct_the_data() {
+    // Issue 44's silent cases: data that does not vanish at a zero edge (a periodic profile
+    // on a zero box, a bump on a constant background) and a kernel finer than the grid (the
+    // order-8 combination, smallest scale 0.4 ε, at eps/h = 4). Each must warn at t = 0 with
+    // the point and the figure, and stop with --strict; the files of problems/ stay silent
+    // (tests/behaviour.rs and the directory test above).
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let file = |name: &str, initial: &str, exact: &str, lower: f64, upper: f64| {
+        let text = format!(
+            "dim = 1\n[pde]\nf = \"rho_x\"\ninitial = \"{initial}\"\nexact = \"{exact}\"\n[domain]\nlower = [{lower}]\n\
+             upper = [{upper}]\nt_end = 0.5\n[discretisation]\nh = \"2^-8\"\neps = \"2^-4\"\n"
+        );
+        std::fs::write(d.join(name), text).unwrap();
+    };
+    file("periodic.kpde", "2 + cos(2*pi*x)", "2 + cos(2*pi*(x - t))", 0.0, 1.0);
+    file(
+        "background.kpde",
+        "0.5 + exp(-40*x^2)",
+        "0.5 + exp(-40*(x - t)^2)",
+        -1.0,
+        1.0,
+    );
+    for (name, x0, low) in [("periodic.kpde", 0.0, 0.3), ("background.kpde", -1.0, 0.1)] {
+        let out = kpde(d, &["run", name, "--out", "out", "--json"]);
+        assert_eq!(out.code, 0, "{}", out.stderr);
+        let w = &warnings(&out.summary)[0];
+        assert_eq!(w["kind"], "initial", "{name}: {w}");
+        assert_eq!(w["t"].as_f64(), Some(0.0));
+        assert!((w["x"][0].as_f64().unwrap() - x0).abs() < 0.05, "{name}: {w}");
+        let s0 = out.summary["initial_reconstruction_error"].as_f64().unwrap();
+        assert!(s0 > low, "{name}: S0 = {s0}");
+        let m = w["message"].as_str().unwrap();
+        assert!(m.contains("does not vanish at the lower end of axis 0"), "{m}");
+        assert!(
+            out.stderr.contains("warning: at t = 0 the kernel reconstructs"),
+            "{}",
+            out.stderr
+        );
+        let strict = kpde(d, &["run", name, "--out", "out", "--strict"]);
+        assert_eq!(strict.code, 3, "{}", strict.stderr);
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let eikonal = root.join("problems/eikonal_2d.kpde");
+    let out = kpde(
+        d,
+        &[
+            "run",
+            eikonal.to_str().unwrap(),
+            "--set",
+            "kernel.order=8",
+            "--h",
+            "2^-6",
+            "--eps",
+            "2^-4",
+            "--out",
+            "out",
+            "--json",
+        ],
+    );
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    let w = &warnings(&out.summary)[0];
+    assert_eq!(
+        (w["kind"].as_str(), w["t"].as_f64()),
+        (Some("initial"), Some(0.0)),
+        "{w}"
+    );
+    assert!(
+        w["message"]
+            .as_str()
+            .unwrap()
+            .contains("smallest scale spans only 1.60 grid spacings"),
+        "{w}"
+    );
+    // The same file at its defaults: S0 = 1.1e-3, silent.
+    let quiet = kpde(d, &["run", eikonal.to_str().unwrap(), "--out", "out", "--json"]);
+    assert!(warnings(&quiet.summary).is_empty(), "{:?}", quiet.summary["warnings"]);
+    assert!(quiet.summary["initial_reconstruction_error"].as_f64().unwrap() < 2e-3);
+}

@@ -102,6 +102,9 @@ pub struct Summary {
     pub half_width: usize,
     /// Stencil taps.
     pub taps: usize,
+    /// max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀| at t = 0 ([`crate::guards::INITIAL_LIMIT`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_reconstruction_error: Option<f64>,
     /// The kernel.
     pub kernel: KernelSummary,
     /// The Runge–Kutta method.
@@ -244,6 +247,7 @@ impl Summary {
             eps: loaded.eps,
             half_width: sol.half_width,
             taps: sol.taps,
+            initial_reconstruction_error: sol.initial_reconstruction,
             kernel: KernelSummary {
                 base: ks.base.clone(),
                 k: ks.k,
@@ -430,10 +434,7 @@ impl std::fmt::Display for Summary {
             writeln!(f, "  boundary {}", self.boundary.join(", "))?;
         }
         for w in &self.warnings {
-            let kind = match w.kind {
-                crate::guards::GuardKind::Edge => "edge",
-                crate::guards::GuardKind::Smoothness => "smoothness",
-            };
+            let kind = w.kind.name();
             writeln!(
                 f,
                 "  WARNING  {kind} guard at t = {:.6}: see summary.json \"warnings\"",
