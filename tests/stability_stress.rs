@@ -121,7 +121,18 @@ fn random_transport(reproducing: bool, seed: u64) {
         // further ε of margin covers the scheme's smoothed tails); a bump that can may warn.
         if reach < -2.0 * l.eps {
             silent += 1;
-            assert!(sol.warnings.is_empty(), "case {case}: {:?}\n{text}", sol.warnings);
+            // The initial check may fire: some draws put ε near the bump's radius (case 13
+            // of the plain seed: ε = 0.375 on a bump of radius 0.4, S₀ = 7.0e-2), which it
+            // is right to report; it must then be that figure, above its limit.
+            let s0 = sol.initial_reconstruction.unwrap();
+            for w in &sol.warnings {
+                assert!(
+                    w.kind == kpde::guards::GuardKind::Initial && s0 > kpde::guards::INITIAL_LIMIT,
+                    "case {case}: {:?}\n{text}",
+                    sol.warnings
+                );
+                assert!(w.message.contains("eps is too large"), "case {case}: {}", w.message);
+            }
         }
     }
     // Enough of the cases stay inside to test the silence (the 1-D and 2-D ones).
