@@ -264,6 +264,26 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
             None => "(not given: no error report)".into(),
         },
     );
+    let mut initial_warning = None;
+    match crate::solve::initial_reconstruction(p, &l.discretisation()) {
+        Ok((s0, x)) => {
+            let limit = crate::guards::INITIAL_LIMIT;
+            put(
+                "initial data",
+                format!(
+                    "reconstructed with relative error max|rho0 - [rho0]|/max|rho0| = {s0:.3e} (worst at x = {x:?}; the \
+                     run warns above {limit:.0e})"
+                ),
+            );
+            if s0 > limit && l.guards.smoothness != crate::guards::GuardAction::Off {
+                initial_warning = Some(format!(
+                    "the initial data is reconstructed with a relative error of {s0:.2e} at x = {x:?}, above {limit:.0e}: \
+                     the run will warn at t = 0 (see the guards in the README)"
+                ));
+            }
+        }
+        Err(e) => put("initial data", format!("not available: {e}")),
+    }
     let estimate = initial_stable_step(p, &l.discretisation(), &l.tableau);
     let (mut dt_out, mut steps_out) = (None, None);
     match &estimate {
@@ -348,8 +368,9 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         ),
     );
     let stable_dt = estimate.as_ref().ok().map(|s| s.dt);
-    let warnings =
+    let mut warnings =
         crate::stability::regime_warnings(l.h, l.eps, l.kernel_settings.reproduce, stable_dt, l.step.fixed());
+    warnings.extend(initial_warning);
     Ok(CheckReport {
         lines,
         shape,

@@ -1274,6 +1274,42 @@ fn max_abs(y: &[f64]) -> crate::scan::MaxAbs {
         .reduce(|| (0.0, 0, None), crate::scan::merge_max_abs)
 }
 
+/// S₀ = max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀| and the point where it is reached, without solving
+/// (the figure of the guards' initial check, [`crate::guards::INITIAL_LIMIT`]): the initial
+/// data on the grid and its reconstruction by the discretisation's stencil.
+pub fn initial_reconstruction(problem: &Problem, scheme: &Discretisation) -> Result<(f64, Vec<f64>), SolveError> {
+    let h = positive("h", scheme.h)?;
+    positive("eps", scheme.eps)?;
+    let grid = problem.grid(h)?;
+    let n = grid.len();
+    let coords = grid.coordinates_axis_major();
+    let mut y0 = vec![0.0; n];
+    problem.initial.eval_block(0.0, Fields::new(&coords, n, 0, n), &mut y0);
+    let mut x = vec![0.0; grid.dim()];
+    if let Some(i) = y0.iter().position(|v| !v.is_finite()) {
+        grid.point(i, &mut x);
+        return Err(SolveError::NonFiniteInitial { x, value: y0[i] });
+    }
+    let stencil = scheme.stencil()?;
+    let mut engine = crate::stencil::DirectEngine::new(&grid, &stencil);
+    let needs = crate::stencil::Needs {
+        values: true,
+        grad: vec![false; grid.dim()],
+    };
+    let mut rec = vec![0.0; n];
+    let mut grad = vec![0.0; grid.dim() * n];
+    crate::stencil::ConvolutionEngine::apply(&mut engine, &y0, &needs, &mut rec, &mut grad);
+    let norm = y0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let (mut worst, mut at) = (0.0f64, 0usize);
+    for (i, (a, b)) in y0.iter().zip(&rec).enumerate() {
+        if (a - b).abs() > worst {
+            (worst, at) = ((a - b).abs(), i);
+        }
+    }
+    grid.point(at, &mut x);
+    Ok((if norm > 0.0 { worst / norm } else { 0.0 }, x))
+}
+
 /// The stable-step estimate at t = 0 without solving: builds the grid and the initial
 /// coefficients, evaluates the right-hand side once and applies [`crate::stability`].
 pub fn initial_stable_step(

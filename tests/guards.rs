@@ -371,6 +371,31 @@ fn the_initial_check_fires_at_t_0_where_the_kernel_does_not_reconstruct_the_data
         );
         let strict = kpde(d, &["run", name, "--out", "out", "--strict"]);
         assert_eq!(strict.code, 3, "{}", strict.stderr);
+        // kpde check computes the same figure without solving, and warns of it.
+        let o = Command::new(KPDE)
+            .current_dir(d)
+            .args(["check", name])
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&o.stdout);
+        let line = text
+            .lines()
+            .find(|l| l.starts_with("initial data"))
+            .unwrap_or_else(|| panic!("{text}"));
+        let figure: f64 = line
+            .split("= ")
+            .nth(1)
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(
+            (figure / s0 - 1.0).abs() < 1e-3,
+            "check {figure} against the run's {s0}"
+        );
+        assert!(text.contains("the run will warn at t = 0"), "{text}");
     }
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let eikonal = root.join("problems/eikonal_2d.kpde");
