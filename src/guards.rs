@@ -29,7 +29,8 @@
 //! finer than the grid, data that does not vanish at a zero edge, ε too large for the
 //! data). It follows the smoothness guard's setting.
 //!
-//! Both are checked every [`Guards::every`] steps and at t_end, on quantities the time loop
+//! Both are checked every [`Guards::every`] steps (more often in a short run: at least
+//! [`MIN_CHECKS`] times) and at t_end, on quantities the time loop
 //! already has (the state and its reconstruction), with reductions over the owned points
 //! of every process. Each guard fires at most once per run.
 
@@ -60,6 +61,11 @@ pub const SMOOTHNESS_FLOOR: f64 = 1e-2;
 pub const SMOOTHNESS_GROWTH: f64 = 20.0;
 /// Steps between checks.
 pub const DEFAULT_EVERY: u64 = 10;
+/// Checks in a run at least: a run expected to take fewer than 50 · [`DEFAULT_EVERY`] steps
+/// is checked every ⌊steps/50⌋ steps, every step below 100 (issue 44: a 2-D bump carried out
+/// through an edge in 21 steps was first checked at t = 0.476, when the band already held
+/// 0.645 of max|ρ|; it entered the band at t ≈ 0.18).
+pub const MIN_CHECKS: u64 = 50;
 
 /// What a guard does when it fires.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]

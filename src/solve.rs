@@ -1062,6 +1062,20 @@ pub fn solve_on<C: Comm, R>(
     let mut dt_try = cap.min(t_end);
     let (mut steps, mut rejected, mut in_a_row) = (0u64, 0u64, 0u64);
     let (mut dt_max, mut dt_min) = (0.0f64, f64::INFINITY);
+    // The guards' cadence: every `guards.every` steps, and at least
+    // [`crate::guards::MIN_CHECKS`] times in a run of the expected length (every step in a
+    // run of 50 steps or fewer), so that a short run cannot carry a solution out of its box
+    // between two checks. A check is two reductions over [ρ] and ρ, which every step has.
+    let first_dt = if tolerance.is_some() {
+        dt_try.min(cap)
+    } else {
+        fixed.unwrap_or(cap)
+    };
+    let expected_steps = ((t_end / first_dt) - 1e-9).ceil().clamp(1.0, 1e18) as u64;
+    let check_every = guards
+        .every
+        .max(1)
+        .min((expected_steps / crate::guards::MIN_CHECKS).max(1));
     let mut t = 0.0;
     let mut wall_before = 0.0;
     let mut evaluations_before = 0;
@@ -1183,7 +1197,7 @@ pub fn solve_on<C: Comm, R>(
         } else {
             observer.step(t, steps, dt, None);
         }
-        if (edge_band.is_some() || smoothness_on) && (steps % guards.every.max(1) == 0 || last_step) {
+        if (edge_band.is_some() || smoothness_on) && (steps % check_every == 0 || last_step) {
             check_guards(t, y, sys.semi().reconstruction(), norm, &mut guard_state, observer)?;
         }
         if observer.wants_snapshot(t, last_step) {

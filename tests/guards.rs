@@ -434,3 +434,26 @@ fn the_initial_check_fires_at_t_0_where_the_kernel_does_not_reconstruct_the_data
     assert!(warnings(&quiet.summary).is_empty(), "{:?}", quiet.summary["warnings"]);
     assert!(quiet.summary["initial_reconstruction_error"].as_f64().unwrap() < 2e-3);
 }
+
+#[test]
+fn a_short_run_is_checked_often_enough_to_catch_a_leak_on_time() {
+    // A 2-D bump carried out through the right edge in 18 steps (dt = 1/18): with a check
+    // every 10 steps the edge guard first looked at t = 0.556 (when the band held far more
+    // than the threshold); checked at least 50 times a run, it fires at the step the band
+    // crosses the threshold, t = 1/3 (at t = 5/18 it is still below).
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = "dim = 2\n[pde]\nf = \"rho_x\"\ninitial = \"max(0, 1 - ((x - 0.3)^2 + y^2)/0.16)^5\"\n\
+                [domain]\nlower = [-1, -1]\nupper = [1, 1]\nt_end = 1\n[discretisation]\nh = \"2^-6\"\neps = \"2^-3\"\n";
+    std::fs::write(d.join("leak.kpde"), text).unwrap();
+    let out = kpde(d, &["run", "leak.kpde", "--out", "out", "--json"]);
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert_eq!(out.summary["steps"], 18);
+    let w = &warnings(&out.summary)[0];
+    assert_eq!(w["kind"], "edge");
+    let t = w["t"].as_f64().unwrap();
+    assert!((t - 1.0 / 3.0).abs() < 1e-9, "t = {t}");
+    // Stopped at t = 0.25, before the band crosses the threshold, nothing fires.
+    let early = kpde(d, &["run", "leak.kpde", "--t-end", "0.25", "--out", "out", "--json"]);
+    assert!(warnings(&early.summary).is_empty(), "{:?}", early.summary["warnings"]);
+}
