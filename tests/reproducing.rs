@@ -169,56 +169,26 @@ fn max_diff(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
 }
 
-/// (dim, kernel, h, ε, P) of the cases: 1-D ε/h = 4 and 3.5, 2-D ε/h = 3 and 4, 3-D ε/h = 3.
+/// The cases (kernel, h, ε, P): 1-D eps/h = 3.5 to 6, 2-D 3 to 4.5, 3-D 3; P = 4 to 8.
 fn cases() -> Vec<(Kernel, f64, f64, usize)> {
-    vec![
-        (
-            Kernel::wendland(1, 2, 4).unwrap(),
-            2f64.powi(-7),
-            4.0 * 2f64.powi(-7),
-            4,
-        ),
-        (
-            Kernel::wendland(1, 2, 4).unwrap(),
-            2f64.powi(-7),
-            4.0 * 2f64.powi(-7),
-            6,
-        ),
-        (Kernel::wendland(1, 2, 2).unwrap(), 0.01, 0.035, 7),
-        (
-            Kernel::wendland(1, 3, 4).unwrap(),
-            2f64.powi(-9),
-            6.0 * 2f64.powi(-9),
-            8,
-        ),
-        (
-            Kernel::wendland(2, 2, 4).unwrap(),
-            2f64.powi(-5),
-            3.0 * 2f64.powi(-5),
-            5,
-        ),
-        (
-            Kernel::wendland(2, 2, 4).unwrap(),
-            2f64.powi(-5),
-            3.2 * 2f64.powi(-5),
-            6,
-        ),
-        (Kernel::wendland(2, 2, 2).unwrap(), 0.05, 0.2, 4),
-        (
-            Kernel::wendland(2, 2, 4).unwrap(),
-            2f64.powi(-6),
-            4.0 * 2f64.powi(-6),
-            7,
-        ),
-        (
-            Kernel::wendland(2, 3, 2).unwrap(),
-            2f64.powi(-6),
-            4.5 * 2f64.powi(-6),
-            8,
-        ),
-        (Kernel::wendland(3, 2, 4).unwrap(), 0.1, 0.3, 4),
-        (Kernel::wendland(3, 1, 2).unwrap(), 0.1, 0.3, 5),
-    ]
+    // (dim, k, order, h, eps/h, P)
+    let table: [(usize, usize, usize, f64, f64, usize); 11] = [
+        (1, 2, 4, 2f64.powi(-7), 4.0, 4),
+        (1, 2, 4, 2f64.powi(-7), 4.0, 6),
+        (1, 2, 2, 0.01, 3.5, 7),
+        (1, 3, 4, 2f64.powi(-9), 6.0, 8),
+        (2, 2, 4, 2f64.powi(-5), 3.0, 5),
+        (2, 2, 4, 2f64.powi(-5), 3.2, 6),
+        (2, 2, 2, 0.05, 4.0, 4),
+        (2, 2, 4, 2f64.powi(-6), 4.0, 7),
+        (2, 3, 2, 2f64.powi(-6), 4.5, 8),
+        (3, 2, 4, 0.1, 3.0, 4),
+        (3, 1, 2, 0.1, 3.0, 5),
+    ];
+    table
+        .iter()
+        .map(|&(dim, k, order, h, ratio, p)| (Kernel::wendland(dim, k, order).unwrap(), h, ratio * h, p))
+        .collect()
 }
 
 #[test]

@@ -726,15 +726,16 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         t => t.map(|t| t.1),
     };
 
+    // Where h and ε came from, for the messages about them.
+    let (ek, hk) = (
+        if ov.eps.is_some() {
+            "--eps"
+        } else {
+            "discretisation.eps"
+        },
+        if ov.h.is_some() { "--h" } else { "discretisation.h" },
+    );
     if eps <= h {
-        let (ek, hk) = (
-            if ov.eps.is_some() {
-                "--eps"
-            } else {
-                "discretisation.eps"
-            },
-            if ov.h.is_some() { "--h" } else { "discretisation.h" },
-        );
         return Err(cx.err(
             format!("{ek}/{hk}"),
             format!(
@@ -788,14 +789,6 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         ));
     }
     if reproduce > 0 {
-        let (ek, hk) = (
-            if ov.eps.is_some() {
-                "--eps"
-            } else {
-                "discretisation.eps"
-            },
-            if ov.h.is_some() { "--h" } else { "discretisation.h" },
-        );
         crate::stencil::Stencil::build(&kernel, h, eps, reproduce)
             .map_err(|e| cx.err(format!("kernel.reproduce ({ek}/{hk})"), e.to_string()))?;
     }
