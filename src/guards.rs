@@ -116,7 +116,7 @@ impl GuardKind {
 }
 
 /// The initial check fires when the reconstruction of the initial data misses it by more
-/// than this fraction of max|ρ₀|: S₀ = max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀| > 5e-2. Nothing
+/// than this fraction of max|ρ₀|: S₀ = max_i |ρ₀(x_i) − \[ρ₀\]_i| / max|ρ₀| > 5e-2. Nothing
 /// but the data, the grid and the kernel enter, so it needs no exact solution. Measured
 /// (2026-12-24): the files in `problems/` at their defaults have S₀ ≤ 1.3e-2 (transport_3d and
 /// the 3-D `kpde new` template, the coarsest; every other file and template 2e-3 and below);

@@ -371,7 +371,7 @@ pub struct Solution {
     pub taps: usize,
     /// The moment correction of a reproducing stencil ([`crate::stencil::reproduce`]).
     pub correction: Option<crate::stencil::Correction>,
-    /// S₀ = max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀|: how well the kernel reconstructs the initial
+    /// S₀ = max_i |ρ₀(x_i) − \[ρ₀\]_i| / max|ρ₀|: how well the kernel reconstructs the initial
     /// data (the guards' reference level and the initial check's figure; None when no guard
     /// looked, as in a distributed run's other ranks or a run with the guards off).
     pub initial_reconstruction: Option<f64>,
@@ -1288,7 +1288,7 @@ fn max_abs(y: &[f64]) -> crate::scan::MaxAbs {
         .reduce(|| (0.0, 0, None), crate::scan::merge_max_abs)
 }
 
-/// S₀ = max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀| and the point where it is reached, without solving
+/// S₀ = max_i |ρ₀(x_i) − \[ρ₀\]_i| / max|ρ₀| and the point where it is reached, without solving
 /// (the figure of the guards' initial check, [`crate::guards::INITIAL_LIMIT`]): the initial
 /// data on the grid and its reconstruction by the discretisation's stencil.
 pub fn initial_reconstruction(problem: &Problem, scheme: &Discretisation) -> Result<(f64, Vec<f64>), SolveError> {

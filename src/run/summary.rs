@@ -102,7 +102,7 @@ pub struct Summary {
     pub half_width: usize,
     /// Stencil taps.
     pub taps: usize,
-    /// max_i |ρ₀(x_i) − [ρ₀]_i| / max|ρ₀| at t = 0 ([`crate::guards::INITIAL_LIMIT`]).
+    /// max_i |ρ₀(x_i) − \[ρ₀\]_i| / max|ρ₀| at t = 0 ([`crate::guards::INITIAL_LIMIT`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub initial_reconstruction_error: Option<f64>,
     /// The kernel.
