@@ -315,6 +315,16 @@ pub fn edge_message(t: f64, x: &[f64], edge: &str, ratio: f64, threshold: f64) -
     )
 }
 
+/// The edge guard's message before the first step: the initial data itself is not small at
+/// a zero edge (a periodic profile or a constant background on a zero box).
+pub fn edge_start_message(x: &[f64], edge: &str, ratio: f64, threshold: f64) -> String {
+    format!(
+        "the initial data is {ratio:.2e} of max|ρ| at {edge} of the box (x = {x:?}; threshold {threshold:.0e} at \
+         t = 0): on a zero axis the state is taken as zero beyond the edge, so the run solves another problem from \
+         the start; make the box larger, or the axis periodic (boundary = \"periodic\") if the problem is"
+    )
+}
+
 /// The smoothness guard's message.
 pub fn smoothness_message(t: f64, x: &[f64], s: f64, s0: f64, threshold: f64) -> String {
     format!(

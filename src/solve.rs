@@ -968,6 +968,7 @@ pub fn solve_on<C: Comm, R>(
                         observer: &mut dyn Observer|
      -> Result<(), SolveError> {
         let mut fired = Vec::new();
+        let mut initial: Option<(bool, GuardWarning)> = None;
         // S (needed at t = 0 for S₀, which scales both thresholds, and later while the
         // smoothness guard is armed).
         let smooth_armed = smoothness_on && !state.fired(GuardKind::Smoothness);
@@ -983,8 +984,8 @@ pub fn solve_on<C: Comm, R>(
                     let x = point(at);
                     let near_edge = crate::guards::near_zero_edge(&grid, &x, local_half_width);
                     let message = crate::guards::initial_message(&x, s0, near_edge.as_deref(), finest_support);
-                    fired.push((
-                        guards.smoothness,
+                    initial = Some((
+                        near_edge.is_some(),
                         GuardWarning {
                             kind: GuardKind::Initial,
                             t,
@@ -995,14 +996,25 @@ pub fn solve_on<C: Comm, R>(
                 }
             }
         }
+        // Before the first step the edge is judged by the absolute threshold alone: S₀ would
+        // scale it, and data that does not vanish at the edge inflates S₀ itself.
+        let at_start = t == 0.0 && !state.fired(GuardKind::Edge);
         if let Some(band) = &edge_band {
             if !state.fired(GuardKind::Edge) && norm > 0.0 {
                 let (e, at) = comm.max_where(ne, &|i| y[i].abs().max(recon[i].abs()), Some(band));
-                let threshold = state.edge_threshold();
+                let threshold = if at_start {
+                    crate::guards::EDGE_THRESHOLD
+                } else {
+                    state.edge_threshold()
+                };
                 if e > threshold * norm {
                     let x = point(at);
                     let edge = crate::guards::edge_name(&grid, &x, local_half_width);
-                    let message = crate::guards::edge_message(t, &x, &edge, e / norm, threshold);
+                    let message = if at_start {
+                        crate::guards::edge_start_message(&x, &edge, e / norm, threshold)
+                    } else {
+                        crate::guards::edge_message(t, &x, &edge, e / norm, threshold)
+                    };
                     fired.push((
                         guards.edge,
                         GuardWarning {
@@ -1030,6 +1042,17 @@ pub fn solve_on<C: Comm, R>(
                         message,
                     },
                 ));
+            }
+        }
+        // The initial check's warning, unless the edge one already says why (its point is
+        // at a zero edge and the edge guard fired).
+        if let Some((at_edge, w)) = initial {
+            if !(at_edge
+                && fired
+                    .iter()
+                    .any(|(_, f): &(GuardAction, GuardWarning)| f.kind == GuardKind::Edge))
+            {
+                fired.insert(0, (guards.smoothness, w));
             }
         }
         for (action, w) in fired {

@@ -332,7 +332,8 @@ fn the_guards_fire_and_stay_silent_alike_with_reproducing_kernels() {
 #[test]
 fn the_initial_check_fires_at_t_0_where_the_kernel_does_not_reconstruct_the_data() {
     // Issue 44's silent cases: data that does not vanish at a zero edge (a periodic profile
-    // on a zero box, a bump on a constant background) and a kernel finer than the grid (the
+    // on a zero box, a bump on a constant background: the edge guard at t = 0) and a kernel
+    // finer than the grid (the initial check; the
     // order-8 combination, smallest scale 0.4 ε, at eps/h = 4). Each must warn at t = 0 with
     // the point and the figure, and stop with --strict; the files of problems/ stay silent
     // (tests/behaviour.rs and the directory test above).
@@ -356,19 +357,23 @@ fn the_initial_check_fires_at_t_0_where_the_kernel_does_not_reconstruct_the_data
     for (name, x0, low) in [("periodic.kpde", 0.0, 0.3), ("background.kpde", -1.0, 0.1)] {
         let out = kpde(d, &["run", name, "--out", "out", "--json"]);
         assert_eq!(out.code, 0, "{}", out.stderr);
-        let w = &warnings(&out.summary)[0];
-        assert_eq!(w["kind"], "initial", "{name}: {w}");
+        // At a zero edge the edge guard says it, before the first step and by its absolute
+        // threshold (S₀, which the edge inflates, does not scale it then); the initial
+        // check's warning for the same point is left out.
+        let ws = warnings(&out.summary);
+        assert_eq!(ws.len(), 1, "{name}: {ws:?}");
+        let w = &ws[0];
+        assert_eq!(w["kind"], "edge", "{name}: {w}");
         assert_eq!(w["t"].as_f64(), Some(0.0));
         assert!((w["x"][0].as_f64().unwrap() - x0).abs() < 0.05, "{name}: {w}");
         let s0 = out.summary["initial_reconstruction_error"].as_f64().unwrap();
         assert!(s0 > low, "{name}: S0 = {s0}");
         let m = w["message"].as_str().unwrap();
-        assert!(m.contains("does not vanish at the lower end of axis 0"), "{m}");
         assert!(
-            out.stderr.contains("warning: at t = 0 the kernel reconstructs"),
-            "{}",
-            out.stderr
+            m.contains("the initial data is") && m.contains("the lower end of axis 0"),
+            "{m}"
         );
+        assert!(out.stderr.contains("warning: the initial data is"), "{}", out.stderr);
         let strict = kpde(d, &["run", name, "--out", "out", "--strict"]);
         assert_eq!(strict.code, 3, "{}", strict.stderr);
         // kpde check computes the same figure without solving, and warns of it.
