@@ -135,7 +135,7 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
         .expect("the loader built this stencil already");
     // The kernel's finest scale a_min·ε in grid spacings: below about one the sampled
     // combination's innermost term falls between the grid points.
-    let finest = l.kernel.scales().iter().cloned().fold(f64::INFINITY, f64::min) * l.kernel.support() * l.eps / l.h;
+    let finest = l.kernel.smallest_support() * l.eps / l.h;
     put(
         "stencil",
         format!(

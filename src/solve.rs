@@ -841,8 +841,7 @@ pub fn solve_on<C: Comm, R>(
         .flatten();
     let smoothness_on = guards.smoothness != GuardAction::Off;
     // The kernel's smallest scale's support in grid spacings (for the initial check's message).
-    let finest_support =
-        disc.kernel.scales().iter().cloned().fold(f64::INFINITY, f64::min) * disc.kernel.support() * eps / h;
+    let finest_support = disc.kernel.smallest_support() * eps / h;
     // The guards read [ρ]: computed on every evaluation when one is on (an extra convolution
     // only for an f that does not read ρ, run without an exact solution and snapshots).
     if track || observer.needs_reconstruction() || edge_band.is_some() || smoothness_on {
@@ -998,7 +997,7 @@ pub fn solve_on<C: Comm, R>(
         }
         // Before the first step the edge is judged by the absolute threshold alone: S₀ would
         // scale it, and data that does not vanish at the edge inflates S₀ itself.
-        let at_start = t == 0.0 && !state.fired(GuardKind::Edge);
+        let at_start = t == 0.0;
         if let Some(band) = &edge_band {
             if !state.fired(GuardKind::Edge) && norm > 0.0 {
                 let (e, at) = comm.max_where(ne, &|i| y[i].abs().max(recon[i].abs()), Some(band));
@@ -1315,18 +1314,8 @@ fn max_abs(y: &[f64]) -> crate::scan::MaxAbs {
 /// (the figure of the guards' initial check, [`crate::guards::INITIAL_LIMIT`]): the initial
 /// data on the grid and its reconstruction by the discretisation's stencil.
 pub fn initial_reconstruction(problem: &Problem, scheme: &Discretisation) -> Result<(f64, Vec<f64>), SolveError> {
-    let h = positive("h", scheme.h)?;
-    positive("eps", scheme.eps)?;
-    let grid = problem.grid(h)?;
+    let (grid, y0) = initial_coefficients(problem, scheme)?;
     let n = grid.len();
-    let coords = grid.coordinates_axis_major();
-    let mut y0 = vec![0.0; n];
-    problem.initial.eval_block(0.0, Fields::new(&coords, n, 0, n), &mut y0);
-    let mut x = vec![0.0; grid.dim()];
-    if let Some(i) = y0.iter().position(|v| !v.is_finite()) {
-        grid.point(i, &mut x);
-        return Err(SolveError::NonFiniteInitial { x, value: y0[i] });
-    }
     let stencil = scheme.stencil()?;
     let mut engine = crate::stencil::DirectEngine::new(&grid, &stencil);
     let needs = crate::stencil::Needs {
@@ -1343,20 +1332,16 @@ pub fn initial_reconstruction(problem: &Problem, scheme: &Discretisation) -> Res
             (worst, at) = ((a - b).abs(), i);
         }
     }
+    let mut x = vec![0.0; grid.dim()];
     grid.point(at, &mut x);
     Ok((if norm > 0.0 { worst / norm } else { 0.0 }, x))
 }
 
-/// The stable-step estimate at t = 0 without solving: builds the grid and the initial
-/// coefficients, evaluates the right-hand side once and applies [`crate::stability`].
-pub fn initial_stable_step(
-    problem: &Problem,
-    scheme: &Discretisation,
-    tableau: &Tableau,
-) -> Result<crate::stability::StableStep, SolveError> {
-    let derivatives = problem.derivatives.as_ref().ok_or(SolveError::NoDerivatives)?;
+/// The grid of `scheme` and the initial coefficients ρ_i(0) = ρ₀(x_i) on it, checked finite
+/// (for the computations at t = 0 that need no solve).
+fn initial_coefficients(problem: &Problem, scheme: &Discretisation) -> Result<(Grid, Vec<f64>), SolveError> {
     let h = positive("h", scheme.h)?;
-    let eps = positive("eps", scheme.eps)?;
+    positive("eps", scheme.eps)?;
     let grid = problem.grid(h)?;
     let n = grid.len();
     let coords = grid.coordinates_axis_major();
@@ -1367,7 +1352,20 @@ pub fn initial_stable_step(
         grid.point(i, &mut x);
         return Err(SolveError::NonFiniteInitial { x, value: y0[i] });
     }
-    let stencil = Stencil::build(&scheme.kernel, h, eps, scheme.reproduce)?;
+    Ok((grid, y0))
+}
+
+/// The stable-step estimate at t = 0 without solving: builds the grid and the initial
+/// coefficients, evaluates the right-hand side once and applies [`crate::stability`].
+pub fn initial_stable_step(
+    problem: &Problem,
+    scheme: &Discretisation,
+    tableau: &Tableau,
+) -> Result<crate::stability::StableStep, SolveError> {
+    let derivatives = problem.derivatives.as_ref().ok_or(SolveError::NoDerivatives)?;
+    let (grid, y0) = initial_coefficients(problem, scheme)?;
+    let n = grid.len();
+    let stencil = scheme.stencil()?;
     let mut semi = SemiDiscrete::with_stencil(grid, stencil, problem.flux.clone(), crate::rhs::Engine::Direct);
     let mut out = vec![0.0; n];
     semi.rhs_into(0.0, &y0, &mut out);

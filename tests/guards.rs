@@ -219,9 +219,8 @@ fn the_guards_fire_and_stay_silent_alike_with_reproducing_kernels() {
     let eps = format!("4*{h}");
     for p in ["4", "6"] {
         let set = format!("kernel.reproduce={p}");
-        let quiet = kpde(
-            d,
-            &[
+        let run = |extra: &[&str]| {
+            let base = [
                 "run",
                 "drift.kpde",
                 "--eps",
@@ -231,8 +230,10 @@ fn the_guards_fire_and_stay_silent_alike_with_reproducing_kernels() {
                 "--out",
                 "out",
                 "--json",
-            ],
-        );
+            ];
+            kpde(d, &[&base[..], extra].concat())
+        };
+        let quiet = run(&[]);
         assert_eq!(quiet.code, 0, "{}", quiet.stderr);
         assert_eq!(quiet.summary["kernel"]["reproduce"].as_u64(), Some(p.parse().unwrap()));
         assert!(
@@ -240,22 +241,7 @@ fn the_guards_fire_and_stay_silent_alike_with_reproducing_kernels() {
             "P {p}: {:?}",
             quiet.summary["warnings"]
         );
-        let out = kpde(
-            d,
-            &[
-                "run",
-                "drift.kpde",
-                "--eps",
-                &eps,
-                "--set",
-                &set,
-                "--t-end",
-                "4",
-                "--out",
-                "out",
-                "--json",
-            ],
-        );
+        let out = run(&["--t-end", "4"]);
         let w = &warnings(&out.summary)[0];
         assert_eq!(w["kind"], "edge", "P {p}");
         let t = w["t"].as_f64().unwrap();

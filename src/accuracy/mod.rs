@@ -173,7 +173,13 @@ pub fn model_reproducing_order(p: usize) -> f64 {
 /// The path factor of a reproducing run's companions, (λh, λε): 2 when the two companions
 /// at λ and 2λ cost at most 15 % of the run (λ^{−(n+1)} each), else 4 (1-D).
 pub fn reproducing_path_lambda(dim: usize) -> f64 {
-    let share = |l: f64| l.powf(-(dim as f64 + 1.0)) * (1.0 + 2f64.powf(-(dim as f64 + 1.0)));
+    cheap_path_factor(dim as f64 + 1.0)
+}
+
+/// 2 when companions at 2 and 4 that cost λ^{−`exponent`} of the run each cost at most
+/// 15 % of it together, else 4.
+fn cheap_path_factor(exponent: f64) -> f64 {
+    let share = |l: f64| l.powf(-exponent) * (1.0 + 2f64.powf(-exponent));
     if share(2.0) <= 0.15 {
         2.0
     } else {
@@ -184,12 +190,7 @@ pub fn reproducing_path_lambda(dim: usize) -> f64 {
 /// The path factor for a run in `dim` dimensions: 2, or 4 when the companions at 2 would
 /// cost more than 15 % of the run (1-D).
 pub fn path_lambda(dim: usize) -> f64 {
-    let share = |l: f64| l.powf(-(3.0 * dim as f64 + 1.0) / 2.0) * (1.0 + 2f64.powf(-(3.0 * dim as f64 + 1.0) / 2.0));
-    if share(2.0) <= 0.15 {
-        2.0
-    } else {
-        4.0
-    }
+    cheap_path_factor((3.0 * dim as f64 + 1.0) / 2.0)
 }
 
 /// Keeps \[ρ\] of the final step.

@@ -102,11 +102,8 @@ pub fn plan_reproducing(req: &PlanRequest, p: usize, ratio: f64) -> Result<Plan,
     }
     let mut solved: Vec<Solved> = Vec::new();
     let mut pilot_seconds = 0.0;
-    let mut next = if req.problem.exact.is_some() {
-        vec![s, s - 1]
-    } else {
-        vec![s, s - 1, s - 2]
-    };
+    let exact = prob.exact.is_some();
+    let mut next = if exact { vec![s, s - 1] } else { vec![s, s - 1, s - 2] };
     loop {
         for lvl in next.drain(..) {
             let h = h0 * 2f64.powi(lvl);
@@ -120,7 +117,6 @@ pub fn plan_reproducing(req: &PlanRequest, p: usize, ratio: f64) -> Result<Plan,
             pilot_seconds += t.elapsed().as_secs_f64();
         }
         let n = solved.len();
-        let exact = prob.exact.is_some();
         let needed = if exact { 2 } else { 3 };
         if n < needed {
             return Err(PlanError::NoPilots(format!(
@@ -132,11 +128,12 @@ pub fn plan_reproducing(req: &PlanRequest, p: usize, ratio: f64) -> Result<Plan,
         // C from the finest pilot's exact error, or from the finest two levels' difference;
         // the observed order from the last two errors, or from the last two differences.
         let diff = |a: &Solved, b: &Solved| max_difference(&b.grid, &b.recon, &a.grid, &a.recon);
-        let observed = if exact {
-            (c.pilot.error / f.pilot.error).ln() / (hc / hf).ln()
+        // Without an exact solution: the differences of the last three levels (d2 the finest).
+        let (observed, d2) = if exact {
+            ((c.pilot.error / f.pilot.error).ln() / (hc / hf).ln(), f64::NAN)
         } else {
             match (diff(&solved[n - 3], c), diff(c, f)) {
-                (Some(d1), Some(d2)) => (d1 / d2).ln() / (hc / hf).ln(),
+                (Some(d1), Some(d2)) => ((d1 / d2).ln() / (hc / hf).ln(), d2),
                 _ => {
                     return Err(PlanError::NoPilots(format!(
                         "the reproducing pilots at h = {hc} and {hf} do not share grid points"
@@ -155,7 +152,7 @@ pub fn plan_reproducing(req: &PlanRequest, p: usize, ratio: f64) -> Result<Plan,
         let big_c = if exact {
             f.pilot.error / hf.powf(qf)
         } else {
-            diff(c, f).unwrap_or(f64::NAN) / (hc.powf(qf) - hf.powf(qf))
+            d2 / (hc.powf(qf) - hf.powf(qf))
         };
         if !(big_c.is_finite() && big_c > 0.0) {
             return Err(PlanError::NoPilots(format!(
@@ -197,14 +194,13 @@ pub fn plan_reproducing(req: &PlanRequest, p: usize, ratio: f64) -> Result<Plan,
                 next.push(finest - 1);
                 continue;
             }
-            if observed >= 0.5 * q {
-                // Slower than the model, but converging: plan with the observed order.
-            } else {
-                // Not in the model's range (a kink, a solution leaving the box, too coarse a
-                // grid): no plan from it rather than a wrong one.
+            // Slower than the model but converging: plan with the observed order. Not even
+            // half of it (a kink, a solution leaving the box, too coarse a grid): no plan from
+            // these pilots rather than a wrong one.
+            if observed.is_nan() || observed < 0.5 * q {
                 return Err(PlanError::NoPilots(format!(
-                "the reproducing pilots (P = {p}, eps/h = {ratio}) converge at order {observed:.2} between h = {hc:.4e} \
-                 and {hf:.4e}, not at the model's {q}"
+                    "the reproducing pilots (P = {p}, eps/h = {ratio}) converge at order {observed:.2} between h = \
+                     {hc:.4e} and {hf:.4e}, not at the model's {q}"
                 )));
             }
         }

@@ -304,6 +304,11 @@ impl Kernel {
     pub fn support(&self) -> f64 {
         self.support
     }
+    /// Support radius of the combination's innermost term, φ(r / a_min) (for ε = 1): the
+    /// finest scale the grid must sample.
+    pub fn smallest_support(&self) -> f64 {
+        self.scales.iter().cloned().fold(f64::INFINITY, f64::min) * self.base.support()
+    }
     /// Smoothness of the base (the combination keeps it).
     pub fn smoothness(&self) -> Option<usize> {
         self.base.smoothness()
