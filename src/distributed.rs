@@ -440,6 +440,9 @@ impl Comm for Decomposed {
     fn owned_len(&self, _local: &Grid) -> usize {
         self.owned.len()
     }
+    fn owned_points(&self) -> Option<&[bool]> {
+        Some(&self.is_owned)
+    }
     fn owned<'a>(&self, local: &'a [f64]) -> Cow<'a, [f64]> {
         Cow::Owned(self.pick(local))
     }

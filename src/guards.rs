@@ -1,6 +1,7 @@
 //! Validity guards: a run says when its answer stops meaning what the method promises.
 //!
-//! Two assumptions of the scheme can fail silently during a run, and each has a guard:
+//! Two assumptions of the scheme can fail silently during a run; the first has a guard, the
+//! second two:
 //!
 //! - **Edge** (zero axes only). The convolution takes the state as zero beyond the ends of a
 //!   zero axis: the method lives on Rⁿ and the box is expected to hold the whole support. The
@@ -24,10 +25,26 @@
 //!   is not mistaken for a shock, and a floor, so that a growth from rounding level is not
 //!   either.
 //!
-//! A third check runs once, before the first step: the **initial** check fires when S₀
+//! - **Kink** (on ∇\[ρ\]). The smoothness indicator sees a kink of a Hamilton–Jacobi solution
+//!   only as ε·|jump of ∇ρ|, late or never (Osher and Shu's test at h = 2⁻¹¹, ε = 2⁻⁶: not
+//!   by 3 t*). The kink indicator watches what comes before the jump instead: for
+//!   ∂t ρ + H(∇ρ) = 0 the gradient p is constant along a characteristic and the Hessian A obeys
+//!   the Riccati equation dA/dt = −A H''(p) A, so A(t) = A₀ (I + t H''(p) A₀)⁻¹ grows as
+//!   1/(1 − t/t*) on the characteristic that kinks first and is infinite at the kink time t*.
+//!   The indicator is the largest Frobenius norm of the reconstruction's Hessian (central
+//!   differences of ∇\[ρ\], which every step computes), and it fires when that has grown
+//!   [`KINK_GROWTH`]-fold since t = 0 (0.9 t* for H'' constant along the path): before the
+//!   jump, without a threshold in units of the data, for any kernel. Past the kink the
+//!   reconstruction smooths the jump over ε and the growth stays 50–100-fold, so a run that
+//!   starts past a kink is not mistaken for a smooth one either. A conservation law steepens
+//!   faster (ρ_xx grows as (1 − t/t*)⁻³ towards a Burgers shock) and fires earlier, at 0.7 t*
+//!   on examples/burgers_shock.kpde. Constant-coefficient and rotating transport keep the
+//!   Hessian's norm, and the files in `problems/` grow it at most 6.5-fold.
+//!
+//! A fourth check runs once, before the first step: the **initial** check fires when S₀
 //! itself, the reconstruction error of the initial data, exceeds [`INITIAL_LIMIT`] (a kernel
 //! finer than the grid, data that does not vanish at a zero edge, ε too large for the
-//! data). It follows the smoothness guard's setting.
+//! data). It follows the smoothness guard's setting, as the kink indicator does.
 //!
 //! Both are checked every [`Guards::every`] steps (more often in a short run: at least
 //! [`MIN_CHECKS`] times) and at t_end, on quantities the time loop
@@ -102,6 +119,8 @@ pub enum GuardKind {
     Smoothness,
     /// The kernel does not reconstruct the initial data (checked once, at t = 0).
     Initial,
+    /// The gradient is steepening towards a kink (a jump of ∇ρ) or a shock.
+    Kink,
 }
 
 impl GuardKind {
@@ -111,6 +130,7 @@ impl GuardKind {
             GuardKind::Edge => "edge",
             GuardKind::Smoothness => "smoothness",
             GuardKind::Initial => "initial",
+            GuardKind::Kink => "kink",
         }
     }
 }
@@ -282,6 +302,11 @@ pub fn near_zero_edge(global: &Grid, x: &[f64], half_width: usize) -> Option<Str
 pub struct GuardState {
     /// The smoothness indicator at t = 0 (bits), once known.
     pub s0: Option<u64>,
+    /// The kink indicator's reference, [`kink_reference`] at t = 0 (bits), once known
+    /// (absent in checkpoints written before the indicator existed: it is then taken at the
+    /// first check after the resume).
+    #[serde(default)]
+    pub kink0: Option<u64>,
     /// What fired so far.
     pub warnings: Vec<GuardWarning>,
 }
@@ -295,6 +320,10 @@ impl GuardState {
     pub fn s0_value(&self) -> f64 {
         self.s0.map_or(0.0, f64::from_bits)
     }
+    /// The kink indicator's reference (None until it is known).
+    pub fn kink_reference(&self) -> Option<f64> {
+        self.kink0.map(f64::from_bits)
+    }
     /// The smoothness threshold: max([`SMOOTHNESS_FLOOR`], [`SMOOTHNESS_GROWTH`] · S₀).
     pub fn smoothness_threshold(&self) -> f64 {
         (SMOOTHNESS_GROWTH * self.s0_value()).max(SMOOTHNESS_FLOOR)
@@ -303,6 +332,44 @@ impl GuardState {
     pub fn edge_threshold(&self) -> f64 {
         (EDGE_OVER_S0 * self.s0_value()).max(EDGE_THRESHOLD)
     }
+}
+
+/// The kink indicator fires when the Hessian of the reconstruction, max_i ‖∇∇\[ρ\]_i‖,
+/// exceeds this multiple of its reference at t = 0 (see [`kink_reference`] and the module
+/// documentation): for ∂t ρ + H(∇ρ) = 0 the Hessian along the characteristic that kinks
+/// first grows as 1/(1 − t/t*), so 10-fold growth is reached at 0.9 t*. Measured
+/// (2026-12-24): on the files in `problems/` at their defaults the growth stays below 6.5
+/// (burgers_b 6.46 and burgers_periodic_1d 5.33, Burgers runs at 0.6–0.7 of their breaking
+/// times, where ρ_xx grows as (1 − t/t*)⁻³; every Hamilton–Jacobi, eikonal and transport
+/// file 1.5 and below); on Osher and Shu's problem (problems/hj_osher_shu_1d.kpde) it is 2.0
+/// at 0.5 t* and passes 10 at 0.93 t* (h = 2⁻⁹, ε = 2⁻⁵) and 0.91 t* (h = 2⁻¹¹, ε = 2⁻⁶), at the
+/// first check after 0.9 t*; past the kink it saturates near 50 and 100 there (a jump smoothed
+/// over ε).
+pub const KINK_GROWTH: f64 = 10.0;
+/// The reference is at least this fraction of max|∇\[ρ\]|/ε at t = 0, so that data with
+/// (nearly) no curvature (linear or constant pieces) does not turn rounding into growth. A
+/// jump of ∇ρ of size J smoothed over ε has a Hessian of about J/ε; at the floor, growth
+/// beyond [`KINK_GROWTH`] means a jump of a tenth of max|∇ρ₀| at the least. Osher and Shu's
+/// data sits above it (max|∇∇ρ₀| = π² against 0.01·π/ε ≤ 2.0 on the grids above).
+pub const KINK_FLOOR: f64 = 1e-2;
+
+/// The kink indicator's reference from the Hessian's maximum `a0` and the gradient's `g0` at
+/// t = 0: max(a0, [`KINK_FLOOR`] · g0 / ε). Zero when the initial data is constant (the
+/// indicator then stays off).
+pub fn kink_reference(a0: f64, g0: f64, eps: f64) -> f64 {
+    a0.max(KINK_FLOOR * g0 / eps)
+}
+
+/// The kink indicator's message.
+pub fn kink_message(t: f64, x: &[f64], a: f64, reference: f64) -> String {
+    format!(
+        "the gradient is steepening towards a kink at t = {t:.6} near x = {x:?}: the Hessian of the \
+         reconstruction, max‖∇∇[ρ]‖ = {a:.3e}, grew {:.1}-fold from {reference:.3e} at t = 0 (limit {KINK_GROWTH}×). \
+         For a Hamilton–Jacobi equation it grows as 1/(1 − t/t*) towards the time t* where ∇ρ jumps (for a \
+         conservation law such as Burgers, faster, towards a shock); past that time the scheme's output is not \
+         the viscosity (or entropy) solution, so later values are not to be trusted",
+        a / reference
+    )
 }
 
 /// The edge guard's message.
@@ -333,4 +400,109 @@ pub fn smoothness_message(t: f64, x: &[f64], s: f64, s0: f64, threshold: f64) ->
          kink is forming or the solution is no longer resolved at this eps; the scheme's error bound assumes a \
          smooth solution, so later values are not to be trusted"
     )
+}
+
+/// The gradient's steepness at local point `i`: the Frobenius norm of the Jacobian of ∇\[ρ\]
+/// (the Hessian of the reconstruction), (Σ_{c, d} ((g_c(i + e_d) − g_c(i − e_d)) / 2h)²)^½ over
+/// the gradient components c in `components` (`grad` is axis-major, `local.len()` values per
+/// component) and every axis d. The norm does not change when the solution rotates. A
+/// difference whose neighbour lies beyond the local grid (a zero axis' end, a block's edge)
+/// or outside `usable` is left out.
+pub fn steepness_at(local: &Grid, grad: &[f64], components: &[usize], usable: Option<&[bool]>, i: usize) -> f64 {
+    let n = local.len();
+    let dim = local.dim();
+    let mut ix = [0usize; MAX_DIM];
+    local.unflatten(i, &mut ix[..dim]);
+    let mut sum = 0.0f64;
+    for d in 0..dim {
+        let len = local.shape()[d];
+        let stride = local.strides()[d];
+        let (lo, hi) = match (ix[d], local.periodic(d)) {
+            (_, _) if len < 3 => continue,
+            (0, false) => continue,
+            (k, false) if k + 1 == len => continue,
+            (0, true) => (i + (len - 1) * stride, i + stride),
+            (k, true) if k + 1 == len => (i - stride, i - (len - 1) * stride),
+            _ => (i - stride, i + stride),
+        };
+        if usable.is_some_and(|u| !u[lo] || !u[hi]) {
+            continue;
+        }
+        for &c in components {
+            let g = &grad[c * n..(c + 1) * n];
+            let diff = g[hi] - g[lo];
+            sum += diff * diff;
+        }
+    }
+    sum.sqrt() / (2.0 * local.h())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steepness_is_the_frobenius_norm_of_the_hessian() {
+        // ρ = a x² + b x y + c y²: ∇ρ = (2a x + b y, b x + 2c y) is linear, so central
+        // differences are exact and the Hessian's norm is ((2a)² + 2b² + (2c)²)^½ everywhere.
+        let (a, b, c) = (0.7, -1.3, 0.4);
+        let g = Grid::new(&[-1.0, -1.0], &[1.0, 1.0], 0.125).unwrap();
+        let n = g.len();
+        let mut grad = vec![0.0; 2 * n];
+        let mut p = [0.0; 2];
+        for i in 0..n {
+            g.point(i, &mut p);
+            grad[i] = 2.0 * a * p[0] + b * p[1];
+            grad[n + i] = b * p[0] + 2.0 * c * p[1];
+        }
+        let want = ((2.0 * a) * (2.0 * a) + 2.0 * b * b + (2.0 * c) * (2.0 * c)).sqrt();
+        let centre = n / 2; // the origin (17 × 17 points)
+        approx::assert_relative_eq!(
+            steepness_at(&g, &grad, &[0, 1], None, centre),
+            want,
+            max_relative = 1e-12
+        );
+        // One component: its row of the Hessian.
+        let row = ((2.0 * a) * (2.0 * a) + b * b).sqrt();
+        approx::assert_relative_eq!(steepness_at(&g, &grad, &[0], None, centre), row, max_relative = 1e-12);
+        // A corner of a zero box has no neighbours beyond the edge: nothing is differenced.
+        assert_eq!(steepness_at(&g, &grad, &[0, 1], None, 0), 0.0);
+        // Points outside `usable` are not read.
+        let mut usable = vec![true; n];
+        usable[centre + 1] = false;
+        let without_y = ((2.0 * a) * (2.0 * a) + b * b).sqrt();
+        approx::assert_relative_eq!(
+            steepness_at(&g, &grad, &[0, 1], Some(&usable), centre),
+            without_y,
+            max_relative = 1e-12
+        );
+    }
+
+    #[test]
+    fn steepness_wraps_around_a_periodic_axis() {
+        // g = sin 2πx on [0, 1): the difference across the wrap at x = 0 is that of the
+        // periodic function, (sin 2πh − sin(−2πh)) / 2h.
+        let h = 1.0 / 64.0;
+        let g = Grid::with_boundary(&[0.0], &[1.0], h, &[Boundary::Periodic]).unwrap();
+        let grad: Vec<f64> = (0..g.len())
+            .map(|i| (2.0 * std::f64::consts::PI * g.coord(0, i)).sin())
+            .collect();
+        let want = (2.0 * std::f64::consts::PI * h).sin() / h;
+        approx::assert_relative_eq!(steepness_at(&g, &grad, &[0], None, 0), want, max_relative = 1e-12);
+        let last = g.len() - 1;
+        approx::assert_relative_eq!(
+            steepness_at(&g, &grad, &[0], None, last),
+            steepness_at(&g, &grad, &[0], None, 1),
+            max_relative = 1e-9
+        );
+    }
+
+    #[test]
+    fn the_kink_reference_has_a_floor_for_data_without_curvature() {
+        assert_eq!(kink_reference(9.87, 3.14, 1.0 / 32.0), 9.87);
+        // Linear data: no curvature; the floor is a tenth of the Hessian a jump of max|∇ρ₀|
+        // smoothed over ε would have, divided by the growth limit.
+        approx::assert_relative_eq!(kink_reference(0.0, 2.0, 0.25), KINK_FLOOR * 8.0);
+        assert_eq!(kink_reference(0.0, 0.0, 0.25), 0.0);
+    }
 }

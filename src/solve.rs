@@ -310,7 +310,7 @@ pub enum SolveError {
         last: Box<LastState>,
     },
     /// A guard set to stop fired.
-    #[error("{warning} (the guard is set to stop: [checks] {} = \"stop\" or --strict)", match warning.kind { GuardKind::Edge => "edge", GuardKind::Smoothness | GuardKind::Initial => "smoothness" })]
+    #[error("{warning} (the guard is set to stop: [checks] {} = \"stop\" or --strict)", match warning.kind { GuardKind::Edge => "edge", GuardKind::Smoothness | GuardKind::Initial | GuardKind::Kink => "smoothness" })]
     Guard {
         /// What fired.
         warning: GuardWarning,
@@ -487,6 +487,10 @@ pub trait Comm {
     fn check(&self, options: &SolveOptions) -> Result<(), SolveError>;
     /// Points this process owns.
     fn owned_len(&self, local: &Grid) -> usize;
+    /// Which local points this process owns (None: all of them).
+    fn owned_points(&self) -> Option<&[bool]> {
+        None
+    }
     /// The owned values of a local array (in the owned points' order).
     fn owned<'a>(&self, local: &'a [f64]) -> Cow<'a, [f64]>;
     /// A local array holding `owned` at the owned points (zeros elsewhere).
@@ -847,6 +851,7 @@ pub fn solve_on<C: Comm, R>(
     if track || observer.needs_reconstruction() || edge_band.is_some() || smoothness_on {
         semi.require_values();
     }
+    let sys_needs_grad = semi.needs().grad.clone();
     let mut exact_buf = vec![0.0; if track { ne } else { 0 }];
     let resume = options.resume.as_deref();
     if let Some(c) = resume {
@@ -959,15 +964,52 @@ pub fn solve_on<C: Comm, R>(
     let mut reference = comm.max_abs(integ.state()).0;
     // The guards' checks: the smoothness indicator S = max|ρ_i − [ρ]_i| / max|ρ| and the
     // largest |ρ|, |[ρ]| in the edge band, against max|ρ|. Fires each guard at most once.
+    // The gradient components the kink indicator differentiates: those f reads (the others
+    // are not computed).
+    let kink_components: Vec<usize> = (0..sys_needs_grad.len()).filter(|&c| sys_needs_grad[c]).collect();
     let check_guards = |t: f64,
                         y: &[f64],
                         recon: &[f64],
+                        grad: &[f64],
                         norm: f64,
                         state: &mut GuardState,
                         observer: &mut dyn Observer|
      -> Result<(), SolveError> {
         let mut fired = Vec::new();
         let mut initial: Option<(bool, GuardWarning)> = None;
+        // The kink indicator: the growth of the reconstruction's Hessian since t = 0.
+        if smoothness_on && !kink_components.is_empty() && !state.fired(GuardKind::Kink) {
+            let usable = comm.owned_points();
+            let steepness = |i: usize| crate::guards::steepness_at(&local, grad, &kink_components, usable, i);
+            if state.kink0.is_none() {
+                let (a0, _) = comm.max_where(ne, &steepness, None);
+                let (g0, _) = comm.max_where(
+                    ne,
+                    &|i| {
+                        kink_components
+                            .iter()
+                            .map(|&c| grad[c * ne + i].abs())
+                            .fold(0.0, f64::max)
+                    },
+                    None,
+                );
+                state.kink0 = Some(crate::guards::kink_reference(a0, g0, eps).to_bits());
+            } else if let Some(reference) = state.kink_reference().filter(|&r| r > 0.0) {
+                let (a, at) = comm.max_where(ne, &steepness, None);
+                if a > crate::guards::KINK_GROWTH * reference {
+                    let x = point(at);
+                    fired.push((
+                        guards.smoothness,
+                        GuardWarning {
+                            kind: GuardKind::Kink,
+                            t,
+                            message: crate::guards::kink_message(t, &x, a, reference),
+                            x,
+                        },
+                    ));
+                }
+            }
+        }
         // S (needed at t = 0 for S₀, which scales both thresholds, and later while the
         // smoothness guard is armed).
         let smooth_armed = smoothness_on && !state.fired(GuardKind::Smoothness);
@@ -1075,6 +1117,7 @@ pub fn solve_on<C: Comm, R>(
             0.0,
             integ.state(),
             sys.semi().reconstruction(),
+            sys.semi().gradient(),
             reference,
             &mut guard_state,
             observer,
@@ -1220,7 +1263,15 @@ pub fn solve_on<C: Comm, R>(
             observer.step(t, steps, dt, None);
         }
         if (edge_band.is_some() || smoothness_on) && (steps % check_every == 0 || last_step) {
-            check_guards(t, y, sys.semi().reconstruction(), norm, &mut guard_state, observer)?;
+            check_guards(
+                t,
+                y,
+                sys.semi().reconstruction(),
+                sys.semi().gradient(),
+                norm,
+                &mut guard_state,
+                observer,
+            )?;
         }
         if observer.wants_snapshot(t, last_step) {
             let exact_now = errors_now.then(|| comm.owned(&exact_buf));

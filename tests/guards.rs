@@ -103,18 +103,87 @@ fn a_burgers_shock_fires_the_smoothness_guard_near_the_breaking_time() {
             "{}",
             out.stderr
         );
+        // The kink indicator sees the gradient steepen first (ρ_xx grows as (1 − t/t*)⁻³
+        // towards a Burgers shock): also inside the window.
+        let k = ws.iter().find(|w| w["kind"] == "kink").expect("a kink warning");
+        let tk = k["t"].as_f64().unwrap();
+        println!("  the kink indicator at t = {tk} = {:.2} t*", tk / t_star);
+        assert!((0.7 * t_star..t).contains(&tk), "t = {tk}, t* = {t_star}");
+        // --strict stops at the first warning.
         let strict = kpde(
             d,
             &["run", "shock.kpde", "--h", h, "--eps", eps, "--out", "out", "--strict"],
         );
         assert_eq!(strict.code, 3, "{}", strict.stderr);
         assert_eq!(strict.summary["status"], "failed");
-        assert_eq!(warnings(&strict.summary).last().unwrap()["kind"], "smoothness");
+        assert_eq!(warnings(&strict.summary).last().unwrap()["kind"], "kink");
+        assert_eq!(strict.summary["last_finite_t"].as_f64(), Some(tk));
     }
     // Stopped well before the shock (t_end = 0.5 t*), the same problem is silent.
     let early = kpde(d, &["run", "shock.kpde", "--t-end", "0.145", "--out", "out", "--json"]);
     assert_eq!(early.code, 0);
     assert!(warnings(&early.summary).is_empty(), "{:?}", early.summary["warnings"]);
+}
+
+#[test]
+fn the_kink_indicator_fires_near_the_kink_of_osher_and_shus_problem_and_not_at_half_its_time() {
+    // ∂tφ + ½(φ_x + 1)² = 0, φ₀ = −cos πx on the circle [−1, 1): u = φ_x obeys
+    // u_t + (u + 1)u_x = 0 with u₀ = π sin πx, so the characteristics first meet (∇φ jumps)
+    // at t* = 1/max(−u₀′) = 1/π². problems/hj_osher_shu_1d.kpde stops at t*/2 (and checks
+    // its error against the solution by characteristics); the example runs to 2 t*.
+    let t_star = 1.0 / std::f64::consts::PI.powi(2);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let before = root.join("problems/hj_osher_shu_1d.kpde");
+    let past = root.join("examples/hj_osher_shu_kink.kpde");
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cases: &[(&str, &str, &[&str])] = &[
+        ("2^-9", "2^-5", &[]),
+        ("2^-11", "2^-6", &[]),
+        // A reproducing kernel (P = 6 at eps/h = 4), whose smoothness guard does not fire
+        // past this kink at all.
+        ("2^-9", "2^-7", &["--set", "kernel.reproduce=6"]),
+    ];
+    for &(h, eps, extra) in cases {
+        let grid = [&["--h", h, "--eps", eps, "--out", "out", "--json"][..], extra].concat();
+        let quiet = kpde(d, &[&["run", before.to_str().unwrap()][..], &grid].concat());
+        assert_eq!(quiet.code, 0, "{}", quiet.stderr);
+        assert!(
+            warnings(&quiet.summary).is_empty(),
+            "{h} {eps}: {:?}",
+            quiet.summary["warnings"]
+        );
+        // The exact solution holds before the kink: the run is accurate there.
+        let err = quiet.summary["linf_error_final"].as_f64().unwrap();
+        assert!(err < 1e-4, "{h} {eps}: linf_error_final {err}");
+        let out = kpde(d, &[&["run", past.to_str().unwrap()][..], &grid].concat());
+        assert_eq!(out.code, 0, "{}", out.stderr);
+        let w = warnings(&out.summary)
+            .iter()
+            .find(|w| w["kind"] == "kink")
+            .unwrap_or_else(|| panic!("{h} {eps}: no kink warning: {:?}", out.summary["warnings"]));
+        let t = w["t"].as_f64().unwrap();
+        println!(
+            "h = {h}, eps = {eps} {extra:?}: the kink indicator fired at t = {t:.6} = {:.3} t*",
+            t / t_star
+        );
+        assert!((0.7 * t_star..=1.5 * t_star).contains(&t), "t = {t}, t* = {t_star}");
+        // It is the first warning, and it names the time and the growth.
+        assert_eq!(warnings(&out.summary)[0]["kind"], "kink");
+        assert!(
+            out.stderr
+                .contains("warning: the gradient is steepening towards a kink"),
+            "{}",
+            out.stderr
+        );
+        assert!(out.stderr.contains(&format!("t = {t:.6}")), "{}", out.stderr);
+        let x = w["x"][0].as_f64().unwrap();
+        // Near ξ = ±1 carried by the speed 1 + u ≈ 1: x ≈ −1 + t on the circle.
+        assert!((x - (-1.0 + t)).abs() < 0.1, "x = {x}");
+    }
+    let strict = kpde(d, &["run", past.to_str().unwrap(), "--out", "out", "--strict"]);
+    assert_eq!(strict.code, 3, "{}", strict.stderr);
+    assert_eq!(warnings(&strict.summary)[0]["kind"], "kink");
 }
 
 #[test]
