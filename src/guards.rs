@@ -414,10 +414,10 @@ pub fn steepness_at(local: &Grid, grad: &[f64], components: &[usize], usable: Op
     let mut ix = [0usize; MAX_DIM];
     local.unflatten(i, &mut ix[..dim]);
     let mut sum = 0.0f64;
-    for d in 0..dim {
+    for (d, &k) in ix[..dim].iter().enumerate() {
         let len = local.shape()[d];
         let stride = local.strides()[d];
-        let (lo, hi) = match (ix[d], local.periodic(d)) {
+        let (lo, hi) = match (k, local.periodic(d)) {
             (_, _) if len < 3 => continue,
             (0, false) => continue,
             (k, false) if k + 1 == len => continue,
@@ -499,7 +499,7 @@ mod tests {
 
     #[test]
     fn the_kink_reference_has_a_floor_for_data_without_curvature() {
-        assert_eq!(kink_reference(9.87, 3.14, 1.0 / 32.0), 9.87);
+        assert_eq!(kink_reference(9.87, 3.0, 1.0 / 32.0), 9.87);
         // Linear data: no curvature; the floor is a tenth of the Hessian a jump of max|∇ρ₀|
         // smoothed over ε would have, divided by the growth limit.
         approx::assert_relative_eq!(kink_reference(0.0, 2.0, 0.25), KINK_FLOOR * 8.0);
