@@ -149,7 +149,9 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
     if let Some(c) = stencil.correction() {
         put("reproduce", c.to_string());
     }
-    put("f", format!("{}", l.flux.expr));
+    // Continuation lines of a let-style expression line up under the text.
+    let indent = " ".repeat(14);
+    put("f", l.flux.expr.shared_display(&indent));
     put(
         "compiled f",
         format!(
@@ -252,15 +254,18 @@ pub fn check(run: &crate::run::Run, engine_name: &str) -> Result<CheckReport, Ru
             cal.direct_over_fft
         ),
     );
-    put("df/drho", format!("{}", l.flux.d_rho));
+    put("df/drho", l.flux.d_rho.shared_display(&indent));
     for d in 0..dim {
-        put(&format!("df/d{}", grad_name(d, dim)), format!("{}", l.flux.d_grad[d]));
+        put(
+            &format!("df/d{}", grad_name(d, dim)),
+            l.flux.d_grad[d].shared_display(&indent),
+        );
     }
-    put("initial", format!("{}", l.initial_expr));
+    put("initial", l.initial_expr.shared_display(&indent));
     put(
         "exact",
         match &l.exact_expr {
-            Some(e) => format!("{e}"),
+            Some(e) => e.shared_display(&indent),
             None => "(not given: no error report)".into(),
         },
     );

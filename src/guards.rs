@@ -36,10 +36,14 @@
 //!   [`KINK_GROWTH`]-fold since t = 0 (0.9 t* for H'' constant along the path): before the
 //!   jump, without a threshold in units of the data, for any kernel. Past the kink the
 //!   reconstruction smooths the jump over ε and the growth stays 50–100-fold, so a run that
-//!   starts past a kink is not mistaken for a smooth one either. A conservation law steepens
-//!   faster (ρ_xx grows as (1 − t/t*)⁻³ towards a Burgers shock) and fires earlier, at 0.7 t*
-//!   on examples/burgers_shock.kpde. Constant-coefficient and rotating transport keep the
-//!   Hessian's norm, and the files in `problems/` grow it at most 6.5-fold.
+//!   starts past a kink is not mistaken for a smooth one either. The indicator runs only
+//!   where that Riccati term exists: when f's derivatives are known and ∂f/∂(∇ρ) reads ∇ρ.
+//!   An f affine in ∇ρ (transport; Burgers as ρ ρ_x) creates no kink through the gradient:
+//!   its steepening is a shock of ρ, the smoothness guard's (and ρ_xx grows there as
+//!   (1 − t/t*)⁻³, tenfold by 0.54 t*, which would make a growth test fire on smooth Burgers
+//!   runs such as the paper's benchmark at h = 2⁻¹¹, ε = 2⁻⁸). On the files in `problems/`
+//!   with an f curved in ∇ρ the growth stays at 1.5 and below, and constant-coefficient and
+//!   rotating transport would keep the Hessian's norm in any case.
 //!
 //! A fourth check runs once, before the first step: the **initial** check fires when S₀
 //! itself, the reconstruction error of the initial data, exceeds [`INITIAL_LIMIT`] (a kernel
@@ -338,13 +342,13 @@ impl GuardState {
 /// exceeds this multiple of its reference at t = 0 (see [`kink_reference`] and the module
 /// documentation): for ∂t ρ + H(∇ρ) = 0 the Hessian along the characteristic that kinks
 /// first grows as 1/(1 − t/t*), so 10-fold growth is reached at 0.9 t*. Measured
-/// (2026-12-24): on the files in `problems/` at their defaults the growth stays below 6.5
-/// (burgers_b 6.46 and burgers_periodic_1d 5.33, Burgers runs at 0.6–0.7 of their breaking
-/// times, where ρ_xx grows as (1 − t/t*)⁻³; every Hamilton–Jacobi, eikonal and transport
-/// file 1.5 and below); on Osher and Shu's problem (problems/hj_osher_shu_1d.kpde) it is 2.0
-/// at 0.5 t* and passes 10 at 0.93 t* (h = 2⁻⁹, ε = 2⁻⁵) and 0.91 t* (h = 2⁻¹¹, ε = 2⁻⁶), at the
-/// first check after 0.9 t*; past the kink it saturates near 50 and 100 there (a jump smoothed
-/// over ε).
+/// (2026-12-24): on the files in `problems/` whose f is curved in ∇ρ, at their defaults, the
+/// growth stays at 1.5 and below (hamilton_jacobi_2d; eikonal, Lyapunov ≤ 1.2); on Osher and
+/// Shu's problem (problems/hj_osher_shu_1d.kpde) it is 2.0 at 0.5 t* and passes 10 at 0.93 t*
+/// (h = 2⁻⁹, ε = 2⁻⁵) and 0.91 t* (h = 2⁻¹¹, ε = 2⁻⁶), at the first check after 0.9 t*; past
+/// the kink it saturates near 50 and 100 there (a jump smoothed over ε). (The Burgers files,
+/// where the indicator is off, would reach 6.5 at their defaults and 10 on the paper's
+/// benchmark at h = 2⁻¹¹.)
 pub const KINK_GROWTH: f64 = 10.0;
 /// The reference is at least this fraction of max|∇\[ρ\]|/ε at t = 0, so that data with
 /// (nearly) no curvature (linear or constant pieces) does not turn rounding into growth. A

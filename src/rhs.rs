@@ -123,6 +123,15 @@ pub trait FluxDerivatives: Send + Sync {
     fn reads_only_x(&self) -> bool {
         false
     }
+    /// Whether ∂f/∂(∇ρ) provably does not read ∇ρ: f is affine in ∇ρ for fixed t, x and ρ
+    /// (transport, Burgers written as ρ ρ_x). Such an f has no Riccati term, so a kink of ρ is
+    /// not created through the gradient (a shock of ρ itself is the smoothness guard's),
+    /// and the kink indicator stays off ([`crate::guards`]; it is also off for a problem
+    /// without derivatives). The default, false, claims nothing: a closure's derivatives
+    /// ([`PointDerivatives`]) leave the indicator on.
+    fn affine_in_gradient(&self) -> bool {
+        false
+    }
 }
 
 /// The derivatives of a flux given point by point as a Rust closure

@@ -966,7 +966,12 @@ pub fn solve_on<C: Comm, R>(
     // largest |ρ|, |[ρ]| in the edge band, against max|ρ|. Fires each guard at most once.
     // The gradient components the kink indicator differentiates: those f reads (the others
     // are not computed).
-    let kink_components: Vec<usize> = (0..sys_needs_grad.len()).filter(|&c| sys_needs_grad[c]).collect();
+    // None unless f's derivatives are known and f is not affine in ∇ρ (an affine f has no
+    // Riccati term: kinks are not created through the gradient).
+    let curved = problem.derivatives.as_ref().is_some_and(|d| !d.affine_in_gradient());
+    let kink_components: Vec<usize> = (0..sys_needs_grad.len())
+        .filter(|&c| sys_needs_grad[c] && curved)
+        .collect();
     let check_guards = |t: f64,
                         y: &[f64],
                         recon: &[f64],

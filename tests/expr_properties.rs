@@ -11,7 +11,7 @@ mod common;
 
 use approx::assert_abs_diff_eq;
 
-use kpde::expr::{diff, eval, parse, Allowed, Cmp, Definitions, Expr, Program, Slot};
+use kpde::expr::{diff, eval, parse, Allowed, Cmp, Definitions, Expr, Program, Slot, Sub};
 use kpde::rhs::Fields;
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
@@ -34,8 +34,8 @@ fn definitions() -> Definitions {
     d
 }
 
-fn b(e: Expr) -> Box<Expr> {
-    Box::new(e)
+fn b(e: Expr) -> Sub {
+    Sub::new(e)
 }
 
 fn leaf() -> impl Strategy<Value = Expr> {
@@ -49,7 +49,7 @@ fn leaf() -> impl Strategy<Value = Expr> {
 }
 
 fn call(f: &str, args: Vec<Expr>) -> Expr {
-    Expr::Call(f.to_string(), args)
+    Expr::Call(f.to_string(), args.into_iter().map(Sub::new).collect())
 }
 
 /// Any expression of the language (with helpers and params).
@@ -109,12 +109,12 @@ fn smooth_expr() -> impl Strategy<Value = Expr> {
                 b(Expr::Add(b(Expr::Num(1.0)), b(Expr::Pow(b(c), b(Expr::Num(2.0))))))
             )),
             (inner.clone(), prop::sample::select(vec![2.0, 3.0, 0.5, 1.5, -1.0])).prop_map(|(a, k)| Expr::Pow(
-                b(Expr::Add(b(Expr::Num(1.5)), b(Expr::Call("sin".into(), vec![a])))),
+                b(Expr::Add(b(Expr::Num(1.5)), b(Expr::Call("sin".into(), vec![b(a)])))),
                 b(Expr::Num(k))
             )),
             (inner.clone(), inner.clone()).prop_map(|(a, c)| Expr::Pow(
-                b(Expr::Add(b(Expr::Num(2.0)), b(Expr::Call("cos".into(), vec![a])))),
-                b(Expr::Call("sin".into(), vec![c]))
+                b(Expr::Add(b(Expr::Num(2.0)), b(Expr::Call("cos".into(), vec![b(a)])))),
+                b(Expr::Call("sin".into(), vec![b(c)]))
             )),
             inner.clone().prop_map(|a| call("exp", vec![call("sin", vec![a])])),
             inner.clone().prop_map(|a| call(

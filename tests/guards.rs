@@ -103,12 +103,9 @@ fn a_burgers_shock_fires_the_smoothness_guard_near_the_breaking_time() {
             "{}",
             out.stderr
         );
-        // The kink indicator sees the gradient steepen first (ρ_xx grows as (1 − t/t*)⁻³
-        // towards a Burgers shock): also inside the window.
-        let k = ws.iter().find(|w| w["kind"] == "kink").expect("a kink warning");
-        let tk = k["t"].as_f64().unwrap();
-        println!("  the kink indicator at t = {tk} = {:.2} t*", tk / t_star);
-        assert!((0.7 * t_star..t).contains(&tk), "t = {tk}, t* = {t_star}");
+        // f = ρ ρ_x is affine in ∇ρ: no kink forms through the gradient, and the kink
+        // indicator (off for such an f) does not speak for the shock of ρ.
+        assert!(ws.iter().all(|w| w["kind"] != "kink"), "{ws:?}");
         // --strict stops at the first warning.
         let strict = kpde(
             d,
@@ -116,8 +113,8 @@ fn a_burgers_shock_fires_the_smoothness_guard_near_the_breaking_time() {
         );
         assert_eq!(strict.code, 3, "{}", strict.stderr);
         assert_eq!(strict.summary["status"], "failed");
-        assert_eq!(warnings(&strict.summary).last().unwrap()["kind"], "kink");
-        assert_eq!(strict.summary["last_finite_t"].as_f64(), Some(tk));
+        assert_eq!(warnings(&strict.summary).last().unwrap()["kind"], "smoothness");
+        assert_eq!(strict.summary["last_finite_t"].as_f64(), Some(t));
     }
     // Stopped well before the shock (t_end = 0.5 t*), the same problem is silent.
     let early = kpde(d, &["run", "shock.kpde", "--t-end", "0.145", "--out", "out", "--json"]);

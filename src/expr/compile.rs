@@ -343,6 +343,9 @@ struct Builder {
     dim: usize,
     nodes: Vec<Node>,
     memo: HashMap<Node, u32>,
+    /// Expression nodes already built (a shared sub-expression is walked once; its
+    /// address is stable while the expressions being compiled are borrowed).
+    built: HashMap<*const Expr, u32>,
 }
 
 impl Builder {
@@ -371,6 +374,15 @@ impl Builder {
     }
 
     fn build(&mut self, e: &Expr) -> Result<u32, CompileError> {
+        if let Some(&i) = self.built.get(&(e as *const Expr)) {
+            return Ok(i);
+        }
+        let i = self.build_node(e)?;
+        self.built.insert(e as *const Expr, i);
+        Ok(i)
+    }
+
+    fn build_node(&mut self, e: &Expr) -> Result<u32, CompileError> {
         Ok(match e {
             Expr::Num(v) => self.constant(*v),
             Expr::Var(name) => {
@@ -599,6 +611,7 @@ impl Program {
             dim,
             nodes: Vec::new(),
             memo: HashMap::new(),
+            built: HashMap::new(),
         };
         let roots = exprs.iter().map(|e| b.build(e)).collect::<Result<Vec<_>, _>>()?;
         Ok((b.nodes, roots))

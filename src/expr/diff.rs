@@ -7,34 +7,38 @@
 //! exponent (`c·u^(c−1)·u'`), a constant base (`a^v·ln a·v'`) and the general case
 //! `u^v·(v'·ln u + v·u'/u)`. The result is simplified.
 
-use super::simplify::simplify;
-use super::{Cmp, Expr};
+use super::simplify::simplify_shared;
+use super::{Cmp, Expr, Sub};
+use std::collections::HashMap;
 
-fn b(e: Expr) -> Box<Expr> {
-    Box::new(e)
+fn b(e: Expr) -> Sub {
+    Sub::new(e)
 }
-fn n(v: f64) -> Expr {
-    Expr::Num(v)
+fn n(v: f64) -> Sub {
+    b(Expr::Num(v))
 }
-fn call(f: &str, args: Vec<Expr>) -> Expr {
-    Expr::Call(f.to_string(), args)
+fn call(f: &str, args: Vec<Sub>) -> Sub {
+    b(Expr::Call(f.to_string(), args))
 }
-fn mul(x: Expr, y: Expr) -> Expr {
-    Expr::Mul(b(x), b(y))
+fn mul(x: Sub, y: Sub) -> Sub {
+    b(Expr::Mul(x, y))
 }
-fn div(x: Expr, y: Expr) -> Expr {
-    Expr::Div(b(x), b(y))
+fn div(x: Sub, y: Sub) -> Sub {
+    b(Expr::Div(x, y))
 }
-fn add(x: Expr, y: Expr) -> Expr {
-    Expr::Add(b(x), b(y))
+fn add(x: Sub, y: Sub) -> Sub {
+    b(Expr::Add(x, y))
 }
-fn sub(x: Expr, y: Expr) -> Expr {
-    Expr::Sub(b(x), b(y))
+fn sub(x: Sub, y: Sub) -> Sub {
+    b(Expr::Sub(x, y))
 }
-fn pow(x: Expr, y: Expr) -> Expr {
-    Expr::Pow(b(x), b(y))
+fn pow(x: Sub, y: Sub) -> Sub {
+    b(Expr::Pow(x, y))
 }
-fn sq(x: Expr) -> Expr {
+fn neg(x: Sub) -> Sub {
+    b(Expr::Neg(x))
+}
+fn sq(x: Sub) -> Sub {
     pow(x, n(2.0))
 }
 
@@ -50,102 +54,158 @@ pub fn depends_on(e: &Expr, v: &str) -> bool {
 }
 
 /// ∂e/∂v, simplified. `e` must be fully lowered: only variables, numbers and built-ins
-/// (helpers inlined, `diff` expanded).
+/// (helpers inlined, `diff` expanded). A shared sub-expression is differentiated once and
+/// its derivative shared; the parts of `e` the rules copy (u and v of (u·v)′ = u′v + uv′)
+/// are shared with `e`, not copied.
 pub fn diff(e: &Expr, v: &str) -> Expr {
-    simplify(&d(e, v))
+    let mut memo = Memo {
+        v,
+        depends: HashMap::new(),
+        derivative: HashMap::new(),
+    };
+    let de = memo.d(&b(e.clone()));
+    Sub::unwrap_or_clone(simplify_shared(&de, &mut HashMap::new()))
 }
 
-fn d(e: &Expr, v: &str) -> Expr {
-    if !depends_on(e, v) {
-        return n(0.0);
-    }
-    match e {
-        Expr::Num(_) => n(0.0),
-        Expr::Var(w) => n(if w == v { 1.0 } else { 0.0 }),
-        Expr::Neg(a) => Expr::Neg(b(d(a, v))),
-        Expr::Add(x, y) => add(d(x, v), d(y, v)),
-        Expr::Sub(x, y) => sub(d(x, v), d(y, v)),
-        Expr::Mul(x, y) => add(mul(d(x, v), (**y).clone()), mul((**x).clone(), d(y, v))),
-        Expr::Div(x, y) => {
-            if !depends_on(y, v) {
-                div(d(x, v), (**y).clone())
-            } else {
-                div(
-                    sub(mul(d(x, v), (**y).clone()), mul((**x).clone(), d(y, v))),
-                    sq((**y).clone()),
-                )
-            }
+/// What is known so far: which nodes mention the variable, and their derivatives (keyed by
+/// node, with the node kept so that no address is reused while the maps live).
+struct Memo<'v> {
+    v: &'v str,
+    depends: HashMap<*const Expr, (Sub, bool)>,
+    derivative: HashMap<*const Expr, (Sub, Sub)>,
+}
+
+impl Memo<'_> {
+    fn depends(&mut self, e: &Sub) -> bool {
+        if let Some((_, known)) = self.depends.get(&Sub::as_ptr(e)) {
+            return *known;
         }
-        Expr::Pow(x, y) => {
-            let (u, w) = ((**x).clone(), (**y).clone());
-            if !depends_on(y, v) {
-                // c·u^(c−1)·u'
-                let exponent = match &w {
-                    Expr::Num(c) => n(c - 1.0),
-                    _ => sub(w.clone(), n(1.0)),
+        let out = match &**e {
+            Expr::Num(_) => false,
+            Expr::Var(w) => w == self.v,
+            Expr::Neg(a) | Expr::Not(a) => self.depends(a),
+            Expr::Add(x, y)
+            | Expr::Sub(x, y)
+            | Expr::Mul(x, y)
+            | Expr::Div(x, y)
+            | Expr::Pow(x, y)
+            | Expr::Cmp(_, x, y)
+            | Expr::And(x, y)
+            | Expr::Or(x, y) => {
+                let dx = self.depends(x);
+                self.depends(y) || dx
+            }
+            Expr::Call(_, args) => args.iter().any(|a| self.depends(a)),
+        };
+        self.depends.insert(Sub::as_ptr(e), (e.clone(), out));
+        out
+    }
+
+    fn d(&mut self, e: &Sub) -> Sub {
+        if let Some((_, done)) = self.derivative.get(&Sub::as_ptr(e)) {
+            return done.clone();
+        }
+        let out = self.rule(e);
+        self.derivative.insert(Sub::as_ptr(e), (e.clone(), out.clone()));
+        out
+    }
+
+    fn rule(&mut self, e: &Sub) -> Sub {
+        if !self.depends(e) {
+            return n(0.0);
+        }
+        match &**e {
+            Expr::Num(_) => n(0.0),
+            Expr::Var(w) => n(if w == self.v { 1.0 } else { 0.0 }),
+            Expr::Neg(a) => neg(self.d(a)),
+            Expr::Add(x, y) => add(self.d(x), self.d(y)),
+            Expr::Sub(x, y) => sub(self.d(x), self.d(y)),
+            Expr::Mul(x, y) => {
+                let (dx, dy) = (self.d(x), self.d(y));
+                add(mul(dx, y.clone()), mul(x.clone(), dy))
+            }
+            Expr::Div(x, y) => {
+                if !self.depends(y) {
+                    div(self.d(x), y.clone())
+                } else {
+                    let (dx, dy) = (self.d(x), self.d(y));
+                    div(sub(mul(dx, y.clone()), mul(x.clone(), dy)), sq(y.clone()))
+                }
+            }
+            Expr::Pow(x, y) => {
+                if !self.depends(y) {
+                    // c·u^(c−1)·u'
+                    let exponent = match &**y {
+                        Expr::Num(c) => n(c - 1.0),
+                        _ => sub(y.clone(), n(1.0)),
+                    };
+                    mul(mul(y.clone(), pow(x.clone(), exponent)), self.d(x))
+                } else if !self.depends(x) {
+                    mul(mul(e.clone(), call("ln", vec![x.clone()])), self.d(y))
+                } else {
+                    let (dx, dy) = (self.d(x), self.d(y));
+                    let inner = add(mul(dy, call("ln", vec![x.clone()])), div(mul(y.clone(), dx), x.clone()));
+                    mul(e.clone(), inner)
+                }
+            }
+            Expr::Cmp(..) | Expr::And(..) | Expr::Or(..) | Expr::Not(..) => n(0.0),
+            Expr::Call(f, args) => self.call_rule(f, args),
+        }
+    }
+
+    fn call_rule(&mut self, f: &str, a: &[Sub]) -> Sub {
+        let u = || a[0].clone();
+        let du = self.d(&a[0]);
+        let chain = |outer: Sub| mul(outer, du.clone());
+        match f {
+            "sin" => chain(call("cos", vec![u()])),
+            "cos" => chain(neg(call("sin", vec![u()]))),
+            "tan" => chain(add(n(1.0), sq(call("tan", vec![u()])))),
+            "asin" => chain(div(n(1.0), call("sqrt", vec![sub(n(1.0), sq(u()))]))),
+            "acos" => chain(neg(div(n(1.0), call("sqrt", vec![sub(n(1.0), sq(u()))])))),
+            "atan" => chain(div(n(1.0), add(n(1.0), sq(u())))),
+            "atan2" => {
+                // atan2(p, q) = angle of (q, p): d = (q·p' − p·q') / (p² + q²)
+                let (p, q) = (a[0].clone(), a[1].clone());
+                let (dp, dq) = (du.clone(), self.d(&q));
+                div(sub(mul(q.clone(), dp), mul(p.clone(), dq)), add(sq(p), sq(q)))
+            }
+            "sinh" => chain(call("cosh", vec![u()])),
+            "cosh" => chain(call("sinh", vec![u()])),
+            "tanh" => chain(sub(n(1.0), sq(call("tanh", vec![u()])))),
+            "exp" => chain(call("exp", vec![u()])),
+            "ln" => div(du, u()),
+            "log10" => div(du, mul(u(), n(std::f64::consts::LN_10))),
+            "sqrt" => div(du, mul(n(2.0), call("sqrt", vec![u()]))),
+            "cbrt" => div(du, mul(n(3.0), sq(call("cbrt", vec![u()])))),
+            "abs" => chain(call("sign", vec![u()])),
+            "sign" | "floor" | "ceil" => n(0.0),
+            "min" | "max" => {
+                // min(a, rest) = if(a <= min(rest), a, min(rest)), branch-wise.
+                let rest = if a.len() == 2 {
+                    a[1].clone()
+                } else {
+                    call(f, a[1..].to_vec())
                 };
-                mul(mul(w, pow(u, exponent)), d(x, v))
-            } else if !depends_on(x, v) {
-                mul(mul(e.clone(), call("ln", vec![u])), d(y, v))
-            } else {
-                let inner = add(mul(d(y, v), call("ln", vec![u.clone()])), div(mul(w, d(x, v)), u));
-                mul(e.clone(), inner)
+                let op = if f == "min" { Cmp::Le } else { Cmp::Ge };
+                let cond = b(Expr::Cmp(op, a[0].clone(), rest.clone()));
+                let drest = self.d(&rest);
+                call("if", vec![cond, du, drest])
             }
-        }
-        Expr::Cmp(..) | Expr::And(..) | Expr::Or(..) | Expr::Not(..) => n(0.0),
-        Expr::Call(f, args) => d_call(f, args, v),
-    }
-}
-
-fn d_call(f: &str, a: &[Expr], v: &str) -> Expr {
-    let u = || a[0].clone();
-    let du = || d(&a[0], v);
-    let chain = |outer: Expr| mul(outer, du());
-    match f {
-        "sin" => chain(call("cos", vec![u()])),
-        "cos" => chain(Expr::Neg(b(call("sin", vec![u()])))),
-        "tan" => chain(add(n(1.0), sq(call("tan", vec![u()])))),
-        "asin" => chain(div(n(1.0), call("sqrt", vec![sub(n(1.0), sq(u()))]))),
-        "acos" => chain(Expr::Neg(b(div(n(1.0), call("sqrt", vec![sub(n(1.0), sq(u()))]))))),
-        "atan" => chain(div(n(1.0), add(n(1.0), sq(u())))),
-        "atan2" => {
-            // atan2(p, q) = angle of (q, p): d = (q·p' − p·q') / (p² + q²)
-            let (p, q) = (a[0].clone(), a[1].clone());
-            div(
-                sub(mul(q.clone(), d(&p, v)), mul(p.clone(), d(&q, v))),
-                add(sq(p), sq(q)),
-            )
-        }
-        "sinh" => chain(call("cosh", vec![u()])),
-        "cosh" => chain(call("sinh", vec![u()])),
-        "tanh" => chain(sub(n(1.0), sq(call("tanh", vec![u()])))),
-        "exp" => chain(call("exp", vec![u()])),
-        "ln" => div(du(), u()),
-        "log10" => div(du(), mul(u(), n(std::f64::consts::LN_10))),
-        "sqrt" => div(du(), mul(n(2.0), call("sqrt", vec![u()]))),
-        "cbrt" => div(du(), mul(n(3.0), sq(call("cbrt", vec![u()])))),
-        "abs" => chain(call("sign", vec![u()])),
-        "sign" | "floor" | "ceil" => n(0.0),
-        "min" | "max" => {
-            // min(a, rest) = if(a <= min(rest), a, min(rest)), branch-wise.
-            let rest = if a.len() == 2 {
-                a[1].clone()
-            } else {
-                call(f, a[1..].to_vec())
-            };
-            let op = if f == "min" { Cmp::Le } else { Cmp::Ge };
-            let cond = Expr::Cmp(op, b(a[0].clone()), b(rest.clone()));
-            call("if", vec![cond, d(&a[0], v), d(&rest, v)])
-        }
-        "norm" => {
-            let mut num = mul(a[0].clone(), d(&a[0], v));
-            for x in &a[1..] {
-                num = add(num, mul(x.clone(), d(x, v)));
+            "norm" => {
+                let mut num = mul(a[0].clone(), du);
+                for x in &a[1..] {
+                    let dx = self.d(x);
+                    num = add(num, mul(x.clone(), dx));
+                }
+                div(num, call("norm", a.to_vec()))
             }
-            div(num, call("norm", a.to_vec()))
+            "if" => {
+                let (d1, d2) = (self.d(&a[1]), self.d(&a[2]));
+                call("if", vec![a[0].clone(), d1, d2])
+            }
+            other => panic!("diff: '{other}' is not a built-in; helpers must be inlined first"),
         }
-        "if" => call("if", vec![a[0].clone(), d(&a[1], v), d(&a[2], v)]),
-        other => panic!("diff: '{other}' is not a built-in; helpers must be inlined first"),
     }
 }
 

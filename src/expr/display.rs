@@ -2,7 +2,14 @@
 //! precedence rules allow (`-x^2` means `-(x^2)`, `a^b^c` means `a^(b^c)`).
 
 use super::{Cmp, Expr};
+use std::collections::HashMap;
 use std::fmt;
+
+/// Names of shared sub-expressions while printing let-style ([`Expr::shared_display`]).
+type Names = HashMap<*const Expr, String>;
+
+/// Expressions up to this many nodes (expanded) print on one line.
+const INLINE_NODES: usize = 200;
 
 fn number(v: f64) -> String {
     if v.fract() == 0.0 && v.abs() < 1e15 {
@@ -36,14 +43,25 @@ fn strength(e: &Expr) -> u8 {
     }
 }
 
-fn write(e: &Expr, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+fn named<'n>(x: &Expr, names: Option<&'n Names>) -> Option<&'n String> {
+    names.and_then(|n| n.get(&(x as *const Expr)))
+}
+
+fn write(e: &Expr, f: &mut fmt::Formatter<'_>, names: Option<&Names>) -> fmt::Result {
+    // A named child is printed as its name (an atom).
+    let sub = |f: &mut fmt::Formatter<'_>, x: &Expr| -> fmt::Result {
+        match named(x, names) {
+            Some(n) => write!(f, "{n}"),
+            None => write(x, f, names),
+        }
+    };
     let wrap = |f: &mut fmt::Formatter<'_>, x: &Expr, min: u8| -> fmt::Result {
-        if strength(x) < min {
+        if named(x, names).is_none() && strength(x) < min {
             write!(f, "(")?;
-            write(x, f)?;
+            sub(f, x)?;
             write!(f, ")")
         } else {
-            write(x, f)
+            sub(f, x)
         }
     };
     match e {
@@ -102,7 +120,7 @@ fn write(e: &Expr, f: &mut fmt::Formatter<'_>) -> fmt::Result {
                 if i > 0 {
                     write!(f, ", ")?;
                 }
-                write(a, f)?;
+                sub(f, a)?;
             }
             write!(f, ")")
         }
@@ -111,7 +129,65 @@ fn write(e: &Expr, f: &mut fmt::Formatter<'_>) -> fmt::Result {
 
 impl fmt::Display for Expr {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write(self, f)
+        write(self, f, None)
+    }
+}
+
+/// One node printed with its named children as names.
+struct WithNames<'a>(&'a Expr, &'a Names);
+
+impl fmt::Display for WithNames<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write(self.0, f, Some(self.1))
+    }
+}
+
+impl Expr {
+    /// The expression as text that stays short when parts of it are shared: up to
+    /// 200 nodes (expanded) on one line, as [`Display`](fmt::Display) prints it;
+    /// beyond that let-style, every sub-expression used more than once named `_1`, `_2`, … on
+    /// a line of its own (`let _1 = …`, in the order they are needed) and the whole last
+    /// (`in …`). Lines after the first start with `indent`.
+    pub fn shared_display(&self, indent: &str) -> String {
+        if self.tree_size() <= INLINE_NODES {
+            return self.to_string();
+        }
+        let mut uses: HashMap<*const Expr, usize> = HashMap::new();
+        self.visit(&mut |e| {
+            for c in e.children() {
+                *uses.entry(c as *const Expr).or_default() += 1;
+            }
+        });
+        // Post-order: a part is named after the parts it uses.
+        let mut order: Vec<&Expr> = Vec::new();
+        let mut done: std::collections::HashSet<*const Expr> = Default::default();
+        let mut stack = vec![(self, false)];
+        while let Some((e, expanded)) = stack.pop() {
+            let key = e as *const Expr;
+            if expanded {
+                if done.insert(key) {
+                    order.push(e);
+                }
+                continue;
+            }
+            if done.contains(&key) {
+                continue;
+            }
+            stack.push((e, true));
+            stack.extend(e.children().into_iter().rev().map(|c| (c, false)));
+        }
+        let mut names = Names::new();
+        let mut lines = Vec::new();
+        for e in order {
+            let shared = uses.get(&(e as *const Expr)).is_some_and(|&u| u > 1);
+            if shared && !matches!(e, Expr::Num(_) | Expr::Var(_)) {
+                let name = format!("_{}", names.len() + 1);
+                lines.push(format!("let {name} = {}", WithNames(e, &names)));
+                names.insert(e as *const Expr, name);
+            }
+        }
+        lines.push(format!("in {}", WithNames(self, &names)));
+        lines.join(&format!("\n{indent}"))
     }
 }
 

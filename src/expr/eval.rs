@@ -1,6 +1,7 @@
 //! The slow, obviously-correct tree-walking evaluator: the oracle for faster evaluation.
 
 use super::{Cmp, Expr};
+use std::collections::HashMap;
 
 /// How many arguments a built-in takes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -120,12 +121,37 @@ pub fn apply_builtin(name: &str, a: &[f64]) -> Option<f64> {
 
 /// Evaluate `e`; names are looked up in `vars` first, then `pi` and `e` are known.
 /// Functions other than built-ins are looked up in `funcs` (name, arguments).
+/// A shared sub-expression is evaluated once (its value is remembered for the call).
 pub fn eval(
     e: &Expr,
     vars: &dyn Fn(&str) -> Option<f64>,
     funcs: &dyn Fn(&str, &[f64]) -> Option<f64>,
 ) -> Result<f64, EvalError> {
-    let r = |x: &Expr| eval(x, vars, funcs);
+    ev(e, vars, funcs, &mut HashMap::new())
+}
+
+fn ev(
+    e: &Expr,
+    vars: &dyn Fn(&str) -> Option<f64>,
+    funcs: &dyn Fn(&str, &[f64]) -> Option<f64>,
+    memo: &mut HashMap<*const Expr, f64>,
+) -> Result<f64, EvalError> {
+    // The input is borrowed for the whole call, so no node's address is reused meanwhile.
+    if let Some(&v) = memo.get(&(e as *const Expr)) {
+        return Ok(v);
+    }
+    let v = node(e, vars, funcs, memo)?;
+    memo.insert(e as *const Expr, v);
+    Ok(v)
+}
+
+fn node(
+    e: &Expr,
+    vars: &dyn Fn(&str) -> Option<f64>,
+    funcs: &dyn Fn(&str, &[f64]) -> Option<f64>,
+    memo: &mut HashMap<*const Expr, f64>,
+) -> Result<f64, EvalError> {
+    let mut r = |x: &Expr| ev(x, vars, funcs, memo);
     Ok(match e {
         Expr::Num(v) => *v,
         Expr::Var(name) => match vars(name) {
@@ -183,10 +209,10 @@ pub fn eval(
                     // Only the chosen branch is evaluated.
                     return if truth(r(&args[0])?) { r(&args[1]) } else { r(&args[2]) };
                 }
-                let vals: Vec<f64> = args.iter().map(r).collect::<Result<_, _>>()?;
+                let vals: Vec<f64> = args.iter().map(|a| r(a)).collect::<Result<_, _>>()?;
                 apply_builtin(name, &vals).expect("every listed built-in is implemented")
             } else {
-                let vals: Vec<f64> = args.iter().map(r).collect::<Result<_, _>>()?;
+                let vals: Vec<f64> = args.iter().map(|a| r(a)).collect::<Result<_, _>>()?;
                 funcs(name, &vals).ok_or_else(|| EvalError::UnknownFunction(name.clone()))?
             }
         }

@@ -13,7 +13,7 @@ use super::diff::diff;
 use super::eval::{Arity, BUILTINS};
 use super::names::{is_variable_in_some_dimension, names, slot_name, slot_of, Slot};
 use super::simplify::simplify;
-use super::{parse, Expr};
+use super::{parse, Expr, Sub};
 use std::cell::RefCell;
 use std::collections::{BTreeSet, HashMap};
 use std::fmt;
@@ -566,7 +566,7 @@ impl Definitions {
     }
 
     fn lower_in(&self, e: &Expr, scope: &Scope) -> Result<Expr, LangError> {
-        let r = |x: &Expr| self.lower_in(x, scope).map(Box::new);
+        let r = |x: &Expr| self.lower_in(x, scope).map(Sub::new);
         Ok(match e {
             Expr::Num(v) => Expr::Num(*v),
             Expr::Var(name) => self.lower_var(name, scope)?,
@@ -584,7 +584,7 @@ impl Definitions {
         })
     }
 
-    fn lower_call(&self, name: &str, args: &[Expr], scope: &Scope) -> Result<Expr, LangError> {
+    fn lower_call(&self, name: &str, args: &[Sub], scope: &Scope) -> Result<Expr, LangError> {
         let arity_error = |expected: String| {
             Err(LangError::bare(ErrorKind::Arity {
                 name: name.to_string(),
@@ -597,7 +597,7 @@ impl Definitions {
                 return arity_error("2".into());
             }
             let inner = simplify(&self.lower_in(&args[0], scope)?);
-            let var = match &args[1] {
+            let var = match &*args[1] {
                 Expr::Var(v) => match self.lower_var(v, scope)? {
                     Expr::Var(canonical) => canonical,
                     _ => {
@@ -622,7 +622,10 @@ impl Definitions {
             if !arity.accepts(args.len()) {
                 return arity_error(arity_text(arity));
             }
-            let lowered = args.iter().map(|a| self.lower_in(a, scope)).collect::<Result<_, _>>()?;
+            let lowered = args
+                .iter()
+                .map(|a| self.lower_in(a, scope).map(Sub::new))
+                .collect::<Result<_, _>>()?;
             return Ok(Expr::Call(name.to_string(), lowered));
         }
         if let Some(&i) = self.index.get(name) {
@@ -630,9 +633,13 @@ impl Definitions {
             if h.formals.len() != args.len() {
                 return arity_error(format!("{} (it is defined as {})", h.formals.len(), h.signature));
             }
-            let lowered: Vec<Expr> = args.iter().map(|a| self.lower_in(a, scope)).collect::<Result<_, _>>()?;
+            // Each argument is lowered once and shared by every use of its formal in the body.
+            let lowered: Vec<Sub> = args
+                .iter()
+                .map(|a| self.lower_in(a, scope).map(Sub::new))
+                .collect::<Result<_, _>>()?;
             let body = self.helper_body(i)?;
-            let map: HashMap<&str, &Expr> = h.formals.iter().map(|f| f.as_str()).zip(lowered.iter()).collect();
+            let map: HashMap<&str, Sub> = h.formals.iter().map(|f| f.as_str()).zip(lowered).collect();
             let out = substitute(&body, &map);
             check_size(&out)?;
             return Ok(out);
@@ -663,15 +670,21 @@ fn check_size(e: &Expr) -> Result<(), LangError> {
     Ok(())
 }
 
-/// Replace variables by expressions (simultaneously).
-pub fn substitute(e: &Expr, map: &HashMap<&str, &Expr>) -> Expr {
-    let s = |x: &Expr| Box::new(substitute(x, map));
-    match e {
-        Expr::Num(v) => Expr::Num(*v),
-        Expr::Var(v) => match map.get(v.as_str()) {
-            Some(r) => (*r).clone(),
-            None => e.clone(),
-        },
+/// Replace variables by expressions (simultaneously). The replacements are shared, not
+/// copied, and a shared node of `e` is rewritten once.
+pub fn substitute(e: &Expr, map: &HashMap<&str, Sub>) -> Expr {
+    let mut memo = HashMap::new();
+    Sub::unwrap_or_clone(substitute_shared(&Sub::new(e.clone()), map, &mut memo))
+}
+
+fn substitute_shared(e: &Sub, map: &HashMap<&str, Sub>, memo: &mut HashMap<*const Expr, (Sub, Sub)>) -> Sub {
+    if let Some((_, done)) = memo.get(&Sub::as_ptr(e)) {
+        return done.clone();
+    }
+    let mut s = |x: &Sub| substitute_shared(x, map, memo);
+    let out = match &**e {
+        Expr::Num(_) => return e.clone(),
+        Expr::Var(v) => return map.get(v.as_str()).cloned().unwrap_or_else(|| e.clone()),
         Expr::Neg(a) => Expr::Neg(s(a)),
         Expr::Not(a) => Expr::Not(s(a)),
         Expr::Add(x, y) => Expr::Add(s(x), s(y)),
@@ -682,8 +695,11 @@ pub fn substitute(e: &Expr, map: &HashMap<&str, &Expr>) -> Expr {
         Expr::Cmp(op, x, y) => Expr::Cmp(*op, s(x), s(y)),
         Expr::And(x, y) => Expr::And(s(x), s(y)),
         Expr::Or(x, y) => Expr::Or(s(x), s(y)),
-        Expr::Call(f, args) => Expr::Call(f.clone(), args.iter().map(|a| substitute(a, map)).collect()),
-    }
+        Expr::Call(f, args) => Expr::Call(f.clone(), args.iter().map(&mut s).collect()),
+    };
+    let out = Sub::new(out);
+    memo.insert(Sub::as_ptr(e), (e.clone(), out.clone()));
+    out
 }
 
 /// The problem variables a lowered expression uses.

@@ -29,6 +29,8 @@ pub use lower::{slots_used, substitute, Allowed, Definitions, ErrorKind, Helper,
 pub use names::Slot;
 pub use parse::{parse, ParseError};
 pub use simplify::simplify;
+use std::collections::HashSet;
+use std::sync::Arc;
 
 /// Comparison operators; a comparison is 1.0 when true and 0.0 when false.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -47,7 +49,16 @@ pub enum Cmp {
     Ne,
 }
 
-/// An expression tree with real arithmetic.
+/// A shared sub-expression: helpers substitute their arguments by reference, and
+/// differentiation reuses the parts it copies, so an expression is a DAG whose size is
+/// its number of distinct nodes ([`Expr::size`]), not that of the expanded tree.
+pub type Sub = Arc<Expr>;
+
+/// An expression with real arithmetic (a DAG of shared [`Sub`]s).
+///
+/// Every traversal in kpde (lowering, simplification, `diff`, the compilers, the evaluator,
+/// printing with [`Expr::shared_display`]) visits a shared node once: eight nested Newton
+/// steps, each using its argument four times, stay a few hundred nodes instead of 4⁸ copies.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Expr {
     /// A number.
@@ -55,27 +66,27 @@ pub enum Expr {
     /// A named variable, parameter or constant.
     Var(String),
     /// −a
-    Neg(Box<Expr>),
+    Neg(Sub),
     /// a + b
-    Add(Box<Expr>, Box<Expr>),
+    Add(Sub, Sub),
     /// a − b
-    Sub(Box<Expr>, Box<Expr>),
+    Sub(Sub, Sub),
     /// a · b
-    Mul(Box<Expr>, Box<Expr>),
+    Mul(Sub, Sub),
     /// a / b
-    Div(Box<Expr>, Box<Expr>),
+    Div(Sub, Sub),
     /// a ^ b
-    Pow(Box<Expr>, Box<Expr>),
+    Pow(Sub, Sub),
     /// a ∘ b for a comparison ∘ (1 or 0).
-    Cmp(Cmp, Box<Expr>, Box<Expr>),
+    Cmp(Cmp, Sub, Sub),
     /// Logical and of two conditions (non-zero is true).
-    And(Box<Expr>, Box<Expr>),
+    And(Sub, Sub),
     /// Logical or.
-    Or(Box<Expr>, Box<Expr>),
+    Or(Sub, Sub),
     /// Logical not.
-    Not(Box<Expr>),
+    Not(Sub),
     /// A call of a built-in function, a helper, `if`, `norm` or `diff`.
-    Call(String, Vec<Expr>),
+    Call(String, Vec<Sub>),
 }
 
 impl Expr {
@@ -118,22 +129,47 @@ impl Expr {
             | Expr::Cmp(_, a, b)
             | Expr::And(a, b)
             | Expr::Or(a, b) => vec![a, b],
-            Expr::Call(_, args) => args.iter().collect(),
+            Expr::Call(_, args) => args.iter().map(|a| &**a).collect(),
         }
     }
 
-    /// Pre-order traversal.
+    /// Pre-order traversal, each distinct node once (a node shared by several parents is
+    /// visited at its first occurrence only).
     pub fn visit(&self, f: &mut dyn FnMut(&Expr)) {
-        f(self);
-        for c in self.children() {
-            c.visit(f);
+        let mut seen: HashSet<*const Expr> = HashSet::new();
+        let mut stack = vec![self];
+        while let Some(e) = stack.pop() {
+            if !seen.insert(e as *const Expr) {
+                continue;
+            }
+            f(e);
+            // Reversed, so the first child is visited first.
+            stack.extend(e.children().into_iter().rev());
         }
     }
 
-    /// Number of nodes.
+    /// Number of distinct nodes (a shared sub-expression counts once).
     pub fn size(&self) -> usize {
         let mut n = 0;
         self.visit(&mut |_| n += 1);
         n
+    }
+
+    /// Number of nodes of the expanded tree (a shared sub-expression counts at every use),
+    /// saturating at `usize::MAX`: what printing the expression in one line would write.
+    pub fn tree_size(&self) -> usize {
+        let mut memo: std::collections::HashMap<*const Expr, usize> = std::collections::HashMap::new();
+        fn go(e: &Expr, memo: &mut std::collections::HashMap<*const Expr, usize>) -> usize {
+            if let Some(&n) = memo.get(&(e as *const Expr)) {
+                return n;
+            }
+            let n = e
+                .children()
+                .into_iter()
+                .fold(1usize, |acc, c| acc.saturating_add(go(c, memo)));
+            memo.insert(e as *const Expr, n);
+            n
+        }
+        go(self, &mut memo)
     }
 }

@@ -1,6 +1,6 @@
 //! evalexpr's operator tree → [`Expr`].
 
-use super::{Cmp, Expr};
+use super::{Cmp, Expr, Sub};
 use evalexpr::{build_operator_tree, DefaultNumericTypes, Node, Operator, Value};
 
 /// A parse failure: the text and what is wrong with it.
@@ -49,15 +49,27 @@ pub const MAX_TEXT: usize = 100_000;
 /// Deepest nesting accepted, of parentheses in the text and of operations in the tree.
 pub const MAX_DEPTH: usize = 400;
 
-/// Depth of a tree, without recursion (so that a pathological tree cannot overflow the stack).
+/// Depth of an expression, without recursion (so that a pathological one cannot overflow
+/// the stack), each shared node once at the greatest depth it is reached at first.
 pub fn depth(e: &Expr) -> usize {
-    let mut stack = vec![(e, 1usize)];
-    let mut max = 0;
-    while let Some((x, d)) = stack.pop() {
-        max = max.max(d);
-        stack.extend(x.children().into_iter().map(|c| (c, d + 1)));
+    // Post-order with the depth below each distinct node memoised.
+    let mut below: std::collections::HashMap<*const Expr, usize> = std::collections::HashMap::new();
+    let mut stack = vec![(e, false)];
+    while let Some((x, done)) = stack.pop() {
+        let key = x as *const Expr;
+        if below.contains_key(&key) {
+            continue;
+        }
+        let kids = x.children();
+        if done {
+            let d = 1 + kids.iter().map(|c| below[&(*c as *const Expr)]).max().unwrap_or(0);
+            below.insert(key, d);
+        } else {
+            stack.push((x, true));
+            stack.extend(kids.into_iter().map(|c| (c, false)));
+        }
     }
-    max
+    below[&(e as *const Expr)]
 }
 
 /// Parse an expression string.
@@ -117,8 +129,8 @@ pub fn parse(text: &str) -> Result<Expr, ParseError> {
     Ok(e)
 }
 
-fn b(e: Expr) -> Box<Expr> {
-    Box::new(e)
+fn b(e: Expr) -> Sub {
+    Sub::new(e)
 }
 
 fn two(node: &N) -> Result<(Expr, Expr), Syntax> {
@@ -200,10 +212,12 @@ fn convert(node: &N) -> Result<Expr, Syntax> {
                 [arg] => match arg.operator() {
                     O::RootNode => match arg.children() {
                         [] => vec![],
-                        [inner] if matches!(inner.operator(), O::Tuple) => {
-                            inner.children().iter().map(convert).collect::<Result<_, _>>()?
-                        }
-                        [inner] => vec![convert(inner)?],
+                        [inner] if matches!(inner.operator(), O::Tuple) => inner
+                            .children()
+                            .iter()
+                            .map(|c| convert(c).map(b))
+                            .collect::<Result<_, _>>()?,
+                        [inner] => vec![b(convert(inner)?)],
                         _ => return Err(Syntax::MalformedArguments(identifier.clone())),
                     },
                     _ => return Err(Syntax::MissingOperator(identifier.clone())),

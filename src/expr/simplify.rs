@@ -7,7 +7,8 @@
 //! result is finite, so `1/0` stays visible instead of becoming a silent infinity.
 
 use super::eval::{eval, BUILTINS};
-use super::Expr;
+use super::{Expr, Sub};
+use std::collections::HashMap;
 
 fn num(e: &Expr) -> Option<f64> {
     match e {
@@ -16,28 +17,47 @@ fn num(e: &Expr) -> Option<f64> {
     }
 }
 
-fn b(e: Expr) -> Box<Expr> {
-    Box::new(e)
+fn b(e: Expr) -> Sub {
+    Sub::new(e)
 }
 
-/// Simplify an expression bottom-up.
+/// The expression a shared node stands for, taken out of its `Arc` (a shallow copy when it
+/// is shared: its children stay shared).
+fn take(e: Sub) -> Expr {
+    Sub::unwrap_or_clone(e)
+}
+
+/// Simplify an expression bottom-up. A shared sub-expression is simplified once and its
+/// result shared in turn.
 pub fn simplify(e: &Expr) -> Expr {
-    let s = |x: &Expr| simplify(x);
-    let node = match e {
+    let mut memo = HashMap::new();
+    take(simplify_shared(&b(e.clone()), &mut memo))
+}
+
+/// [`simplify`] of a shared node, with the results so far (keyed by node; the key's `Arc` is
+/// kept with the result so that no address is reused while the map lives).
+pub(crate) fn simplify_shared(e: &Sub, memo: &mut HashMap<*const Expr, (Sub, Sub)>) -> Sub {
+    if let Some((_, done)) = memo.get(&Sub::as_ptr(e)) {
+        return done.clone();
+    }
+    let mut s = |x: &Sub| simplify_shared(x, memo);
+    let node = match &**e {
         Expr::Num(_) | Expr::Var(_) => return e.clone(),
-        Expr::Neg(a) => Expr::Neg(b(s(a))),
-        Expr::Not(a) => Expr::Not(b(s(a))),
-        Expr::Add(x, y) => Expr::Add(b(s(x)), b(s(y))),
-        Expr::Sub(x, y) => Expr::Sub(b(s(x)), b(s(y))),
-        Expr::Mul(x, y) => Expr::Mul(b(s(x)), b(s(y))),
-        Expr::Div(x, y) => Expr::Div(b(s(x)), b(s(y))),
-        Expr::Pow(x, y) => Expr::Pow(b(s(x)), b(s(y))),
-        Expr::Cmp(op, x, y) => Expr::Cmp(*op, b(s(x)), b(s(y))),
-        Expr::And(x, y) => Expr::And(b(s(x)), b(s(y))),
-        Expr::Or(x, y) => Expr::Or(b(s(x)), b(s(y))),
-        Expr::Call(f, args) => Expr::Call(f.clone(), args.iter().map(s).collect()),
+        Expr::Neg(a) => Expr::Neg(s(a)),
+        Expr::Not(a) => Expr::Not(s(a)),
+        Expr::Add(x, y) => Expr::Add(s(x), s(y)),
+        Expr::Sub(x, y) => Expr::Sub(s(x), s(y)),
+        Expr::Mul(x, y) => Expr::Mul(s(x), s(y)),
+        Expr::Div(x, y) => Expr::Div(s(x), s(y)),
+        Expr::Pow(x, y) => Expr::Pow(s(x), s(y)),
+        Expr::Cmp(op, x, y) => Expr::Cmp(*op, s(x), s(y)),
+        Expr::And(x, y) => Expr::And(s(x), s(y)),
+        Expr::Or(x, y) => Expr::Or(s(x), s(y)),
+        Expr::Call(f, args) => Expr::Call(f.clone(), args.iter().map(&mut s).collect()),
     };
-    rewrite(node)
+    let out = b(rewrite(node));
+    memo.insert(Sub::as_ptr(e), (e.clone(), out.clone()));
+    out
 }
 
 /// The value of `e` if all its operands are numbers and the result is finite (constant
@@ -85,31 +105,31 @@ fn rewrite(e: Expr) -> Expr {
         return Expr::Num(v);
     }
     match e {
-        Expr::Neg(a) => match *a {
-            Expr::Neg(inner) => *inner,
+        Expr::Neg(a) => match take(a) {
+            Expr::Neg(inner) => take(inner),
             Expr::Sub(x, y) => Expr::Sub(y, x),
             other => Expr::Neg(b(other)),
         },
         Expr::Add(x, y) => {
             if is(&x, 0.0) {
-                *y
+                take(y)
             } else if is(&y, 0.0) {
-                *x
-            } else if let Expr::Neg(ny) = *y {
-                rewrite(Expr::Sub(x, ny))
-            } else if let Expr::Neg(nx) = *x {
-                rewrite(Expr::Sub(y, nx))
+                take(x)
+            } else if let Expr::Neg(ny) = &*y {
+                rewrite(Expr::Sub(x, ny.clone()))
+            } else if let Expr::Neg(nx) = &*x {
+                rewrite(Expr::Sub(y, nx.clone()))
             } else {
                 Expr::Add(x, y)
             }
         }
         Expr::Sub(x, y) => {
             if is(&y, 0.0) {
-                *x
+                take(x)
             } else if is(&x, 0.0) {
                 rewrite(Expr::Neg(y))
-            } else if let Expr::Neg(ny) = *y {
-                rewrite(Expr::Add(x, ny))
+            } else if let Expr::Neg(ny) = &*y {
+                rewrite(Expr::Add(x, ny.clone()))
             } else {
                 Expr::Sub(x, y)
             }
@@ -118,46 +138,46 @@ fn rewrite(e: Expr) -> Expr {
             if is(&x, 0.0) || is(&y, 0.0) {
                 Expr::Num(0.0)
             } else if is(&x, 1.0) {
-                *y
+                take(y)
             } else if is(&y, 1.0) {
-                *x
+                take(x)
             } else if is(&x, -1.0) {
                 rewrite(Expr::Neg(y))
             } else if is(&y, -1.0) {
                 rewrite(Expr::Neg(x))
             } else {
-                match (*x, *y) {
+                match (&*x, &*y) {
                     // Numbers to the left, negations outward.
                     // (Two numbers reach here only when their product is not finite: leave them.)
-                    (xx, Expr::Num(c)) if num(&xx).is_none() => rewrite(Expr::Mul(b(Expr::Num(c)), b(xx))),
-                    (Expr::Neg(xx), yy) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(xx, b(yy)))))),
-                    (xx, Expr::Neg(yy)) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(b(xx), yy))))),
-                    (Expr::Num(c1), Expr::Mul(p, q)) if num(&p).is_some() => {
-                        let c = c1 * num(&p).unwrap();
-                        rewrite(Expr::Mul(b(Expr::Num(c)), q))
+                    (xx, Expr::Num(_)) if num(xx).is_none() => rewrite(Expr::Mul(y, x)),
+                    (Expr::Neg(xx), _) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(xx.clone(), y))))),
+                    (_, Expr::Neg(yy)) => rewrite(Expr::Neg(b(rewrite(Expr::Mul(x, yy.clone()))))),
+                    (Expr::Num(c1), Expr::Mul(p, q)) if num(p).is_some() => {
+                        let c = c1 * num(p).unwrap();
+                        rewrite(Expr::Mul(b(Expr::Num(c)), q.clone()))
                     }
-                    (xx, yy) => Expr::Mul(b(xx), b(yy)),
+                    _ => Expr::Mul(x, y),
                 }
             }
         }
         Expr::Div(x, y) => {
             if is(&y, 1.0) {
-                *x
+                take(x)
             } else if is(&x, 0.0) && num(&y).is_some_and(|v| v != 0.0 && v.is_finite()) {
                 Expr::Num(0.0)
             } else if let Some(r) = num(&y).and_then(exact_reciprocal) {
                 // Dividing by a power of two is multiplying by its exact reciprocal.
                 rewrite(Expr::Mul(b(Expr::Num(r)), x))
             } else {
-                match (*x, *y) {
-                    (Expr::Neg(xx), yy) => rewrite(Expr::Neg(b(rewrite(Expr::Div(xx, b(yy)))))),
-                    (xx, yy) => Expr::Div(b(xx), b(yy)),
+                match &*x {
+                    Expr::Neg(xx) => rewrite(Expr::Neg(b(rewrite(Expr::Div(xx.clone(), y))))),
+                    _ => Expr::Div(x, y),
                 }
             }
         }
         Expr::Pow(x, y) => {
             if is(&y, 1.0) {
-                *x
+                take(x)
             } else if is(&y, 0.0) {
                 Expr::Num(1.0)
             } else {
@@ -168,15 +188,17 @@ fn rewrite(e: Expr) -> Expr {
             if let Some(c) = num(&args[0]) {
                 let truth = c != 0.0 && !c.is_nan();
                 let mut args = args;
-                return if truth {
+                return take(if truth {
                     args.swap_remove(1)
                 } else {
                     args.swap_remove(2)
-                };
+                });
             }
-            if args[1] == args[2] {
+            // The same node, or the same expression (compared as trees, which the bound on
+            // the expanded size keeps linear in what is compared).
+            if Sub::ptr_eq(&args[1], &args[2]) || (args[1].tree_size() <= 100_000 && args[1] == args[2]) {
                 let mut args = args;
-                return args.swap_remove(1);
+                return take(args.swap_remove(1));
             }
             Expr::Call(f, args)
         }

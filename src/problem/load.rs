@@ -225,7 +225,10 @@ impl CompiledFlux {
             .chain((0..dim).map(Slot::Grad))
             .map(|s| names::slot_name(s, dim))
             .collect();
-        let map: std::collections::HashMap<&str, &Expr> = names.iter().map(|n| (n.as_str(), &zero)).collect();
+        let map: std::collections::HashMap<&str, expr::Sub> = names
+            .iter()
+            .map(|n| (n.as_str(), expr::Sub::new(zero.clone())))
+            .collect();
         let vanishes_at_zero = expr::simplify(&expr::substitute(expr, &map)) == zero;
         let mut needs = Needs::none(dim);
         for s in slots_used(expr, dim) {
@@ -591,6 +594,10 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
     let d_grad: Vec<Expr> = (0..dim)
         .map(|d| expr::diff(&f_expr, &names::grad_name(d, dim)))
         .collect();
+    // f is affine in ∇ρ when no ∂f/∂(∂_dρ) mentions a gradient component.
+    let affine_in_gradient = d_grad
+        .iter()
+        .all(|e| !slots_used(e, dim).iter().any(|s| matches!(s, Slot::Grad(_))));
     let compile_err = |key: &str, m: CompileError| cx.err(key, format!("cannot compile: {m}"));
     let flux = CompiledFlux::new(&f_expr, dim).map_err(|m| compile_err("pde.f", m))?;
     let (instructions, registers) = (flux.program().instructions(), flux.program().registers());
@@ -943,7 +950,10 @@ fn build(spec: Spec, text: &str, cx: &Ctx, ov: &Overrides) -> Result<Loaded, Loa
         flux: Arc::new(flux),
         initial: Arc::new(initial),
         exact,
-        derivatives: Some(Arc::new(derivatives)),
+        derivatives: Some(Arc::new(super::FileDerivatives {
+            program: derivatives,
+            affine_in_gradient,
+        })),
     };
     Ok(Loaded {
         guards,

@@ -231,6 +231,29 @@ dir = "out/{name}"        # summary.json and snapshots
     )
 }
 
+/// A problem file's derivatives with what their symbolic form says.
+pub struct FileDerivatives {
+    /// ∂f/∂ρ, ∂f/∂(∂_1ρ), …, compiled.
+    pub program: crate::expr::Program,
+    /// No ∂f/∂(∂_dρ) mentions a gradient component ([`FluxDerivatives::affine_in_gradient`]).
+    pub affine_in_gradient: bool,
+}
+
+impl FluxDerivatives for FileDerivatives {
+    fn dim(&self) -> usize {
+        self.program.outputs() - 1
+    }
+    fn eval_block(&self, t: f64, x: Fields<'_>, rho: &[f64], grad: Fields<'_>, outs: &mut [&mut [f64]]) {
+        self.program.eval(t, x, rho, grad, outs);
+    }
+    fn reads_only_x(&self) -> bool {
+        FluxDerivatives::reads_only_x(&self.program)
+    }
+    fn affine_in_gradient(&self) -> bool {
+        self.affine_in_gradient
+    }
+}
+
 /// The problem file's derivatives: one compiled program with n + 1 outputs.
 impl FluxDerivatives for crate::expr::Program {
     fn dim(&self) -> usize {
