@@ -63,9 +63,12 @@ fn the_estimate_is_within_a_factor_3_of_the_true_error_wherever_it_vouches_for_i
             est.work_share,
             est.share_of_run
         ));
+        // Within 3x on every file, vouched for or not (measured 2026-12-24: 0.40x to 2.54x),
+        // and within 2x where it vouches for itself (0.81x to 1.94x).
+        assert!((1.0 / 3.0..=3.0).contains(&ratio), "{}", report.join("\n"));
         if est.vouched {
             vouched.push(path.file_name().unwrap().to_string_lossy().into_owned());
-            assert!((1.0 / 3.0..=3.0).contains(&ratio), "{}", report.join("\n"));
+            assert!((0.5..=2.0).contains(&ratio), "{}", report.join("\n"));
         } else {
             assert!(est.note.is_some(), "an estimate not vouched for says why");
         }
@@ -81,13 +84,17 @@ fn the_estimate_is_within_a_factor_3_of_the_true_error_wherever_it_vouches_for_i
         );
     }
     eprintln!("{}", report.join("\n"));
-    // Silence where the method is in its range: the smooth periodic 1-D problems and the
-    // smooth 2-D ones at their files' settings (measured 2026-12-15: six of twelve files).
+    // Vouched for where the companions are in their range at the files' settings (measured
+    // 2026-12-24: six of thirteen files). transport_periodic_1d.kpde is not: its companions
+    // at 4h and 8h have eps = 1/8 and 1/4 on a period of 1, and show an exponent of 2.5
+    // against the model's 3.2.
     for f in [
+        "burgers_b.kpde",
         "burgers_periodic_1d.kpde",
-        "transport_periodic_1d.kpde",
+        "eikonal_regularised_2d.kpde",
         "hamilton_jacobi_2d.kpde",
         "lyapunov_pendulum_2d.kpde",
+        "transport_periodic_2d.kpde",
     ] {
         assert!(
             vouched.iter().any(|v| v == f),
@@ -99,7 +106,9 @@ fn the_estimate_is_within_a_factor_3_of_the_true_error_wherever_it_vouches_for_i
 
 #[test]
 fn a_run_far_from_the_asymptotic_range_is_flagged() {
-    // eps/h = 4 with the companions at eps/h = 2.8 and 2: the h-term is far from its rate.
+    // eps/h = 4: the quadrature term is the error (measured: 2.41e-3 of it against a true
+    // 2.53e-3), but it is measured at 8h and carried to the run by a ratio of rates, which is
+    // not vouched for when it is most of the estimate.
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/burgers_periodic_1d.kpde");
     let ov = Overrides {
         h: Some("2^-9".into()),
@@ -109,10 +118,13 @@ fn a_run_far_from_the_asymptotic_range_is_flagged() {
     let (truth, est) = run(&path, ov);
     assert!(!est.vouched, "true {truth:?}, estimate {est:?}");
     assert!(
-        est.note.as_deref().unwrap_or("").contains("asymptotic"),
+        est.note.as_deref().unwrap_or("").contains("quadrature term"),
         "{:?}",
         est.note
     );
+    // Not vouched for, but still within 3x of the truth.
+    let ratio = est.value.unwrap() / truth.unwrap();
+    assert!((1.0 / 3.0..=3.0).contains(&ratio), "x{ratio:.2}");
 }
 
 #[test]

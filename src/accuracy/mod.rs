@@ -5,19 +5,36 @@
 //! # The estimate
 //!
 //! The scheme's error behaves like C₁ ε^a + C₂ h^b / ε^c (the method paper's §6 fit:
-//! a ≈ 3.2, b ≈ 3.8, c ≈ 4.4 for its order-4 kernel). Along the path
-//! (h, ε) → (λh, √λ ε) both terms grow by about the same factor, since b ≈ (a + c)/2:
-//! the run's error function e(x) becomes ≈ r·e(x) with r = λ^{a/2}. A companion solve
-//! on that path therefore gives e ≈ (\[ρ\]_λ − \[ρ\]) / (r − 1) pointwise, at the grid points
-//! the two grids share. A second companion at 2λ checks the premise: from the two
-//! differences the growth exponent along the path is observed, and the estimate is
-//! vouched for only when the observed exponent changes it by at most a factor 2 (else the
-//! companions are not in the asymptotic range, or the two terms do not scale alike).
+//! a ≈ 3.2, b ≈ 3.8, c ≈ 4.4 for its order-4 kernel). A well-tuned run sits where the two
+//! terms balance, and any companion path that lowers eps/h leaves that regime: the quadrature
+//! term then grows faster than the model (issue 44: companions at (4h, 2ε) and (8h, √8 ε)
+//! put burgers.kpde's estimate 3.5× above the truth). The companions therefore keep the run's
+//! eps/h, at (λh, λε) and (2λh, 2λε), and the two terms are measured apart:
 //!
-//! The model exponent is a = order − 1/2 (the rate the paper's analysis leads one to
-//! expect, and within 10 % of its fit for both of its series). λ is 2, or 4 in 1-D,
-//! where the companions' cost ratio λ^{-2} would otherwise make them a third of the run;
-//! the companions cost about λ^{-(3n+1)/2} of the run each in n dimensions.
+//! - **the ε-term** grows along that path as λ^a: e(x) ≈ (\[ρ\]_λ − \[ρ\])(x) / (λ^a − 1) at the
+//!   shared points, with a = [`fitted_a`] (3.2 for order 4). The second companion checks the
+//!   premise: the exponent the two differences show is observed, and the estimate is vouched
+//!   for when that exponent, used instead of a, does not raise it by more than
+//!   [`VOUCH_FACTOR`] (companions that fall apart faster than the model make the extrapolation
+//!   from the first one an over-estimate, which is kept).
+//! - **the quadrature term** (the sampled kernel's discrete moments are not the continuous
+//!   ones) is what a stencil corrected to reproduce polynomials of degree < order removes
+//!   ([`crate::stencil::reproduce`]; its continuous moments, and so its ε-term, are the plain
+//!   kernel's). A third companion with that stencil at (2λh, 2λε) gives it there as the
+//!   difference of the two companions; it is carried to the run's resolution by the ratio of
+//!   the rates at which it enters, max|f_plain − f_corrected| of the initial data's
+//!   right-hand sides at both resolutions (two evaluations each, no solve).
+//!
+//! The estimate is the largest |ε-term + quadrature term| over the points of the coarsest
+//! grid. λ is 2, or 4 in 1-D; the companions cost λ^{−(n+1)} and twice (2λ)^{−(n+1)} of the run:
+//! 9.4 % in 1-D, 15.6 % in 2-D, 7.0 % in 3-D (a reproducing run's, which need no third,
+//! 7.8 %, 14.1 % and 6.6 %).
+//!
+//! Measured on the files in `problems/` (BENCHMARKS.md): within 3× of the true
+//! `linf_error_final` on each (0.40× to 2.54×), vouched for on 6 of 13, each within 2×.
+//! burgers.kpde is not (0.40×): its error at the run is 2.7× smaller with the corrected
+//! stencil, a quadrature term that the companions, at 4h and 8h, see at half that size, and
+//! the rule [`QUADRATURE_SHARE`] refuses an estimate that is mostly that term.
 //!
 //! A reproducing stencil (`[kernel] reproduce = P`) has no quadrature term: at a fixed
 //! eps/h its error behaves like C h^q with one exponent, measured as q = 2⌊P/2⌋ (observed
@@ -47,6 +64,10 @@ use serde::Serialize;
 /// The smallest eps/h of a companion for the estimate to be vouched for.
 pub const MIN_COMPANION_RATIO: f64 = 4.0;
 
+/// A plain run's estimate is not vouched for when its quadrature term is more than this
+/// share of it (module docs).
+pub const QUADRATURE_SHARE: f64 = 0.5;
+
 /// The factor an estimate may move by under the observed exponent and still be vouched for.
 pub const VOUCH_FACTOR: f64 = 2.0;
 
@@ -57,6 +78,8 @@ pub struct Companion {
     pub h: f64,
     /// Its kernel scale.
     pub eps: f64,
+    /// Its stencil's reproduction degree (0: plain).
+    pub reproduce: usize,
     /// max over the shared grid points of |\[ρ\]_companion − \[ρ\]_run| at t_end.
     pub max_difference: f64,
     /// Seconds of its solve (on one thread when the companions ran side by side: see
@@ -87,11 +110,11 @@ pub struct ErrorEstimate {
     /// Why it is not vouched for, or not available.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
-    /// The path factor λ: companions at (λh, √λ ε) and (2λh, √(2λ) ε), or at (λh, λε) and
-    /// (2λh, 2λε) for a reproducing stencil.
+    /// The path factor λ: companions at (λh, λε) and (2λh, 2λε) (and, for a plain run, the
+    /// corrected stencil at (2λh, 2λε)).
     pub lambda: f64,
-    /// The model's exponent of the error's growth along the path (a/2, or q for a
-    /// reproducing stencil).
+    /// The model's exponent of the error's growth along the path (a, or q for a reproducing
+    /// stencil).
     pub model_exponent: f64,
     /// The exponent the two companions show.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -99,6 +122,10 @@ pub struct ErrorEstimate {
     /// The estimate with the observed exponent instead of the model's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub value_observed_exponent: Option<f64>,
+    /// The largest quadrature term at the shared points (plain runs: the plain stencil's
+    /// difference from the corrected one at (2λh, 2λε)).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub quadrature_term: Option<f64>,
     /// The companion solves.
     pub companions: Vec<Companion>,
     /// Seconds spent on the estimate.
@@ -122,6 +149,7 @@ impl ErrorEstimate {
             model_exponent: 0.0,
             observed_exponent: None,
             value_observed_exponent: None,
+            quadrature_term: None,
             companions: Vec::new(),
             seconds: 0.0,
             share_of_run: 0.0,
@@ -156,12 +184,20 @@ impl std::fmt::Display for ErrorEstimate {
 const METHOD_REPRODUCING: &str = "Richardson along (λh, λ·ε), eps/h kept: ([ρ]_companion − [ρ]) / (λ^q − 1) at the \
                                    shared grid points, q = 2⌊P/2⌋ for reproduce = P, checked by a second companion at 2λ";
 
-const METHOD: &str = "Richardson along (λh, √λ·ε): ([ρ]_companion − [ρ]) / (λ^(a/2) − 1) at the shared grid points, \
-                      a = kernel order − 1/2, checked by a second companion at 2λ";
+const METHOD: &str = "eps/h kept: the ε-term ([ρ]_companion − [ρ]) / (λ^a − 1) at the shared grid points, a = kernel \
+                      order − 0.8, checked by a second companion at 2λ, plus the quadrature term (plain − corrected \
+                      stencil at 2λ, carried to the run by the rates of the initial data's right-hand sides)";
 
 /// The model's error exponent a for a kernel of `order`.
 pub fn model_a(order: usize) -> f64 {
     order as f64 - 0.5
+}
+
+/// The ε-term's exponent as the method paper's least-squares fit finds it: a − 0.3, 3.2 for
+/// its order-4 kernel (1.32 measured for order 2, against 1.2 from this rule). The plain
+/// estimate's companions and `--tol`'s plan both use it.
+pub fn fitted_a(order: usize) -> f64 {
+    model_a(order) - 0.3
 }
 
 /// The model's order in h at fixed eps/h of a reproducing stencil of degree `p` (module
@@ -170,27 +206,17 @@ pub fn model_reproducing_order(p: usize) -> f64 {
     (2 * (p / 2)) as f64
 }
 
-/// The path factor of a reproducing run's companions, (λh, λε): 2 when the two companions
-/// at λ and 2λ cost at most 15 % of the run (λ^{−(n+1)} each), else 4 (1-D).
-pub fn reproducing_path_lambda(dim: usize) -> f64 {
-    cheap_path_factor(dim as f64 + 1.0)
-}
-
-/// 2 when companions at 2 and 4 that cost λ^{−`exponent`} of the run each cost at most
-/// 15 % of it together, else 4.
-fn cheap_path_factor(exponent: f64) -> f64 {
+/// The path factor of the companions, (λh, λε): 2 when the two at λ and 2λ cost at most
+/// 15 % of the run (λ^{−(n+1)} each), else 4 (1-D). A plain run's third companion, the
+/// corrected stencil at 2λ, adds (2λ)^{−(n+1)}: 1.6 % in 2-D, 1.6 % in 1-D, 0.4 % in 3-D.
+pub fn path_lambda(dim: usize) -> f64 {
+    let exponent = dim as f64 + 1.0;
     let share = |l: f64| l.powf(-exponent) * (1.0 + 2f64.powf(-exponent));
     if share(2.0) <= 0.15 {
         2.0
     } else {
         4.0
     }
-}
-
-/// The path factor for a run in `dim` dimensions: 2, or 4 when the companions at 2 would
-/// cost more than 15 % of the run (1-D).
-pub fn path_lambda(dim: usize) -> f64 {
-    cheap_path_factor((3.0 * dim as f64 + 1.0) / 2.0)
 }
 
 /// Keeps \[ρ\] of the final step.
@@ -220,11 +246,25 @@ pub fn solve_at(
     eps: f64,
     track: bool,
 ) -> Result<(Solution, Vec<f64>), SolveError> {
+    solve_with(problem, disc, disc.reproduce, options, h, eps, track)
+}
+
+/// [`solve_at`] with the stencil corrected to reproduce polynomials of degree < `reproduce`
+/// (0: the plain stencil) whatever `disc` says.
+fn solve_with(
+    problem: &Problem,
+    disc: &Discretisation,
+    reproduce: usize,
+    options: &SolveOptions,
+    h: f64,
+    eps: f64,
+    track: bool,
+) -> Result<(Solution, Vec<f64>), SolveError> {
     let disc = Discretisation {
         kernel: disc.kernel.clone(),
         h,
         eps,
-        reproduce: disc.reproduce,
+        reproduce,
     };
     let options = SolveOptions {
         track_errors: track,
@@ -274,6 +314,24 @@ pub fn max_difference(fine: &Grid, fine_values: &[f64], coarse: &Grid, coarse_va
         worst = worst.max(diff);
     }
     Some(worst)
+}
+
+/// The flat index in `fine` of point `j` of `coarse` (the coarse spacing an integer multiple
+/// of the fine one, both grids over the same box); None when it is not a point of `fine`.
+fn nested_index(fine: &Grid, coarse: &Grid, j: usize) -> Option<usize> {
+    let ki = (coarse.h() / fine.h()).round() as i64;
+    let dim = coarse.dim();
+    let mut idx = [0usize; crate::grid::MAX_DIM];
+    coarse.unflatten(j, &mut idx[..dim]);
+    let mut flat = 0usize;
+    for (d, &i) in idx[..dim].iter().enumerate() {
+        let local = (coarse.first_index()[d] + i as i64) * ki - fine.first_index()[d];
+        if local < 0 || local as usize >= fine.shape()[d] {
+            return None;
+        }
+        flat += local as usize * fine.strides()[d];
+    }
+    Some(flat)
 }
 
 /// The exponent q with ((2λ)^q − 1) / (λ^q − 1) = `ratio` (> 2^q·… increasing in q), if any
@@ -372,17 +430,24 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         return ErrorEstimate::unavailable("the run's final reconstruction is missing");
     }
     let reproducing = run.disc.reproduce > 0;
-    let (lambda, q) = if reproducing {
-        (
-            reproducing_path_lambda(p.dim),
-            model_reproducing_order(run.disc.reproduce),
-        )
+    // Both kinds keep the run's eps/h: companions at (λh, λε) and (2λh, 2λε); a plain run adds
+    // the corrected stencil at (2λh, 2λε), whose difference from the plain one there is the
+    // quadrature term (module docs).
+    let lambda = path_lambda(p.dim);
+    let q = if reproducing {
+        model_reproducing_order(run.disc.reproduce)
     } else {
-        (path_lambda(p.dim), model_a(run.order) / 2.0)
+        fitted_a(run.order)
     };
+    let mut specs: Vec<(f64, f64, usize)> = vec![(lambda * h, lambda * eps, run.disc.reproduce)];
+    specs.push((2.0 * lambda * h, 2.0 * lambda * eps, run.disc.reproduce));
+    if !reproducing {
+        // Beside the second companion: at the first one's resolution it would cost 1/8 of a
+        // 2-D run more (and measured no better on burgers.kpde, 1-D: 1.0e-5 against 1.5e-5).
+        specs.push((2.0 * lambda * h, 2.0 * lambda * eps, quadrature_reference(run.order)));
+    }
     let mut at = Vec::new();
-    for l in [lambda, 2.0 * lambda] {
-        let (hc, ec) = (l * h, if reproducing { l * eps } else { l.sqrt() * eps });
+    for &(hc, ec, reproduce) in &specs {
         let Ok(cgrid) = p.grid(hc) else {
             return ErrorEstimate::unavailable(format!(
                 "a companion grid with h = {hc} does not fit the box (a periodic axis's length must be a multiple of it)"
@@ -400,20 +465,30 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
                 2 * m + 1
             ));
         }
-        at.push((hc, ec, cgrid));
+        at.push((hc, ec, reproduce, cgrid));
     }
-    // Both companions at once where their grids are small; the same solves either way.
+    // The companions at once where their grids are small; the same solves either way.
     let hs: Vec<f64> = at.iter().map(|c| c.0).collect();
     let solved = small_solves(p, &hs, run.options, at.len(), |k, options| {
         let t0 = std::time::Instant::now();
-        let r = solve_at(p, run.disc, options, at[k].0, at[k].1, false);
+        let r = solve_with(p, run.disc, at[k].2, options, at[k].0, at[k].1, false);
         (r, t0.elapsed().as_secs_f64())
     });
     let mut companions = Vec::new();
-    for ((hc, ec, cgrid), (solved, seconds)) in at.iter().zip(solved) {
+    let mut finals = Vec::new();
+    let mut quadrature_note = None;
+    for ((hc, ec, reproduce, cgrid), (solved, seconds)) in at.iter().zip(solved) {
         let (hc, ec) = (*hc, *ec);
         let (csol, recon) = match solved {
             Ok(r) => r,
+            // The corrected stencil may not exist at this eps/h: the quadrature term is then
+            // not measured (and the estimate not vouched for).
+            Err(e) if *reproduce != run.disc.reproduce => {
+                quadrature_note = Some(format!(
+                    "the quadrature term could not be measured (the corrected stencil at h = {hc}, eps = {ec}: {e})"
+                ));
+                continue;
+            }
             Err(e) => {
                 return ErrorEstimate::unavailable(format!("the companion solve at h = {hc}, eps = {ec} failed: {e}"))
             }
@@ -424,10 +499,12 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         companions.push(Companion {
             h: hc,
             eps: ec,
+            reproduce: *reproduce,
             max_difference: d,
             wall_seconds: seconds,
             work: work_of(&csol),
         });
+        finals.push(recon);
     }
     let (d1, d2) = (companions[0].max_difference, companions[1].max_difference);
     let observed = if d1 > 0.0 {
@@ -435,32 +512,76 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     } else {
         None
     };
-    let value_observed = observed.map(|qo| d1 / (lambda.powf(qo) - 1.0));
-    // A reproducing run's companions, at 2λ and 4λ (8λ in 1-D) times its h, are often short
-    // of the asymptotic range: their observed order sits below the model's (4.3 against 6 on
-    // transport_periodic_1d at h = 2⁻⁸), and the model's order then promises too much. Its
-    // estimate uses the observed order, clamped to [q/2, q], which lay within 1.5× of the
-    // true error on the files measured (BENCHMARKS.md, issue 43); the vouching rule is the
-    // same as for the plain kernel.
+    // The companions at 2λ and 4λ (8λ in 1-D) times the run's h are often short of the
+    // asymptotic range: their observed order sits below the model's (4.3 against 6 for a
+    // reproducing stencil on transport_periodic_1d at h = 2⁻⁸), and the model's order then
+    // promises too much. The value uses the observed order clamped to [q/2, q]; it is vouched
+    // for when that moves it by at most VOUCH_FACTOR from the model's.
     let q_value = match observed {
         Some(qo) if reproducing => qo.clamp(0.5 * q, q),
         _ => q,
     };
-    let value = d1 / (lambda.powf(q_value) - 1.0);
-    // The model's own value, against which the observed one is checked.
-    let value_model = d1 / (lambda.powf(q) - 1.0);
-    let coarse_ratio = companions[1].eps / companions[1].h;
+    // The error at the points of the coarsest grid: the ε-term extrapolated from the first
+    // companion's difference, plus the quadrature term (plain runs, where measured).
+    let (g1, g2) = (&at[0].3, &at[1].3);
+    let quadrature = (finals.len() == 3).then(|| &finals[2]);
+    // The quadrature term grows from the companion's resolution to the run's as the rate at
+    // which it enters does: the plain and corrected right-hand sides of the initial data,
+    // compared at both resolutions (two evaluations each, no solve).
+    let level = 2.0 * lambda;
+    let quadrature_growth = match (
+        quadrature.is_some(),
+        quadrature_rate(run, h, eps),
+        quadrature_rate(run, level * h, level * eps),
+    ) {
+        (true, Some(fine), Some(coarse)) if coarse > 0.0 => fine / coarse,
+        _ => 1.0,
+    };
+    let at_points = |exponent: f64| -> Option<(f64, f64)> {
+        let mut worst = (0.0f64, 0.0f64);
+        for j in 0..g2.len() {
+            let (i0, i1) = (nested_index(&grid, g2, j)?, nested_index(g1, g2, j)?);
+            let eps_term = (finals[0][i1] - run.recon[i0]) / (lambda.powf(exponent) - 1.0);
+            let quad = quadrature.map_or(0.0, |c| (finals[1][j] - c[j]) * quadrature_growth);
+            let e = (eps_term + quad).abs();
+            if e.is_nan() {
+                return None;
+            }
+            if e > worst.0 {
+                worst = (e, quad.abs());
+            }
+            worst.1 = worst.1.max(quad.abs());
+        }
+        Some(worst)
+    };
+    let (Some((value, quadrature_max)), Some((value_model, _))) = (at_points(q_value), at_points(q)) else {
+        return ErrorEstimate::unavailable("the companions' values are not finite at a shared point");
+    };
+    let value_observed = observed.and_then(|qo| at_points(qo)).map(|v| v.0);
+    let ratio = eps / h;
     let note = match value_observed {
-        _ if !reproducing && coarse_ratio < MIN_COMPANION_RATIO => Some(format!(
-            "the coarser companion has eps/h = {coarse_ratio:.2}, below {MIN_COMPANION_RATIO}: \
-             too few points per kernel width to be in the asymptotic range (use a larger eps/h)"
+        _ if !reproducing && ratio < MIN_COMPANION_RATIO => Some(format!(
+            "the run has eps/h = {ratio:.2}, below {MIN_COMPANION_RATIO}: too few points per kernel width to be in \
+             the asymptotic range (use a larger eps/h)"
+        )),
+        _ if quadrature_note.is_some() => quadrature_note,
+        // The quadrature term is measured at 2λ and carried to the run by a ratio of rates at
+        // t = 0, the estimate's weakest link: a term that grows faster towards the run is missed
+        // (burgers.kpde at h = 2⁻¹³, eps/h = 32: 0.25 of the truth). It may not be most of it.
+        _ if quadrature_max > QUADRATURE_SHARE * value => Some(format!(
+            "the quadrature term ({quadrature_max:.2e}, measured at {}h and carried to the run's resolution) is most of \
+             the estimate; it can miss a quadrature error that grows faster towards the run",
+            2.0 * lambda
         )),
         None => Some(format!(
             "the companions do not grow apart as a power of the path factor (differences {d1:.2e} at {lambda}h, {d2:.2e} at {}h): \
              not in the asymptotic range",
             2.0 * lambda
         )),
-        Some(vo) if vo > VOUCH_FACTOR * value_model || vo < value_model / VOUCH_FACTOR => Some(format!(
+        // Companions that fall apart faster than the model (vo below the model's value) make
+        // the model's extrapolation from the first one an over-estimate, for a plain run
+        // whose value is the model's: only the other side is refused there.
+        Some(vo) if vo > VOUCH_FACTOR * value_model || (reproducing && vo < value_model / VOUCH_FACTOR) => Some(format!(
             "the companions' observed exponent {:.2} is far from the model's {q:.2} (it would give {vo:.2e}): \
              outside the asymptotic range, or the error terms do not scale alike",
             observed.unwrap_or(f64::NAN)
@@ -478,6 +599,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         model_exponent: q,
         observed_exponent: observed,
         value_observed_exponent: value_observed,
+        quadrature_term: (!reproducing).then_some(quadrature_max),
         companions,
         seconds,
         share_of_run: if run.wall_seconds > 0.0 {
@@ -487,6 +609,35 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         },
         work_share: if run.work > 0.0 { companion_work / run.work } else { 0.0 },
     }
+}
+
+/// max_i |f_plain − f_corrected| of the initial data's right-hand sides at (h, ε): the rate at
+/// which the plain stencil's quadrature error enters a solve there. None when either cannot
+/// be computed (the corrected stencil does not exist at this eps/h).
+fn quadrature_rate(run: &RunResult, h: f64, eps: f64) -> Option<f64> {
+    let at = |reproduce: usize| {
+        let disc = Discretisation {
+            kernel: run.disc.kernel.clone(),
+            h,
+            eps,
+            reproduce,
+        };
+        crate::solve::initial_rhs(run.problem, &disc, run.options.engine, run.options.direct_over_fft).ok()
+    };
+    let (plain, corrected) = (at(0)?, at(quadrature_reference(run.order))?);
+    Some(
+        plain
+            .iter()
+            .zip(&corrected)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs())),
+    )
+}
+
+/// The degree below which the quadrature companion's stencil reproduces polynomials: the
+/// kernel's order, so that its discrete moments are the continuous ones wherever the kernel's
+/// are prescribed and its ε-term is the plain kernel's.
+pub fn quadrature_reference(order: usize) -> usize {
+    order
 }
 
 #[cfg(test)]

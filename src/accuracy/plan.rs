@@ -549,7 +549,7 @@ fn plan_plain(req: &PlanRequest) -> Result<Plan, PlanError> {
         return Err(PlanError::BadTolerance(tol));
     }
     let (h0, e0) = (req.disc.h, req.disc.eps);
-    let a = super::model_a(req.order) - 0.3;
+    let a = super::fitted_a(req.order);
     let (b, c) = (PAPER_B, PAPER_C);
     let p = req.problem;
     // The coarsest level: 16 points on the shortest axis and eps/h ≥ 8 for its smallest ε
