@@ -87,6 +87,13 @@ pub const DEFAULT_EVERY: u64 = 10;
 /// through an edge in 21 steps was first checked at t = 0.476, when the band already held
 /// 0.645 of max|ρ|; it entered the band at t ≈ 0.18).
 pub const MIN_CHECKS: u64 = 50;
+/// Checks of the kink indicator in a run at least (at a multiple of the other guards' cadence,
+/// and at least every [`DEFAULT_EVERY`] steps). It reads the Hessian of ∇\[ρ\], about 0.4 ms
+/// a check on hamilton_jacobi_2d.kpde's 385² points (2.5 % of its 62-step run when checked at
+/// every step, 1.2 % at every other, BENCHMARKS.md). The kink it looks for forms through a
+/// growth the indicator sees from about 0.9 t* on Osher and Shu's problem; 25 checks a run
+/// put the warning within t_end/25 of that, inside [0.7, 1.5] t* for runs to 14 t*.
+pub const KINK_MIN_CHECKS: u64 = 25;
 
 /// What a guard does when it fires.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -441,9 +448,205 @@ pub fn steepness_at(local: &Grid, grad: &[f64], components: &[usize], usable: Op
     sum.sqrt() / (2.0 * local.h())
 }
 
+/// max_i |a_i − b_i| and the first index attaining it, in parallel chunks merged in order
+/// (a sequential scan's result: `>` keeps the first maximum, NaN never wins; −∞ when empty).
+pub fn max_abs_difference(a: &[f64], b: &[f64]) -> (f64, usize) {
+    use rayon::prelude::*;
+    const CH: usize = 16384;
+    assert_eq!(a.len(), b.len());
+    a.par_chunks(CH)
+        .zip(b.par_chunks(CH))
+        .enumerate()
+        .map(|(c, (a, b))| {
+            let mut best = (f64::NEG_INFINITY, 0usize);
+            for (k, (x, y)) in a.iter().zip(b).enumerate() {
+                let v = (x - y).abs();
+                if v > best.0 {
+                    best = (v, c * CH + k);
+                }
+            }
+            best
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold((f64::NEG_INFINITY, 0), |m, b| if b.0 > m.0 { b } else { m })
+}
+
+/// max over `points` (ascending) of max(|a_i|, |b_i|) and the first index attaining it, as
+/// [`max_abs_difference`] scans.
+pub fn max_abs_at(a: &[f64], b: &[f64], points: &[usize]) -> (f64, usize) {
+    use rayon::prelude::*;
+    points
+        .par_chunks(16384)
+        .map(|chunk| {
+            let mut best = (f64::NEG_INFINITY, 0usize);
+            for &i in chunk {
+                let v = a[i].abs().max(b[i].abs());
+                if v > best.0 {
+                    best = (v, i);
+                }
+            }
+            best
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .fold((f64::NEG_INFINITY, 0), |m, b| if b.0 > m.0 { b } else { m })
+}
+
+/// The largest [`steepness_at`] over the whole of `local` (no `usable` mask) and the first
+/// index attaining it, the same values computed by lines along the last axis (in parallel):
+/// an axis' offsets are worked out once per line instead of unflattening every point. Ties and
+/// NaN behave as in a sequential scan (`>`: the first maximum wins, NaN never does), except
+/// that the first index is that of the largest sum of squares, before the root.
+pub fn max_steepness(local: &Grid, grad: &[f64], components: &[usize]) -> (f64, usize) {
+    use rayon::prelude::*;
+    let n = local.len();
+    let dim = local.dim();
+    let len = local.shape()[dim - 1];
+    if n == 0 || len == 0 {
+        return (f64::NEG_INFINITY, 0);
+    }
+    let lines = n / len;
+    debug_assert_eq!(local.strides()[dim - 1], 1, "the last axis is contiguous");
+    let scan = |line: usize, acc: &mut Vec<f64>| -> (f64, usize) {
+        let base = line * len;
+        let mut ix = [0usize; MAX_DIM];
+        local.unflatten(base, &mut ix[..dim]);
+        acc.clear();
+        acc.resize(len, 0.0);
+        for (d, &k) in ix[..dim].iter().enumerate() {
+            let dlen = local.shape()[d];
+            if dlen < 3 {
+                continue;
+            }
+            let stride = local.strides()[d];
+            let periodic = local.periodic(d);
+            if d + 1 < dim {
+                // One pair of neighbours' offsets for the whole line (k: the line's index on d).
+                let (lo, hi) = match (k, periodic) {
+                    (0, false) => continue,
+                    (k, false) if k + 1 == dlen => continue,
+                    (0, true) => (base + (dlen - 1) * stride, base + stride),
+                    (k, true) if k + 1 == dlen => (base - stride, base - (dlen - 1) * stride),
+                    _ => (base - stride, base + stride),
+                };
+                for &c in components {
+                    let g = &grad[c * n..(c + 1) * n];
+                    let (gl, gh) = (&g[lo..lo + len], &g[hi..hi + len]);
+                    for ((a, l), h) in acc.iter_mut().zip(gl).zip(gh) {
+                        let diff = h - l;
+                        *a += diff * diff;
+                    }
+                }
+            } else {
+                // Along the line: the interior, then its two ends.
+                for &c in components {
+                    let g = &grad[c * n + base..c * n + base + len];
+                    for ((a, l), h) in acc[1..len - 1].iter_mut().zip(&g[..len - 2]).zip(&g[2..]) {
+                        let diff = h - l;
+                        *a += diff * diff;
+                    }
+                    if periodic {
+                        let diff = g[1] - g[len - 1];
+                        acc[0] += diff * diff;
+                        let diff = g[0] - g[len - 2];
+                        acc[len - 1] += diff * diff;
+                    }
+                }
+            }
+        }
+        // The root and the division are monotone, so they are taken of the largest sum only
+        // (the same value; a tie they would create between unequal sums is left to the sums).
+        let mut best = (f64::NEG_INFINITY, 0usize);
+        for (k, &a) in acc.iter().enumerate() {
+            if a > best.0 {
+                best = (a, base + k);
+            }
+        }
+        (best.0.sqrt() / (2.0 * local.h()), best.1)
+    };
+    let parts: Vec<(f64, usize)> = (0..lines)
+        .into_par_iter()
+        .with_min_len((4096 / len).max(1))
+        .map_init(Vec::new, |acc, line| scan(line, acc))
+        .collect();
+    parts
+        .into_iter()
+        .fold((f64::NEG_INFINITY, 0), |a, b| if b.0 > a.0 { b } else { a })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_parallel_maxima_are_those_of_a_sequential_scan() {
+        // Oracle: a plain loop. Lengths across the chunk size, a tie (the first wins), a NaN
+        // (never wins) and an empty input.
+        let n = 40_000;
+        let a: Vec<f64> = (0..n).map(|i| ((i * 7919) % 1013) as f64 * 0.01 - 5.0).collect();
+        let mut b: Vec<f64> = (0..n).map(|i| ((i * 104_729) % 997) as f64 * 0.01 - 5.0).collect();
+        b[5] = f64::NAN;
+        let scan = |pts: &mut dyn Iterator<Item = usize>, v: &dyn Fn(usize) -> f64| {
+            let mut best = (f64::NEG_INFINITY, 0);
+            for i in pts {
+                if v(i) > best.0 {
+                    best = (v(i), i);
+                }
+            }
+            best
+        };
+        for len in [0, 1, 16_383, 16_384, 16_385, n] {
+            let want = scan(&mut (0..len), &|i| (a[i] - b[i]).abs());
+            assert_eq!(max_abs_difference(&a[..len], &b[..len]), want, "{len}");
+            let points: Vec<usize> = (0..len).filter(|i| i % 3 != 1).collect();
+            let want = scan(&mut points.iter().copied(), &|i| a[i].abs().max(b[i].abs()));
+            assert_eq!(max_abs_at(&a, &b, &points), want, "{len}");
+        }
+    }
+
+    #[test]
+    fn the_line_wise_maximum_is_the_point_wise_one_bitwise() {
+        // The oracle is steepness_at at every point, scanned in order: the same maximum, bit
+        // for bit, at the same first index, on zero and periodic axes in 1, 2 and 3 dimensions
+        // and with one or all gradient components.
+        use Boundary::{Periodic, Zero};
+        let cases: [(&[f64], &[Boundary]); 6] = [
+            (&[1.0], &[Zero]),
+            (&[1.0], &[Periodic]),
+            (&[1.0, 0.75], &[Zero, Zero]),
+            (&[1.0, 0.75], &[Periodic, Zero]),
+            (&[1.0, 0.75], &[Zero, Periodic]),
+            (&[0.5, 0.75, 0.625], &[Periodic, Zero, Periodic]),
+        ];
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for (upper, boundary) in cases {
+            let dim = upper.len();
+            let lower = vec![0.0; dim];
+            let g = Grid::with_boundary(&lower, upper, 0.0625, boundary).unwrap();
+            let n = g.len();
+            let grad: Vec<f64> = (0..dim * n).map(|_| next()).collect();
+            let all: Vec<usize> = (0..dim).collect();
+            for comps in [&all[..], &all[dim - 1..]] {
+                let mut want = (f64::NEG_INFINITY, 0);
+                for i in 0..n {
+                    let v = steepness_at(&g, &grad, comps, None, i);
+                    if v > want.0 {
+                        want = (v, i);
+                    }
+                }
+                let got = max_steepness(&g, &grad, comps);
+                assert_eq!(got.0.to_bits(), want.0.to_bits(), "{boundary:?} {comps:?}");
+                assert_eq!(got.1, want.1, "{boundary:?} {comps:?}");
+            }
+        }
+    }
 
     #[test]
     fn steepness_is_the_frobenius_norm_of_the_hessian() {

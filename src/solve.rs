@@ -132,6 +132,9 @@ pub struct Checkpoint {
     pub guards: GuardState,
     /// Wall seconds spent before the interruption.
     pub wall_seconds: f64,
+    /// Of those, the seconds spent in the validity guards' checks.
+    #[serde(default)]
+    pub guard_seconds: f64,
     /// Right-hand-side evaluations before the interruption.
     pub rhs_evaluations: u64,
     /// The coefficients ρ_i (written separately by the command line; empty in JSON).
@@ -389,6 +392,8 @@ pub struct Solution {
     pub t_end: f64,
     /// Wall-clock seconds of the time loop (set-up excluded).
     pub wall_seconds: f64,
+    /// Of those, the seconds spent in the validity guards' checks (their cost, measured).
+    pub guard_seconds: f64,
     /// Final coefficients ρ_i(T).
     pub state: Vec<f64>,
     /// Errors, when the problem has an exact solution and tracking was on.
@@ -843,6 +848,11 @@ pub fn solve_on<C: Comm, R>(
     let edge_band = (guards.edge != GuardAction::Off)
         .then(|| crate::guards::edge_band(&grid, &local, semi.stencil().half_width()))
         .flatten();
+    // One process scans the band's points alone (a distributed rank masks its owned ones).
+    let band_points: Option<Vec<usize>> = edge_band
+        .as_ref()
+        .filter(|_| comm.owned_points().is_none())
+        .map(|b| (0..b.len()).filter(|&i| b[i]).collect());
     let smoothness_on = guards.smoothness != GuardAction::Off;
     // The kernel's smallest scale's support in grid spacings (for the initial check's message).
     let finest_support = disc.kernel.smallest_support() * eps / h;
@@ -978,16 +988,26 @@ pub fn solve_on<C: Comm, R>(
                         grad: &[f64],
                         norm: f64,
                         state: &mut GuardState,
+                        kink_due: bool,
                         observer: &mut dyn Observer|
      -> Result<(), SolveError> {
         let mut fired = Vec::new();
         let mut initial: Option<(bool, GuardWarning)> = None;
         // The kink indicator: the growth of the reconstruction's Hessian since t = 0.
-        if smoothness_on && !kink_components.is_empty() && !state.fired(GuardKind::Kink) {
+        if kink_due && smoothness_on && !kink_components.is_empty() && !state.fired(GuardKind::Kink) {
             let usable = comm.owned_points();
-            let steepness = |i: usize| crate::guards::steepness_at(&local, grad, &kink_components, usable, i);
+            // One process: by lines over the whole grid; a rank of a distributed run: point by
+            // point over the points it owns (the same values).
+            let steepest = || match usable {
+                None => crate::guards::max_steepness(&local, grad, &kink_components),
+                Some(_) => comm.max_where(
+                    ne,
+                    &|i: usize| crate::guards::steepness_at(&local, grad, &kink_components, usable, i),
+                    None,
+                ),
+            };
             if state.kink0.is_none() {
-                let (a0, _) = comm.max_where(ne, &steepness, None);
+                let (a0, _) = steepest();
                 let (g0, _) = comm.max_where(
                     ne,
                     &|i| {
@@ -1000,7 +1020,7 @@ pub fn solve_on<C: Comm, R>(
                 );
                 state.kink0 = Some(crate::guards::kink_reference(a0, g0, eps).to_bits());
             } else if let Some(reference) = state.kink_reference().filter(|&r| r > 0.0) {
-                let (a, at) = comm.max_where(ne, &steepness, None);
+                let (a, at) = steepest();
                 if a > crate::guards::KINK_GROWTH * reference {
                     let x = point(at);
                     fired.push((
@@ -1019,7 +1039,10 @@ pub fn solve_on<C: Comm, R>(
         // smoothness guard is armed).
         let smooth_armed = smoothness_on && !state.fired(GuardKind::Smoothness);
         let s = (state.s0.is_none() || smooth_armed).then(|| {
-            let (s, at) = comm.max_where(ne, &|i| (y[i] - recon[i]).abs(), None);
+            let (s, at) = match comm.owned_points() {
+                None => crate::guards::max_abs_difference(&y[..ne], &recon[..ne]),
+                Some(_) => comm.max_where(ne, &|i| (y[i] - recon[i]).abs(), None),
+            };
             (if norm > 0.0 { s / norm } else { 0.0 }, at)
         });
         if state.s0.is_none() {
@@ -1047,7 +1070,10 @@ pub fn solve_on<C: Comm, R>(
         let at_start = t == 0.0;
         if let Some(band) = &edge_band {
             if !state.fired(GuardKind::Edge) && norm > 0.0 {
-                let (e, at) = comm.max_where(ne, &|i| y[i].abs().max(recon[i].abs()), Some(band));
+                let (e, at) = match &band_points {
+                    Some(points) => crate::guards::max_abs_at(y, recon, points),
+                    None => comm.max_where(ne, &|i| y[i].abs().max(recon[i].abs()), Some(band)),
+                };
                 let threshold = if at_start {
                     crate::guards::EDGE_THRESHOLD
                 } else {
@@ -1116,8 +1142,11 @@ pub fn solve_on<C: Comm, R>(
         }
         Ok(())
     };
+    // The guards' checks' own time (the one at t = 0 included): their cost, measured.
+    let mut guard_seconds = 0.0;
     if resume.is_none() {
         // S₀, and the edge of the initial data (after priming, [ρ] is that of ρ(0)).
+        let t0 = std::time::Instant::now();
         check_guards(
             0.0,
             integ.state(),
@@ -1125,8 +1154,10 @@ pub fn solve_on<C: Comm, R>(
             sys.semi().gradient(),
             reference,
             &mut guard_state,
+            true,
             observer,
         )?;
+        guard_seconds += t0.elapsed().as_secs_f64();
     }
     let mut controller = PiController::new(options.tableau.order_embedded);
     let mut dt_try = cap.min(t_end);
@@ -1146,6 +1177,10 @@ pub fn solve_on<C: Comm, R>(
         .every
         .max(1)
         .min((expected_steps / crate::guards::MIN_CHECKS).max(1));
+    // The kink indicator, the dearest check (a Hessian of the gradient), at a multiple of that
+    // cadence: at least every `guards.every` steps and KINK_MIN_CHECKS times a run.
+    let kink_every =
+        check_every * (guards.every.max(1).min(expected_steps / crate::guards::KINK_MIN_CHECKS) / check_every).max(1);
     let mut t = 0.0;
     let mut wall_before = 0.0;
     let mut evaluations_before = 0;
@@ -1162,6 +1197,7 @@ pub fn solve_on<C: Comm, R>(
         dt_min = f64::from_bits(c.dt_min);
         t = f64::from_bits(c.t);
         wall_before = c.wall_seconds;
+        guard_seconds = c.guard_seconds;
     }
     while t < t_end {
         let left = t_end - t;
@@ -1268,6 +1304,7 @@ pub fn solve_on<C: Comm, R>(
             observer.step(t, steps, dt, None);
         }
         if (edge_band.is_some() || smoothness_on) && (steps % check_every == 0 || last_step) {
+            let t0 = std::time::Instant::now();
             check_guards(
                 t,
                 y,
@@ -1275,8 +1312,10 @@ pub fn solve_on<C: Comm, R>(
                 sys.semi().gradient(),
                 norm,
                 &mut guard_state,
+                steps % kink_every == 0 || last_step,
                 observer,
             )?;
+            guard_seconds += t0.elapsed().as_secs_f64();
         }
         if observer.wants_snapshot(t, last_step) {
             let exact_now = errors_now.then(|| comm.owned(&exact_buf));
@@ -1313,6 +1352,7 @@ pub fn solve_on<C: Comm, R>(
                 tracker: tracker.clone(),
                 guards: guard_state.clone(),
                 wall_seconds: wall_before + start.elapsed().as_secs_f64(),
+                guard_seconds,
                 rhs_evaluations: evaluations_before + sys.semi().evaluations(),
                 state: comm.owned(integ.state()).into_owned(),
             };
@@ -1344,6 +1384,7 @@ pub fn solve_on<C: Comm, R>(
         // The last step is shortened to land on t_end; report that, not the rounded sum of steps.
         t_end,
         wall_seconds,
+        guard_seconds,
         state: comm.owned(integ.state()).into_owned(),
         errors,
         stable: first_estimate,

@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 pyo3::create_exception!(
     kpde,
@@ -113,27 +113,21 @@ fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
 struct PyProgress {
     callback: Option<Py<PyAny>>,
     cancel: Cancel,
-    /// When the callback was last called (None: not yet).
-    last: Option<Instant>,
-    /// The run's final time: the step reaching it is always reported.
-    t_end: f64,
+    /// When the callback is due (first step, last step, at most every 100 ms between).
+    throttle: kpde::run::Throttle,
     /// An exception raised by the callback or a pending signal (KeyboardInterrupt).
     error: Option<PyErr>,
     history_t: Vec<f64>,
     history_error: Vec<f64>,
 }
 
-const PERIOD: Duration = Duration::from_millis(100);
-
 impl Progress for PyProgress {
     fn step(&mut self, t: f64, step: u64, _dt: f64, linf_error: Option<f64>) {
         self.history_t.push(t);
         self.history_error.push(linf_error.unwrap_or(f64::NAN));
-        let last_step = t >= self.t_end * (1.0 - 1e-12);
-        if self.error.is_some() || (!last_step && self.last.is_some_and(|l| l.elapsed() < PERIOD)) {
+        if self.error.is_some() || !self.throttle.due(t) {
             return;
         }
-        self.last = Some(Instant::now());
         if let Some(cb) = &self.callback {
             Python::with_gil(|py| {
                 if let Err(e) = cb.call1(py, (t, step, linf_error)) {
@@ -347,8 +341,7 @@ impl Problem {
         let mut progress = PyProgress {
             callback: progress,
             cancel: cancel.clone(),
-            last: None,
-            t_end: run.loaded.problem.t_end,
+            throttle: kpde::run::Throttle::new(run.loaded.problem.t_end),
             error: None,
             history_t: Vec::new(),
             history_error: Vec::new(),

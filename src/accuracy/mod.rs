@@ -557,7 +557,7 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     let (Some((value, quadrature_max)), Some((value_model, _))) = (at_points(q_value), at_points(q)) else {
         return ErrorEstimate::unavailable("the companions' values are not finite at a shared point");
     };
-    let value_observed = observed.and_then(|qo| at_points(qo)).map(|v| v.0);
+    let value_observed = observed.and_then(at_points).map(|v| v.0);
     let ratio = eps / h;
     let note = match value_observed {
         _ if !reproducing && ratio < MIN_COMPANION_RATIO => Some(format!(

@@ -116,16 +116,53 @@ pub trait Progress: Send {
 pub struct Quiet;
 impl Progress for Quiet {}
 
+/// When a progress report is due: at the first step, at the step that reaches t_end, and at
+/// most every [`Throttle::PERIOD`] between (the CLI's bar and Python's callback alike).
+#[derive(Debug, Clone)]
+pub struct Throttle {
+    last: Option<std::time::Instant>,
+    t_end: f64,
+}
+
+impl Throttle {
+    /// The least time between two reports other than the first and the last.
+    pub const PERIOD: std::time::Duration = std::time::Duration::from_millis(100);
+
+    /// A throttle for a run to `t_end`.
+    pub fn new(t_end: f64) -> Throttle {
+        Throttle { last: None, t_end }
+    }
+
+    /// Whether a step that reached `t` is reported now (and, if so, it counts as reported).
+    pub fn due(&mut self, t: f64) -> bool {
+        self.due_at(t, std::time::Instant::now())
+    }
+
+    /// [`due`](Self::due) at the instant `now`.
+    pub fn due_at(&mut self, t: f64, now: std::time::Instant) -> bool {
+        let last_step = t >= self.t_end * (1.0 - 1e-12);
+        if !last_step
+            && self
+                .last
+                .is_some_and(|l| now.saturating_duration_since(l) < Self::PERIOD)
+        {
+            return false;
+        }
+        self.last = Some(now);
+        true
+    }
+}
+
 /// A progress bar on stderr for a terminal (a [`Progress`] for command-line front ends;
 /// nothing is shown when stderr is not a terminal or `talk` is false).
-pub struct ProgressBar(Option<indicatif::ProgressBar>, f64, bool);
+pub struct ProgressBar(Option<indicatif::ProgressBar>, f64, bool, Throttle);
 
 impl ProgressBar {
     /// A bar from t = 0 to `t_end`, or none.
     pub fn new(talk: bool, t_end: f64) -> ProgressBar {
         use std::io::IsTerminal;
         if !talk || !std::io::stderr().is_terminal() {
-            return ProgressBar(None, t_end, talk);
+            return ProgressBar(None, t_end, talk, Throttle::new(t_end));
         }
         let bar = indicatif::ProgressBar::new(1000);
         bar.set_style(
@@ -133,7 +170,7 @@ impl ProgressBar {
                 .expect("a valid template"),
         );
         bar.set_message(format!("0 / {t_end}"));
-        ProgressBar(Some(bar), t_end, talk)
+        ProgressBar(Some(bar), t_end, talk, Throttle::new(t_end))
     }
 
     /// Print the guards' warnings on stderr (`warning: …`) or not, whatever `talk` said
@@ -154,7 +191,10 @@ impl Progress for ProgressBar {
         }
     }
     fn step(&mut self, t: f64, step: u64, _dt: f64, linf_error: Option<f64>) {
-        if let (Some(b), true) = (&self.0, step.is_multiple_of(10)) {
+        if let Some(b) = &self.0 {
+            if !self.3.due(t) {
+                return;
+            }
             b.set_position(((t / self.1).min(1.0) * 1000.0) as u64);
             let err = linf_error.map(|e| format!(", error {e:.3e}")).unwrap_or_default();
             b.set_message(format!("{t:.4} / {}{err} (step {step})", self.1));
@@ -822,5 +862,32 @@ impl Observer for RunObserver<'_> {
             // The last snapshot delivered is the final step's.
             self.final_recon = Some(recon.to_vec());
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Throttle;
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn the_throttle_reports_the_first_and_last_steps_and_at_most_every_period_between() {
+        let start = Instant::now();
+        let at = |ms: u64| start + Duration::from_millis(ms);
+        let mut th = Throttle::new(1.0);
+        // A run of 30 steps of 1 ms each: the first and the last are reported, nothing between.
+        let due: Vec<bool> = (1..=30).map(|k| th.due_at(k as f64 / 30.0, at(k))).collect();
+        assert!(due[0] && due[29], "{due:?}");
+        assert_eq!(due.iter().filter(|&&d| d).count(), 2, "{due:?}");
+        // A run of 1000 steps of 1 ms: a report when 100 ms have passed since the last.
+        let mut th = Throttle::new(1.0);
+        let reported: Vec<u64> = (1..=1000u64).filter(|&k| th.due_at(k as f64 / 1000.0, at(k))).collect();
+        assert_eq!(reported.first(), Some(&1));
+        assert_eq!(reported.last(), Some(&1000));
+        for w in reported.windows(2) {
+            assert!(w[1] - w[0] >= 100 || w[1] == 1000, "{reported:?}");
+        }
+        // 1, 101, ..., 901 and the last.
+        assert_eq!(reported.len(), 11, "{reported:?}");
     }
 }

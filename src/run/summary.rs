@@ -139,6 +139,8 @@ pub struct Summary {
     pub t_end: f64,
     /// Seconds of the time loop.
     pub wall_seconds: f64,
+    /// Of those, the seconds spent in the validity guards' checks.
+    pub guard_seconds: f64,
     /// Worker threads.
     pub threads: usize,
     /// The convolution engine that ran.
@@ -269,6 +271,7 @@ impl Summary {
             rhs_evaluations: sol.rhs_evaluations,
             t_end: sol.t_end,
             wall_seconds: sol.wall_seconds,
+            guard_seconds: sol.guard_seconds,
             threads: sol.threads,
             engine: sol.engine,
             engine_calibration: EngineCalibration {
