@@ -782,9 +782,10 @@ fn sigint_stops_with_a_checkpoint_and_resume_ends_bitwise_like_an_uninterrupted_
     };
     let (a, b) = (read("full/summary.json"), read("part/summary.json"));
     for (k, v) in a.as_object().unwrap() {
-        // Figures of the process rather than of the result: the time, and the share of
-        // instructions folding skipped (the resumed process counts only its own part).
-        if k == "wall_seconds" || k == "fold_skipped" || k == "total_seconds" {
+        // Figures of the process rather than of the result: the times (the guards' share
+        // too), and the share of instructions folding skipped (the resumed process counts
+        // only its own part).
+        if ["wall_seconds", "fold_skipped", "total_seconds", "guard_seconds"].contains(&k.as_str()) {
             continue;
         }
         if k == "error_estimate" {

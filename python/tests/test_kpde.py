@@ -62,7 +62,7 @@ def test_results_are_the_command_lines_bitwise(tmp_path):
                 # The command line writes files here, and its estimate counts the snapshot
                 # buffers; the library solve writes none.
                 assert 0 < r.summary[k] < v, (r.summary[k], v)
-            elif k not in ("wall_seconds", "total_seconds", "fold_skipped", "files"):
+            elif k not in ("wall_seconds", "total_seconds", "guard_seconds", "fold_skipped", "files"):
                 assert r.summary[k] == v, k
 
 
