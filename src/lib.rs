@@ -68,6 +68,8 @@ pub mod problem;
 pub mod rhs;
 pub mod run;
 pub mod scan;
+#[cfg(feature = "serve")]
+pub mod serve;
 pub mod solve;
 pub mod stability;
 pub mod stencil;

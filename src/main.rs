@@ -48,6 +48,8 @@ fn main() -> ExitCode {
         Command::New(args) => new_problem(args),
         Command::Plot(args) => cli::study::plot(args),
         Command::Calibrate(args) => calibrate(args),
+        #[cfg(feature = "serve")]
+        Command::Serve(args) => cli::serve::serve(args),
     }
 }
 

@@ -18,6 +18,7 @@ const LAYERS: &[&[&str]] = &[
     &["accuracy"],
     &["run", "sweep"],
     &["check"],
+    &["serve"],
 ];
 
 fn layer(m: &str) -> usize {

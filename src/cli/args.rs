@@ -65,6 +65,10 @@ pub enum Command {
     /// Write a commented template problem file that runs as written.
     #[command(after_help = "Example:\n  kpde new my_problem --dim 2 && kpde run my_problem.kpde")]
     New(NewArgs),
+    /// The playground: a page in the browser that edits, runs and animates problems live.
+    #[cfg(feature = "serve")]
+    #[command(after_help = SERVE_EXAMPLES)]
+    Serve(ServeArgs),
     /// Measure this machine's direct/FFT cost ratio for the automatic engine choice and store it
     /// in kpde's cache ($KPDE_CACHE_DIR, else $XDG_CACHE_HOME/kpde, else ~/.cache/kpde).
     #[command(
@@ -112,6 +116,42 @@ pub struct PlotArgs {
     /// Also write snapshots.gif (2-D).
     #[arg(long)]
     pub gif: bool,
+}
+
+pub const SERVE_EXAMPLES: &str = "\
+Examples:
+  kpde serve                       the files in problems/ at http://127.0.0.1:8765/
+  kpde serve my.kpde --port 0 --open
+                                   one file, any free port, opened in the browser
+
+The first line on stdout is `kpde serve: http://HOST:PORT/`. Ctrl-C or SIGTERM cancels the
+running solves and exits 0. The page works offline; its API is described in the README.";
+
+#[cfg(feature = "serve")]
+#[derive(Args)]
+pub struct ServeArgs {
+    /// Problem files, or folders whose .kpde files are served (default: problems/ if present).
+    pub paths: Vec<PathBuf>,
+    /// Port (0: any free port).
+    #[arg(long, default_value_t = 8765)]
+    pub port: u16,
+    /// Address to listen on. Anything but a loopback address lets anyone on that network
+    /// start runs on this machine (a warning says so).
+    #[arg(long, default_value = "127.0.0.1")]
+    pub host: String,
+    /// Open the page in the browser (xdg-open, open).
+    #[arg(long)]
+    pub open: bool,
+    /// At most this many solves at once; more are answered 429 (default: the number of cores).
+    #[arg(long)]
+    pub max_runs: Option<usize>,
+    /// Refuse runs on grids of more points than this (default 2^22).
+    #[arg(long, default_value_t = 1 << 22)]
+    pub max_points: usize,
+    /// Refuse runs estimated to need more memory than this (GiB; default 80 % of the
+    /// machine's, shared by --max-runs solves).
+    #[arg(long, value_name = "GIB")]
+    pub max_memory: Option<f64>,
 }
 
 #[derive(Args)]

@@ -4,7 +4,7 @@ mod plot;
 pub mod replot;
 pub mod snapshots;
 
-pub use plot::{curve_png, error_history_png, field_gif, field_png, font_available, PlotError};
+pub use plot::{column_indices, curve_png, error_history_png, field_gif, field_png, font_available, PlotError};
 
 use crate::grid::Grid;
 use crate::solve::SolveError;
@@ -218,6 +218,17 @@ pub fn state_csv(grid: &Grid, state: &[f64]) -> String {
     grid_csv(grid, &[("rho", state)])
 }
 
+/// The failure report's summary: `head` (an object) with the solver's message and, when the
+/// failure kept the last finite state, its time.
+pub fn failure_summary(mut head: Value, error: &SolveError) -> Value {
+    let o = head.as_object_mut().expect("an object");
+    o.insert("message".into(), json!(error.to_string()));
+    if let Some(last) = error.last_state() {
+        o.insert("last_finite_t".into(), num(last.t));
+    }
+    head
+}
+
 /// After a failed solve: `summary.json` (`head`, an object, with the message added) and,
 /// when the failure kept the last finite state, `last_finite.csv` on `grid`. Returns the
 /// files written.
@@ -228,10 +239,8 @@ pub fn write_failure(
     error: &SolveError,
 ) -> std::io::Result<Vec<std::path::PathBuf>> {
     let mut files = Vec::new();
-    let o = head.as_object_mut().expect("an object");
-    o.insert("message".into(), json!(error.to_string()));
+    head = failure_summary(head, error);
     if let Some(last) = error.last_state() {
-        o.insert("last_finite_t".into(), num(last.t));
         if let Some(grid) = grid.filter(|g| g.len() == last.state.len()) {
             let path = dir.join("last_finite.csv");
             write_atomic(&path, state_csv(grid, &last.state).as_bytes())?;

@@ -402,32 +402,53 @@ fn draw_curve<DB: DrawingBackend>(
 /// points are returned unchanged (how such a point is drawn is plotters' business).
 fn column_points(xs: &[f64], ys: &[f64], column: impl Fn(f64) -> i32) -> Vec<(f64, f64)> {
     let all = || xs.iter().copied().zip(ys.iter().copied()).collect();
-    if xs.len() != ys.len() || ys.iter().any(|v| !v.is_finite()) {
+    if xs.len() != ys.len() {
         return all();
     }
+    match column_indices(&[ys], |i| column(xs[i])) {
+        Some(keep) => keep.into_iter().map(|k| (xs[k], ys[k])).collect(),
+        None => all(),
+    }
+}
+
+/// The indices [`column_points`] keeps, for several curves over the same points at once:
+/// `column(i)` is the (non-decreasing) column of point i; per column the first point, each
+/// curve's lowest and highest, and the last, in increasing order. None when a value is not
+/// finite. (The playground's 1-D frames are thinned by it as well.)
+pub fn column_indices(curves: &[&[f64]], column: impl Fn(usize) -> i32) -> Option<Vec<usize>> {
+    let n = curves.first().map_or(0, |c| c.len());
+    if curves.iter().any(|c| c.len() != n || c.iter().any(|v| !v.is_finite())) {
+        return None;
+    }
     let mut keep: Vec<usize> = Vec::new();
+    let mut chosen: Vec<usize> = Vec::new();
     let mut i = 0;
-    while i < xs.len() {
-        let c = column(xs[i]);
-        let (first, mut low, mut high, mut last) = (i, i, i, i);
-        while last + 1 < xs.len() && column(xs[last + 1]) == c {
+    while i < n {
+        let c = column(i);
+        let mut last = i;
+        while last + 1 < n && column(last + 1) == c {
             last += 1;
-            if ys[last] < ys[low] {
-                low = last;
-            }
-            if ys[last] > ys[high] {
-                high = last;
-            }
         }
-        let (a, b) = (low.min(high), low.max(high));
-        for k in [first, a, b, last] {
-            if keep.last() != Some(&k) {
-                keep.push(k);
+        chosen.clear();
+        chosen.extend([i, last]);
+        for ys in curves {
+            let (mut low, mut high) = (i, i);
+            for k in i + 1..=last {
+                if ys[k] < ys[low] {
+                    low = k;
+                }
+                if ys[k] > ys[high] {
+                    high = k;
+                }
             }
+            chosen.extend([low, high]);
         }
+        chosen.sort_unstable();
+        chosen.dedup();
+        keep.extend_from_slice(&chosen);
         i = last + 1;
     }
-    keep.into_iter().map(|k| (xs[k], ys[k])).collect()
+    Some(keep)
 }
 
 /// A 2-D snapshot: \[ρ\] as a heat map over the box (x to the right, y up).

@@ -16,7 +16,7 @@ pub mod checkpoint;
 pub mod distributed;
 mod summary;
 
-pub use summary::{fnv1a64, Distribution, EngineCalibration, FoldSkipped, KernelSummary, Summary};
+pub use summary::{fnv1a64, linf_error_text, Distribution, EngineCalibration, FoldSkipped, KernelSummary, Summary};
 
 use crate::calibrate::Calibration;
 use crate::files::VtkEncoding;
@@ -110,6 +110,19 @@ pub trait Progress: Send {
     fn step(&mut self, _t: f64, _step: u64, _dt: f64, _linf_error: Option<f64>) {}
     /// A guard fired (it is also recorded in the summary's `warnings`).
     fn warning(&mut self, _warning: &GuardWarning) {}
+    /// Whether this reporter takes frames at all (asked once, before the first step; the
+    /// reconstruction is then computed at every step, which changes no value).
+    fn takes_frames(&self) -> bool {
+        false
+    }
+    /// Whether a frame of the solution at `t` is wanted (t = 0 is asked; `last`: the final
+    /// step). When true, [`frame`](Self::frame) follows for the same step.
+    fn wants_frame(&self, _t: f64, _last: bool) -> bool {
+        false
+    }
+    /// A frame: coefficients ρ_i, reconstruction \[ρ\]_i and, if known, the exact solution
+    /// at the grid points, row-major on the run's grid.
+    fn frame(&mut self, _t: f64, _step: u64, _state: &[f64], _recon: &[f64], _exact: Option<&[f64]>) {}
 }
 
 /// No progress reports.
@@ -808,6 +821,10 @@ pub(crate) struct RunObserver<'a> {
     pub(crate) final_recon: Option<Vec<f64>>,
     /// Whether the snapshot writer asked for the snapshot being delivered.
     writer_wants: std::cell::Cell<bool>,
+    /// Whether the progress reporter asked for it as a frame.
+    frame_wants: std::cell::Cell<bool>,
+    /// Whether the progress reporter takes frames.
+    takes_frames: bool,
 }
 
 impl<'a> RunObserver<'a> {
@@ -822,12 +839,14 @@ impl<'a> RunObserver<'a> {
         }
         Ok(RunObserver {
             writer,
-            progress,
             cancel,
             warnings: resume.map(|r| r.solver.guards.warnings.clone()).unwrap_or_default(),
             keep_final: false,
             final_recon: None,
             writer_wants: std::cell::Cell::new(false),
+            frame_wants: std::cell::Cell::new(false),
+            takes_frames: progress.takes_frames(),
+            progress,
         })
     }
 }
@@ -842,10 +861,12 @@ impl Observer for RunObserver<'_> {
     fn wants_snapshot(&self, t: f64, last: bool) -> bool {
         let writer = self.writer.as_ref().is_some_and(|w| w.wants_snapshot(t, last));
         self.writer_wants.set(writer);
-        writer || (self.keep_final && last)
+        let frame = self.takes_frames && self.progress.wants_frame(t, last);
+        self.frame_wants.set(frame);
+        writer || frame || (self.keep_final && last)
     }
     fn needs_reconstruction(&self) -> bool {
-        self.writer.is_some() || self.keep_final
+        self.writer.is_some() || self.keep_final || self.takes_frames
     }
     fn should_stop(&self) -> bool {
         self.cancel.is_cancelled()
@@ -857,6 +878,9 @@ impl Observer for RunObserver<'_> {
     fn snapshot(&mut self, t: f64, step: u64, state: &[f64], recon: &[f64], exact: Option<&[f64]>) {
         if let Some(w) = self.writer.as_mut().filter(|_| self.writer_wants.get()) {
             w.snapshot(t, step, state, recon, exact);
+        }
+        if self.frame_wants.get() {
+            self.progress.frame(t, step, state, recon, exact);
         }
         if self.keep_final {
             // The last snapshot delivered is the final step's.

@@ -322,6 +322,11 @@ impl Summary {
     }
 }
 
+/// linf_error as the text summary writes it (six digits after the point, `3.869761e-5`).
+pub fn linf_error_text(v: f64) -> String {
+    format!("{v:.6e}")
+}
+
 /// 64-bit FNV-1a hash (stable across versions and platforms), for provenance.
 pub fn fnv1a64(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf29ce484222325u64, |h, &b| {
@@ -374,8 +379,10 @@ impl std::fmt::Display for Summary {
             Some(e) => {
                 writeln!(
                     f,
-                    "  error    linf_error {:.6e} (max over steps of |ρ − [ρ]|, worst at t = {:.4}, x = {:?})",
-                    e.linf_error, e.linf_error_t, e.linf_error_x
+                    "  error    linf_error {} (max over steps of |ρ − [ρ]|, worst at t = {:.4}, x = {:?})",
+                    linf_error_text(e.linf_error),
+                    e.linf_error_t,
+                    e.linf_error_x
                 )?;
                 writeln!(
                     f,
