@@ -309,8 +309,12 @@ function drawMap(canvas, f, values, lo, hi, axisNames) {
   const W = canvas.width;
   const H = canvas.height;
   const m = { left: 52, right: 78, top: 10, bottom: 40 };
-  const pw = W - m.left - m.right;
-  const ph = H - m.top - m.bottom;
+  // The plot area keeps the box's aspect ratio (a square box is drawn square).
+  const boxW = W - m.left - m.right;
+  const boxH = H - m.top - m.bottom;
+  const aspect = (f.upper[0] - f.lower[0] || 1) / (f.upper[1] - f.lower[1] || 1);
+  const pw = Math.round(Math.min(boxW, boxH * aspect));
+  const ph = Math.round(Math.min(boxH, boxW / aspect));
   ctx.clearRect(0, 0, W, H);
   const [n0, n1] = f.shape;
   const img = new ImageData(n0, n1);
@@ -341,7 +345,7 @@ function drawMap(canvas, f, values, lo, hi, axisNames) {
     const px = m.left + ((x - f.lower[0]) / (f.upper[0] - f.lower[0] || 1)) * pw;
     ctx.fillText(x.toPrecision(3), px, m.top + ph + 14);
   }
-  ctx.fillText(axisNames[0], m.left + pw / 2, H - 6);
+  ctx.fillText(axisNames[0], m.left + pw / 2, m.top + ph + 30);
   ctx.textAlign = "right";
   for (const y of niceTicks(f.lower[1], f.upper[1], 4)) {
     const py = m.top + ph - ((y - f.lower[1]) / (f.upper[1] - f.lower[1] || 1)) * ph;
@@ -354,7 +358,7 @@ function drawMap(canvas, f, values, lo, hi, axisNames) {
   ctx.fillText(axisNames[1], 0, 0);
   ctx.restore();
   // The colour bar.
-  const bx = W - m.right + 14;
+  const bx = m.left + pw + 14;
   for (let k = 0; k < ph; k++) {
     const c = colour(1 - k / (ph - 1));
     ctx.fillStyle = `rgb(${c[0]},${c[1]},${c[2]})`;
@@ -422,7 +426,7 @@ function drawHistory() {
       width: plotWidth(el),
       height: 200,
       scales: { x: { time: false }, y: { distr: 3 } },
-      axes: [{ label: "t" }, { label: "linf error" }],
+      axes: [{ label: "t" }, { label: "linf error", size: 70, values: (u, vals) => vals.map((v) => (v === null ? "" : v.toExponential(0))) }],
       series: [{ label: "t" }, { label: "max |ρ − [ρ]|", stroke: "#2457c5", width: 1.5 }],
       hooks: { draw: [warningLines((w) => w.t)] },
     },
