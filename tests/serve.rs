@@ -78,7 +78,12 @@ impl Server {
     }
 
     fn events(&self, id: u64) -> Events {
-        let r = ureq::get(&format!("{}api/runs/{id}/events", self.url)).call().unwrap();
+        self.events_as(id, "")
+    }
+
+    /// The events with a query (`?encoding=base64`).
+    fn events_as(&self, id: u64, query: &str) -> Events {
+        let r = ureq::get(&format!("{}api/runs/{id}/events{query}", self.url)).call().unwrap();
         assert_eq!(r.header("content-type"), Some("text/event-stream"));
         Events(BufReader::new(r.into_reader()))
     }
@@ -592,4 +597,54 @@ fn check_reports_as_json_with_the_files_params() {
     };
     assert_eq!(without_memory(v["text"].as_str().unwrap()), without_memory(&want));
     assert!(v["text"].as_str().unwrap().contains("\nmemory "));
+}
+
+#[test]
+fn base64_frames_hold_the_json_frames_values() {
+    use base64::Engine as _;
+    let server = Server::start(&["problems"]);
+    let text = problem_text("transport_periodic_1d.kpde");
+    let frames_of = |query: &str| -> Vec<Value> {
+        let id = server.run("transport_periodic_1d.kpde", &text, json!({"frames": 4}));
+        let events = server.events_as(id, query).all();
+        assert_eq!(events.last().unwrap().0, "done");
+        events.into_iter().filter(|e| e.0 == "frame").map(|e| e.1).collect()
+    };
+    let (plain, packed) = (frames_of(""), frames_of("?encoding=base64"));
+    assert_eq!(plain.len(), 4);
+    assert_eq!(plain.len(), packed.len());
+    for (j, b) in plain.iter().zip(&packed) {
+        assert_eq!(b["encoding"], "base64-f32le");
+        for k in ["t", "step", "shape", "lower", "upper", "linf_error"] {
+            assert_eq!(j[k], b[k], "{k}");
+        }
+        let x = base64::engine::general_purpose::STANDARD.decode(b["x"].as_str().unwrap()).unwrap();
+        let x: Vec<f64> = x.chunks(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
+        assert_eq!(json!(x), j["x"], "x, every digit");
+        for k in ["rho", "rec", "exact", "error"] {
+            let bytes = base64::engine::general_purpose::STANDARD
+                .decode(b[k].as_str().unwrap())
+                .unwrap();
+            let decoded: Vec<f32> = bytes.chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+            let from_json: Vec<f32> = j[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+            assert_eq!(decoded, from_json, "{k}");
+        }
+        // error is [rho] - exact, rounded once.
+        let rec = j["rec"].as_array().unwrap();
+        let exact = j["exact"].as_array().unwrap();
+        let error = j["error"].as_array().unwrap();
+        for ((r, e), d) in rec.iter().zip(exact).zip(error) {
+            let (r, e, d) = (r.as_f64().unwrap(), e.as_f64().unwrap(), d.as_f64().unwrap());
+            // r and e are each rounded to f32 (half an ulp) and written as the shortest
+            // decimal that identifies that f32 (up to another half ulp): 2 ulps of f32 between
+            // r − e and the f64 difference, which d carries to f32's relative precision.
+            let ulp = f32::EPSILON as f64 * r.abs().max(e.abs());
+            assert!((d - (r - e)).abs() <= 2.0 * ulp + f32::EPSILON as f64 * d.abs(), "{r} {e} {d}");
+        }
+    }
+    let id = server.run("transport_periodic_1d.kpde", &text, json!({}));
+    let (code, body) = server.get(&format!("api/runs/{id}/events?encoding=csv"));
+    assert_eq!(code, 400, "{body}");
+    assert!(body.contains("encoding=csv"), "{body}");
+    assert_eq!(server.delete(&format!("api/runs/{id}")), 202);
 }

@@ -40,6 +40,36 @@ function decodeBase64url(s) {
   return new TextDecoder().decode(Uint8Array.from(bin, (c) => c.charCodeAt(0)));
 }
 
+// ---- frames: the arrays come as base64 of little-endian f32, x of f64 (?encoding=base64) ----
+const ARRAYS = ["rho", "rec", "exact", "error"];
+function decodeF32(b64) {
+  const bin = atob(b64);
+  const bytes = new Uint8Array(bin.length);
+  for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
+  return new Float32Array(bytes.buffer);
+}
+// Typed arrays for 2-D (four bytes a value for the frames kept); plain arrays with null for
+// the non-finite values of 1-D curves, which uPlot draws as gaps.
+function decodeFrame(f) {
+  if (f.encoding === "base64-f32le") {
+    if (typeof f.x === "string") {
+      const bin = atob(f.x);
+      const bytes = new Uint8Array(bin.length);
+      for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
+      f.x = Array.from(new Float64Array(bytes.buffer));
+    }
+    for (const k of ARRAYS) {
+      if (typeof f[k] !== "string") continue;
+      const a = decodeF32(f[k]);
+      f[k] = f.shape.length === 1 ? Array.from(a, (v) => (isFinite(v) ? v : null)) : a;
+    }
+  }
+  return f;
+}
+const finite = (v) => v !== null && v !== undefined && isFinite(v);
+// Nine significant digits: an f32 read back exactly.
+const digits = (v) => (finite(v) ? String(Number(v.toPrecision(9))) : "");
+
 // ---- status ----
 function setStatus(s, text) {
   const el = $("status");
@@ -322,7 +352,7 @@ function drawMap(canvas, f, values, lo, hi, axisNames) {
   for (let i = 0; i < n0; i++) {
     for (let j = 0; j < n1; j++) {
       const v = values[i * n1 + j];
-      const c = colour(v === null ? NaN : (v - lo) / span);
+      const c = colour(finite(v) ? (v - lo) / span : NaN);
       const p = ((n1 - 1 - j) * n0 + i) * 4;
       img.data[p] = c[0];
       img.data[p + 1] = c[1];
@@ -401,9 +431,9 @@ function drawFrame(f) {
     const [lo, hi] = view.range;
     const names = f.axes.map((a) => AXIS[a]);
     drawMap($("heatmap"), f, f.rec, lo, hi, names);
-    $("errmap-fig").hidden = !f.exact;
-    if (f.exact) {
-      const err = f.rec.map((v, i) => (v === null || f.exact[i] === null ? null : Math.abs(v - f.exact[i])));
+    $("errmap-fig").hidden = !f.error;
+    if (f.error) {
+      const err = Float32Array.from(f.error, (v) => Math.abs(v));
       drawMap($("errmap"), f, err, 0, view.errMax || 1e-300, names);
     }
   }
@@ -465,14 +495,12 @@ function onFrame(f) {
   let lo = Infinity;
   let hi = -Infinity;
   for (const v of f.rec) {
-    if (v === null) continue;
+    if (!finite(v)) continue;
     if (v < lo) lo = v;
     if (v > hi) hi = v;
   }
-  if (f.exact) {
-    for (let i = 0; i < f.rec.length; i++) {
-      if (f.rec[i] !== null && f.exact[i] !== null) view.errMax = Math.max(view.errMax, Math.abs(f.rec[i] - f.exact[i]));
-    }
+  if (f.error) {
+    for (const v of f.error) if (finite(v)) view.errMax = Math.max(view.errMax, Math.abs(v));
   }
   view.range = view.range ? [Math.min(view.range[0], lo), Math.max(view.range[1], hi)] : [lo, hi];
   if (f.linf_error !== null && f.linf_error !== undefined) view.history.push([f.t, f.linf_error]);
@@ -539,9 +567,9 @@ async function startRun() {
   }
   showError(null);
   view.runId = j.id;
-  const es = new EventSource(`/api/runs/${j.id}/events`);
+  const es = new EventSource(`/api/runs/${j.id}/events?encoding=base64`);
   view.source = es;
-  es.addEventListener("frame", (e) => onFrame(JSON.parse(e.data)));
+  es.addEventListener("frame", (e) => onFrame(decodeFrame(JSON.parse(e.data))));
   es.addEventListener("warning", (e) => onWarning(JSON.parse(e.data)));
   es.addEventListener("progress", (e) => onProgress(JSON.parse(e.data)));
   const end = (status, text) => {
@@ -592,19 +620,20 @@ function download(name, blob) {
 function frameCsv(f) {
   const rows = [];
   const ex = !!f.exact;
+  const values = (k) => [digits(f.rho[k]), digits(f.rec[k])].concat(ex ? [digits(f.exact[k]), digits(f.error[k])] : []);
+  const names = ["rho", "rec"].concat(ex ? ["exact", "error"] : []);
   if (f.shape.length === 1) {
-    rows.push(["x", "rho", "rec"].concat(ex ? ["exact"] : []).join(","));
-    for (let i = 0; i < f.x.length; i++) rows.push([f.x[i], f.rho[i], f.rec[i]].concat(ex ? [f.exact[i]] : []).join(","));
+    rows.push(["x"].concat(names).join(","));
+    for (let i = 0; i < f.x.length; i++) rows.push([f.x[i]].concat(values(i)).join(","));
   } else {
     const [n0, n1] = f.shape;
     const a = f.axes.map((k) => AXIS[k]);
-    rows.push([a[0], a[1], "rho", "rec"].concat(ex ? ["exact"] : []).join(","));
+    rows.push([a[0], a[1]].concat(names).join(","));
     for (let i = 0; i < n0; i++) {
       for (let j = 0; j < n1; j++) {
         const x = f.lower[0] + (n0 > 1 ? ((f.upper[0] - f.lower[0]) * i) / (n0 - 1) : 0);
         const y = f.lower[1] + (n1 > 1 ? ((f.upper[1] - f.lower[1]) * j) / (n1 - 1) : 0);
-        const k = i * n1 + j;
-        rows.push([x, y, f.rho[k], f.rec[k]].concat(ex ? [f.exact[k]] : []).join(","));
+        rows.push([x, y].concat(values(i * n1 + j)).join(","));
       }
     }
   }

@@ -1,5 +1,6 @@
 //! The routes: the page, the gallery, check, runs and their event streams.
 
+use super::frames::Encoding;
 use super::request::RunRequest;
 use super::runs::{App, Handle, Message, Refusal};
 use axum::body::Bytes;
@@ -170,7 +171,18 @@ impl Drop for Subscription {
     }
 }
 
-async fn events(State(app): Shared, Path(id): Path<String>) -> Response {
+async fn events(
+    State(app): Shared,
+    Path(id): Path<String>,
+    axum::extract::Query(query): axum::extract::Query<std::collections::HashMap<String, String>>,
+) -> Response {
+    let encoding = match query.get("encoding").map(|e| Encoding::by_name(e).ok_or(e)) {
+        None => Encoding::Json,
+        Some(Ok(e)) => e,
+        Some(Err(e)) => {
+            return Refusal::new(400, format!("encoding={e}: expected json or base64")).into_response();
+        }
+    };
     let (n, h) = match handle(&app, &id) {
         Ok(x) => x,
         Err(e) => return e.into_response(),
@@ -179,13 +191,13 @@ async fn events(State(app): Shared, Path(id): Path<String>) -> Response {
         return Refusal::new(409, format!("run {id}: its events are being read by another client")).into_response();
     };
     let sub = Subscription { app, id: n, handle: h };
-    let stream = futures_util::stream::unfold((rx, sub, false), |(mut rx, sub, ended)| async move {
+    let stream = futures_util::stream::unfold((rx, sub, false), move |(mut rx, sub, ended)| async move {
         if ended {
             return None;
         }
         let (name, data): Message = rx.recv().await?;
         let last = matches!(name, "done" | "failed" | "cancelled");
-        let event = Event::default().event(name).data(data.to_string());
+        let event = Event::default().event(name).data(data.to_json(encoding));
         Some((Ok::<Event, Infallible>(event), (rx, sub, last)))
     });
     Sse::new(stream)

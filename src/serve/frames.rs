@@ -12,7 +12,6 @@
 //! - **3-D**: the mid-plane slice normal to the chosen axis (index ⌊n/2⌋), then as 2-D.
 
 use crate::grid::Grid;
-use serde_json::{json, Value};
 
 /// Most values in a 1-D frame's array.
 pub const MAX_CURVE: usize = 4096;
@@ -77,6 +76,13 @@ pub struct View {
     pub slice: Option<(usize, usize, f64)>,
 }
 
+/// The column of point i of n in the 1-D thinning: ⌊i·C/n⌋ for C = [`CURVE_COLUMNS`], by a
+/// floating multiply (an integer division per point was a third of a frame's cost).
+pub fn column_of(n: usize) -> impl Fn(usize) -> i32 {
+    let scale = CURVE_COLUMNS as f64 / n as f64;
+    move |i| (i as f64 * scale) as i32
+}
+
 /// Every s-th index of 0..n, s = ⌈n / max⌉.
 fn decimate(n: usize, max: usize) -> Vec<usize> {
     let s = n.div_ceil(max).max(1);
@@ -95,7 +101,7 @@ impl View {
                 let indices = if n <= MAX_CURVE {
                     (0..n).collect()
                 } else {
-                    crate::output::column_indices(curves, |i| (i * CURVE_COLUMNS / n) as i32)
+                    crate::output::column_indices(curves, column_of(n))
                         // With a non-finite value the extremes mean nothing: every s-th point.
                         .unwrap_or_else(|| decimate(n, MAX_CURVE))
                 };
@@ -150,10 +156,182 @@ impl View {
     }
 }
 
-/// The `frame` event's data: `{t, step, shape, lower, upper, axes, x?, slice?, rho, rec,
-/// exact?, linf_error}` (non-finite values are sent as null).
+/// The `frame` event's data: `{t, step, grid_shape, shape, axes, lower, upper, x?, slice?,
+/// rho, rec, exact?, error?, linf_error}`; `error` is \[ρ\] − exact, taken in f64 before
+/// rounding (the difference of two rounded values would be rounding noise once the error is
+/// below 1e-7 of the solution). The solve's thread only picks the values (a copy); the event
+/// stream writes them ([`Frame::to_json`]).
+///
+/// The arrays rho, rec, exact and error are written in single precision: frames are for the
+/// picture. As JSON numbers (the default) each is the shortest decimal that reads back as the
+/// same f32, a value beyond f32's range keeps its f64 digits and a non-finite one is null. With
+/// `?encoding=base64` each array is one string, the base64 (standard alphabet, padded) of its
+/// little-endian f32 values (non-finite values and values beyond f32's range as IEEE NaN and
+/// ±∞), 1-D's `x` is the base64 of its little-endian f64 values, and the frame says
+/// `"encoding": "base64-f32le"`: a quarter of the bytes and a few percent of the formatting
+/// time, which is what the page asks for. Times, coordinates and linf_error keep every digit
+/// in both.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// Time of the step.
+    pub t: f64,
+    /// Its number (0: the initial data).
+    pub step: u64,
+    /// The run's grid, points per axis.
+    pub grid_shape: Vec<usize>,
+    /// The arrays' shape (see [`View`]).
+    pub shape: Vec<usize>,
+    /// The grid axes shown.
+    pub axes: Vec<usize>,
+    /// The first point sent, on the shown axes.
+    pub lower: Vec<f64>,
+    /// The last point sent.
+    pub upper: Vec<f64>,
+    /// 1-D: the coordinate of each value.
+    pub x: Option<Vec<f64>>,
+    /// 3-D: the slice shown.
+    pub slice: Option<Slice>,
+    /// The coefficients ρ_i.
+    pub rho: Vec<f64>,
+    /// The reconstruction \[ρ\]_i.
+    pub rec: Vec<f64>,
+    /// The exact solution, when the file has one.
+    pub exact: Option<Vec<f64>>,
+    /// \[ρ\]_i − exact, when the file has an exact solution.
+    pub error: Option<Vec<f64>>,
+    /// max over the grid of |exact − \[ρ\]| at this step.
+    pub linf_error: Option<f64>,
+}
+
+/// A 3-D frame's slice: the axis normal to it, its index and coordinate.
+#[derive(Clone, Debug, serde::Serialize, PartialEq)]
+pub struct Slice {
+    /// The axis normal to the slice.
+    pub axis: usize,
+    /// Its grid index on that axis.
+    pub index: usize,
+    /// Its coordinate.
+    pub x: f64,
+}
+
+/// How a frame's arrays are written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Encoding {
+    /// JSON numbers (single-precision digits).
+    #[default]
+    Json,
+    /// One base64 string of little-endian f32 per array.
+    Base64,
+}
+
+impl Encoding {
+    /// By the name in `?encoding=`.
+    pub fn by_name(s: &str) -> Option<Encoding> {
+        match s {
+            "json" => Some(Encoding::Json),
+            "base64" => Some(Encoding::Base64),
+            _ => None,
+        }
+    }
+}
+
+/// One value as the JSON frames write it.
+enum Value32 {
+    Single(f32),
+    Double(f64),
+}
+
+impl serde::Serialize for Value32 {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match *self {
+            Value32::Single(v) => s.serialize_f32(v),
+            Value32::Double(v) if v.is_finite() => s.serialize_f64(v),
+            Value32::Double(_) => s.serialize_none(),
+        }
+    }
+}
+
+fn value32(v: f64) -> Value32 {
+    if v.is_finite() && v.abs() <= f32::MAX as f64 {
+        Value32::Single(v as f32)
+    } else {
+        Value32::Double(v)
+    }
+}
+
+/// An array in the chosen encoding.
+struct Array<'a>(&'a [f64], Encoding);
+
+impl serde::Serialize for Array<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self.1 {
+            Encoding::Json => s.collect_seq(self.0.iter().map(|&x| value32(x))),
+            Encoding::Base64 => {
+                use base64::Engine as _;
+                let bytes: Vec<u8> = self.0.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect();
+                s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
+            }
+        }
+    }
+}
+
+/// Coordinates in the base64 encoding: little-endian f64, every digit kept.
+struct Coordinates<'a>(&'a [f64]);
+
+impl serde::Serialize for Coordinates<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use base64::Engine as _;
+        let bytes: Vec<u8> = self.0.iter().flat_map(|&v| v.to_le_bytes()).collect();
+        s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
+    }
+}
+
+impl Frame {
+    /// The event's JSON text.
+    pub fn to_json(&self, encoding: Encoding) -> String {
+        use serde::ser::SerializeMap;
+        struct Out<'a>(&'a Frame, Encoding);
+        impl serde::Serialize for Out<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                let (f, e) = (self.0, self.1);
+                let mut m = s.serialize_map(None)?;
+                m.serialize_entry("t", &f.t)?;
+                m.serialize_entry("step", &f.step)?;
+                m.serialize_entry("grid_shape", &f.grid_shape)?;
+                m.serialize_entry("shape", &f.shape)?;
+                m.serialize_entry("axes", &f.axes)?;
+                m.serialize_entry("lower", &f.lower)?;
+                m.serialize_entry("upper", &f.upper)?;
+                match (&f.x, e) {
+                    (Some(x), Encoding::Json) => m.serialize_entry("x", x)?,
+                    (Some(x), Encoding::Base64) => m.serialize_entry("x", &Coordinates(x))?,
+                    (None, _) => {}
+                }
+                if let Some(sl) = &f.slice {
+                    m.serialize_entry("slice", sl)?;
+                }
+                if e == Encoding::Base64 {
+                    m.serialize_entry("encoding", "base64-f32le")?;
+                }
+                m.serialize_entry("rho", &Array(&f.rho, e))?;
+                m.serialize_entry("rec", &Array(&f.rec, e))?;
+                if let Some(x) = &f.exact {
+                    m.serialize_entry("exact", &Array(x, e))?;
+                }
+                if let Some(x) = &f.error {
+                    m.serialize_entry("error", &Array(x, e))?;
+                }
+                m.serialize_entry("linf_error", &f.linf_error)?;
+                m.end()
+            }
+        }
+        serde_json::to_string(&Out(self, encoding)).expect("a frame serialises")
+    }
+}
+
+/// The frame of a step: the view's values of ρ, \[ρ\] and the exact solution.
 #[allow(clippy::too_many_arguments)]
-pub fn frame_json(
+pub fn frame(
     grid: &Grid,
     slice_axis: usize,
     t: f64,
@@ -162,33 +340,26 @@ pub fn frame_json(
     recon: &[f64],
     exact: Option<&[f64]>,
     linf_error: Option<f64>,
-) -> Value {
+) -> Frame {
     let mut curves: Vec<&[f64]> = vec![state, recon];
     curves.extend(exact);
     let view = View::of(grid, &curves, slice_axis);
-    let mut o = json!({
-        "t": t,
-        "step": step,
-        "grid_shape": grid.shape(),
-        "shape": view.shape,
-        "axes": view.axes,
-        "lower": view.lower,
-        "upper": view.upper,
-        "rho": view.pick(state),
-        "rec": view.pick(recon),
-        "linf_error": linf_error,
-    });
-    let m = o.as_object_mut().expect("an object");
-    if let Some(e) = exact {
-        m.insert("exact".into(), json!(view.pick(e)));
+    Frame {
+        t,
+        step,
+        grid_shape: grid.shape().to_vec(),
+        rho: view.pick(state),
+        rec: view.pick(recon),
+        exact: exact.map(|e| view.pick(e)),
+        error: exact.map(|e| view.indices.iter().map(|&i| recon[i] - e[i]).collect()),
+        linf_error,
+        slice: view.slice.map(|(axis, index, x)| Slice { axis, index, x }),
+        x: view.x,
+        shape: view.shape,
+        axes: view.axes,
+        lower: view.lower,
+        upper: view.upper,
     }
-    if let Some(x) = &view.x {
-        m.insert("x".into(), json!(x));
-    }
-    if let Some((axis, index, x)) = view.slice {
-        m.insert("slice".into(), json!({"axis": axis, "index": index, "x": x}));
-    }
-    o
 }
 
 #[cfg(test)]
@@ -236,11 +407,15 @@ mod tests {
         assert!(v.indices.windows(2).all(|w| w[0] < w[1]));
         assert_eq!((v.indices[0], *v.indices.last().unwrap()), (0, n - 1));
         // Each column's extremes, found by a plain scan over the column.
-        for c in 0..CURVE_COLUMNS {
-            let members: Vec<usize> = (0..n).filter(|&i| i * CURVE_COLUMNS / n == c).collect();
+        let column = column_of(n);
+        assert_eq!((column(0), column(n - 1)), (0, CURVE_COLUMNS as i32 - 1));
+        assert!((1..n).all(|i| column(i) >= column(i - 1)));
+        for c in 0..CURVE_COLUMNS as i32 {
+            let members: Vec<usize> = (0..n).filter(|&i| column(i) == c).collect();
+            assert!(!members.is_empty());
             for ys in [&a, &b] {
                 let max = members.iter().map(|&i| ys[i]).fold(f64::NEG_INFINITY, f64::max);
-                let kept = v.indices.iter().filter(|&&i| i * CURVE_COLUMNS / n == c);
+                let kept = v.indices.iter().filter(|&&i| column(i) == c);
                 assert_eq!(
                     kept.map(|&i| ys[i]).fold(f64::NEG_INFINITY, f64::max),
                     max,
@@ -283,5 +458,52 @@ mod tests {
             (z.axes.clone(), z.indices[1], z.indices[9]),
             (vec![0, 1], 4 + 9, 4 + 81)
         );
+    }
+
+    #[test]
+    fn values_are_written_in_single_precision_and_the_rest_in_full() {
+        let grid = Grid::new(&[0.0], &[1.0], 0.25).unwrap();
+        let state = [0.1, 1.0 / 3.0, f64::NAN, 1e300, -2.5];
+        let f = frame(&grid, 0, 0.1, 3, &state, &state, None, Some(1.0 / 3.0));
+        let text = f.to_json(Encoding::Json);
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let rho: Vec<Option<f64>> = v["rho"].as_array().unwrap().iter().map(|x| x.as_f64()).collect();
+        assert_eq!(rho, [Some(0.1), Some(0.33333334), None, Some(1e300), Some(-2.5)]);
+        // Each finite value within f32's rounding of the f64.
+        for (a, b) in rho.iter().zip(state) {
+            if let Some(a) = a {
+                assert!((a - b).abs() <= b.abs() * f32::EPSILON as f64, "{a} {b}");
+            }
+        }
+        assert_eq!(v["linf_error"].as_f64(), Some(1.0 / 3.0));
+        assert_eq!(v["t"].as_f64(), Some(0.1));
+        assert_eq!(v["x"][1].as_f64(), Some(0.25));
+        assert!(v.get("exact").is_none() && v.get("slice").is_none());
+        assert!(text.contains("\"rho\":[0.1,0.33333334,null,1e+300,-2.5]"), "{text}");
+    }
+
+    #[test]
+    fn base64_frames_hold_the_same_single_precision_values() {
+        use base64::Engine as _;
+        let grid = Grid::new(&[0.0], &[1.0], 0.125).unwrap();
+        let state: Vec<f64> = (0..9).map(|i| (i as f64 * 0.7).sin() / 3.0).collect();
+        let exact: Vec<f64> = state.iter().map(|v| v + 1e-9).collect();
+        let f = frame(&grid, 0, 0.5, 7, &state, &state, Some(&exact), None);
+        let v: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Base64)).unwrap();
+        assert_eq!(v["encoding"], "base64-f32le");
+        let decode = |k: &str| -> Vec<f32> {
+            let bytes = base64::engine::general_purpose::STANDARD.decode(v[k].as_str().unwrap()).unwrap();
+            bytes.chunks(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+        };
+        let j: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Json)).unwrap();
+        for k in ["rho", "rec", "exact", "error"] {
+            let from_json: Vec<f32> = j[k].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+            assert_eq!(decode(k), from_json, "{k}");
+        }
+        // The error is taken before rounding: -1e-9 to f32's digits, not a rounding residue.
+        assert!(decode("error").iter().all(|&e| (e as f64 + 1e-9).abs() < 1e-15), "{:?}", decode("error"));
+        let x = base64::engine::general_purpose::STANDARD.decode(v["x"].as_str().unwrap()).unwrap();
+        let x: Vec<f64> = x.chunks(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
+        assert_eq!(serde_json::json!(x), j["x"]);
     }
 }

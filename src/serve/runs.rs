@@ -1,7 +1,7 @@
 //! The served runs: each solve on its own thread through [`Run::execute`], its events on a
 //! channel that the run's event stream drains.
 
-use super::frames::{frame_json, Schedule};
+use super::frames::{frame, Frame, Schedule};
 use super::gallery::Gallery;
 use super::request::{RunRequest, ViewSettings};
 use super::Config;
@@ -16,7 +16,24 @@ use std::sync::{Arc, Condvar, Mutex};
 use tokio::sync::mpsc::{unbounded_channel, UnboundedReceiver, UnboundedSender};
 
 /// One server-sent event: its name and its data.
-pub type Message = (&'static str, Value);
+pub type Message = (&'static str, Data);
+
+/// An event's data: a JSON value, or a frame (written as JSON by the event stream, off the
+/// solve's thread).
+pub enum Data {
+    Json(Value),
+    Frame(Box<Frame>),
+}
+
+impl Data {
+    /// The JSON text (a frame's arrays in `encoding`).
+    pub fn to_json(&self, encoding: super::frames::Encoding) -> String {
+        match self {
+            Data::Json(v) => v.to_string(),
+            Data::Frame(f) => f.to_json(encoding),
+        }
+    }
+}
 
 /// A refused request: the HTTP status and the message (and the key, when the loader named
 /// one).
@@ -341,7 +358,7 @@ impl Feed {
 
     fn send(&self, name: &'static str, data: Value) {
         // A client that has gone away is no error of the solve's (its stream's drop cancels it).
-        let _ = self.tx.send((name, data));
+        let _ = self.tx.send((name, Data::Json(data)));
     }
 
     /// The one final event: done, failed or cancelled.
@@ -401,7 +418,7 @@ impl Progress for Feed {
             (0, Some(e)) => Some(e.iter().zip(recon).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)),
             _ => self.last_error,
         };
-        let data = frame_json(&self.grid, self.slice_axis, t, step, state, recon, exact, linf);
-        self.send("frame", data);
+        let f = frame(&self.grid, self.slice_axis, t, step, state, recon, exact, linf);
+        let _ = self.tx.send(("frame", Data::Frame(Box::new(f))));
     }
 }
