@@ -83,7 +83,9 @@ impl Server {
 
     /// The events with a query (`?encoding=base64`).
     fn events_as(&self, id: u64, query: &str) -> Events {
-        let r = ureq::get(&format!("{}api/runs/{id}/events{query}", self.url)).call().unwrap();
+        let r = ureq::get(&format!("{}api/runs/{id}/events{query}", self.url))
+            .call()
+            .unwrap();
         assert_eq!(r.header("content-type"), Some("text/event-stream"));
         Events(BufReader::new(r.into_reader()))
     }
@@ -618,15 +620,25 @@ fn base64_frames_hold_the_json_frames_values() {
         for k in ["t", "step", "shape", "lower", "upper", "linf_error"] {
             assert_eq!(j[k], b[k], "{k}");
         }
-        let x = base64::engine::general_purpose::STANDARD.decode(b["x"].as_str().unwrap()).unwrap();
+        let x = base64::engine::general_purpose::STANDARD
+            .decode(b["x"].as_str().unwrap())
+            .unwrap();
         let x: Vec<f64> = x.chunks(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
         assert_eq!(json!(x), j["x"], "x, every digit");
         for k in ["rho", "rec", "exact", "error"] {
             let bytes = base64::engine::general_purpose::STANDARD
                 .decode(b[k].as_str().unwrap())
                 .unwrap();
-            let decoded: Vec<f32> = bytes.chunks(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
-            let from_json: Vec<f32> = j[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+            let decoded: Vec<f32> = bytes
+                .chunks(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
+            let from_json: Vec<f32> = j[k]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap() as f32)
+                .collect();
             assert_eq!(decoded, from_json, "{k}");
         }
         // error is [rho] - exact, rounded once.
@@ -639,7 +651,10 @@ fn base64_frames_hold_the_json_frames_values() {
             // decimal that identifies that f32 (up to another half ulp): 2 ulps of f32 between
             // r − e and the f64 difference, which d carries to f32's relative precision.
             let ulp = f32::EPSILON as f64 * r.abs().max(e.abs());
-            assert!((d - (r - e)).abs() <= 2.0 * ulp + f32::EPSILON as f64 * d.abs(), "{r} {e} {d}");
+            assert!(
+                (d - (r - e)).abs() <= 2.0 * ulp + f32::EPSILON as f64 * d.abs(),
+                "{r} {e} {d}"
+            );
         }
     }
     let id = server.run("transport_periodic_1d.kpde", &text, json!({}));
@@ -647,4 +662,31 @@ fn base64_frames_hold_the_json_frames_values() {
     assert_eq!(code, 400, "{body}");
     assert!(body.contains("encoding=csv"), "{body}");
     assert_eq!(server.delete(&format!("api/runs/{id}")), 202);
+}
+
+#[test]
+fn a_host_beyond_loopback_is_warned_about_and_a_bad_one_refused() {
+    let (code, _, stderr) = cli(&["serve", "--host", "not-an-address", "--port", "0"], &root());
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("--host not-an-address"), "{stderr}");
+    let (code, _, stderr) = cli(&["serve", "problems/missing.kpde", "--port", "0"], &root());
+    assert_eq!(code, 2, "{stderr}");
+    assert!(stderr.contains("problems/missing.kpde"), "{stderr}");
+    let mut child = Command::new(bin())
+        .args(["serve", "problems", "--host", "0.0.0.0", "--port", "0"])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert!(line.starts_with("kpde serve: http://0.0.0.0:"), "{line}");
+    terminate(&child);
+    assert_eq!(wait_for(&mut child, Duration::from_secs(10)), Some(0));
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(err.contains("anyone who can reach this machine"), "{err}");
 }

@@ -411,10 +411,10 @@ fn column_points(xs: &[f64], ys: &[f64], column: impl Fn(f64) -> i32) -> Vec<(f6
     }
 }
 
-/// The indices [`column_points`] keeps, for several curves over the same points at once:
-/// `column(i)` is the (non-decreasing) column of point i; per column the first point, each
-/// curve's lowest and highest, and the last, in increasing order. None when a value is not
-/// finite. (The playground's 1-D frames are thinned by it as well.)
+/// The indices the PNG writer's 1-D curves keep, for several curves over the same points at
+/// once: `column(i)` is the (non-decreasing) column of point i; per column the first point,
+/// each curve's lowest and highest, and the last, in increasing order. None when a value is
+/// not finite. (The playground's 1-D frames are thinned by it as well.)
 pub fn column_indices(curves: &[&[f64]], column: impl Fn(usize) -> i32) -> Option<Vec<usize>> {
     let n = curves.first().map_or(0, |c| c.len());
     if curves.iter().any(|c| c.len() != n || c.iter().any(|v| !v.is_finite())) {

@@ -492,17 +492,33 @@ mod tests {
         let v: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Base64)).unwrap();
         assert_eq!(v["encoding"], "base64-f32le");
         let decode = |k: &str| -> Vec<f32> {
-            let bytes = base64::engine::general_purpose::STANDARD.decode(v[k].as_str().unwrap()).unwrap();
-            bytes.chunks(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+            let bytes = base64::engine::general_purpose::STANDARD
+                .decode(v[k].as_str().unwrap())
+                .unwrap();
+            bytes
+                .chunks(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect()
         };
         let j: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Json)).unwrap();
         for k in ["rho", "rec", "exact", "error"] {
-            let from_json: Vec<f32> = j[k].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+            let from_json: Vec<f32> = j[k]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap() as f32)
+                .collect();
             assert_eq!(decode(k), from_json, "{k}");
         }
         // The error is taken before rounding: -1e-9 to f32's digits, not a rounding residue.
-        assert!(decode("error").iter().all(|&e| (e as f64 + 1e-9).abs() < 1e-15), "{:?}", decode("error"));
-        let x = base64::engine::general_purpose::STANDARD.decode(v["x"].as_str().unwrap()).unwrap();
+        assert!(
+            decode("error").iter().all(|&e| (e as f64 + 1e-9).abs() < 1e-15),
+            "{:?}",
+            decode("error")
+        );
+        let x = base64::engine::general_purpose::STANDARD
+            .decode(v["x"].as_str().unwrap())
+            .unwrap();
         let x: Vec<f64> = x.chunks(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect();
         assert_eq!(serde_json::json!(x), j["x"]);
     }

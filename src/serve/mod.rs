@@ -18,7 +18,7 @@
 //!
 //! Bad input is answered 400 `{error, key}` with the command line's message for the same
 //! input; more solves than `--max-runs` at once, 429; a body over 1 MiB, 413. The page itself
-//! and its plotting library are compiled into the binary ([`assets`]): it works offline.
+//! and its plotting library are compiled into the binary (from `web/`): it works offline.
 
 mod api;
 mod assets;
@@ -127,11 +127,12 @@ pub fn serve(config: Config, ready: impl FnOnce(SocketAddr, &[String])) -> Resul
                 addr: addr.to_string(),
                 source,
             })?;
+        let signals = Signals::new()?;
         ready(listener.local_addr()?, &skipped);
         let router = api::router(app.clone());
         let stopping = app.clone();
         let shutdown = async move {
-            wait_for_signal().await;
+            signals.wait().await;
             // Every solve stops at the end of its step; its stream then ends with `cancelled`,
             // so the connections close and the graceful shutdown can finish.
             stopping.cancel_all();
@@ -153,24 +154,38 @@ pub fn serve(config: Config, ready: impl FnOnce(SocketAddr, &[String])) -> Resul
     Ok(())
 }
 
-async fn wait_for_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
+/// SIGINT and SIGTERM, registered when made (before the first line is printed, so that a
+/// signal right after it is caught, not fatal).
+struct Signals {
     #[cfg(unix)]
-    {
-        let mut term = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(t) => t,
-            Err(_) => {
-                let _ = ctrl_c.await;
-                return;
-            }
-        };
-        tokio::select! {
-            _ = ctrl_c => {}
-            _ = term.recv() => {}
+    interrupt: tokio::signal::unix::Signal,
+    #[cfg(unix)]
+    terminate: tokio::signal::unix::Signal,
+}
+
+impl Signals {
+    fn new() -> std::io::Result<Signals> {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{signal, SignalKind};
+            Ok(Signals {
+                interrupt: signal(SignalKind::interrupt())?,
+                terminate: signal(SignalKind::terminate())?,
+            })
         }
+        #[cfg(not(unix))]
+        Ok(Signals {})
     }
-    #[cfg(not(unix))]
-    {
-        let _ = ctrl_c.await;
+
+    async fn wait(mut self) {
+        #[cfg(unix)]
+        tokio::select! {
+            _ = self.interrupt.recv() => {}
+            _ = self.terminate.recv() => {}
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+        }
     }
 }
