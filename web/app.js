@@ -8,9 +8,6 @@ const gutter = $("gutter");
 
 const view = {
   name: "playground.kpde", // the name the text is loaded as (error messages name it)
-  galleryText: null,
-  dim: null,
-  hasExact: false,
   frames: [],
   follow: true, // the slider follows the newest frame
   history: [], // [t, linf_error]
@@ -232,7 +229,6 @@ async function openFile(name) {
     return false;
   }
   editor.value = await r.text();
-  view.galleryText = editor.value;
   view.name = name;
   view.touchedParams = {};
   for (const li of document.querySelectorAll("#gallery li")) li.classList.toggle("current", li.dataset.name === name);

@@ -259,6 +259,12 @@ fn value32(v: f64) -> Value32 {
     }
 }
 
+/// The standard base64 (padded) of `bytes`, as a string.
+fn base64_str<S: serde::Serializer>(s: S, bytes: Vec<u8>) -> Result<S::Ok, S::Error> {
+    use base64::Engine as _;
+    s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
+}
+
 /// An array in the chosen encoding.
 struct Array<'a>(&'a [f64], Encoding);
 
@@ -266,11 +272,7 @@ impl serde::Serialize for Array<'_> {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         match self.1 {
             Encoding::Json => s.collect_seq(self.0.iter().map(|&x| value32(x))),
-            Encoding::Base64 => {
-                use base64::Engine as _;
-                let bytes: Vec<u8> = self.0.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect();
-                s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
-            }
+            Encoding::Base64 => base64_str(s, self.0.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect()),
         }
     }
 }
@@ -280,9 +282,7 @@ struct Coordinates<'a>(&'a [f64]);
 
 impl serde::Serialize for Coordinates<'_> {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        use base64::Engine as _;
-        let bytes: Vec<u8> = self.0.iter().flat_map(|&v| v.to_le_bytes()).collect();
-        s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
+        base64_str(s, self.0.iter().flat_map(|&v| v.to_le_bytes()).collect())
     }
 }
 

@@ -157,8 +157,8 @@ impl App {
     }
 
     /// Load, check and plan a request's run as `kpde run` would (the same messages), within
-    /// the server's limits.
-    pub fn prepare(&self, r: &RunRequest) -> Result<Run, Refusal> {
+    /// the server's limits; the run and its grid.
+    pub fn prepare(&self, r: &RunRequest) -> Result<(Run, Grid), Refusal> {
         let mut loaded = load_str(&r.problem, &r.name, &r.overrides).map_err(|e| Refusal::of(e.into()))?;
         // Untrusted text names no directory to write into.
         loaded.output = None;
@@ -183,12 +183,12 @@ impl App {
                 ),
             ));
         }
-        Ok(run)
+        Ok((run, grid))
     }
 
     /// `kpde check`'s report for a request, as JSON.
     pub fn check(&self, r: &RunRequest) -> Result<Value, Refusal> {
-        let run = self.prepare(r)?;
+        let (run, _) = self.prepare(r)?;
         let report = crate::check::check(&run, &r.engine_name).map_err(Refusal::of)?;
         let lines: Vec<Value> = report
             .lines
@@ -238,12 +238,7 @@ impl App {
     /// Start a run: 201's id, or why not.
     pub fn start(&self, r: RunRequest) -> Result<u64, Refusal> {
         let slot = self.slot()?;
-        let run = self.prepare(&r)?;
-        let grid = run
-            .loaded
-            .problem
-            .grid(run.loaded.h)
-            .map_err(|e| Refusal::new(400, e.to_string()))?;
+        let (run, grid) = self.prepare(&r)?;
         let id = self.next_id.fetch_add(1, Ordering::SeqCst);
         let (tx, rx) = unbounded_channel();
         let control = Arc::new(Control::default());
@@ -400,10 +395,8 @@ impl Progress for Feed {
     }
     fn warning(&mut self, w: &GuardWarning) {
         self.warnings.push(w.clone());
-        self.send(
-            "warning",
-            json!({"kind": w.kind.name(), "t": w.t, "x": w.x, "message": w.message}),
-        );
+        // {kind, t, x, message}, as the summary's `warnings` hold it.
+        self.send("warning", json!(w));
     }
     fn takes_frames(&self) -> bool {
         true
@@ -415,7 +408,7 @@ impl Progress for Feed {
         self.schedule.taken(t);
         // At t = 0 no step has reported an error yet: the same max|ρ − [ρ]| over the grid.
         let linf = match (step, exact) {
-            (0, Some(e)) => Some(e.iter().zip(recon).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)),
+            (0, Some(e)) => Some(crate::guards::max_abs_difference(e, recon).0),
             _ => self.last_error,
         };
         let f = frame(&self.grid, self.slice_axis, t, step, state, recon, exact, linf);
