@@ -7,7 +7,9 @@ For each file in problems/ (or the files named):
   - served: from just before the POST to the `done` event, at the default 100 frames;
   - CLI: the whole `kpde run FILE --json` process (with --out in a temporary folder, as the
     file asks for output; the served run writes none);
-  - loop: the summaries' wall_seconds (the time loop alone) of the served run and the CLI's.
+  - loop: the summaries' wall_seconds (the time loop alone) of the served run and the CLI's;
+  - tail: from the last `frame` event to `done` (the error estimate's companion runs and the
+    summary; 40 ms more when the server's sockets waited for delayed ACKs).
 Each figure is the median of --repeat runs, served and CLI interleaved so that both see the
 same machine. Usage (after cargo build --release):
     python3 benches/serve_latency.py [--repeat 5] [--encoding base64|json] [FILE ...]
@@ -40,21 +42,22 @@ def served(url, text, name, encoding, frames):
     assert r.status == 201, answer
     c.request("GET", f"/api/runs/{answer['id']}/events?encoding={encoding}")
     r = c.getresponse()
-    first = None
+    first = last = None
     event = None
     total = None
     for raw in r:
         line = raw.decode().rstrip("\r\n")
         if line.startswith("event:"):
             event = line[6:].strip()
-            if event == "frame" and first is None:
-                first = time.perf_counter() - t0
+            if event == "frame":
+                last = time.perf_counter() - t0
+                first = last if first is None else first
             if event in ("done", "failed", "cancelled"):
                 total = time.perf_counter() - t0
                 assert event == "done", event
         elif line.startswith("data:") and total is not None:
             c.close()
-            return first, total, json.loads(line[5:])["summary"]["wall_seconds"]
+            return first, total, json.loads(line[5:])["summary"]["wall_seconds"], total - last
     raise RuntimeError("the stream ended without done")
 
 
@@ -80,14 +83,15 @@ def main():
     print(f"# {BIN} serve at {url}; {a.frames} frames as {a.encoding}; medians of {a.repeat}", file=sys.stderr)
     print(
         f"{'file':<30} {'first frame':>12} {'served':>9} {'CLI':>9} {'served/CLI':>11}"
-        f" {'loop served':>12} {'loop CLI':>9}"
+        f" {'loop served':>12} {'loop CLI':>9} {'tail':>9}"
     )
     try:
         for f in files:
             text = f.read_text()
-            firsts, totals, loops, clis, cli_loops = [], [], [], [], []
+            firsts, totals, loops, clis, cli_loops, tails = [], [], [], [], [], []
             for _ in range(a.repeat):
-                first, total, loop = served(url, text, f.name, a.encoding, a.frames)
+                first, total, loop, tail = served(url, text, f.name, a.encoding, a.frames)
+                tails.append(tail)
                 firsts.append(first)
                 totals.append(total)
                 loops.append(loop)
@@ -97,7 +101,7 @@ def main():
             m = statistics.median
             print(
                 f"{f.name:<30} {m(firsts):>10.3f} s {m(totals):>7.3f} s {m(clis):>7.3f} s {m(totals) / m(clis):>11.2f}"
-                f" {m(loops):>10.3f} s {m(cli_loops):>7.3f} s",
+                f" {m(loops):>10.3f} s {m(cli_loops):>7.3f} s {m(tails):>7.3f} s",
                 flush=True,
             )
     finally:

@@ -417,30 +417,45 @@ fn column_points(xs: &[f64], ys: &[f64], column: impl Fn(f64) -> i32) -> Vec<(f6
 /// not finite. (The playground's 1-D frames are thinned by it as well.)
 pub fn column_indices(curves: &[&[f64]], column: impl Fn(usize) -> i32) -> Option<Vec<usize>> {
     let n = curves.first().map_or(0, |c| c.len());
-    if curves.iter().any(|c| c.len() != n || c.iter().any(|v| !v.is_finite())) {
+    // An or-fold rather than `any`: without the early exit the scan is vectorised.
+    if curves
+        .iter()
+        .any(|c| c.len() != n || c.iter().fold(false, |bad, v| bad | !v.is_finite()))
+    {
         return None;
     }
     let mut keep: Vec<usize> = Vec::new();
     let mut chosen: Vec<usize> = Vec::new();
     let mut i = 0;
+    // The previous column's width: columns of a uniform grid are as wide as their
+    // neighbours or one point more or less, so a few calls of `column` find the end.
+    let mut width = 1;
     while i < n {
         let c = column(i);
-        let mut last = i;
-        while last + 1 < n && column(last + 1) == c {
-            last += 1;
-        }
+        let ends = |w: usize| i + w < n && column(i + w - 1) == c && column(i + w) != c;
+        let last = match [width, width + 1, width - 1].into_iter().find(|&w| w >= 1 && ends(w)) {
+            Some(w) => i + w - 1,
+            None => {
+                let mut last = i;
+                while last + 1 < n && column(last + 1) == c {
+                    last += 1;
+                }
+                last
+            }
+        };
+        width = last + 1 - i;
         chosen.clear();
         chosen.extend([i, last]);
         for ys in curves {
-            let (mut low, mut high) = (i, i);
-            for k in i + 1..=last {
-                if ys[k] < ys[low] {
-                    low = k;
-                }
-                if ys[k] > ys[high] {
-                    high = k;
-                }
-            }
+            // The extremes' values first (a min/max fold on registers, no index chain; the
+            // values are finite), then the first point holding each: the same points as a
+            // scan keeping the first of equal values.
+            let seg = &ys[i..=last];
+            let (lv, hv) = seg.iter().fold((seg[0], seg[0]), |(l, h), &v| {
+                (if v < l { v } else { l }, if v > h { v } else { h })
+            });
+            let low = i + seg.iter().position(|&v| v == lv).expect("the minimum is in its column");
+            let high = i + seg.iter().position(|&v| v == hv).expect("the maximum is in its column");
             chosen.extend([low, high]);
         }
         chosen.sort_unstable();
@@ -717,5 +732,80 @@ mod tests {
         let mut bad = ys.clone();
         bad[500] = f64::NAN;
         assert_eq!(column_points(&xs, &bad, column).len(), 1000);
+    }
+
+    /// The oracle: one column call per point and each curve's extremes by a scan keeping the
+    /// first of equal values (the first version of `column_indices`).
+    fn column_indices_by_scan(curves: &[&[f64]], column: impl Fn(usize) -> i32) -> Option<Vec<usize>> {
+        let n = curves[0].len();
+        if curves.iter().any(|c| c.iter().any(|v| !v.is_finite())) {
+            return None;
+        }
+        let mut keep = Vec::new();
+        let mut i = 0;
+        while i < n {
+            let mut last = i;
+            while last + 1 < n && column(last + 1) == column(i) {
+                last += 1;
+            }
+            let mut chosen = vec![i, last];
+            for ys in curves {
+                let (mut low, mut high) = (i, i);
+                for k in i + 1..=last {
+                    if ys[k] < ys[low] {
+                        low = k;
+                    }
+                    if ys[k] > ys[high] {
+                        high = k;
+                    }
+                }
+                chosen.extend([low, high]);
+            }
+            chosen.sort_unstable();
+            chosen.dedup();
+            keep.extend(chosen);
+            i = last + 1;
+        }
+        Some(keep)
+    }
+
+    proptest::proptest! {
+        /// The fast path (column ends guessed from the previous width, extremes by a fold)
+        /// keeps exactly the oracle's points: uniform columns as the playground uses them,
+        /// columns of random widths as a non-uniform x gives, values with many ties (and
+        /// signed zeros), one to three curves.
+        #[test]
+        fn column_indices_match_the_scan(
+            n in 1usize..600,
+            columns in 1usize..80,
+            widths in proptest::collection::vec(1usize..9, 1..200),
+            seeds in proptest::collection::vec(0u64..1000, 3),
+            uniform in proptest::bool::ANY,
+            curves_n in 1usize..4,
+        ) {
+            let curves: Vec<Vec<f64>> = seeds[..curves_n].iter().map(|&s| {
+                (0..n as u64).map(|i| match (i * 2654435761 + s * 97) % 7 {
+                    0 => 0.0,
+                    1 => -0.0,
+                    k => ((i * 31 + s) % (k + 2)) as f64 - 2.0,
+                }).collect()
+            }).collect();
+            let refs: Vec<&[f64]> = curves.iter().map(|c| c.as_slice()).collect();
+            // Random widths: the column of point i is how many cumulative widths lie at or below i.
+            let mut starts = vec![0usize];
+            for w in widths.iter().cycle() {
+                let next = starts.last().unwrap() + w;
+                if next >= n { break; }
+                starts.push(next);
+            }
+            let by_width = |i: usize| (starts.partition_point(|&s| s <= i) - 1) as i32;
+            let scale = columns as f64 / n as f64;
+            let by_scale = |i: usize| (i as f64 * scale) as i32;
+            if uniform {
+                proptest::prop_assert_eq!(column_indices(&refs, by_scale), column_indices_by_scan(&refs, by_scale));
+            } else {
+                proptest::prop_assert_eq!(column_indices(&refs, by_width), column_indices_by_scan(&refs, by_width));
+            }
+        }
     }
 }

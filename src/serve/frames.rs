@@ -259,39 +259,35 @@ fn value32(v: f64) -> Value32 {
     }
 }
 
-/// The standard base64 (padded) of `bytes`, as a string.
-fn base64_str<S: serde::Serializer>(s: S, bytes: Vec<u8>) -> Result<S::Ok, S::Error> {
+/// An array as JSON numbers (see [`value32`]).
+struct Numbers<'a>(&'a [f64]);
+
+impl serde::Serialize for Numbers<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.iter().map(|&x| value32(x)))
+    }
+}
+
+/// Appends `"key":` and the standard base64 (padded) of `bytes` as a JSON string. The
+/// alphabet needs no escaping, so it is written straight into `out` (serde's string writer
+/// scanned every character for escapes: a third of a 2-D frame's writing time).
+fn push_base64(out: &mut String, key: &str, bytes: &[u8]) {
     use base64::Engine as _;
-    s.serialize_str(&base64::engine::general_purpose::STANDARD.encode(bytes))
-}
-
-/// An array in the chosen encoding.
-struct Array<'a>(&'a [f64], Encoding);
-
-impl serde::Serialize for Array<'_> {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        match self.1 {
-            Encoding::Json => s.collect_seq(self.0.iter().map(|&x| value32(x))),
-            Encoding::Base64 => base64_str(s, self.0.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect()),
-        }
-    }
-}
-
-/// Coordinates in the base64 encoding: little-endian f64, every digit kept.
-struct Coordinates<'a>(&'a [f64]);
-
-impl serde::Serialize for Coordinates<'_> {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        base64_str(s, self.0.iter().flat_map(|&v| v.to_le_bytes()).collect())
-    }
+    out.reserve(key.len() + 6 + bytes.len().div_ceil(3) * 4);
+    out.push_str(",\"");
+    out.push_str(key);
+    out.push_str("\":\"");
+    base64::engine::general_purpose::STANDARD.encode_string(bytes, out);
+    out.push('"');
 }
 
 impl Frame {
-    /// The event's JSON text.
+    /// The event's JSON text: the scalars and shapes through serde, then the arrays, written
+    /// into the same string.
     pub fn to_json(&self, encoding: Encoding) -> String {
         use serde::ser::SerializeMap;
-        struct Out<'a>(&'a Frame, Encoding);
-        impl serde::Serialize for Out<'_> {
+        struct Head<'a>(&'a Frame, Encoding);
+        impl serde::Serialize for Head<'_> {
             fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
                 let (f, e) = (self.0, self.1);
                 let mut m = s.serialize_map(None)?;
@@ -302,30 +298,58 @@ impl Frame {
                 m.serialize_entry("axes", &f.axes)?;
                 m.serialize_entry("lower", &f.lower)?;
                 m.serialize_entry("upper", &f.upper)?;
-                match (&f.x, e) {
-                    (Some(x), Encoding::Json) => m.serialize_entry("x", x)?,
-                    (Some(x), Encoding::Base64) => m.serialize_entry("x", &Coordinates(x))?,
-                    (None, _) => {}
-                }
                 if let Some(sl) = &f.slice {
                     m.serialize_entry("slice", sl)?;
                 }
                 if e == Encoding::Base64 {
                     m.serialize_entry("encoding", "base64-f32le")?;
                 }
-                m.serialize_entry("rho", &Array(&f.rho, e))?;
-                m.serialize_entry("rec", &Array(&f.rec, e))?;
-                if let Some(x) = &f.exact {
-                    m.serialize_entry("exact", &Array(x, e))?;
-                }
-                if let Some(x) = &f.error {
-                    m.serialize_entry("error", &Array(x, e))?;
-                }
                 m.serialize_entry("linf_error", &f.linf_error)?;
                 m.end()
             }
         }
-        serde_json::to_string(&Out(self, encoding)).expect("a frame serialises")
+        let mut out = serde_json::to_string(&Head(self, encoding)).expect("a frame serialises");
+        out.pop(); // the closing brace: the arrays follow
+        let arrays = [
+            ("rho", Some(&self.rho)),
+            ("rec", Some(&self.rec)),
+            ("exact", self.exact.as_ref()),
+            ("error", self.error.as_ref()),
+        ];
+        match encoding {
+            Encoding::Json => {
+                let mut push = |key: &str, text: String| {
+                    out.push_str(",\"");
+                    out.push_str(key);
+                    out.push_str("\":");
+                    out.push_str(&text);
+                };
+                if let Some(x) = &self.x {
+                    push("x", serde_json::to_string(x).expect("numbers serialise"));
+                }
+                for (key, values) in arrays {
+                    if let Some(v) = values {
+                        push(key, serde_json::to_string(&Numbers(v)).expect("numbers serialise"));
+                    }
+                }
+            }
+            Encoding::Base64 => {
+                let mut bytes = Vec::new();
+                if let Some(x) = &self.x {
+                    bytes.extend(x.iter().flat_map(|&v| v.to_le_bytes()));
+                    push_base64(&mut out, "x", &bytes);
+                }
+                for (key, values) in arrays {
+                    if let Some(v) = values {
+                        bytes.clear();
+                        bytes.extend(v.iter().flat_map(|&v| (v as f32).to_le_bytes()));
+                        push_base64(&mut out, key, &bytes);
+                    }
+                }
+            }
+        }
+        out.push('}');
+        out
     }
 }
 

@@ -137,6 +137,13 @@ pub fn serve(config: Config, ready: impl FnOnce(SocketAddr, &[String])) -> Resul
             // so the connections close and the graceful shutdown can finish.
             stopping.cancel_all();
         };
+        // TCP_NODELAY: an event stream writes small pieces (a progress line, the final
+        // `done`), and with Nagle's algorithm each waited for the client's delayed ACK, 40 ms
+        // on Linux: a 0.05-s run's `done` came 40 ms after its last frame.
+        let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+            // Failing only costs latency.
+            let _ = tcp.set_nodelay(true);
+        });
         let server = axum::serve(listener, router).with_graceful_shutdown(shutdown);
         let app2 = app.clone();
         tokio::select! {
