@@ -88,12 +88,14 @@ pub const DEFAULT_EVERY: u64 = 10;
 /// 0.645 of max|ρ|; it entered the band at t ≈ 0.18).
 pub const MIN_CHECKS: u64 = 50;
 /// Checks of the kink indicator in a run at least (at a multiple of the other guards' cadence,
-/// and at least every [`DEFAULT_EVERY`] steps). It reads the Hessian of ∇\[ρ\], about 0.4 ms
-/// a check on hamilton_jacobi_2d.kpde's 385² points (2.5 % of its 62-step run when checked at
-/// every step, 1.2 % at every other, BENCHMARKS.md). The kink it looks for forms through a
-/// growth the indicator sees from about 0.9 t* on Osher and Shu's problem; 25 checks a run
-/// put the warning within t_end/25 of that, inside [0.7, 1.5] t* for runs to 14 t*.
-pub const KINK_MIN_CHECKS: u64 = 25;
+/// and at least every [`DEFAULT_EVERY`] steps, so this only matters for runs of fewer than
+/// 120 steps). It reads the Hessian of ∇\[ρ\], about 0.4 ms a check on
+/// hamilton_jacobi_2d.kpde's 385² points: with 25 checks a run (every other of its 62 steps)
+/// the guards took 2.3–2.6 % of the run, with 12 (every fifth) 1.3–1.6 % (BENCHMARKS.md,
+/// issue 44). The kink it looks for forms through a growth the indicator sees from about
+/// 0.9 t* on Osher and Shu's problem; 12 checks a run put the warning within t_end/12 of
+/// that, inside [0.7, 1.5] t* for short runs to 7 t*.
+pub const KINK_MIN_CHECKS: u64 = 12;
 
 /// What a guard does when it fires.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
