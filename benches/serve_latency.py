@@ -4,7 +4,8 @@
 For each file in problems/ (or the files named):
   - first frame: from just before POST /api/runs to the first `frame` event on the run's
     stream (load, compile, plan, the initial coefficients and the t = 0 frame);
-  - served: from just before the POST to the `done` event, at the default 100 frames;
+  - served: from just before the POST to the `done` event, at the default 100 frames, with the
+    arrays the page asks for (all four in 1-D, `arrays=rec,error` in 2-D and 3-D);
   - CLI: the whole `kpde run FILE --json` process (with --out in a temporary folder, as the
     file asks for output; the served run writes none);
   - loop: the summaries' wall_seconds (the time loop alone) of the served run and the CLI's;
@@ -40,7 +41,9 @@ def served(url, text, name, encoding, frames):
     r = c.getresponse()
     answer = json.loads(r.read())
     assert r.status == 201, answer
-    c.request("GET", f"/api/runs/{answer['id']}/events?encoding={encoding}")
+    # The arrays the page asks for: [rho] and the error map in 2-D and 3-D, all four in 1-D.
+    arrays = "&arrays=rec,error" if answer["dim"] > 1 else ""
+    c.request("GET", f"/api/runs/{answer['id']}/events?encoding={encoding}{arrays}")
     r = c.getresponse()
     first = last = None
     event = None

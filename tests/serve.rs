@@ -665,6 +665,44 @@ fn base64_frames_hold_the_json_frames_values() {
 }
 
 #[test]
+fn arrays_keeps_the_named_arrays_only_and_the_new_run_says_its_dimension() {
+    let server = Server::start(&["problems"]);
+    let text = problem_text("transport_periodic_2d.kpde");
+    let (code, v) = server.post(
+        "api/runs",
+        &json!({"problem": text, "name": "transport_periodic_2d.kpde", "settings": {"frames": 3}}).to_string(),
+    );
+    assert_eq!(code, 201, "{v}");
+    assert_eq!(v["dim"], 2, "{v}");
+    let all = server.events_as(v["id"].as_u64().unwrap(), "?encoding=base64").all();
+    let id = server.run("transport_periodic_2d.kpde", &text, json!({"frames": 3}));
+    let some = server.events_as(id, "?encoding=base64&arrays=rec,error").all();
+    let frames =
+        |e: &[(String, Value)]| -> Vec<Value> { e.iter().filter(|e| e.0 == "frame").map(|e| e.1.clone()).collect() };
+    let (all, some) = (frames(&all), frames(&some));
+    assert_eq!(all.len(), 3);
+    assert_eq!(all.len(), some.len());
+    for (a, b) in all.iter().zip(&some) {
+        assert!(b.get("rho").is_none() && b.get("exact").is_none(), "{b}");
+        for k in ["t", "step", "shape", "lower", "upper", "linf_error", "rec", "error"] {
+            assert_eq!(a[k], b[k], "{k}");
+        }
+        assert!(a.get("rho").is_some() && a.get("exact").is_some());
+    }
+    // A refused query does not claim the run's events: one run serves every bad query.
+    let id = server.run("transport_periodic_2d.kpde", &text, json!({}));
+    for bad in ["rho,velocity", "", "rec,,error"] {
+        let (code, body) = server.get(&format!("api/runs/{id}/events?arrays={bad}"));
+        assert_eq!(code, 400, "arrays={bad}: {body}");
+        assert!(
+            body.contains("expected a comma-separated list of rho, rec, exact, error"),
+            "{body}"
+        );
+    }
+    assert_eq!(server.delete(&format!("api/runs/{id}")), 202);
+}
+
+#[test]
 fn a_host_beyond_loopback_is_warned_about_and_a_bad_one_refused() {
     let (code, _, stderr) = cli(&["serve", "--host", "not-an-address", "--port", "0"], &root());
     assert_eq!(code, 2, "{stderr}");

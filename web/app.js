@@ -563,7 +563,10 @@ async function startRun() {
   }
   showError(null);
   view.runId = j.id;
-  const es = new EventSource(`/api/runs/${j.id}/events?encoding=base64`);
+  // The 2-D and 3-D views draw [ρ] and the error map: only those are asked for (half the
+  // bytes of a frame); 1-D draws ρ, [ρ] and the exact solution, and keeps the error for the CSV.
+  const arrays = j.dim > 1 ? "&arrays=rec,error" : "";
+  const es = new EventSource(`/api/runs/${j.id}/events?encoding=base64${arrays}`);
   view.source = es;
   es.addEventListener("frame", (e) => onFrame(decodeFrame(JSON.parse(e.data))));
   es.addEventListener("warning", (e) => onWarning(JSON.parse(e.data)));
@@ -615,9 +618,9 @@ function download(name, blob) {
 
 function frameCsv(f) {
   const rows = [];
-  const ex = !!f.exact;
-  const values = (k) => [digits(f.rho[k]), digits(f.rec[k])].concat(ex ? [digits(f.exact[k]), digits(f.error[k])] : []);
-  const names = ["rho", "rec"].concat(ex ? ["exact", "error"] : []);
+  // The arrays the frame holds (a 2-D run's frames bring [ρ] and the error only).
+  const names = ARRAYS.filter((k) => f[k]);
+  const values = (k) => names.map((n) => digits(f[n][k]));
   if (f.shape.length === 1) {
     rows.push(["x"].concat(names).join(","));
     for (let i = 0; i < f.x.length; i++) rows.push([f.x[i]].concat(values(i)).join(","));

@@ -1,6 +1,6 @@
 //! The routes: the page, the gallery, check, runs and their event streams.
 
-use super::frames::Encoding;
+use super::frames::{Arrays, Encoding};
 use super::request::RunRequest;
 use super::runs::{App, Handle, Message, Refusal};
 use axum::body::Bytes;
@@ -89,7 +89,7 @@ async fn create(State(app): Shared, body: Bytes) -> Response {
     };
     let a = app.clone();
     match blocking(move || a.start(r)).await {
-        Ok(id) => {
+        Ok((id, dim)) => {
             // Nobody reading the events within UNCLAIMED: the run is cancelled and forgotten.
             let a = app.clone();
             tokio::spawn(async move {
@@ -101,7 +101,7 @@ async fn create(State(app): Shared, body: Bytes) -> Response {
                     }
                 }
             });
-            (StatusCode::CREATED, Json(json!({"id": id}))).into_response()
+            (StatusCode::CREATED, Json(json!({"id": id, "dim": dim}))).into_response()
         }
         Err(e) => e.into_response(),
     }
@@ -183,6 +183,11 @@ async fn events(
             return Refusal::new(400, format!("encoding={e}: expected json or base64")).into_response();
         }
     };
+    let arrays = match query.get("arrays").map(|a| Arrays::parse(a)) {
+        None => Arrays::default(),
+        Some(Ok(a)) => a,
+        Some(Err(e)) => return Refusal::new(400, e).into_response(),
+    };
     let (n, h) = match handle(&app, &id) {
         Ok(x) => x,
         Err(e) => return e.into_response(),
@@ -197,7 +202,7 @@ async fn events(
         }
         let (name, data): Message = rx.recv().await?;
         let last = matches!(name, "done" | "failed" | "cancelled");
-        let event = Event::default().event(name).data(data.to_json(encoding));
+        let event = Event::default().event(name).data(data.to_json(encoding, arrays));
         Some((Ok::<Event, Infallible>(event), (rx, sub, last)))
     });
     Sse::new(stream)

@@ -235,6 +235,58 @@ impl Encoding {
     }
 }
 
+/// Which of a frame's arrays an event stream writes (`?arrays=rec,error`; all four by
+/// default). A page that draws only some of them asks for those: the 2-D page draws \[ρ\] and
+/// the error map, half of the bytes. The picking on the solve's thread is the same either way
+/// (it is the smaller part of a frame's cost); the writing, the sending and the client's
+/// reading are what the choice saves.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Arrays {
+    /// ρ_i.
+    pub rho: bool,
+    /// \[ρ\]_i.
+    pub rec: bool,
+    /// The exact solution (when the file has one).
+    pub exact: bool,
+    /// \[ρ\]_i − exact (when the file has one).
+    pub error: bool,
+}
+
+impl Default for Arrays {
+    fn default() -> Arrays {
+        Arrays {
+            rho: true,
+            rec: true,
+            exact: true,
+            error: true,
+        }
+    }
+}
+
+impl Arrays {
+    /// From `?arrays=`: a comma-separated, non-empty list of rho, rec, exact and error.
+    pub fn parse(s: &str) -> Result<Arrays, String> {
+        let mut a = Arrays {
+            rho: false,
+            rec: false,
+            exact: false,
+            error: false,
+        };
+        for name in s.split(',') {
+            match name.trim() {
+                "rho" => a.rho = true,
+                "rec" => a.rec = true,
+                "exact" => a.exact = true,
+                "error" => a.error = true,
+                other => return Err(format!(
+                    "arrays={s}: {other:?} is not an array; expected a comma-separated list of rho, rec, exact, error"
+                )),
+            }
+        }
+        Ok(a)
+    }
+}
+
 /// One value as the JSON frames write it.
 enum Value32 {
     Single(f32),
@@ -282,9 +334,9 @@ fn push_base64(out: &mut String, key: &str, bytes: &[u8]) {
 }
 
 impl Frame {
-    /// The event's JSON text: the scalars and shapes through serde, then the arrays, written
-    /// into the same string.
-    pub fn to_json(&self, encoding: Encoding) -> String {
+    /// The event's JSON text: the scalars and shapes through serde, then the arrays asked for
+    /// (and held), written into the same string.
+    pub fn to_json(&self, encoding: Encoding, which: Arrays) -> String {
         use serde::ser::SerializeMap;
         struct Head<'a>(&'a Frame, Encoding);
         impl serde::Serialize for Head<'_> {
@@ -311,10 +363,10 @@ impl Frame {
         let mut out = serde_json::to_string(&Head(self, encoding)).expect("a frame serialises");
         out.pop(); // the closing brace: the arrays follow
         let arrays = [
-            ("rho", Some(&self.rho)),
-            ("rec", Some(&self.rec)),
-            ("exact", self.exact.as_ref()),
-            ("error", self.error.as_ref()),
+            ("rho", Some(&self.rho).filter(|_| which.rho)),
+            ("rec", Some(&self.rec).filter(|_| which.rec)),
+            ("exact", self.exact.as_ref().filter(|_| which.exact)),
+            ("error", self.error.as_ref().filter(|_| which.error)),
         ];
         match encoding {
             Encoding::Json => {
@@ -489,7 +541,7 @@ mod tests {
         let grid = Grid::new(&[0.0], &[1.0], 0.25).unwrap();
         let state = [0.1, 1.0 / 3.0, f64::NAN, 1e300, -2.5];
         let f = frame(&grid, 0, 0.1, 3, &state, &state, None, Some(1.0 / 3.0));
-        let text = f.to_json(Encoding::Json);
+        let text = f.to_json(Encoding::Json, Arrays::default());
         let v: serde_json::Value = serde_json::from_str(&text).unwrap();
         let rho: Vec<Option<f64>> = v["rho"].as_array().unwrap().iter().map(|x| x.as_f64()).collect();
         assert_eq!(rho, [Some(0.1), Some(0.33333334), None, Some(1e300), Some(-2.5)]);
@@ -513,7 +565,7 @@ mod tests {
         let state: Vec<f64> = (0..9).map(|i| (i as f64 * 0.7).sin() / 3.0).collect();
         let exact: Vec<f64> = state.iter().map(|v| v + 1e-9).collect();
         let f = frame(&grid, 0, 0.5, 7, &state, &state, Some(&exact), None);
-        let v: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Base64)).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Base64, Arrays::default())).unwrap();
         assert_eq!(v["encoding"], "base64-f32le");
         let decode = |k: &str| -> Vec<f32> {
             let bytes = base64::engine::general_purpose::STANDARD
@@ -524,7 +576,7 @@ mod tests {
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
                 .collect()
         };
-        let j: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Json)).unwrap();
+        let j: serde_json::Value = serde_json::from_str(&f.to_json(Encoding::Json, Arrays::default())).unwrap();
         for k in ["rho", "rec", "exact", "error"] {
             let from_json: Vec<f32> = j[k]
                 .as_array()

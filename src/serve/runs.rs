@@ -26,11 +26,11 @@ pub enum Data {
 }
 
 impl Data {
-    /// The JSON text (a frame's arrays in `encoding`).
-    pub fn to_json(&self, encoding: super::frames::Encoding) -> String {
+    /// The JSON text (a frame's arrays in `encoding`, those in `arrays`).
+    pub fn to_json(&self, encoding: super::frames::Encoding, arrays: super::frames::Arrays) -> String {
         match self {
             Data::Json(v) => v.to_string(),
-            Data::Frame(f) => f.to_json(encoding),
+            Data::Frame(f) => f.to_json(encoding, arrays),
         }
     }
 }
@@ -236,13 +236,15 @@ impl App {
     }
 
     /// Start a run: 201's id, or why not.
-    pub fn start(&self, r: RunRequest) -> Result<u64, Refusal> {
+    /// Starts a run: its id and the problem's dimension.
+    pub fn start(&self, r: RunRequest) -> Result<(u64, usize), Refusal> {
         let slot = self.slot()?;
         let (run, grid) = self.prepare(&r)?;
         let id = self.next_id.fetch_add(1, Ordering::SeqCst);
         let (tx, rx) = unbounded_channel();
         let control = Arc::new(Control::default());
         let finished = Arc::new(AtomicBool::new(false));
+        let dim = grid.dim();
         let mut feed = Feed::new(tx, control.clone(), grid, &r.view, run.loaded.problem.t_end);
         let done = finished.clone();
         let thread = std::thread::Builder::new()
@@ -262,7 +264,7 @@ impl App {
             thread: Mutex::new(Some(thread)),
         });
         self.runs.lock().unwrap_or_else(|e| e.into_inner()).insert(id, handle);
-        Ok(id)
+        Ok((id, dim))
     }
 
     pub fn get(&self, id: u64) -> Option<Arc<Handle>> {
