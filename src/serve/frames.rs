@@ -278,9 +278,11 @@ impl Arrays {
                 "rec" => a.rec = true,
                 "exact" => a.exact = true,
                 "error" => a.error = true,
-                other => return Err(format!(
+                other => {
+                    return Err(format!(
                     "arrays={s}: {other:?} is not an array; expected a comma-separated list of rho, rec, exact, error"
-                )),
+                ))
+                }
             }
         }
         Ok(a)
