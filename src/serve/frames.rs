@@ -328,11 +328,17 @@ impl serde::Serialize for Numbers<'_> {
 fn push_base64(out: &mut String, key: &str, bytes: &[u8]) {
     use base64::Engine as _;
     out.reserve(key.len() + 6 + bytes.len().div_ceil(3) * 4);
-    out.push_str(",\"");
-    out.push_str(key);
-    out.push_str("\":\"");
+    push_key(out, key);
+    out.push('"');
     base64::engine::general_purpose::STANDARD.encode_string(bytes, out);
     out.push('"');
+}
+
+/// Appends `,"key":` (a frame's entries after the first).
+fn push_key(out: &mut String, key: &str) {
+    out.push_str(",\"");
+    out.push_str(key);
+    out.push_str("\":");
 }
 
 impl Frame {
@@ -373,9 +379,7 @@ impl Frame {
         match encoding {
             Encoding::Json => {
                 let mut push = |key: &str, text: String| {
-                    out.push_str(",\"");
-                    out.push_str(key);
-                    out.push_str("\":");
+                    push_key(&mut out, key);
                     out.push_str(&text);
                 };
                 if let Some(x) = &self.x {

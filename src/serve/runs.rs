@@ -235,8 +235,7 @@ impl App {
         Ok(slot)
     }
 
-    /// Start a run: 201's id, or why not.
-    /// Starts a run: its id and the problem's dimension.
+    /// Start a run: 201's id and the problem's dimension, or why not.
     pub fn start(&self, r: RunRequest) -> Result<(u64, usize), Refusal> {
         let slot = self.slot()?;
         let (run, grid) = self.prepare(&r)?;
