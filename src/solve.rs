@@ -1475,24 +1475,6 @@ pub fn initial_stable_step(
     ))
 }
 
-/// The right-hand side −f(0, x_i, \[ρ₀\]_i, ∇\[ρ₀\]_i) of the initial data at the grid points
-/// of `scheme`, without solving (one evaluation, by `engine` resolved with `direct_over_fft`).
-pub fn initial_rhs(
-    problem: &Problem,
-    scheme: &Discretisation,
-    engine: crate::rhs::Engine,
-    direct_over_fft: f64,
-) -> Result<Vec<f64>, SolveError> {
-    let (grid, y0) = initial_coefficients(problem, scheme)?;
-    let n = grid.len();
-    let stencil = scheme.stencil()?;
-    let engine = engine.resolve(&grid, &stencil, &problem.flux.needs(), direct_over_fft);
-    let mut semi = SemiDiscrete::with_stencil(grid, stencil, problem.flux.clone(), engine);
-    let mut out = vec![0.0; n];
-    semi.rhs_into(0.0, &y0, &mut out);
-    Ok(out)
-}
-
 /// Bytes a solve will hold at its peak, approximately: the state, the stages and stage
 /// buffer of the integrator, the initial copy, \[ρ\] and ∇\[ρ\], the coordinates, the padded
 /// array of the direct engine and, when errors are tracked, the exact values.

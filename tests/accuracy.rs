@@ -46,9 +46,10 @@ fn run(path: &Path, overrides: Overrides) -> (Option<f64>, kpde::accuracy::Error
 }
 
 #[test]
-fn the_estimate_is_within_a_factor_3_of_the_true_error_wherever_it_vouches_for_itself() {
+fn the_estimate_holds_on_every_problem_file() {
     let mut vouched = Vec::new();
     let mut report = Vec::new();
+    let mut burgers = None;
     for path in problems() {
         let (truth, est) = run(&path, Overrides::default());
         let truth = truth.expect("every problem file has an exact solution");
@@ -56,75 +57,79 @@ fn the_estimate_is_within_a_factor_3_of_the_true_error_wherever_it_vouches_for_i
             .value
             .unwrap_or_else(|| panic!("{}: no estimate: {:?}", path.display(), est.note));
         let ratio = value / truth;
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
         report.push(format!(
-            "{}: true {truth:.3e}, estimate {value:.3e} (×{ratio:.2}), vouched {}, work share {:.2}, seconds share {:.2}",
-            path.display(),
-            est.vouched,
-            est.work_share,
-            est.share_of_run
+            "{name}: true {truth:.3e}, estimate {value:.3e} (×{ratio:.2}), vouched {}, work share {:.3}, seconds share {:.2}",
+            est.vouched, est.work_share, est.share_of_run
         ));
-        // Within 3x on every file, vouched for or not (measured 2026-12-24: 0.40x to 2.54x),
-        // and within 2x where it vouches for itself (0.81x to 1.94x).
+        // Within 3x on every file, vouched for or not (issue 44; measured 2026-12-25:
+        // 0.83x to 1.13x).
         assert!((1.0 / 3.0..=3.0).contains(&ratio), "{}", report.join("\n"));
         if est.vouched {
-            vouched.push(path.file_name().unwrap().to_string_lossy().into_owned());
-            assert!((0.5..=2.0).contains(&ratio), "{}", report.join("\n"));
+            vouched.push(name.clone());
         } else {
             assert!(est.note.is_some(), "an estimate not vouched for says why");
         }
+        if name == "burgers.kpde" {
+            burgers = Some((ratio, est.vouched));
+        }
         // The cost, as work (points × right-hand sides × taps) rather than seconds: a
         // wall-clock share of runs this short moves with the machine's load and with fixed
-        // costs such as compiling f (it failed once at 50 % with the tests running
-        // beside it); the seconds are reported, and measured in BENCHMARKS.md.
+        // costs such as compiling f; the seconds are reported, and measured in BENCHMARKS.md.
+        // Measured 2026-12-25: 0.079 to 0.135 (burgers_b, whose corrected reference takes
+        // steps 2x shorter than the plain stencil's).
         assert!(
-            est.work_share < 0.5,
-            "{}: the estimate's work is {:.0} % of the run's",
-            path.display(),
-            100.0 * est.work_share
-        );
-    }
-    eprintln!("{}", report.join("\n"));
-    // Vouched for where the companions are in their range at the files' settings (measured
-    // 2026-12-24: six of thirteen files). transport_periodic_1d.kpde is not: its companions
-    // at 4h and 8h have eps = 1/8 and 1/4 on a period of 1, and show an exponent of 2.5
-    // against the model's 3.2.
-    for f in [
-        "burgers_b.kpde",
-        "burgers_periodic_1d.kpde",
-        "eikonal_regularised_2d.kpde",
-        "hamilton_jacobi_2d.kpde",
-        "lyapunov_pendulum_2d.kpde",
-        "transport_periodic_2d.kpde",
-    ] {
-        assert!(
-            vouched.iter().any(|v| v == f),
-            "{f} should be vouched for:\n{}",
+            est.work_share <= 0.15,
+            "{name}: the estimate's work is {:.1} % of the run's\n{}",
+            100.0 * est.work_share,
             report.join("\n")
         );
     }
+    eprintln!("{}", report.join("\n"));
+    // The main job: vouched for and within 2x (measured: 0.96x).
+    let (ratio, ok) = burgers.expect("problems/burgers.kpde is in the directory");
+    assert!(ok && (0.5..=2.0).contains(&ratio), "burgers.kpde: ×{ratio:.2}, vouched {ok}");
+    // Vouched for on at least 10 files (measured: 11 of 13; transport_3d and
+    // transport_rotation_2d, with errors of 8 % and 11 % of their solutions, are not).
+    assert!(vouched.len() >= 10, "vouched on {} files only:\n{}", vouched.len(), report.join("\n"));
 }
 
 #[test]
-fn a_run_far_from_the_asymptotic_range_is_flagged() {
-    // eps/h = 4: the quadrature term is the error (measured: 2.41e-3 of it against a true
-    // 2.53e-3), but it is measured at 8h and carried to the run by a ratio of rates, which is
-    // not vouched for when it is most of the estimate.
+fn an_estimate_far_off_is_not_vouched_for() {
+    // eikonal_regularised_2d at twice its eps (eps/h = 32): the estimate is 4.4x the truth
+    // (measured 2026-12-25), and the reference's path shows an exponent of 2.0 against the
+    // model's 6: not vouched for.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/eikonal_regularised_2d.kpde");
+    let ov = Overrides {
+        eps: Some("2^-2".into()),
+        ..Overrides::default()
+    };
+    let (truth, est) = run(&path, ov);
+    let ratio = est.value.unwrap() / truth.unwrap();
+    assert!(ratio > 3.0, "the case is meant to be far off: ×{ratio:.2}");
+    assert!(!est.vouched, "×{ratio:.2} vouched for: {est:?}");
+    assert!(
+        est.note.as_deref().unwrap_or("").contains("observed exponent"),
+        "{:?}",
+        est.note
+    );
+}
+
+#[test]
+fn a_plain_run_without_room_for_a_reference_has_no_estimate_and_says_why() {
+    // eps/h = 4: the reference at (2h, eps) would have eps/h = 2, three taps in 1-D, too few
+    // for the four moment conditions of degree < 4.
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("problems/burgers_periodic_1d.kpde");
     let ov = Overrides {
         h: Some("2^-9".into()),
         eps: Some("2^-7".into()),
         ..Overrides::default()
     };
-    let (truth, est) = run(&path, ov);
-    assert!(!est.vouched, "true {truth:?}, estimate {est:?}");
-    assert!(
-        est.note.as_deref().unwrap_or("").contains("quadrature term"),
-        "{:?}",
-        est.note
-    );
-    // Not vouched for, but still within 3x of the truth.
-    let ratio = est.value.unwrap() / truth.unwrap();
-    assert!((1.0 / 3.0..=3.0).contains(&ratio), "x{ratio:.2}");
+    let (_, est) = run(&path, ov);
+    assert_eq!(est.value, None);
+    assert!(!est.vouched);
+    let note = est.note.unwrap_or_default();
+    assert!(note.contains("eps/h = 4.00") && note.contains("eps/h = 2.00"), "{note}");
 }
 
 #[test]

@@ -1,47 +1,55 @@
 //! How accurate a run is when nothing tells us: an a-posteriori estimate of the L∞ error
-//! of \[ρ\] at t_end from two cheap companion solves ([`estimate`]), and the choice of
+//! of \[ρ\] at t_end from cheap companion solves ([`estimate`]), and the choice of
 //! (h, ε) that reaches a requested tolerance at the least predicted cost ([`plan`]).
 //!
-//! # The estimate
+//! # The estimate of a plain run
 //!
-//! The scheme's error behaves like C₁ ε^a + C₂ h^b / ε^c (the method paper's §6 fit:
-//! a ≈ 3.2, b ≈ 3.8, c ≈ 4.4 for its order-4 kernel). A well-tuned run sits where the two
-//! terms balance, and any companion path that lowers eps/h leaves that regime: the quadrature
-//! term then grows faster than the model (issue 44: companions at (4h, 2ε) and (8h, √8 ε)
-//! put burgers.kpde's estimate 3.5× above the truth). The companions therefore keep the run's
-//! eps/h, at (λh, λε) and (2λh, 2λε), and the two terms are measured apart:
+//! The plain kernel's error has two parts: an ε-term (its continuous moments vanish only to
+//! its order) and a quadrature term (its sampled weights' discrete moments are not the
+//! continuous ones). They scale differently, and a well-tuned run sits where they balance, so
+//! no path of companions along which both keep their form exists: companions that keep
+//! eps/h leave the quadrature term constant and misjudge it (issue 44: burgers.kpde at 0.40×
+//! its true error), companions that lower eps/h let it grow faster than any model (3.5×).
 //!
-//! - **the ε-term** grows along that path as λ^a: e(x) ≈ (\[ρ\]_λ − \[ρ\])(x) / (λ^a − 1) at the
-//!   shared points, with a = [`fitted_a`] (3.2 for order 4). The second companion checks the
-//!   premise: the exponent the two differences show is observed, and the estimate is vouched
-//!   for when that exponent, used instead of a, does not raise it by more than
-//!   [`VOUCH_FACTOR`] (companions that fall apart faster than the model make the extrapolation
-//!   from the first one an over-estimate, which is kept).
-//! - **the quadrature term** (the sampled kernel's discrete moments are not the continuous
-//!   ones) is what a stencil corrected to reproduce polynomials of degree < order removes
-//!   ([`crate::stencil::reproduce`]; its continuous moments, and so its ε-term, are the plain
-//!   kernel's). A third companion with that stencil at (2λh, 2λε) gives it there as the
-//!   difference of the two companions; it is carried to the run's resolution by the ratio of
-//!   the rates at which it enters, max|f_plain − f_corrected| of the initial data's
-//!   right-hand sides at both resolutions (two evaluations each, no solve).
+//! The estimate does not extrapolate the run's error; it measures it against a more
+//! accurate companion. The **reference** is the run's problem at (k·h, ε) — the same ε, a
+//! coarser grid — with the stencil corrected to reproduce polynomials of degree < P
+//! ([`crate::stencil::reproduce`], P = order + 2: [`reference_degrees`]). It has no
+//! quadrature term and a higher order in ε, and it costs k^{−2n} of the run (points k^{−n},
+//! taps k^{−n}, the same ε and so about the same steps; k = 4 in 1-D, 2 otherwise:
+//! [`reference_factor`]). At every point of the reference,
 //!
-//! The estimate is the largest |ε-term + quadrature term| over the points of the coarsest
-//! grid. λ is 2, or 4 in 1-D; the companions cost λ^{−(n+1)} and twice (2λ)^{−(n+1)} of the run:
-//! 9.4 % in 1-D, 15.6 % in 2-D, 7.0 % in 3-D (a reproducing run's, which need no third,
-//! 7.8 %, 14.1 % and 6.6 %).
+//!   \[ρ\]_run − u = (\[ρ\]_run − \[ρ\]_ref) + (\[ρ\]_ref − u),
 //!
-//! Measured on the files in `problems/` (BENCHMARKS.md): within 3× of the true
-//! `linf_error_final` on each (0.40× to 2.54×), vouched for on 6 of 13, each within 2×.
-//! burgers.kpde is not (0.40×): its error at the run is 2.7× smaller with the corrected
-//! stencil, a quadrature term that the companions, at 4h and 8h, see at half that size, and
-//! the rule [`QUADRATURE_SHARE`] refuses an estimate that is mostly that term.
+//! an identity: the first part is measured, and only the reference's own error, usually a
+//! small share, is extrapolated. That is Richardson's along the reference's path, which keeps
+//! its eps/h (a corrected stencil's error at a fixed eps/h behaves like C h^q, q = 2⌊P/2⌋,
+//! below): companions at (2kh, 2ε) and (4kh, 4ε) give it as
+//! (\[ρ\]_{2kh} − \[ρ\]_ref) / (2^q − 1), and the second checks the premise.
+//!
+//! Measured on the 13 files in `problems/` (BENCHMARKS.md, `cargo test --release --test
+//! accuracy -- --nocapture`): 0.83× to 1.13× the true `linf_error_final`, vouched for on 11.
+//! The two that are not (transport_3d, transport_rotation_2d) have errors of 8 % and 11 % of
+//! the solution, where their coarse companions fit no power law. The companions' work is 8 to
+//! 14 % of the run's.
+//!
+//! # The estimate of a reproducing run
 //!
 //! A reproducing stencil (`[kernel] reproduce = P`) has no quadrature term: at a fixed
 //! eps/h its error behaves like C h^q with one exponent, measured as q = 2⌊P/2⌋ (observed
 //! orders in h at fixed eps/h: 3.8–4.0 for P = 4, 5.7–6.0 for P = 6, 7.4–7.9 for P = 8, on
 //! 1-D and 2-D periodic transport, tests/reproducing.rs; an odd P adds a value condition
-//! that symmetry already met and no gradient one). Its companions keep the run's eps/h, on
-//! the path (λh, λε), where they cost λ^{−(n+1)} of the run each: λ = 2, or 4 in 1-D.
+//! that symmetry already met and no gradient one). The run is its own base: companions keep
+//! its eps/h on the path (λh, λε), (2λh, 2λε), where they cost λ^{−(n+1)} and (2λ)^{−(n+1)} of
+//! the run: λ = 2, or 4 in 1-D ([`path_lambda`]).
+//!
+//! # Both
+//!
+//! The value is the largest |estimated error| over the points of the first path companion.
+//! The path's observed exponent, from the two path companions, is clamped to [q/2, q] for the
+//! value; the estimate is vouched for when the observed exponent exists and moves the value by
+//! at most [`VOUCH_FACTOR`] from the model's (and, for a plain run, the reference has eps/h ≥
+//! [`MIN_REFERENCE_RATIO`]).
 //!
 //! What the estimate does not see: a time error that does not shrink with ε (a fixed
 //! `dt` in the file stays the same in the companions and cancels), and errors that do
@@ -60,13 +68,6 @@ use crate::problem::Problem;
 use crate::rhs::Discretisation;
 use crate::solve::{solve_observed, Observer, Solution, SolveError, SolveOptions};
 use serde::Serialize;
-
-/// The smallest eps/h of a companion for the estimate to be vouched for.
-pub const MIN_COMPANION_RATIO: f64 = 4.0;
-
-/// A plain run's estimate is not vouched for when its quadrature term is more than this
-/// share of it (module docs).
-pub const QUADRATURE_SHARE: f64 = 0.5;
 
 /// The factor an estimate may move by under the observed exponent and still be vouched for.
 pub const VOUCH_FACTOR: f64 = 2.0;
@@ -110,11 +111,10 @@ pub struct ErrorEstimate {
     /// Why it is not vouched for, or not available.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
-    /// The path factor λ: companions at (λh, λε) and (2λh, 2λε) (and, for a plain run, the
-    /// corrected stencil at (2λh, 2λε)).
+    /// The path factor λ: companions at λ and 2λ times the base's (h, ε) (the base: the run
+    /// itself when it is reproducing, else the reference companion).
     pub lambda: f64,
-    /// The model's exponent of the error's growth along the path (a, or q for a reproducing
-    /// stencil).
+    /// The model's exponent of the error's growth along the path (q of the path's stencil).
     pub model_exponent: f64,
     /// The exponent the two companions show.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -122,12 +122,15 @@ pub struct ErrorEstimate {
     /// The estimate with the observed exponent instead of the model's.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub value_observed_exponent: Option<f64>,
-    /// The largest quadrature term at the shared points (plain runs: the plain stencil's
-    /// difference from the corrected one at (2λh, 2λε)).
+    /// A plain run's largest difference from its reference companion at the reference's
+    /// points: the part of the estimate that is measured rather than extrapolated.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub quadrature_term: Option<f64>,
+    pub reference_difference: Option<f64>,
     /// The companion solves.
     pub companions: Vec<Companion>,
+    /// The run's h (the companions' spacings are printed as multiples of it).
+    #[serde(skip)]
+    pub run_h: f64,
     /// Seconds spent on the estimate.
     pub seconds: f64,
     /// Those seconds over the run's time loop.
@@ -149,8 +152,9 @@ impl ErrorEstimate {
             model_exponent: 0.0,
             observed_exponent: None,
             value_observed_exponent: None,
-            quadrature_term: None,
+            reference_difference: None,
             companions: Vec::new(),
+            run_h: 1.0,
             seconds: 0.0,
             share_of_run: 0.0,
             work_share: 0.0,
@@ -163,11 +167,15 @@ impl std::fmt::Display for ErrorEstimate {
         match self.value {
             None => write!(f, "none ({})", self.note.as_deref().unwrap_or("unavailable")),
             Some(v) => {
+                let at: Vec<String> = self
+                    .companions
+                    .iter()
+                    .map(|c| format!("{}h", c.h / self.run_h))
+                    .collect();
                 write!(
                     f,
-                    "linf_error_final ≈ {v:.2e} (companions at {}h and {}h, {:.3} s = {:.0} % of the run)",
-                    self.lambda,
-                    2.0 * self.lambda,
+                    "linf_error_final ≈ {v:.2e} (companions at {}, {:.3} s = {:.0} % of the run)",
+                    at.join(", "),
                     self.seconds,
                     100.0 * self.share_of_run
                 )?;
@@ -184,9 +192,9 @@ impl std::fmt::Display for ErrorEstimate {
 const METHOD_REPRODUCING: &str = "Richardson along (λh, λ·ε), eps/h kept: ([ρ]_companion − [ρ]) / (λ^q − 1) at the \
                                    shared grid points, q = 2⌊P/2⌋ for reproduce = P, checked by a second companion at 2λ";
 
-const METHOD: &str = "eps/h kept: the ε-term ([ρ]_companion − [ρ]) / (λ^a − 1) at the shared grid points, a = kernel \
-                      order − 0.8, checked by a second companion at 2λ, plus the quadrature term (plain − corrected \
-                      stencil at 2λ, carried to the run by the rates of the initial data's right-hand sides)";
+const METHOD: &str = "a reference companion at (k·h, ε) with the stencil corrected to reproduce polynomials of degree \
+                      < P: the run's difference from it, measured at its points, plus its own error by Richardson \
+                      along (λk·h, λ·ε), checked by a second companion at 2λ";
 
 /// The model's error exponent a for a kernel of `order`.
 pub fn model_a(order: usize) -> f64 {
@@ -194,8 +202,8 @@ pub fn model_a(order: usize) -> f64 {
 }
 
 /// The ε-term's exponent as the method paper's least-squares fit finds it: a − 0.3, 3.2 for
-/// its order-4 kernel (1.32 measured for order 2, against 1.2 from this rule). The plain
-/// estimate's companions and `--tol`'s plan both use it.
+/// its order-4 kernel (1.32 measured for order 2, against 1.2 from this rule). `--tol`'s plan
+/// uses it.
 pub fn fitted_a(order: usize) -> f64 {
     model_a(order) - 0.3
 }
@@ -206,9 +214,8 @@ pub fn model_reproducing_order(p: usize) -> f64 {
     (2 * (p / 2)) as f64
 }
 
-/// The path factor of the companions, (λh, λε): 2 when the two at λ and 2λ cost at most
-/// 15 % of the run (λ^{−(n+1)} each), else 4 (1-D). A plain run's third companion, the
-/// corrected stencil at 2λ, adds (2λ)^{−(n+1)}: 1.6 % in 2-D, 1.6 % in 1-D, 0.4 % in 3-D.
+/// The path factor of a reproducing run's companions, (λh, λε): 2 when the two at λ and 2λ
+/// cost at most 15 % of the run (λ^{−(n+1)} and (2λ)^{−(n+1)}), else 4 (1-D).
 pub fn path_lambda(dim: usize) -> f64 {
     let exponent = dim as f64 + 1.0;
     let share = |l: f64| l.powf(-exponent) * (1.0 + 2f64.powf(-exponent));
@@ -415,7 +422,56 @@ fn small_solves<R: Send>(
     crate::solve::side_by_side(jobs, n, |k| f(k, &one))
 }
 
-/// Estimate the run's `linf_error_final` from two companion solves (module docs).
+/// The reference companion of a plain run: the stencil corrected to reproduce polynomials
+/// of degree < `reproduce`, at (k·h, ε).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Reference {
+    k: f64,
+    reproduce: usize,
+}
+
+/// The reference companion's grid factor k for a plain run in `dim` dimensions: the
+/// reference at (k·h, ε) costs k^{−2n} (ε/ε)^{n−1} = k^{−2n} of the run (points k^{−n}, taps
+/// k^{−n}, the same steps): 6.3 % at k = 4 in 1-D, 6.3 % at k = 2 in 2-D, 1.6 % in 3-D.
+pub fn reference_factor(dim: usize) -> f64 {
+    if dim == 1 {
+        4.0
+    } else {
+        2.0
+    }
+}
+
+/// The reproduction degrees a plain run's reference companion tries, best first: two above
+/// the kernel's order (at least 6), then the order itself (module docs).
+pub fn reference_degrees(order: usize) -> [usize; 2] {
+    [order + 2, order.max(2)]
+}
+
+/// The smallest eps/h of a plain run's reference companion for the estimate to be vouched for.
+pub const MIN_REFERENCE_RATIO: f64 = 4.0;
+
+/// The reference of a plain run at (h, ε): the largest k ≤ [`reference_factor`] (a power of
+/// two) and the first of [`reference_degrees`] whose corrected stencil exists at (k·h, ε).
+fn choose_reference(run: &RunResult, h: f64, eps: f64) -> Result<Reference, String> {
+    let mut k = reference_factor(run.problem.dim);
+    while k >= 2.0 {
+        for reproduce in reference_degrees(run.order) {
+            if crate::stencil::Stencil::build(&run.disc.kernel, k * h, eps, reproduce).is_ok() {
+                return Ok(Reference { k, reproduce });
+            }
+        }
+        k /= 2.0;
+    }
+    Err(format!(
+        "no estimate at eps/h = {:.2}: it needs a reference companion with a corrected stencil at (2h, ε) or \
+         coarser, and at eps/h = {:.2} none exists (too few taps for its moment conditions, or an \
+         ill-conditioned system); a larger eps/h has one",
+        eps / h,
+        eps / (2.0 * h)
+    ))
+}
+
+/// Estimate the run's `linf_error_final` from companion solves (module docs).
 pub fn estimate(run: &RunResult) -> ErrorEstimate {
     let started = std::time::Instant::now();
     if run.options.initial.is_some() {
@@ -430,24 +486,26 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         return ErrorEstimate::unavailable("the run's final reconstruction is missing");
     }
     let reproducing = run.disc.reproduce > 0;
-    // Both kinds keep the run's eps/h: companions at (λh, λε) and (2λh, 2λε); a plain run adds
-    // the corrected stencil at (2λh, 2λε), whose difference from the plain one there is the
-    // quadrature term (module docs).
-    let lambda = path_lambda(p.dim);
-    let q = if reproducing {
-        model_reproducing_order(run.disc.reproduce)
+    // The base of the Richardson path: the run itself (a reproducing run), or the reference
+    // companion (a plain run), whose difference from the run is measured at its points.
+    let (reference, lambda, path_reproduce) = if reproducing {
+        (None, path_lambda(p.dim), run.disc.reproduce)
     } else {
-        fitted_a(run.order)
+        match choose_reference(run, h, eps) {
+            Ok(r) => (Some(r), 2.0, r.reproduce),
+            Err(e) => return ErrorEstimate::unavailable(e),
+        }
     };
-    let mut specs: Vec<(f64, f64, usize)> = vec![(lambda * h, lambda * eps, run.disc.reproduce)];
-    specs.push((2.0 * lambda * h, 2.0 * lambda * eps, run.disc.reproduce));
-    if !reproducing {
-        // Beside the second companion: at the first one's resolution it would cost 1/8 of a
-        // 2-D run more (and measured no better on burgers.kpde, 1-D: 1.0e-5 against 1.5e-5).
-        specs.push((2.0 * lambda * h, 2.0 * lambda * eps, quadrature_reference(run.order)));
+    let q = model_reproducing_order(path_reproduce);
+    let (hb, eb) = (reference.map_or(1.0, |r| r.k) * h, eps);
+    let mut specs: Vec<(f64, f64)> = Vec::new();
+    if reference.is_some() {
+        specs.push((hb, eb));
     }
+    specs.push((lambda * hb, lambda * eb));
+    specs.push((2.0 * lambda * hb, 2.0 * lambda * eb));
     let mut at = Vec::new();
-    for &(hc, ec, reproduce) in &specs {
+    for &(hc, ec) in &specs {
         let Ok(cgrid) = p.grid(hc) else {
             return ErrorEstimate::unavailable(format!(
                 "a companion grid with h = {hc} does not fit the box (a periodic axis's length must be a multiple of it)"
@@ -465,30 +523,20 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
                 2 * m + 1
             ));
         }
-        at.push((hc, ec, reproduce, cgrid));
+        at.push((hc, ec, cgrid));
     }
     // The companions at once where their grids are small; the same solves either way.
     let hs: Vec<f64> = at.iter().map(|c| c.0).collect();
     let solved = small_solves(p, &hs, run.options, at.len(), |k, options| {
         let t0 = std::time::Instant::now();
-        let r = solve_with(p, run.disc, at[k].2, options, at[k].0, at[k].1, false);
+        let r = solve_with(p, run.disc, path_reproduce, options, at[k].0, at[k].1, false);
         (r, t0.elapsed().as_secs_f64())
     });
     let mut companions = Vec::new();
     let mut finals = Vec::new();
-    let mut quadrature_note = None;
-    for ((hc, ec, reproduce, cgrid), (solved, seconds)) in at.iter().zip(solved) {
-        let (hc, ec) = (*hc, *ec);
+    for ((hc, ec, cgrid), (solved, seconds)) in at.iter().zip(solved) {
         let (csol, recon) = match solved {
             Ok(r) => r,
-            // The corrected stencil may not exist at this eps/h: the quadrature term is then
-            // not measured (and the estimate not vouched for).
-            Err(e) if *reproduce != run.disc.reproduce => {
-                quadrature_note = Some(format!(
-                    "the quadrature term could not be measured (the corrected stencil at h = {hc}, eps = {ec}: {e})"
-                ));
-                continue;
-            }
             Err(e) => {
                 return ErrorEstimate::unavailable(format!("the companion solve at h = {hc}, eps = {ec} failed: {e}"))
             }
@@ -497,93 +545,74 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
             return ErrorEstimate::unavailable(format!("the companion grid h = {hc} does not nest in the run's grid"));
         };
         companions.push(Companion {
-            h: hc,
-            eps: ec,
-            reproduce: *reproduce,
+            h: *hc,
+            eps: *ec,
+            reproduce: path_reproduce,
             max_difference: d,
             wall_seconds: seconds,
             work: work_of(&csol),
         });
         finals.push(recon);
     }
-    let (d1, d2) = (companions[0].max_difference, companions[1].max_difference);
+    // The base's values and grid, and the two path companions'.
+    let off = usize::from(reference.is_some());
+    let (base_grid, base): (&Grid, &[f64]) = match reference {
+        Some(_) => (&at[0].2, &finals[0]),
+        None => (&grid, run.recon),
+    };
+    let (g1, g2) = (&at[off].2, &at[off + 1].2);
+    let (f1, f2) = (&finals[off], &finals[off + 1]);
+    let (Some(d1), Some(d2)) = (max_difference(base_grid, base, g1, f1), max_difference(base_grid, base, g2, f2))
+    else {
+        return ErrorEstimate::unavailable("the companion grids do not nest in the base's grid");
+    };
     let observed = if d1 > 0.0 {
         observed_exponent(lambda, d2 / d1)
     } else {
         None
     };
-    // The companions at 2λ and 4λ (8λ in 1-D) times the run's h are often short of the
+    // The path's companions, at 2λ and 4λ times the base's h, are often short of the
     // asymptotic range: their observed order sits below the model's (4.3 against 6 for a
     // reproducing stencil on transport_periodic_1d at h = 2⁻⁸), and the model's order then
     // promises too much. The value uses the observed order clamped to [q/2, q]; it is vouched
     // for when that moves it by at most VOUCH_FACTOR from the model's.
-    let q_value = match observed {
-        Some(qo) if reproducing => qo.clamp(0.5 * q, q),
-        _ => q,
-    };
-    // The error at the points of the coarsest grid: the ε-term extrapolated from the first
-    // companion's difference, plus the quadrature term (plain runs, where measured).
-    let (g1, g2) = (&at[0].3, &at[1].3);
-    let quadrature = (finals.len() == 3).then(|| &finals[2]);
-    // The quadrature term grows from the companion's resolution to the run's as the rate at
-    // which it enters does: the plain and corrected right-hand sides of the initial data,
-    // compared at both resolutions (two evaluations each, no solve).
-    let level = 2.0 * lambda;
-    let quadrature_growth = match (
-        quadrature.is_some(),
-        quadrature_rate(run, h, eps),
-        quadrature_rate(run, level * h, level * eps),
-    ) {
-        (true, Some(fine), Some(coarse)) if coarse > 0.0 => fine / coarse,
-        _ => 1.0,
-    };
-    let at_points = |exponent: f64| -> Option<(f64, f64)> {
-        let mut worst = (0.0f64, 0.0f64);
-        for j in 0..g2.len() {
-            let (i0, i1) = (nested_index(&grid, g2, j)?, nested_index(g1, g2, j)?);
-            let eps_term = (finals[0][i1] - run.recon[i0]) / (lambda.powf(exponent) - 1.0);
-            let quad = quadrature.map_or(0.0, |c| (finals[1][j] - c[j]) * quadrature_growth);
-            let e = (eps_term + quad).abs();
+    let q_value = observed.map_or(q, |qo| qo.clamp(0.5 * q, q));
+    // At the points of the first path companion: the base's error extrapolated from it, plus
+    // (a plain run) the run's measured difference from the reference.
+    let at_points = |exponent: f64| -> Option<f64> {
+        let mut worst = 0.0f64;
+        for j in 0..g1.len() {
+            let ib = nested_index(base_grid, g1, j)?;
+            let mut e = (f1[j] - base[ib]) / (lambda.powf(exponent) - 1.0);
+            if reference.is_some() {
+                e += run.recon[nested_index(&grid, g1, j)?] - base[ib];
+            }
             if e.is_nan() {
                 return None;
             }
-            if e > worst.0 {
-                worst = (e, quad.abs());
-            }
-            worst.1 = worst.1.max(quad.abs());
+            worst = worst.max(e.abs());
         }
         Some(worst)
     };
-    let (Some((value, quadrature_max)), Some((value_model, _))) = (at_points(q_value), at_points(q)) else {
+    let (Some(value), Some(value_model)) = (at_points(q_value), at_points(q)) else {
         return ErrorEstimate::unavailable("the companions' values are not finite at a shared point");
     };
-    let value_observed = observed.and_then(at_points).map(|v| v.0);
-    let ratio = eps / h;
+    let value_observed = observed.and_then(at_points);
+    let reference_difference = reference.map(|_| companions[0].max_difference);
+    let base_ratio = eb / hb;
     let note = match value_observed {
-        _ if !reproducing && ratio < MIN_COMPANION_RATIO => Some(format!(
-            "the run has eps/h = {ratio:.2}, below {MIN_COMPANION_RATIO}: too few points per kernel width to be in \
-             the asymptotic range (use a larger eps/h)"
-        )),
-        _ if quadrature_note.is_some() => quadrature_note,
-        // The quadrature term is measured at 2λ and carried to the run by a ratio of rates at
-        // t = 0, the estimate's weakest link: a term that grows faster towards the run is missed
-        // (burgers.kpde at h = 2⁻¹³, eps/h = 32: 0.25 of the truth). It may not be most of it.
-        _ if quadrature_max > QUADRATURE_SHARE * value => Some(format!(
-            "the quadrature term ({quadrature_max:.2e}, measured at {}h and carried to the run's resolution) is most of \
-             the estimate; it can miss a quadrature error that grows faster towards the run",
-            2.0 * lambda
+        _ if reference.is_some() && base_ratio < MIN_REFERENCE_RATIO => Some(format!(
+            "the reference companion has eps/h = {base_ratio:.2}, below {MIN_REFERENCE_RATIO}: too few points per \
+             kernel width to be in the asymptotic range (use a larger eps/h)"
         )),
         None => Some(format!(
-            "the companions do not grow apart as a power of the path factor (differences {d1:.2e} at {lambda}h, {d2:.2e} at {}h): \
-             not in the asymptotic range",
+            "the companions do not grow apart as a power of the path factor (differences {d1:.2e} at {lambda}×, \
+             {d2:.2e} at {}× the base's h): not in the asymptotic range",
             2.0 * lambda
         )),
-        // Companions that fall apart faster than the model (vo below the model's value) make
-        // the model's extrapolation from the first one an over-estimate, for a plain run
-        // whose value is the model's: only the other side is refused there.
-        Some(vo) if vo > VOUCH_FACTOR * value_model || (reproducing && vo < value_model / VOUCH_FACTOR) => Some(format!(
+        Some(vo) if vo > VOUCH_FACTOR * value_model || vo < value_model / VOUCH_FACTOR => Some(format!(
             "the companions' observed exponent {:.2} is far from the model's {q:.2} (it would give {vo:.2e}): \
-             outside the asymptotic range, or the error terms do not scale alike",
+             outside the asymptotic range",
             observed.unwrap_or(f64::NAN)
         )),
         Some(_) => None,
@@ -599,8 +628,9 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         model_exponent: q,
         observed_exponent: observed,
         value_observed_exponent: value_observed,
-        quadrature_term: (!reproducing).then_some(quadrature_max),
+        reference_difference,
         companions,
+        run_h: h,
         seconds,
         share_of_run: if run.wall_seconds > 0.0 {
             seconds / run.wall_seconds
@@ -609,35 +639,6 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
         },
         work_share: if run.work > 0.0 { companion_work / run.work } else { 0.0 },
     }
-}
-
-/// max_i |f_plain − f_corrected| of the initial data's right-hand sides at (h, ε): the rate at
-/// which the plain stencil's quadrature error enters a solve there. None when either cannot
-/// be computed (the corrected stencil does not exist at this eps/h).
-fn quadrature_rate(run: &RunResult, h: f64, eps: f64) -> Option<f64> {
-    let at = |reproduce: usize| {
-        let disc = Discretisation {
-            kernel: run.disc.kernel.clone(),
-            h,
-            eps,
-            reproduce,
-        };
-        crate::solve::initial_rhs(run.problem, &disc, run.options.engine, run.options.direct_over_fft).ok()
-    };
-    let (plain, corrected) = (at(0)?, at(quadrature_reference(run.order))?);
-    Some(
-        plain
-            .iter()
-            .zip(&corrected)
-            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs())),
-    )
-}
-
-/// The degree below which the quadrature companion's stencil reproduces polynomials: the
-/// kernel's order, so that its discrete moments are the continuous ones wherever the kernel's
-/// are prescribed and its ε-term is the plain kernel's.
-pub fn quadrature_reference(order: usize) -> usize {
-    order
 }
 
 #[cfg(test)]
