@@ -88,10 +88,18 @@ fn the_estimate_holds_on_every_problem_file() {
     eprintln!("{}", report.join("\n"));
     // The main job: vouched for and within 2x (measured: 0.96x).
     let (ratio, ok) = burgers.expect("problems/burgers.kpde is in the directory");
-    assert!(ok && (0.5..=2.0).contains(&ratio), "burgers.kpde: ×{ratio:.2}, vouched {ok}");
+    assert!(
+        ok && (0.5..=2.0).contains(&ratio),
+        "burgers.kpde: ×{ratio:.2}, vouched {ok}"
+    );
     // Vouched for on at least 10 files (measured: 11 of 13; transport_3d and
     // transport_rotation_2d, with errors of 8 % and 11 % of their solutions, are not).
-    assert!(vouched.len() >= 10, "vouched on {} files only:\n{}", vouched.len(), report.join("\n"));
+    assert!(
+        vouched.len() >= 10,
+        "vouched on {} files only:\n{}",
+        vouched.len(),
+        report.join("\n")
+    );
 }
 
 #[test]
@@ -130,6 +138,60 @@ fn a_plain_run_without_room_for_a_reference_has_no_estimate_and_says_why() {
     assert!(!est.vouched);
     let note = est.note.unwrap_or_default();
     assert!(note.contains("eps/h = 4.00") && note.contains("eps/h = 2.00"), "{note}");
+}
+
+/// A sweep over each problem file's (h, ε): h × {½ (1-D only), 1, 2, 4}, ε × {½, 1, 2}, where
+/// 4 ≤ eps/h ≤ 64. About a minute on two cores:
+/// `cargo test --release --test accuracy -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn the_estimate_is_never_vouched_for_far_from_the_truth_over_a_sweep() {
+    let (mut vouched, mut refused, mut none, mut report) = (0, 0, 0, Vec::new());
+    for path in problems() {
+        let base = load_file(&path, &Overrides::default()).unwrap();
+        let (h0, e0, dim) = (base.h, base.eps, base.problem.dim);
+        for hf in [0.5, 1.0, 2.0, 4.0] {
+            for ef in [0.5, 1.0, 2.0] {
+                let (h, eps) = (h0 * hf, e0 * ef);
+                if (hf < 1.0 && dim > 1) || !(4.0..=64.0).contains(&(eps / h)) {
+                    continue;
+                }
+                let ov = Overrides {
+                    h: Some(format!("{h:e}")),
+                    eps: Some(format!("{eps:e}")),
+                    ..Overrides::default()
+                };
+                let mut loaded = load_file(&path, &ov).unwrap();
+                loaded.output = None;
+                let run = Run::new(loaded, ov, settings(), None, 1).unwrap();
+                // A failed solve (eikonal_regularised_2d at 2h, ε/2 blows up) is not the
+                // estimate's business.
+                let Ok(s) = run.execute(&mut Quiet, &Cancel::new()) else {
+                    continue;
+                };
+                let est = s.error_estimate.unwrap();
+                let name = path.file_name().unwrap().to_string_lossy().into_owned();
+                let Some(value) = est.value else {
+                    none += 1;
+                    report.push(format!("{name} h×{hf} ε×{ef}: none ({:?})", est.note));
+                    continue;
+                };
+                let ratio = value / s.linf_error_final.unwrap();
+                report.push(format!("{name} h×{hf} ε×{ef}: ×{ratio:.2}, vouched {}", est.vouched));
+                if est.vouched {
+                    vouched += 1;
+                    // Measured 2026-12-25: 0.78x to 1.17x over 77 vouched estimates.
+                    assert!((0.5..=2.0).contains(&ratio), "{}", report.join("\n"));
+                } else {
+                    refused += 1;
+                }
+            }
+        }
+    }
+    eprintln!("{}\n{vouched} vouched, {refused} not, {none} none", report.join("\n"));
+    // Most of the sweep is in range (measured: 77 vouched, 19 not, 21 none at eps/h = 4), so
+    // the assertion above is not met by vouching for nothing.
+    assert!(vouched >= 60, "{vouched} vouched only");
 }
 
 #[test]

@@ -15,9 +15,10 @@
 //! accurate companion. The **reference** is the run's problem at (k·h, ε) — the same ε, a
 //! coarser grid — with the stencil corrected to reproduce polynomials of degree < P
 //! ([`crate::stencil::reproduce`], P = order + 2: [`reference_degrees`]). It has no
-//! quadrature term and a higher order in ε, and it costs k^{−2n} of the run (points k^{−n},
-//! taps k^{−n}, the same ε and so about the same steps; k = 4 in 1-D, 2 otherwise:
-//! [`reference_factor`]). At every point of the reference,
+//! quadrature term and two orders more in ε. k is the largest power of two that leaves it
+//! eps/h ≥ [`MIN_REFERENCE_RATIO`] (at least 2), and it costs about k^{−2n} of the run's
+//! stencil work (points k^{−n}, taps k^{−n}, the same ε and so about the same steps) and
+//! k^{−n} of its evaluations of f. At every point of the reference,
 //!
 //!   \[ρ\]_run − u = (\[ρ\]_run − \[ρ\]_ref) + (\[ρ\]_ref − u),
 //!
@@ -25,13 +26,16 @@
 //! small share, is extrapolated. That is Richardson's along the reference's path, which keeps
 //! its eps/h (a corrected stencil's error at a fixed eps/h behaves like C h^q, q = 2⌊P/2⌋,
 //! below): companions at (2kh, 2ε) and (4kh, 4ε) give it as
-//! (\[ρ\]_{2kh} − \[ρ\]_ref) / (2^q − 1), and the second checks the premise.
+//! (\[ρ\]_{2kh} − \[ρ\]_ref) / (2^q − 1), and the second checks the premise. A reference at
+//! 2ε instead, a quarter of the cost, was tried and is far too coarse (BENCHMARKS.md).
 //!
 //! Measured on the 13 files in `problems/` (BENCHMARKS.md, `cargo test --release --test
-//! accuracy -- --nocapture`): 0.83× to 1.13× the true `linf_error_final`, vouched for on 11.
+//! accuracy -- --nocapture`): 0.88× to 1.12× the true `linf_error_final`, vouched for on 11.
 //! The two that are not (transport_3d, transport_rotation_2d) have errors of 8 % and 11 % of
-//! the solution, where their coarse companions fit no power law. The companions' work is 8 to
-//! 14 % of the run's.
+//! the solution, where their coarse companions fit no power law. The companions' work is 0.5
+//! to 13.5 % of the run's, their seconds 1.7 to 34 %. Over a sweep of each file's (h, ε)
+//! (`-- --ignored`), the 77 vouched estimates are within 0.78× to 1.17×. A plain run at
+//! eps/h below about 8 has no reference (no corrected stencil at eps/h = 2) and no estimate.
 //!
 //! # The estimate of a reproducing run
 //!
@@ -116,7 +120,7 @@ pub struct ErrorEstimate {
     pub lambda: f64,
     /// The model's exponent of the error's growth along the path (q of the path's stencil).
     pub model_exponent: f64,
-    /// The exponent the two companions show.
+    /// The exponent the two path companions show.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub observed_exponent: Option<f64>,
     /// The estimate with the observed exponent instead of the model's.
@@ -381,7 +385,7 @@ pub struct RunResult<'a> {
 }
 
 /// Grids of at most this many points are solved side by side, one thread each, where a run
-/// needs several small solves (a `--tol` level's three pilots, an estimate's two companions),
+/// needs several small solves (a `--tol` level's three pilots, an estimate's companions),
 /// rather than one after another on every thread. Two threads gave one pilot-sized solve
 /// little: eikonal_regularised_2d at ε = 2⁻³ ran 0.9–1.1× faster on two threads than on one
 /// at 9 409 and 37 249 points, 1.3–1.6× at 148 225 and 1.5× at 591 361 (AMD EPYC, two cores,
@@ -430,44 +434,74 @@ struct Reference {
     reproduce: usize,
 }
 
-/// The reference companion's grid factor k for a plain run in `dim` dimensions: the
-/// reference at (k·h, ε) costs k^{−2n} (ε/ε)^{n−1} = k^{−2n} of the run (points k^{−n}, taps
-/// k^{−n}, the same steps): 6.3 % at k = 4 in 1-D, 6.3 % at k = 2 in 2-D, 1.6 % in 3-D.
-pub fn reference_factor(dim: usize) -> f64 {
-    if dim == 1 {
-        4.0
-    } else {
-        2.0
-    }
-}
-
 /// The reproduction degrees a plain run's reference companion tries, best first: two above
-/// the kernel's order (at least 6), then the order itself (module docs).
+/// the kernel's order, then the order itself (module docs).
 pub fn reference_degrees(order: usize) -> [usize; 2] {
     [order + 2, order.max(2)]
 }
 
-/// The smallest eps/h of a plain run's reference companion for the estimate to be vouched for.
+/// The eps/h of a plain run's reference companion, (k·h, ε): k is the largest power of two
+/// that leaves it at least this (and 2 at least); below it the estimate is not vouched for.
 pub const MIN_REFERENCE_RATIO: f64 = 4.0;
 
-/// The reference of a plain run at (h, ε): the largest k ≤ [`reference_factor`] (a power of
-/// two) and the first of [`reference_degrees`] whose corrected stencil exists at (k·h, ε).
+/// The grid of a companion at (`hc`, `ec`), or why it cannot be solved there.
+fn companion_grid(run: &RunResult, hc: f64, ec: f64) -> Result<Grid, String> {
+    let p = run.problem;
+    let cgrid = p.grid(hc).map_err(|_| {
+        format!(
+            "a companion grid with h = {hc} does not fit the box (a periodic axis's length must be a multiple of it)"
+        )
+    })?;
+    if cgrid.shape().iter().any(|&s| s < 4) {
+        return Err(format!(
+            "the companion grid h = {hc} has fewer than 4 points on an axis"
+        ));
+    }
+    let m = crate::stencil::Stencil::half_width_for(run.disc.kernel.support() * ec, hc);
+    if (0..p.dim).any(|d| cgrid.periodic(d) && 2 * m + 1 > cgrid.shape()[d]) {
+        return Err(format!(
+            "the companion stencil (2m + 1 = {}) at h = {hc}, eps = {ec} is wider than its periodic axis",
+            2 * m + 1
+        ));
+    }
+    Ok(cgrid)
+}
+
+/// The reference of a plain run at (h, ε): the largest k (a power of two, at least 2) with
+/// eps/(k·h) ≥ [`MIN_REFERENCE_RATIO`] whose companions' grids exist, with the first of
+/// [`reference_degrees`] whose corrected stencil exists at (k·h, ε); smaller k where none does.
 fn choose_reference(run: &RunResult, h: f64, eps: f64) -> Result<Reference, String> {
-    let mut k = reference_factor(run.problem.dim);
+    let ratio = eps / h;
+    let mut k = 2.0f64;
+    while eps / h / (2.0 * k) >= MIN_REFERENCE_RATIO {
+        k *= 2.0;
+    }
+    let mut why = None;
     while k >= 2.0 {
-        for reproduce in reference_degrees(run.order) {
-            if crate::stencil::Stencil::build(&run.disc.kernel, k * h, eps, reproduce).is_ok() {
-                return Ok(Reference { k, reproduce });
+        let grids = [1.0, 2.0, 4.0]
+            .iter()
+            .try_for_each(|&f| companion_grid(run, f * k * h, f * eps).map(|_| ()));
+        match grids {
+            Err(e) => why = why.or(Some(e)),
+            Ok(()) => {
+                for reproduce in reference_degrees(run.order) {
+                    if crate::stencil::Stencil::build(&run.disc.kernel, k * h, eps, reproduce).is_ok() {
+                        return Ok(Reference { k, reproduce });
+                    }
+                }
+                why = why.or(Some(format!(
+                    "at eps/h = {:.2} no corrected stencil exists (too few taps for its moment conditions, or an \
+                     ill-conditioned system); a larger eps/h has one",
+                    eps / (k * h)
+                )));
             }
         }
         k /= 2.0;
     }
     Err(format!(
-        "no estimate at eps/h = {:.2}: it needs a reference companion with a corrected stencil at (2h, ε) or \
-         coarser, and at eps/h = {:.2} none exists (too few taps for its moment conditions, or an \
-         ill-conditioned system); a larger eps/h has one",
-        eps / h,
-        eps / (2.0 * h)
+        "no estimate at eps/h = {ratio:.2}: it needs a reference companion with a corrected stencil at (2h, ε) or \
+         coarser, and {}",
+        why.unwrap_or_default()
     ))
 }
 
@@ -506,24 +540,10 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     specs.push((2.0 * lambda * hb, 2.0 * lambda * eb));
     let mut at = Vec::new();
     for &(hc, ec) in &specs {
-        let Ok(cgrid) = p.grid(hc) else {
-            return ErrorEstimate::unavailable(format!(
-                "a companion grid with h = {hc} does not fit the box (a periodic axis's length must be a multiple of it)"
-            ));
-        };
-        if cgrid.shape().iter().any(|&s| s < 4) {
-            return ErrorEstimate::unavailable(format!(
-                "the companion grid h = {hc} has fewer than 4 points on an axis"
-            ));
+        match companion_grid(run, hc, ec) {
+            Ok(cgrid) => at.push((hc, ec, cgrid)),
+            Err(e) => return ErrorEstimate::unavailable(e),
         }
-        let m = crate::stencil::Stencil::half_width_for(run.disc.kernel.support() * ec, hc);
-        if (0..p.dim).any(|d| cgrid.periodic(d) && 2 * m + 1 > cgrid.shape()[d]) {
-            return ErrorEstimate::unavailable(format!(
-                "the companion stencil (2m + 1 = {}) at h = {hc}, eps = {ec} is wider than its periodic axis",
-                2 * m + 1
-            ));
-        }
-        at.push((hc, ec, cgrid));
     }
     // The companions at once where their grids are small; the same solves either way.
     let hs: Vec<f64> = at.iter().map(|c| c.0).collect();
@@ -562,8 +582,10 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     };
     let (g1, g2) = (&at[off].2, &at[off + 1].2);
     let (f1, f2) = (&finals[off], &finals[off + 1]);
-    let (Some(d1), Some(d2)) = (max_difference(base_grid, base, g1, f1), max_difference(base_grid, base, g2, f2))
-    else {
+    let (Some(d1), Some(d2)) = (
+        max_difference(base_grid, base, g1, f1),
+        max_difference(base_grid, base, g2, f2),
+    ) else {
         return ErrorEstimate::unavailable("the companion grids do not nest in the base's grid");
     };
     let observed = if d1 > 0.0 {
@@ -581,9 +603,9 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     // (a plain run) the run's measured difference from the reference.
     let at_points = |exponent: f64| -> Option<f64> {
         let mut worst = 0.0f64;
-        for j in 0..g1.len() {
+        for (j, &v1) in f1.iter().enumerate() {
             let ib = nested_index(base_grid, g1, j)?;
-            let mut e = (f1[j] - base[ib]) / (lambda.powf(exponent) - 1.0);
+            let mut e = (v1 - base[ib]) / (lambda.powf(exponent) - 1.0);
             if reference.is_some() {
                 e += run.recon[nested_index(&grid, g1, j)?] - base[ib];
             }

@@ -294,15 +294,19 @@ fn cheapest(req: &PlanRequest, fit: &ErrorFit, dt_over_eps: f64) -> Option<(f64,
     best
 }
 
-/// The largest h ≤ `h` whose grid the box takes with companions at 2h, 4h and 8h: on
-/// periodic axes a period of a multiple of 8 points.
+/// The largest h ≤ `h` whose grid the box takes with the estimate's companions: on periodic
+/// axes a period of a multiple of 8 points (companions up to 8h: a reproducing run's, and a
+/// plain run's reference at 2h with its path), 32 in 1-D (a plain run's reference at 4h or
+/// 8h, whose path reaches 32h; with 8 it would fall back to 2h, which costs 1-D runs about
+/// 45 % more).
 pub(super) fn fit_grid(p: &Problem, h: f64) -> Option<f64> {
     let periodic: Vec<usize> = (0..p.dim)
         .filter(|&d| p.boundary[d] == crate::grid::Boundary::Periodic)
         .collect();
     let &d = periodic.first()?;
     let len = p.upper[d] - p.lower[d];
-    let n = ((len / h / 8.0).ceil() * 8.0).max(8.0);
+    let multiple = if p.dim == 1 { 32.0 } else { 8.0 };
+    let n = ((len / h / multiple).ceil() * multiple).max(multiple);
     let h = len / n;
     // Every periodic axis must take it.
     periodic

@@ -307,7 +307,7 @@ pub struct CommonArgs {
     /// solves around the file's h and eps fit the error model, the cheapest choice meeting it runs.
     #[arg(long, value_name = "TOL", allow_hyphen_values = true)]
     pub tol: Option<String>,
-    /// Do not estimate the error from two companion solves (error_estimate is then null).
+    /// Do not estimate the error from companion solves (error_estimate is then null).
     #[arg(long)]
     pub no_estimate: bool,
     /// Replace any value of the file: --set kernel.order=6, --set params.delta=0.25,

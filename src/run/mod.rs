@@ -57,7 +57,7 @@ pub struct Settings {
     /// Write a checkpoint when interrupted (the Python binding turns this off when it was
     /// asked to write no files).
     pub write_checkpoint: bool,
-    /// Estimate the error of \[ρ\] at t_end from two companion solves
+    /// Estimate the error of \[ρ\] at t_end from companion solves
     /// ([`crate::accuracy::estimate`]; `--no-estimate` turns it off).
     pub estimate: bool,
 }
