@@ -8,8 +8,9 @@
 //! its order) and a quadrature term (its sampled weights' discrete moments are not the
 //! continuous ones). They scale differently, and a well-tuned run sits where they balance, so
 //! no path of companions along which both keep their form exists: companions that keep
-//! eps/h leave the quadrature term constant and misjudge it (issue 44: burgers.kpde at 0.40×
-//! its true error), companions that lower eps/h let it grow faster than any model (3.5×).
+//! eps/h see the quadrature term only at coarse resolutions, where it is not what it is at the
+//! run (issue 44: burgers.kpde at 0.40× its true error), and companions that lower eps/h let
+//! it grow faster than any model (3.5×).
 //!
 //! The estimate does not extrapolate the run's error; it measures it against a more
 //! accurate companion. The **reference** is the run's problem at (k·h, ε) — the same ε, a
