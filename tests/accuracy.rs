@@ -103,6 +103,34 @@ fn the_estimate_holds_on_every_problem_file() {
 }
 
 #[test]
+fn the_estimate_of_a_reproducing_run_holds_on_every_problem_file() {
+    // reproduce = 6 at each file's (h, eps): a reference of degree 8 at 4h or coarser (1-D)
+    // or 2h (2-D, 3-D) where one exists, else the run's own path.
+    let mut report = Vec::new();
+    let mut vouched = 0;
+    for path in problems() {
+        let ov = Overrides {
+            set: vec!["kernel.reproduce=6".into()],
+            ..Overrides::default()
+        };
+        let (truth, est) = run(&path, ov);
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        let ratio = est.value.expect("an estimate") / truth.unwrap();
+        report.push(format!(
+            "{name}: ×{ratio:.2}, vouched {}, reference {:?}, work share {:.3}",
+            est.vouched, est.reference_difference, est.work_share
+        ));
+        // Measured 2026-12-25: 0.66x to 1.84x; without the reference 0.39x to 8.86x.
+        assert!((1.0 / 3.0..=3.0).contains(&ratio), "{}", report.join("\n"));
+        vouched += usize::from(est.vouched);
+        assert!(est.work_share <= 0.15, "{}", report.join("\n"));
+    }
+    eprintln!("{}", report.join("\n"));
+    // Measured: 8 of 13 (without the reference: 1).
+    assert!(vouched >= 7, "{vouched} vouched:\n{}", report.join("\n"));
+}
+
+#[test]
 fn an_estimate_far_off_is_not_vouched_for() {
     // eikonal_regularised_2d at twice its eps (eps/h = 32): the estimate is 4.4x the truth
     // (measured 2026-12-25), and the reference's path shows an exponent of 2.0 against the
@@ -140,58 +168,82 @@ fn a_plain_run_without_room_for_a_reference_has_no_estimate_and_says_why() {
     assert!(note.contains("eps/h = 4.00") && note.contains("eps/h = 2.00"), "{note}");
 }
 
-/// A sweep over each problem file's (h, ε): h × {½ (1-D only), 1, 2, 4}, ε × {½, 1, 2}, where
-/// 4 ≤ eps/h ≤ 64. About a minute on two cores:
+/// A sweep over each problem file's (h, ε), plain and with reproduce = 6: h × {½ (1-D only),
+/// 1, 2, 4}, ε × {½, 1, 2}, where 4 ≤ eps/h ≤ 64. About four minutes on two cores:
 /// `cargo test --release --test accuracy -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn the_estimate_is_never_vouched_for_far_from_the_truth_over_a_sweep() {
-    let (mut vouched, mut refused, mut none, mut report) = (0, 0, 0, Vec::new());
-    for path in problems() {
-        let base = load_file(&path, &Overrides::default()).unwrap();
-        let (h0, e0, dim) = (base.h, base.eps, base.problem.dim);
-        for hf in [0.5, 1.0, 2.0, 4.0] {
-            for ef in [0.5, 1.0, 2.0] {
-                let (h, eps) = (h0 * hf, e0 * ef);
-                if (hf < 1.0 && dim > 1) || !(4.0..=64.0).contains(&(eps / h)) {
-                    continue;
-                }
-                let ov = Overrides {
-                    h: Some(format!("{h:e}")),
-                    eps: Some(format!("{eps:e}")),
-                    ..Overrides::default()
-                };
-                let mut loaded = load_file(&path, &ov).unwrap();
-                loaded.output = None;
-                let run = Run::new(loaded, ov, settings(), None, 1).unwrap();
-                // A failed solve (eikonal_regularised_2d at 2h, ε/2 blows up) is not the
-                // estimate's business.
-                let Ok(s) = run.execute(&mut Quiet, &Cancel::new()) else {
-                    continue;
-                };
-                let est = s.error_estimate.unwrap();
-                let name = path.file_name().unwrap().to_string_lossy().into_owned();
-                let Some(value) = est.value else {
-                    none += 1;
-                    report.push(format!("{name} h×{hf} ε×{ef}: none ({:?})", est.note));
-                    continue;
-                };
-                let ratio = value / s.linf_error_final.unwrap();
-                report.push(format!("{name} h×{hf} ε×{ef}: ×{ratio:.2}, vouched {}", est.vouched));
-                if est.vouched {
-                    vouched += 1;
-                    // Measured 2026-12-25: 0.78x to 1.17x over 77 vouched estimates.
-                    assert!((0.5..=2.0).contains(&ratio), "{}", report.join("\n"));
-                } else {
-                    refused += 1;
+    for reproduce in [0, 6] {
+        let (mut vouched, mut refused, mut none, mut report, mut far) = (0, 0, 0, Vec::new(), Vec::new());
+        for path in problems() {
+            let base = load_file(&path, &Overrides::default()).unwrap();
+            let (h0, e0, dim) = (base.h, base.eps, base.problem.dim);
+            for hf in [0.5, 1.0, 2.0, 4.0] {
+                for ef in [0.5, 1.0, 2.0] {
+                    let (h, eps) = (h0 * hf, e0 * ef);
+                    if (hf < 1.0 && dim > 1) || !(4.0..=64.0).contains(&(eps / h)) {
+                        continue;
+                    }
+                    let ov = Overrides {
+                        h: Some(format!("{h:e}")),
+                        eps: Some(format!("{eps:e}")),
+                        set: vec![format!("kernel.reproduce={reproduce}")],
+                        ..Overrides::default()
+                    };
+                    let mut loaded = load_file(&path, &ov).unwrap();
+                    loaded.output = None;
+                    let run = Run::new(loaded, ov, settings(), None, 1).unwrap();
+                    // A failed solve (eikonal_regularised_2d at 2h, ε/2 blows up) is not the
+                    // estimate's business.
+                    let Ok(s) = run.execute(&mut Quiet, &Cancel::new()) else {
+                        continue;
+                    };
+                    let est = s.error_estimate.unwrap();
+                    let name = path.file_name().unwrap().to_string_lossy().into_owned();
+                    let Some(value) = est.value else {
+                        none += 1;
+                        report.push(format!("{name} h×{hf} ε×{ef}: none ({:?})", est.note));
+                        continue;
+                    };
+                    let ratio = value / s.linf_error_final.unwrap();
+                    report.push(format!(
+                        "{name} h×{hf} ε×{ef}: ×{ratio:.2}, vouched {}, work {:.3}",
+                        est.vouched, est.work_share
+                    ));
+                    if est.vouched {
+                        vouched += 1;
+                        // Measured 2026-12-25: plain 0.78x to 1.17x over 77 vouched estimates,
+                        // held to 2x; reproducing 0.39x to 1.85x over 40, held to the 3x
+                        // (0.39x: eikonal_regularised_2d at 2h, eps/h = 8, its own base: no
+                        // reference of degree 8 exists at eps/h = 4 in 2-D).
+                        let bound = if reproduce == 0 { 2.0 } else { 3.0 };
+                        if !(1.0 / bound..=bound).contains(&ratio) {
+                            far.push(report.last().unwrap().clone());
+                        }
+                    } else {
+                        refused += 1;
+                    }
                 }
             }
         }
+        eprintln!(
+            "reproduce = {reproduce}:\n{}\n{vouched} vouched, {refused} not, {none} none",
+            report.join("\n")
+        );
+        assert!(
+            far.is_empty(),
+            "vouched for too far from the truth:\n{}",
+            far.join("\n")
+        );
+        // Much of the sweep is vouched for (measured: plain 77 vouched, 19 not, 21 none at
+        // eps/h = 4; reproducing 40 vouched, 78 not), so the assertion above is not met by
+        // vouching for nothing.
+        assert!(
+            vouched >= if reproduce == 0 { 60 } else { 30 },
+            "{vouched} vouched only"
+        );
     }
-    eprintln!("{}\n{vouched} vouched, {refused} not, {none} none", report.join("\n"));
-    // Most of the sweep is in range (measured: 77 vouched, 19 not, 21 none at eps/h = 4), so
-    // the assertion above is not met by vouching for nothing.
-    assert!(vouched >= 60, "{vouched} vouched only");
 }
 
 #[test]

@@ -44,9 +44,14 @@
 //! eps/h its error behaves like C h^q with one exponent, measured as q = 2⌊P/2⌋ (observed
 //! orders in h at fixed eps/h: 3.8–4.0 for P = 4, 5.7–6.0 for P = 6, 7.4–7.9 for P = 8, on
 //! 1-D and 2-D periodic transport, tests/reproducing.rs; an odd P adds a value condition
-//! that symmetry already met and no gradient one). The run is its own base: companions keep
-//! its eps/h on the path (λh, λε), (2λh, 2λε), where they cost λ^{−(n+1)} and (2λ)^{−(n+1)} of
-//! the run: λ = 2, or 4 in 1-D ([`path_lambda`]).
+//! that symmetry already met and no gradient one). Where a stencil of degree P + 2 exists at
+//! (k·h, ε) with eps/h ≥ [`MIN_REFERENCE_RATIO`] and k ≥ 4 in 1-D (at 2h it would cost about
+//! 45 % of a 1-D run), k ≥ 2 otherwise, it is the reference, as for a plain run: with
+//! reproduce = 6 at the problem files' own (h, ε), 0.66× to 1.84× the truth and 8 of 13
+//! vouched for (the run's own path gave 0.39× to 8.86× and 1). Else (the usual eps/h of 3 to
+//! 4) the run is its own base: companions keep its eps/h on the path (λh, λε), (2λh, 2λε),
+//! where they cost λ^{−(n+1)} and (2λ)^{−(n+1)} of the run: λ = 2, or 4 in 1-D
+//! ([`path_lambda`]).
 //!
 //! # Both
 //!
@@ -73,6 +78,11 @@ use crate::problem::Problem;
 use crate::rhs::Discretisation;
 use crate::solve::{solve_observed, Observer, Solution, SolveError, SolveOptions};
 use serde::Serialize;
+
+/// The largest factor λ^q − 1 by which a run that is its own base (a reproducing run without
+/// a reference) may be extrapolated from its companions and be vouched for: 63 (λ = 2, q = 6)
+/// is within it, 4095 (λ = 4 in 1-D) and 255 (q = 8) are not.
+pub const MAX_EXTRAPOLATION: f64 = 100.0;
 
 /// The factor an estimate may move by under the observed exponent and still be vouched for.
 pub const VOUCH_FACTOR: f64 = 2.0;
@@ -471,21 +481,21 @@ fn companion_grid(run: &RunResult, hc: f64, ec: f64) -> Result<Grid, String> {
 /// The reference of a plain run at (h, ε): the largest k (a power of two, at least 2) with
 /// eps/(k·h) ≥ [`MIN_REFERENCE_RATIO`] whose companions' grids exist, with the first of
 /// [`reference_degrees`] whose corrected stencil exists at (k·h, ε); smaller k where none does.
-fn choose_reference(run: &RunResult, h: f64, eps: f64) -> Result<Reference, String> {
+fn choose_reference(run: &RunResult, h: f64, eps: f64, degrees: &[usize], min_k: f64) -> Result<Reference, String> {
     let ratio = eps / h;
     let mut k = 2.0f64;
     while eps / h / (2.0 * k) >= MIN_REFERENCE_RATIO {
         k *= 2.0;
     }
     let mut why = None;
-    while k >= 2.0 {
+    while k >= min_k {
         let grids = [1.0, 2.0, 4.0]
             .iter()
             .try_for_each(|&f| companion_grid(run, f * k * h, f * eps).map(|_| ()));
         match grids {
             Err(e) => why = why.or(Some(e)),
             Ok(()) => {
-                for reproduce in reference_degrees(run.order) {
+                for &reproduce in degrees {
                     if crate::stencil::Stencil::build(&run.disc.kernel, k * h, eps, reproduce).is_ok() {
                         return Ok(Reference { k, reproduce });
                     }
@@ -524,9 +534,16 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     // The base of the Richardson path: the run itself (a reproducing run), or the reference
     // companion (a plain run), whose difference from the run is measured at its points.
     let (reference, lambda, path_reproduce) = if reproducing {
-        (None, path_lambda(p.dim), run.disc.reproduce)
+        // A reference two degrees above the run's where one exists at 4h or coarser in 1-D (at
+        // 2h it would cost about 45 % of the run), 2h in more dimensions; else the run is its
+        // own base.
+        let min_k = if p.dim == 1 { 4.0 } else { 2.0 };
+        match choose_reference(run, h, eps, &[run.disc.reproduce + 2], min_k) {
+            Ok(r) => (Some(r), 2.0, r.reproduce),
+            Err(_) => (None, path_lambda(p.dim), run.disc.reproduce),
+        }
     } else {
-        match choose_reference(run, h, eps) {
+        match choose_reference(run, h, eps, &reference_degrees(run.order), 2.0) {
             Ok(r) => (Some(r), 2.0, r.reproduce),
             Err(e) => return ErrorEstimate::unavailable(e),
         }
@@ -638,13 +655,29 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
              outside the asymptotic range",
             observed.unwrap_or(f64::NAN)
         )),
+        // A run that is its own base is extrapolated whole, by λ^q − 1 from companions at λh
+        // and 2λh: an error term of lower order (the time stepping's, or one the data's
+        // smoothness limits) that is small there is most of the error at the run, and the
+        // companions cannot see it (burgers.kpde, reproduce = 6 at h = 2⁻¹⁰, eps/h = 4: 0.05×
+        // the truth, the exponent observed 5.9 against 6).
+        Some(_) if reference.is_none() && lambda.powf(q_value) - 1.0 > MAX_EXTRAPOLATION => Some(format!(
+            "the companions at {lambda}h and {}h are far from the run: their difference is divided by {:.0} to \
+             reach it, and an error term of lower order than {q_value:.2} would be missed",
+            2.0 * lambda,
+            lambda.powf(q_value) - 1.0
+        )),
         Some(_) => None,
     };
     let seconds = started.elapsed().as_secs_f64();
     let companion_work: f64 = companions.iter().map(|c| c.work).sum();
     ErrorEstimate {
         value: Some(value),
-        method: if reproducing { METHOD_REPRODUCING } else { METHOD }.into(),
+        method: if reference.is_none() {
+            METHOD_REPRODUCING
+        } else {
+            METHOD
+        }
+        .into(),
         vouched: note.is_none(),
         note,
         lambda,
