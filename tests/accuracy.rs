@@ -38,11 +38,16 @@ fn settings() -> Settings {
 
 /// (true linf_error_final, the estimate) of a run of `path` with `overrides` (no output files).
 fn run(path: &Path, overrides: Overrides) -> (Option<f64>, kpde::accuracy::ErrorEstimate) {
+    try_run(path, overrides).expect("the solve succeeds")
+}
+
+/// [`run`], or None when the solve fails.
+fn try_run(path: &Path, overrides: Overrides) -> Option<(Option<f64>, kpde::accuracy::ErrorEstimate)> {
     let mut loaded = load_file(path, &overrides).unwrap();
     loaded.output = None;
     let run = Run::new(loaded, overrides, settings(), None, 1).unwrap();
-    let s = run.execute(&mut Quiet, &Cancel::new()).unwrap();
-    (s.linf_error_final, s.error_estimate.expect("an estimate by default"))
+    let s = run.execute(&mut Quiet, &Cancel::new()).ok()?;
+    Some((s.linf_error_final, s.error_estimate.expect("an estimate by default")))
 }
 
 #[test]
@@ -191,22 +196,18 @@ fn the_estimate_is_never_vouched_for_far_from_the_truth_over_a_sweep() {
                         set: vec![format!("kernel.reproduce={reproduce}")],
                         ..Overrides::default()
                     };
-                    let mut loaded = load_file(&path, &ov).unwrap();
-                    loaded.output = None;
-                    let run = Run::new(loaded, ov, settings(), None, 1).unwrap();
                     // A failed solve (eikonal_regularised_2d at 2h, ε/2 blows up) is not the
                     // estimate's business.
-                    let Ok(s) = run.execute(&mut Quiet, &Cancel::new()) else {
+                    let Some((truth, est)) = try_run(&path, ov) else {
                         continue;
                     };
-                    let est = s.error_estimate.unwrap();
                     let name = path.file_name().unwrap().to_string_lossy().into_owned();
                     let Some(value) = est.value else {
                         none += 1;
                         report.push(format!("{name} h×{hf} ε×{ef}: none ({:?})", est.note));
                         continue;
                     };
-                    let ratio = value / s.linf_error_final.unwrap();
+                    let ratio = value / truth.unwrap();
                     report.push(format!(
                         "{name} h×{hf} ε×{ef}: ×{ratio:.2}, vouched {}, work {:.3}",
                         est.vouched, est.work_share

@@ -437,8 +437,8 @@ fn small_solves<R: Send>(
     crate::solve::side_by_side(jobs, n, |k| f(k, &one))
 }
 
-/// The reference companion of a plain run: the stencil corrected to reproduce polynomials
-/// of degree < `reproduce`, at (k·h, ε).
+/// The reference companion of a run: the stencil corrected to reproduce polynomials of
+/// degree < `reproduce`, at (k·h, ε).
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Reference {
     k: f64,
@@ -451,8 +451,8 @@ pub fn reference_degrees(order: usize) -> [usize; 2] {
     [order + 2, order.max(2)]
 }
 
-/// The eps/h of a plain run's reference companion, (k·h, ε): k is the largest power of two
-/// that leaves it at least this (and 2 at least); below it the estimate is not vouched for.
+/// The eps/h of a reference companion, (k·h, ε): k is the largest power of two that leaves it
+/// at least this (and 2 at least); below it the estimate is not vouched for.
 pub const MIN_REFERENCE_RATIO: f64 = 4.0;
 
 /// The grid of a companion at (`hc`, `ec`), or why it cannot be solved there.
@@ -478,26 +478,42 @@ fn companion_grid(run: &RunResult, hc: f64, ec: f64) -> Result<Grid, String> {
     Ok(cgrid)
 }
 
-/// The reference of a plain run at (h, ε): the largest k (a power of two, at least 2) with
+/// Companions' (h, ε) with their grids.
+type Companions = Vec<(f64, f64, Grid)>;
+
+/// The companions at `factors` × (`hb`, `eb`) with their grids ([`companion_grid`]), or why
+/// one cannot be solved.
+fn path_grids(run: &RunResult, hb: f64, eb: f64, factors: &[f64]) -> Result<Companions, String> {
+    factors
+        .iter()
+        .map(|&f| companion_grid(run, f * hb, f * eb).map(|g| (f * hb, f * eb, g)))
+        .collect()
+}
+
+/// The reference of a run at (h, ε): the largest k (a power of two, at least `min_k`) with
 /// eps/(k·h) ≥ [`MIN_REFERENCE_RATIO`] whose companions' grids exist, with the first of
-/// [`reference_degrees`] whose corrected stencil exists at (k·h, ε); smaller k where none does.
-fn choose_reference(run: &RunResult, h: f64, eps: f64, degrees: &[usize], min_k: f64) -> Result<Reference, String> {
+/// `degrees` whose corrected stencil exists at (k·h, ε); smaller k where none does. With it,
+/// the reference and its path companions at 2k·h and 4k·h, and their grids.
+fn choose_reference(
+    run: &RunResult,
+    h: f64,
+    eps: f64,
+    degrees: &[usize],
+    min_k: f64,
+) -> Result<(Reference, Companions), String> {
     let ratio = eps / h;
     let mut k = 2.0f64;
-    while eps / h / (2.0 * k) >= MIN_REFERENCE_RATIO {
+    while ratio / (2.0 * k) >= MIN_REFERENCE_RATIO {
         k *= 2.0;
     }
     let mut why = None;
     while k >= min_k {
-        let grids = [1.0, 2.0, 4.0]
-            .iter()
-            .try_for_each(|&f| companion_grid(run, f * k * h, f * eps).map(|_| ()));
-        match grids {
+        match path_grids(run, k * h, eps, &[1.0, 2.0, 4.0]) {
             Err(e) => why = why.or(Some(e)),
-            Ok(()) => {
+            Ok(at) => {
                 for &reproduce in degrees {
                     if crate::stencil::Stencil::build(&run.disc.kernel, k * h, eps, reproduce).is_ok() {
-                        return Ok(Reference { k, reproduce });
+                        return Ok((Reference { k, reproduce }, at));
                     }
                 }
                 why = why.or(Some(format!(
@@ -533,36 +549,31 @@ pub fn estimate(run: &RunResult) -> ErrorEstimate {
     let reproducing = run.disc.reproduce > 0;
     // The base of the Richardson path: the run itself (a reproducing run), or the reference
     // companion (a plain run), whose difference from the run is measured at its points.
-    let (reference, lambda, path_reproduce) = if reproducing {
+    // The companions (reference first, where there is one) with their grids.
+    let chosen = if reproducing {
         // A reference two degrees above the run's where one exists at 4h or coarser in 1-D (at
         // 2h it would cost about 45 % of the run), 2h in more dimensions; else the run is its
         // own base.
         let min_k = if p.dim == 1 { 4.0 } else { 2.0 };
-        match choose_reference(run, h, eps, &[run.disc.reproduce + 2], min_k) {
-            Ok(r) => (Some(r), 2.0, r.reproduce),
-            Err(_) => (None, path_lambda(p.dim), run.disc.reproduce),
-        }
+        choose_reference(run, h, eps, &[run.disc.reproduce + 2], min_k).ok()
     } else {
         match choose_reference(run, h, eps, &reference_degrees(run.order), 2.0) {
-            Ok(r) => (Some(r), 2.0, r.reproduce),
+            Ok(r) => Some(r),
             Err(e) => return ErrorEstimate::unavailable(e),
+        }
+    };
+    let (reference, lambda, path_reproduce, at) = match chosen {
+        Some((r, at)) => (Some(r), 2.0, r.reproduce, at),
+        None => {
+            let lambda = path_lambda(p.dim);
+            match path_grids(run, h, eps, &[lambda, 2.0 * lambda]) {
+                Ok(at) => (None, lambda, run.disc.reproduce, at),
+                Err(e) => return ErrorEstimate::unavailable(e),
+            }
         }
     };
     let q = model_reproducing_order(path_reproduce);
     let (hb, eb) = (reference.map_or(1.0, |r| r.k) * h, eps);
-    let mut specs: Vec<(f64, f64)> = Vec::new();
-    if reference.is_some() {
-        specs.push((hb, eb));
-    }
-    specs.push((lambda * hb, lambda * eb));
-    specs.push((2.0 * lambda * hb, 2.0 * lambda * eb));
-    let mut at = Vec::new();
-    for &(hc, ec) in &specs {
-        match companion_grid(run, hc, ec) {
-            Ok(cgrid) => at.push((hc, ec, cgrid)),
-            Err(e) => return ErrorEstimate::unavailable(e),
-        }
-    }
     // The companions at once where their grids are small; the same solves either way.
     let hs: Vec<f64> = at.iter().map(|c| c.0).collect();
     let solved = small_solves(p, &hs, run.options, at.len(), |k, options| {
